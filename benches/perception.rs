@@ -102,12 +102,18 @@ fn bench_detectors(c: &mut Criterion) {
     });
 
     let (cfg, weights) = yolov3_tiny_files();
-    for side in [416u32, 320] {
+    // The default follows the frame's aspect (416×224 for 856×480); the
+    // square inputs are darknet's own squashing, for comparison.
+    for (name, side) in [
+        ("yolov3_tiny_default_416x224", None),
+        ("yolov3_tiny_416x416", Some(416u32)),
+        ("yolov3_tiny_320x320", Some(320)),
+    ] {
         let mut config = YoloConfig::new(&cfg, &weights);
-        config.input_width_px = Some(side);
-        config.input_height_px = Some(side);
+        config.input_width_px = side;
+        config.input_height_px = side;
         let mut yolo = YoloDetector::new(&config).expect("generated yolov3-tiny loads");
-        group.bench_function(format!("yolov3_tiny_{side}"), |b| {
+        group.bench_function(name, |b| {
             b.iter(|| black_box(yolo.detect(&frame).expect("yolo")))
         });
     }

@@ -52,7 +52,8 @@ pub struct MediaArgs {
         requires = "input"
     )]
     pub yolo_weights: Option<PathBuf>,
-    /// Network input width and height in pixels, a multiple of 32 (default: the cfg's).
+    /// Network input width in pixels, a multiple of 32; the height follows
+    /// the frame's aspect (default: the cfg's larger side as the long side).
     #[arg(long, value_name = "PX", conflicts_with = "boxes")]
     pub yolo_size: Option<u32>,
     /// Smallest person probability kept (--detector yolo).
@@ -96,7 +97,6 @@ fn detector_config(args: &MediaArgs) -> anyhow::Result<DetectorConfig> {
             };
             let mut c = YoloConfig::new(cfg, weights);
             c.input_width_px = args.yolo_size;
-            c.input_height_px = args.yolo_size;
             c.confidence_threshold = args.yolo_confidence;
             DetectorConfig::Yolo(c)
         }

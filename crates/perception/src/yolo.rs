@@ -2,7 +2,10 @@
 //! The cfg is parsed first and the weights file's size checked against it
 //! (OpenCV itself loads truncated or mismatched weights without a word).
 //! Each frame is resized to the network input (no crop), RGB, scaled to
-//! [0, 1]; every `[yolo]` output row is `cx, cy, w, h` (fractions of the
+//! [0, 1]. Unless both input sides are configured, the input follows the
+//! frame's aspect ratio (the short side rounded to a multiple of 32), so an
+//! 856×480 frame goes in as 416×224 rather than squashed into 416×416: the
+//! same horizontal resolution for about half the work. Every `[yolo]` output row is `cx, cy, w, h` (fractions of the
 //! input), objectness, then per-class probabilities already multiplied by
 //! objectness. The person column above `confidence_threshold` is kept, then
 //! OpenCV's `NMSBoxes` removes overlaps above `nms_iou_threshold`.
@@ -24,7 +27,10 @@ use crate::frame::Frame;
 pub struct YoloConfig {
     pub cfg_path: PathBuf,
     pub weights_path: PathBuf,
-    /// Network input size; multiples of 32. `None` keeps the cfg's `[net]` size.
+    /// Network input size; multiples of 32. With both set the input is
+    /// exactly that; with one set the other follows the frame's aspect; with
+    /// neither the long side is the cfg's larger `[net]` side and the short
+    /// side follows the frame's aspect.
     #[serde(default)]
     pub input_width_px: Option<u32>,
     #[serde(default)]
@@ -78,7 +84,7 @@ impl YoloConfig {
             ("yolo.input_height_px", self.input_height_px),
         ] {
             if let Some(v) = v
-                && (v == 0 || !v.is_multiple_of(32) || v > 4096)
+                && (v == 0 || !v.is_multiple_of(32) || v > MAX_INPUT_SIDE_PX)
             {
                 return Err(PerceptionError::Config {
                     field,
@@ -94,7 +100,10 @@ impl YoloConfig {
 pub struct YoloDetector {
     net: dnn::Net,
     out_names: Vector<String>,
-    input: Size,
+    input_width_px: Option<u32>,
+    input_height_px: Option<u32>,
+    /// The cfg's larger `[net]` side, px.
+    cfg_long_side_px: u32,
     person_class: usize,
     confidence_threshold: f32,
     nms_iou_threshold: f32,
@@ -128,27 +137,48 @@ impl YoloDetector {
         let out_names = net
             .get_unconnected_out_layers_names()
             .cv("listing output layers")?;
-        let side = |v: Option<u32>, cfg_v: usize| v.map_or(cfg_v as i32, |v| v as i32);
         Ok(Self {
             net,
             out_names,
-            // validate() bounds the sizes by 4096; the cfg's are what darknet accepted.
-            input: Size::new(
-                side(config.input_width_px, cfg.input_width_px),
-                side(config.input_height_px, cfg.input_height_px),
-            ),
+            input_width_px: config.input_width_px,
+            input_height_px: config.input_height_px,
+            // Darknet accepted the cfg, so its sides are small positive numbers.
+            cfg_long_side_px: u32::try_from(cfg.input_width_px.max(cfg.input_height_px))
+                .unwrap_or(u32::MAX)
+                .clamp(32, MAX_INPUT_SIDE_PX),
             person_class: config.person_class,
             confidence_threshold: config.confidence_threshold,
             nms_iou_threshold: config.nms_iou_threshold,
         })
     }
 
+    /// The network input size for a frame of `width_px` × `height_px`.
+    pub fn input_size_px(&self, width_px: u32, height_px: u32) -> (u32, u32) {
+        let (fw, fh) = (f64::from(width_px.max(1)), f64::from(height_px.max(1)));
+        match (self.input_width_px, self.input_height_px) {
+            (Some(w), Some(h)) => (w, h),
+            (Some(w), None) => (w, multiple_of_32(f64::from(w) * fh / fw)),
+            (None, Some(h)) => (multiple_of_32(f64::from(h) * fw / fh), h),
+            (None, None) => {
+                let long = self.cfg_long_side_px;
+                if fw >= fh {
+                    (long, multiple_of_32(f64::from(long) * fh / fw))
+                } else {
+                    (multiple_of_32(f64::from(long) * fw / fh), long)
+                }
+            }
+        }
+    }
+
     /// Runs the network and returns the raw output matrices (rows × (5 + classes)).
     fn forward(&mut self, frame: &Frame) -> Result<Vector<Mat>, PerceptionError> {
+        let (w, h) = self.input_size_px(frame.width_px(), frame.height_px());
+        // Both sides are at most MAX_INPUT_SIDE_PX, so they fit an i32.
+        let input = Size::new(w as i32, h as i32);
         let blob = dnn::blob_from_image(
             frame.mat(),
             1.0 / 255.0,
-            self.input,
+            input,
             Scalar::all(0.0),
             true,
             false,
@@ -164,6 +194,18 @@ impl YoloDetector {
             .cv("running the network")?;
         Ok(outs)
     }
+}
+
+/// Largest network input side accepted, px.
+const MAX_INPUT_SIDE_PX: u32 = 4096;
+
+/// The nearest multiple of 32 to `side_px`, in 32..=MAX_INPUT_SIDE_PX.
+fn multiple_of_32(side_px: f64) -> u32 {
+    // Clamped before the cast, so the cast is exact.
+    ((side_px / 32.0)
+        .round()
+        .clamp(1.0, f64::from(MAX_INPUT_SIDE_PX / 32)) as u32)
+        * 32
 }
 
 fn utf8(path: &Path) -> Result<&str, PerceptionError> {

@@ -168,7 +168,13 @@ fn nms_keeps_the_surer_of_two_overlapping_boxes() {
 
 #[test]
 fn boxes_scale_to_non_square_frames_and_are_clipped() {
-    let mut d = detector("aspect");
+    // Both sides set: the frame is squashed into 64×64, as darknet does.
+    let (cfg, weights) = write_model("aspect");
+    let mut config = YoloConfig::new(cfg, weights);
+    config.input_width_px = Some(64);
+    config.input_height_px = Some(64);
+    let mut d = YoloDetector::new(&config).unwrap();
+    assert_eq!(d.input_size_px(256, 128), (64, 64));
     // 256×128: cells 32×16 px; cell (5, 1) → centre (176, 24), box 96×48.
     let found = d
         .detect(&frame_with(256, 128, &[(160, 16, 192, 32, [0, 255, 0])]))
@@ -179,6 +185,36 @@ fn boxes_scale_to_non_square_frames_and_are_clipped() {
         .detect(&frame_with(256, 128, &[(224, 112, 256, 128, [0, 255, 0])]))
         .unwrap();
     assert_eq!(corners(&found[0]), [192.0, 96.0, 256.0, 128.0]);
+}
+
+#[test]
+fn default_input_follows_the_frame_aspect() {
+    let mut d = detector("follow");
+    // The cfg's 64 is the long side; the short side is the nearest multiple of 32.
+    assert_eq!(d.input_size_px(256, 128), (64, 32));
+    assert_eq!(d.input_size_px(128, 256), (32, 64));
+    assert_eq!(d.input_size_px(856, 480), (64, 32));
+    assert_eq!(d.input_size_px(1000, 2), (64, 32));
+    // 256×128 into 64×32: an 8×4 grid of 32×32-px cells; the 24-px anchor is
+    // 96×96 frame px. Cell (5, 0) → centre (176, 16), clipped at the top.
+    let found = d
+        .detect(&frame_with(256, 128, &[(160, 8, 192, 24, [0, 255, 0])]))
+        .unwrap();
+    assert_eq!(found.len(), 1, "{found:?}");
+    assert_eq!(corners(&found[0]), [128.0, 0.0, 224.0, 64.0]);
+    // Corner cell (7, 3): centre (240, 112), clipped right and bottom.
+    let found = d
+        .detect(&frame_with(256, 128, &[(224, 100, 256, 124, [0, 255, 0])]))
+        .unwrap();
+    assert_eq!(corners(&found[0]), [192.0, 64.0, 256.0, 128.0]);
+
+    // One side set: the other follows the frame.
+    let (cfg, weights) = write_model("follow-one");
+    let mut config = YoloConfig::new(cfg, weights);
+    config.input_width_px = Some(128);
+    let d = YoloDetector::new(&config).unwrap();
+    assert_eq!(d.input_size_px(856, 480), (128, 64));
+    assert_eq!(d.input_size_px(480, 856), (128, 224));
 }
 
 #[test]
