@@ -1,17 +1,29 @@
 //! `skyframe sim`: flies a simulated photo mission (or, with `--runs`, the
 //! planners' comparison) and writes its results. Formats and outputs are
-//! documented in docs/sim.md; this module only parses, calls `skyframe_sim`
-//! and writes files.
+//! documented in docs/sim.md; this module only parses, calls `skyframe_sim`,
+//! hands every tick to the runtime's flight recorder (`DIR/flight.mcap`, the
+//! same recorder and format `skyframe run` writes) and writes files.
 
 use std::io::{IsTerminal, Write as _};
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use skyframe_msgs::CameraFrameHeader;
+use skyframe_recorder::view::LogLevel;
+use skyframe_runtime::bus::Bus;
+use skyframe_runtime::config::{BackendSection, DaemonConfig, RuntimeSection};
+use skyframe_runtime::mission::{MissionOutputs, MissionView, loop_inputs};
+use skyframe_runtime::record::{FlightRecorder, RecordSettings};
 use skyframe_sim::camera::Intrinsics;
+use skyframe_sim::mission::{MissionReport, TickRecord};
 use skyframe_sim::plots;
 use skyframe_sim::report::{Runs, Summary, compare};
 use skyframe_sim::truth::{Scorer, TRUTH_DIMS, TruthGrid};
-use skyframe_sim::{MissionConfig, PlannerKind, Scene, run_mission};
+use skyframe_sim::{MissionConfig, PlannerKind, Scene, run_mission_with};
+
+/// A camera frame goes into the recording every this many ticks (1 s).
+const RECORD_FRAME_EVERY_TICKS: u64 = 30;
 
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
@@ -80,6 +92,88 @@ impl Progress {
     }
 }
 
+/// Flies the mission in lockstep and records every tick to `path` with the
+/// runtime's flight recorder. The recording's config names `scene_arg`, so
+/// `skyframe replay` rebuilds the same mission logic from it.
+fn fly_recorded(
+    scene_arg: &str,
+    scene: &Scene,
+    config: &MissionConfig,
+    path: &Path,
+) -> anyhow::Result<MissionReport> {
+    // The camera frames travel to the recorder thread over this process's own bus.
+    let instance = format!("sim-{}", std::process::id());
+    let daemon = DaemonConfig {
+        runtime: RuntimeSection {
+            instance: instance.clone(),
+            ..RuntimeSection::default()
+        },
+        backend: BackendSection {
+            kind: "sim".into(),
+            scene: scene_arg.into(),
+            seed: config.seed,
+            planner: config.planner.name().into(),
+            frame_every_ticks: config.frame_every_ticks,
+            max_mission_s: config.max_mission_s,
+        },
+        search: Some(config.search.clone()),
+        ..DaemonConfig::default()
+    };
+    let toml = daemon.resolved_toml().context("the recording's config")?;
+    let mut recorder = FlightRecorder::<MissionOutputs>::start(
+        path,
+        &daemon.recorder.options(),
+        &toml,
+        RecordSettings {
+            frames_instance: Some(instance.clone()),
+        },
+    )
+    .with_context(|| format!("creating {}", path.display()))?;
+    let bus = Bus::new(&instance, "sim").context("the frame bus")?;
+    let frames = bus.frame_publisher().context("the frame publisher")?;
+    let mut view = MissionView::default();
+    let mut last_phase = None;
+    let mut failure: Option<anyhow::Error> = None;
+    let mut record_tick = |record: &TickRecord| -> anyhow::Result<()> {
+        let tick = record.inputs.tick;
+        if let Some(frame) = record.frame {
+            let header = CameraFrameHeader {
+                t_ns: frame.t_ns,
+                width_px: frame.width_px,
+                height_px: frame.height_px,
+            };
+            frames.publish(header, &frame.bgr)?;
+        }
+        let phase = record.outputs.mission_phase();
+        if last_phase != Some(phase) {
+            recorder.log(tick.t_ns, LogLevel::Info, &format!("phase {phase:?}"))?;
+            last_phase = Some(phase);
+        }
+        let tick_view = view.view(record.step, tick, record.outputs);
+        recorder.tick(
+            loop_inputs(record.inputs),
+            record.outputs.clone(),
+            tick_view,
+        )?;
+        Ok(())
+    };
+    let report = run_mission_with(scene, config, &mut |record| match record_tick(record) {
+        Ok(()) => ControlFlow::Continue(()),
+        Err(error) => {
+            failure = Some(error);
+            ControlFlow::Break(())
+        }
+    })
+    .context("mission")?;
+    if let Some(error) = failure {
+        return Err(error.context(format!("recording {}", path.display())));
+    }
+    recorder
+        .finish()
+        .with_context(|| format!("finishing {}", path.display()))?;
+    Ok(report)
+}
+
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let scene = load_scene(&args.scene)?;
     let planner: PlannerKind = args.method.parse().context("--method")?;
@@ -130,8 +224,10 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         "skyframe sim: flying {} with {planner}, seed {}",
         scene.name, args.seed
     ));
-    let config = MissionConfig::for_scene(&scene, planner, args.seed);
-    let report = run_mission(&scene, &config).context("mission")?;
+    let mut config = MissionConfig::for_scene(&scene, planner, args.seed);
+    config.frame_every_ticks = RECORD_FRAME_EVERY_TICKS;
+    let flight_path = args.out.join("flight.mcap");
+    let report = fly_recorded(&args.scene, &scene, &config, &flight_path)?;
     progress.finish();
     let summary = Summary::new(&report, &truth);
     let summary_path = args.out.join("summary.json");
@@ -191,7 +287,11 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         summary.flight_time_s,
         summary.path_length_m
     );
-    println!("wrote {}", summary_path.display());
+    println!(
+        "wrote {}, {}",
+        summary_path.display(),
+        flight_path.display()
+    );
     println!(
         "pictures: {}, {}",
         map_path.display(),

@@ -13,7 +13,8 @@
 //! - [`autopilot`]: the state observer and the simple position controller missions fly with;
 //! - [`planner`]: the viewpoint planners (`paper`, `skyframe`, PSO alone, the paper's grid);
 //! - [`truth`]: frame scoring and the scene's noise-free optimum;
-//! - [`mission`]: a whole photo mission in lockstep;
+//! - [`step`]: the photo mission as a pure per-tick state machine (`MissionStep`), shared with the daemon;
+//! - [`mission`]: the lockstep driver of `MissionStep` over a `SimDrone`, and its report;
 //! - [`report`]: `summary.json` and the planners' comparison table;
 //! - [`plots`]: `map.png`, `trajectory.png` and `photo.png`.
 
@@ -28,10 +29,12 @@ pub mod render;
 pub mod report;
 pub mod scene;
 pub mod sensors;
+pub mod step;
 pub mod truth;
 
 pub use drone::{SimDrone, SimError};
 pub use dynamics::{DroneState, Dynamics, DynamicsParams};
-pub use mission::{MissionConfig, MissionError, MissionReport, run_mission};
+pub use mission::{MissionConfig, MissionError, MissionReport, run_mission, run_mission_with};
 pub use planner::PlannerKind;
 pub use scene::{Scene, SceneError};
+pub use step::{MissionInputs, MissionOutputs, MissionSpec, MissionStep};

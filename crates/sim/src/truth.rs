@@ -34,14 +34,24 @@ pub struct Scorer {
 
 impl Scorer {
     pub fn new(scene: &Scene, intrinsics: &Intrinsics) -> Self {
+        Self::with_reference(scene.reference.clone(), intrinsics, scene.expected_subjects)
+    }
+
+    /// The scorer a mission builds from what it knows: the reference, the
+    /// camera and how many subjects the photo should show.
+    pub fn with_reference(
+        reference: Reference,
+        intrinsics: &Intrinsics,
+        expected_subjects: usize,
+    ) -> Self {
         Self {
-            reference: scene.reference.clone(),
+            reference,
             image: ImageSize {
                 width_px: f64::from(intrinsics.width_px),
                 height_px: f64::from(intrinsics.height_px),
             },
             config: ScoreConfig {
-                expected_subjects: Some(scene.expected_subjects),
+                expected_subjects: Some(expected_subjects),
                 ..ScoreConfig::default()
             },
         }
