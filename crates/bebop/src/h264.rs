@@ -1,0 +1,348 @@
+//! H.264 in process with Cisco's OpenH264 (the `openh264` crate builds it
+//! from source with cc; no system package, no subprocess).
+//!
+//! Contract:
+//! - [`H264Decoder::decode`] takes one access unit in Annex-B form (as
+//!   [`crate::rtp::Depacketizer`] emits it) and returns the picture as an
+//!   8-bit BGR [`CameraFrame`] stamped with the capture time the caller
+//!   passes. The decoder applies the SPS frame cropping itself; a picture
+//!   still larger than the configured size (856×480 for the Bebop 2, whose
+//!   coded picture is 864 wide, protocol doc §4.1) is cut to its top-left
+//!   part, which is where SPS cropping keeps the picture. An access unit
+//!   with no picture (parameter sets only) returns `Ok(None)`. Corrupt input
+//!   yields [`CodecError::Decode`], never a panic; the caller should then
+//!   wait for the next IDR.
+//! - [`H264Encoder::encode`] (the emulator's side) turns a BGR
+//!   [`CameraFrame`] into one access unit's NAL units, without start codes,
+//!   ready for [`crate::rtp::Packetizer`]: constrained baseline, bit-rate
+//!   controlled, an IDR with SPS and PPS every `idr_interval_frames`, never
+//!   a skipped frame. Frames of a bad shape are refused with an error naming
+//!   the field.
+
+use openh264::OpenH264API;
+use openh264::decoder::{Decoder, DecoderConfig};
+use openh264::encoder::{
+    BitRate, Encoder, EncoderConfig, FrameRate, FrameType, IntraFramePeriod, RateControlMode,
+    UsageType,
+};
+use openh264::formats::{BgrSliceU8, YUVBuffer, YUVSource};
+use skyframe_msgs::link::CameraFrame;
+use thiserror::Error;
+
+use crate::rtp::annex_b_nal_units;
+
+/// The Bebop 2 stream's picture size after cropping (protocol doc §4.1).
+pub const BEBOP_WIDTH_PX: u32 = 856;
+pub const BEBOP_HEIGHT_PX: u32 = 480;
+
+/// OpenH264's largest picture (level 5.2).
+const MAX_LONG_SIDE_PX: u32 = 3840;
+const MAX_SHORT_SIDE_PX: u32 = 2160;
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum CodecError {
+    #[error("OpenH264 could not be set up: {reason}")]
+    Init { reason: String },
+    #[error("H.264 decoder refused the access unit: {reason}")]
+    Decode { reason: String },
+    #[error("H.264 encoder failed: {reason}")]
+    Encode { reason: String },
+    #[error(
+        "frame width_px × height_px = {width_px} × {height_px} must be even, non-zero and at most 3840 × 2160"
+    )]
+    FrameSize { width_px: u32, height_px: u32 },
+    #[error("frame bgr holds {actual_bytes} bytes, width_px × height_px × 3 = {expected_bytes}")]
+    FrameBytes {
+        expected_bytes: u64,
+        actual_bytes: u64,
+    },
+    #[error(
+        "output size max_width_px × max_height_px = {max_width_px} × {max_height_px} must be non-zero"
+    )]
+    OutputSize {
+        max_width_px: u32,
+        max_height_px: u32,
+    },
+    #[error("encoder setting {field} = {value} is out of range ({expected})")]
+    Setting {
+        field: &'static str,
+        value: f64,
+        expected: &'static str,
+    },
+}
+
+/// Decodes Annex-B access units into BGR frames; see the module doc.
+pub struct H264Decoder {
+    decoder: Decoder,
+    max_width_px: u32,
+    max_height_px: u32,
+    rgb: Vec<u8>,
+}
+
+impl std::fmt::Debug for H264Decoder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("H264Decoder")
+            .field("max_width_px", &self.max_width_px)
+            .field("max_height_px", &self.max_height_px)
+            .finish_non_exhaustive()
+    }
+}
+
+impl H264Decoder {
+    /// A decoder whose output is at most `max_width_px × max_height_px`.
+    pub fn new(max_width_px: u32, max_height_px: u32) -> Result<Self, CodecError> {
+        if max_width_px == 0 || max_height_px == 0 {
+            return Err(CodecError::OutputSize {
+                max_width_px,
+                max_height_px,
+            });
+        }
+        let decoder = Decoder::with_api_config(OpenH264API::from_source(), DecoderConfig::new())
+            .map_err(|e| CodecError::Init {
+                reason: e.to_string(),
+            })?;
+        Ok(Self {
+            decoder,
+            max_width_px,
+            max_height_px,
+            rgb: Vec::new(),
+        })
+    }
+
+    /// A decoder for the Bebop 2 stream, 856×480.
+    pub fn bebop() -> Result<Self, CodecError> {
+        Self::new(BEBOP_WIDTH_PX, BEBOP_HEIGHT_PX)
+    }
+
+    /// Decodes one access unit; the frame gets `capture_ns` as its time.
+    pub fn decode(
+        &mut self,
+        annex_b: &[u8],
+        capture_ns: u64,
+    ) -> Result<Option<CameraFrame>, CodecError> {
+        let decoded = self
+            .decoder
+            .decode(annex_b)
+            .map_err(|e| CodecError::Decode {
+                reason: e.to_string(),
+            })?;
+        let Some(yuv) = decoded else {
+            return Ok(None);
+        };
+        let (width, height) = yuv.dimensions();
+        if width == 0 || height == 0 {
+            return Ok(None);
+        }
+        // write_rgb8 asserts that the buffer is exactly width × height × 3
+        // (sized here) and that the picture is I420, the only format
+        // OpenH264's decoder produces.
+        self.rgb.resize(width * height * 3, 0);
+        yuv.write_rgb8(&mut self.rgb);
+        let out_width = width.min(self.max_width_px as usize);
+        let out_height = height.min(self.max_height_px as usize);
+        let mut bgr = Vec::with_capacity(out_width * out_height * 3);
+        for row in self.rgb.chunks_exact(width * 3).take(out_height) {
+            for rgb in row[..out_width * 3].chunks_exact(3) {
+                bgr.extend_from_slice(&[rgb[2], rgb[1], rgb[0]]);
+            }
+        }
+        // Both sides are ≤ the u32 maxima they were clamped to.
+        Ok(Some(CameraFrame {
+            t_ns: capture_ns,
+            width_px: out_width as u32,
+            height_px: out_height as u32,
+            bgr,
+        }))
+    }
+}
+
+/// Encoder settings for the emulator's stream.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EncoderSettings {
+    /// Target bit rate, bit/s (the Bebop 2 streams about 2–3 Mbit/s).
+    pub bitrate_bps: u32,
+    /// Frame rate the rate control plans for, Hz.
+    pub frame_rate_hz: f32,
+    /// An IDR (with SPS and PPS) every this many frames; a receiver that
+    /// lost a packet waits for the next one.
+    pub idr_interval_frames: u32,
+}
+
+impl Default for EncoderSettings {
+    fn default() -> Self {
+        Self {
+            bitrate_bps: 2_500_000,
+            frame_rate_hz: 30.0,
+            idr_interval_frames: 30,
+        }
+    }
+}
+
+impl EncoderSettings {
+    fn validate(&self) -> Result<(), CodecError> {
+        if !(10_000..=50_000_000).contains(&self.bitrate_bps) {
+            return Err(CodecError::Setting {
+                field: "bitrate_bps",
+                value: f64::from(self.bitrate_bps),
+                expected: "10000..=50000000",
+            });
+        }
+        if !(self.frame_rate_hz.is_finite() && (1.0..=120.0).contains(&self.frame_rate_hz)) {
+            return Err(CodecError::Setting {
+                field: "frame_rate_hz",
+                value: f64::from(self.frame_rate_hz),
+                expected: "finite, 1..=120",
+            });
+        }
+        if self.idr_interval_frames == 0 {
+            return Err(CodecError::Setting {
+                field: "idr_interval_frames",
+                value: 0.0,
+                expected: ">= 1",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// One encoded picture.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EncodedPicture {
+    /// NAL units without start codes, in decoding order.
+    pub nal_units: Vec<Vec<u8>>,
+    pub is_idr: bool,
+}
+
+/// Encodes BGR frames to H.264; see the module doc.
+pub struct H264Encoder {
+    encoder: Encoder,
+    yuv: Option<YUVBuffer>,
+    force_idr: bool,
+}
+
+impl std::fmt::Debug for H264Encoder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("H264Encoder").finish_non_exhaustive()
+    }
+}
+
+impl H264Encoder {
+    pub fn new(settings: EncoderSettings) -> Result<Self, CodecError> {
+        settings.validate()?;
+        let config = EncoderConfig::new()
+            .usage_type(UsageType::CameraVideoRealTime)
+            .rate_control_mode(RateControlMode::Bitrate)
+            .bitrate(BitRate::from_bps(settings.bitrate_bps))
+            .max_frame_rate(FrameRate::from_hz(settings.frame_rate_hz))
+            .intra_frame_period(IntraFramePeriod::from_num_frames(
+                settings.idr_interval_frames,
+            ))
+            // A skipped frame would leave a gap in the stream for nothing.
+            .skip_frames(false);
+        let encoder =
+            Encoder::with_api_config(OpenH264API::from_source(), config).map_err(|e| {
+                CodecError::Init {
+                    reason: e.to_string(),
+                }
+            })?;
+        Ok(Self {
+            encoder,
+            yuv: None,
+            force_idr: false,
+        })
+    }
+
+    /// Makes the next picture an IDR (e.g. when a receiver joins).
+    pub fn force_idr(&mut self) {
+        self.force_idr = true;
+    }
+
+    pub fn encode(&mut self, frame: &CameraFrame) -> Result<EncodedPicture, CodecError> {
+        let (width_px, height_px) = (frame.width_px, frame.height_px);
+        let long = width_px.max(height_px);
+        let short = width_px.min(height_px);
+        if short == 0
+            || long > MAX_LONG_SIDE_PX
+            || short > MAX_SHORT_SIDE_PX
+            || width_px % 2 != 0
+            || height_px % 2 != 0
+        {
+            return Err(CodecError::FrameSize {
+                width_px,
+                height_px,
+            });
+        }
+        let expected_bytes = u64::from(width_px) * u64::from(height_px) * 3;
+        if frame.bgr.len() as u64 != expected_bytes {
+            return Err(CodecError::FrameBytes {
+                expected_bytes,
+                actual_bytes: frame.bgr.len() as u64,
+            });
+        }
+        let dims = (width_px as usize, height_px as usize);
+        let yuv = match &mut self.yuv {
+            Some(yuv) if yuv.dimensions() == dims => yuv,
+            slot => slot.insert(YUVBuffer::new(dims.0, dims.1)),
+        };
+        // Both sides are even and the buffer is w × h × 3, checked above,
+        // which is all read_rgb asserts.
+        yuv.read_rgb(BgrSliceU8::new(&frame.bgr, dims));
+        if self.force_idr {
+            self.encoder.force_intra_frame();
+            self.force_idr = false;
+        }
+        let bitstream = self.encoder.encode(&*yuv).map_err(|e| CodecError::Encode {
+            reason: e.to_string(),
+        })?;
+        let is_idr = bitstream.frame_type() == FrameType::IDR;
+        let annex_b = bitstream.to_vec();
+        Ok(EncodedPicture {
+            nal_units: annex_b_nal_units(&annex_b)
+                .into_iter()
+                .map(<[u8]>::to_vec)
+                .collect(),
+            is_idr,
+        })
+    }
+}
+
+/// A moving test picture (gradient, a bar, a disc, fine stripes) for the
+/// emulator when it has nothing to render, the benches and the tests.
+/// Picture `index` moves everything by a few pixels; `t_ns` is its time.
+pub fn test_pattern(width_px: u32, height_px: u32, index: u32, t_ns: u64) -> CameraFrame {
+    let (w, h) = (width_px as usize, height_px as usize);
+    let shift = index as usize * 4;
+    let (disc_x, disc_y) = ((shift * 3) % w.max(1), h / 2);
+    let radius2 = (h / 6).pow(2);
+    let mut bgr = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        for x in 0..w {
+            let mut px = [
+                (x * 255 / w.max(1)) as u8,
+                (y * 255 / h.max(1)) as u8,
+                ((x + y + shift) % 256) as u8 / 2 + 64,
+            ];
+            if (x + shift) % w.max(1) < w / 8 {
+                px = [40, 200, 230];
+            }
+            let (dx, dy) = (x.abs_diff(disc_x), y.abs_diff(disc_y));
+            if dx * dx + dy * dy < radius2 {
+                px = [220, 60, 30];
+            }
+            if y > h * 7 / 8 && (x / 4) % 2 == 0 {
+                px = [250, 250, 250];
+            }
+            bgr.extend_from_slice(&px);
+        }
+    }
+    CameraFrame {
+        t_ns,
+        width_px,
+        height_px,
+        bgr,
+    }
+}
+
+#[cfg(test)]
+#[path = "h264_tests.rs"]
+pub(crate) mod tests;

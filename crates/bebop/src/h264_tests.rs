@@ -1,0 +1,145 @@
+//! Encoder → decoder round trips on test pictures, checked by PSNR against
+//! the source, and the cropping rule.
+
+use super::*;
+use crate::rtp::START_CODE;
+
+/// Peak signal-to-noise ratio of two 8-bit images of the same size, dB.
+pub(crate) fn psnr_db(a: &[u8], b: &[u8]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let sse: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(&x, &y)| (f64::from(x) - f64::from(y)).powi(2))
+        .sum();
+    let mse = sse / a.len() as f64;
+    10.0 * (255.0f64 * 255.0 / mse.max(1e-12)).log10()
+}
+
+fn annex_b(picture: &EncodedPicture) -> Vec<u8> {
+    let mut out = Vec::new();
+    for nal in &picture.nal_units {
+        out.extend_from_slice(&START_CODE);
+        out.extend_from_slice(nal);
+    }
+    out
+}
+
+#[test]
+fn encode_then_decode_856x480_matches_the_source() {
+    let mut encoder = H264Encoder::new(EncoderSettings::default()).unwrap();
+    let mut decoder = H264Decoder::bebop().unwrap();
+    for index in 0..8 {
+        let source = test_pattern(856, 480, index, u64::from(index) * 33_333_333);
+        let picture = encoder.encode(&source).unwrap();
+        assert_eq!(picture.is_idr, index == 0, "frame {index}");
+        if index == 0 {
+            let types: Vec<u8> = picture.nal_units.iter().map(|n| n[0] & 0x1f).collect();
+            assert_eq!(types, [7, 8, 5], "SPS, PPS, IDR slice");
+        }
+        let frame = decoder
+            .decode(&annex_b(&picture), 1234 + u64::from(index))
+            .unwrap()
+            .expect("a complete access unit decodes at once");
+        assert_eq!((frame.width_px, frame.height_px), (856, 480));
+        assert_eq!(frame.t_ns, 1234 + u64::from(index));
+        let psnr = psnr_db(&frame.bgr, &source.bgr);
+        assert!(psnr > 30.0, "frame {index}: PSNR {psnr:.1} dB");
+    }
+}
+
+#[test]
+fn a_larger_coded_picture_is_cut_to_its_top_left_856x480() {
+    // 864×480 is the Bebop's coded width; pretend its SPS had no cropping.
+    let mut encoder = H264Encoder::new(EncoderSettings::default()).unwrap();
+    let mut decoder = H264Decoder::bebop().unwrap();
+    let source = test_pattern(864, 496, 0, 0);
+    let frame = decoder
+        .decode(&annex_b(&encoder.encode(&source).unwrap()), 0)
+        .unwrap()
+        .unwrap();
+    assert_eq!((frame.width_px, frame.height_px), (856, 480));
+    let top_left: Vec<u8> = source
+        .bgr
+        .chunks_exact(864 * 3)
+        .take(480)
+        .flat_map(|row| row[..856 * 3].iter().copied())
+        .collect();
+    let psnr = psnr_db(&frame.bgr, &top_left);
+    assert!(psnr > 30.0, "PSNR {psnr:.1} dB");
+}
+
+#[test]
+fn parameter_sets_alone_give_no_frame_and_garbage_no_panic() {
+    let mut encoder = H264Encoder::new(EncoderSettings::default()).unwrap();
+    let picture = encoder.encode(&test_pattern(64, 48, 0, 0)).unwrap();
+    let mut decoder = H264Decoder::bebop().unwrap();
+    let mut headers = Vec::new();
+    for nal in &picture.nal_units[..2] {
+        headers.extend_from_slice(&START_CODE);
+        headers.extend_from_slice(nal);
+    }
+    assert_eq!(decoder.decode(&headers, 0).unwrap(), None);
+    let mut garbage = START_CODE.to_vec();
+    garbage.extend_from_slice(&[0x65, 0xff, 0x00, 0x13, 0x77, 0x01]);
+    let mut decoder = H264Decoder::bebop().unwrap();
+    assert!(matches!(
+        decoder.decode(&garbage, 0),
+        Err(CodecError::Decode { .. }) | Ok(None)
+    ));
+}
+
+#[test]
+fn the_encoder_refuses_bad_frames_and_settings() {
+    let mut encoder = H264Encoder::new(EncoderSettings::default()).unwrap();
+    let mut odd = test_pattern(64, 48, 0, 0);
+    odd.width_px = 63;
+    assert_eq!(
+        encoder.encode(&odd),
+        Err(CodecError::FrameSize {
+            width_px: 63,
+            height_px: 48
+        })
+    );
+    let mut short = test_pattern(64, 48, 0, 0);
+    short.bgr.pop();
+    assert_eq!(
+        encoder.encode(&short),
+        Err(CodecError::FrameBytes {
+            expected_bytes: 64 * 48 * 3,
+            actual_bytes: 64 * 48 * 3 - 1
+        })
+    );
+    let nan = EncoderSettings {
+        frame_rate_hz: f32::NAN,
+        ..EncoderSettings::default()
+    };
+    assert!(matches!(
+        H264Encoder::new(nan),
+        Err(CodecError::Setting {
+            field: "frame_rate_hz",
+            ..
+        })
+    ));
+    assert!(matches!(
+        H264Decoder::new(0, 480),
+        Err(CodecError::OutputSize {
+            max_width_px: 0,
+            ..
+        })
+    ));
+}
+
+#[test]
+fn force_idr_makes_the_next_picture_an_idr() {
+    let mut encoder = H264Encoder::new(EncoderSettings::default()).unwrap();
+    let kinds: Vec<bool> = (0..4)
+        .map(|i| {
+            if i == 2 {
+                encoder.force_idr();
+            }
+            encoder.encode(&test_pattern(64, 48, i, 0)).unwrap().is_idr
+        })
+        .collect();
+    assert_eq!(kinds, [true, false, true, false]);
+}
