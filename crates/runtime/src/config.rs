@@ -1,5 +1,6 @@
 //! The daemon's config: the `[runtime]`, `[backend]` and `[recorder]` tables
-//! of `skyframe.toml`, plus the `[search]` table the viewpoint crate defines.
+//! of `skyframe.toml`, the `[perception]` and `[slam]` node tables
+//! ([`crate::nodes`]), plus the `[search]` table the viewpoint crate defines.
 //!
 //! Contract: every table rejects unknown keys; every number is checked; all
 //! errors of a file are collected and returned together, each naming its key.
@@ -14,6 +15,7 @@ use skyframe_sim::{MissionConfig, PlannerKind, Scene};
 use skyframe_viewpoint::SearchConfig;
 
 use crate::bus::valid_instance;
+use crate::nodes::{PerceptionSection, SlamSection};
 
 /// `[runtime]`.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
@@ -109,6 +111,8 @@ pub struct DaemonConfig {
     pub runtime: RuntimeSection,
     pub backend: BackendSection,
     pub recorder: RecorderSection,
+    pub perception: PerceptionSection,
+    pub slam: SlamSection,
     pub search: Option<SearchConfig>,
 }
 
@@ -140,6 +144,19 @@ fn section<T: for<'de> Deserialize<'de> + Default>(
     }
 }
 
+/// A node table, parsed by its own `parse` (all its errors at once).
+fn node_section<T: Default>(
+    table: &toml::Table,
+    name: &str,
+    parse: fn(&toml::Value) -> Result<T, Vec<String>>,
+    errors: &mut Vec<String>,
+) -> Option<T> {
+    match table.get(name) {
+        None => Some(T::default()),
+        Some(value) => parse(value).map_err(|found| errors.extend(found)).ok(),
+    }
+}
+
 impl DaemonConfig {
     /// Parses and checks `text`; all errors at once.
     pub fn from_toml_str(text: &str) -> Result<Self, ConfigErrors> {
@@ -150,6 +167,13 @@ impl DaemonConfig {
         let runtime = section::<RuntimeSection>(&table, "runtime", &mut errors);
         let backend = section::<BackendSection>(&table, "backend", &mut errors);
         let recorder = section::<RecorderSection>(&table, "recorder", &mut errors);
+        let perception = node_section(
+            &table,
+            "perception",
+            PerceptionSection::from_value,
+            &mut errors,
+        );
+        let slam = node_section(&table, "slam", SlamSection::from_value, &mut errors);
         let search = match table.get("search") {
             None => Some(None),
             Some(value) => match value.clone().try_into::<SearchConfig>() {
@@ -223,15 +247,31 @@ impl DaemonConfig {
                 ));
             }
         }
-        match (runtime, backend, recorder, search) {
-            (Some(runtime), Some(backend), Some(recorder), Some(search)) if errors.is_empty() => {
-                Ok(Self {
-                    runtime,
-                    backend,
-                    recorder,
-                    search,
-                })
+        if let (Some(backend), Some(perception), Some(slam)) = (&backend, &perception, &slam) {
+            for (name, enabled) in [("perception", perception.enabled), ("slam", slam.enabled)] {
+                if enabled && backend.kind == "sim" && backend.frame_every_ticks == 0 {
+                    errors.push(format!(
+                        "[{name}] enabled = true: the node needs camera frames, set [backend] frame_every_ticks > 0"
+                    ));
+                }
             }
+        }
+        match (runtime, backend, recorder, perception, slam, search) {
+            (
+                Some(runtime),
+                Some(backend),
+                Some(recorder),
+                Some(perception),
+                Some(slam),
+                Some(search),
+            ) if errors.is_empty() => Ok(Self {
+                runtime,
+                backend,
+                recorder,
+                perception,
+                slam,
+                search,
+            }),
             _ => Err(ConfigErrors(errors)),
         }
     }
@@ -327,6 +367,30 @@ mod tests {
             assert!(joined.contains(key), "{key} missing from:\n{joined}");
         }
         assert_eq!(errors.len(), 6, "{joined}");
+    }
+
+    #[test]
+    fn node_tables_are_checked_with_the_rest() {
+        let text = "[backend]\nframe_every_ticks = 0\n[perception]\nenabled = true\nscale_stepp = 1.2\n[slam]\nenabled = true\nmarker_size_m = -1.0\n";
+        let errors = DaemonConfig::from_toml_str(text).expect_err("bad").0;
+        let joined = errors.join("\n");
+        assert_eq!(errors.len(), 2, "{joined}");
+        assert!(
+            joined.contains("scale_stepp") && joined.contains("marker_size_m"),
+            "{joined}"
+        );
+        let text = "[backend]\nframe_every_ticks = 0\n[perception]\nenabled = true\n[slam]\nenabled = true\n";
+        let errors = DaemonConfig::from_toml_str(text).expect_err("no frames").0;
+        assert_eq!(errors.len(), 2, "{errors:?}");
+        assert!(
+            errors.iter().all(|e| e.contains("frame_every_ticks")),
+            "{errors:?}"
+        );
+        let text = "[perception]\nenabled = true\ndetector = \"cascade\"\npath = \"x.xml\"\n[slam]\nenabled = true\nmarker_id = 3\n";
+        let config = DaemonConfig::from_toml_str(text).expect("valid");
+        let again = DaemonConfig::from_toml_str(&config.resolved_toml().expect("render"))
+            .expect("round trip");
+        assert_eq!(again, config);
     }
 
     #[test]

@@ -4,6 +4,9 @@
 //! Contract: builds the backend the config names (`sim`), the mission logic,
 //! the recorder thread and the loop on one bus instance, and runs them on the
 //! real clock (the daemon) or the simulated one (lockstep, same outputs).
+//! The perception and slam-lite nodes the config enables as threads start
+//! first (at normal priority, before the loop thread may turn real-time) and
+//! stop after the loop; the sim then leaves their topics to them.
 
 use std::path::PathBuf;
 
@@ -13,6 +16,7 @@ use crate::bus::{Bus, BusError};
 use crate::clock::{Clock, RealClock, SimClock};
 use crate::config::{ConfigErrors, DaemonConfig};
 use crate::mission::{MissionError, MissionLogic, MissionOutputs, SimBackend, SimBackendError};
+use crate::nodes::{NodeRunError, start_threads};
 use crate::notify::Systemd;
 use crate::record::{FlightRecorder, RecordError, RecordSettings};
 use crate::runner::{LoopRunner, RunError, RunOptions, RunSummary, StopHandle};
@@ -33,6 +37,12 @@ pub enum FlyError {
     Run(#[from] RunError),
     #[error(transparent)]
     Realtime(#[from] crate::realtime::RealtimeError),
+    #[error(transparent)]
+    Nodes(#[from] NodeRunError),
+    #[error(
+        "lockstep flies on the simulator's models only: the perception and slam nodes run beside the loop in real time (set [perception] and [slam] enabled = false, or drop --lockstep)"
+    )]
+    LockstepWithNodes,
 }
 
 /// How to fly.
@@ -60,7 +70,11 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
         sim.scene,
         &sim.mission,
         config.backend.frame_every_ticks,
-    )?;
+    )?
+    .replaced_by_nodes(config.perception.enabled, config.slam.enabled);
+    if !options.real_time && (config.perception.enabled || config.slam.enabled) {
+        return Err(FlyError::LockstepWithNodes);
+    }
     // The recording pins the search tuning actually used (the scene's or the
     // defaults when the config has none), so a replay does not depend on
     // defaults that may change.
@@ -91,11 +105,13 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
         watch_signals: options.real_time,
         run_past_finish: options.run_past_finish,
     };
+    // Before the loop thread turns SCHED_FIFO: threads inherit the policy.
+    let nodes = start_threads(instance, &config.perception, &config.slam)?;
     if options.real_time {
         crate::realtime::set_fifo_priority(config.runtime.realtime_priority)?;
     }
     let bus = Bus::new(instance, "loop")?;
-    if options.real_time {
+    let summary = if options.real_time {
         run_with(
             RealClock::new(),
             bus,
@@ -117,7 +133,20 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
             &run,
             options,
         )
+    };
+    for node in nodes {
+        let name = node.name();
+        let status = node.stop()?;
+        tracing::info!(
+            node = name,
+            frames_received = status.frames_received,
+            results_published = status.results_published,
+            frames_dropped = status.frames_dropped,
+            frame_errors = status.frame_errors,
+            "node finished"
+        );
     }
+    summary
 }
 
 #[allow(clippy::too_many_arguments)] // one call site, each argument a different part

@@ -11,6 +11,7 @@
 //! - [`clock`]: `Clock`, `RealClock` (absolute deadlines), `SimClock`;
 //! - [`bus`]: iceoryx2 services `skyframe/<instance>/<topic>`;
 //! - [`node`]: the `Node` trait;
+//! - [`nodes`]: perception and slam-lite beside the loop (threads or processes);
 //! - [`logic`]: `LoopInputs`, `LoopLogic`;
 //! - [`runner`]: the tick scheduler, deadline misses, watchdog, stop;
 //! - [`record`]: the recorder thread;
@@ -25,6 +26,7 @@ pub mod daemon;
 pub mod logic;
 pub mod mission;
 pub mod node;
+pub mod nodes;
 pub mod notify;
 pub mod realtime;
 pub mod record;

@@ -1,0 +1,364 @@
+//! The `[perception]` and `[slam]` config tables.
+//!
+//! Contract: unknown keys are rejected (the detector's own keys by the
+//! detector's config type), every number is checked, and every problem is
+//! returned with its table and key. Files a table names (YOLO cfg and
+//! weights, cascades, the camera file) are read when the node starts, not
+//! here, so a recording's config parses on a machine without them. A table
+//! renders back (for the recording's resolved config) as the keys it was
+//! given; omitted keys are the defaults documented in config/skyframe.toml.
+
+use serde::{Deserialize, Serialize};
+use skyframe_perception::DetectorConfig;
+use skyframe_slam_lite::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use skyframe_slam_lite::{ArucoDictionary, CameraModel, MarkerConfig};
+
+use super::NodeRunError;
+
+/// Where an enabled node runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunAs {
+    /// A thread of `skyframe run`.
+    #[default]
+    Thread,
+    /// Its own process, `skyframe node NAME`, started separately.
+    Process,
+}
+
+fn take<T: for<'de> Deserialize<'de>>(
+    table: &mut toml::Table,
+    section: &str,
+    key: &str,
+    default: T,
+    errors: &mut Vec<String>,
+) -> T {
+    match table.remove(key) {
+        None => default,
+        Some(value) => value.try_into().unwrap_or_else(|error: toml::de::Error| {
+            errors.push(format!("[{section}] {key}: {}", error.message().trim()));
+            default
+        }),
+    }
+}
+
+fn as_table(section: &str, value: &toml::Value) -> Result<toml::Table, Vec<String>> {
+    value
+        .as_table()
+        .cloned()
+        .ok_or_else(|| vec![format!("[{section}] must be a table")])
+}
+
+/// `[perception]`: the person detector node.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PerceptionSection {
+    /// Run the node; with the sim backend the loop then flies on its
+    /// detections of the rendered frames instead of the simulator's model.
+    pub enabled: bool,
+    pub run_as: RunAs,
+    /// Keep person ids across frames (IoU tracker, default settings).
+    pub track: bool,
+    /// `detector = "hog" | "yolo" | "cascade"` and that detector's keys.
+    pub detector: DetectorConfig,
+    given: toml::Table,
+}
+
+impl Default for PerceptionSection {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            run_as: RunAs::Thread,
+            track: true,
+            detector: DetectorConfig::default(),
+            given: toml::Table::new(),
+        }
+    }
+}
+
+impl PerceptionSection {
+    /// Parses the table; all problems at once.
+    pub fn from_value(value: &toml::Value) -> Result<Self, Vec<String>> {
+        let given = as_table("perception", value)?;
+        let mut rest = given.clone();
+        let mut errors = Vec::new();
+        let enabled = take(&mut rest, "perception", "enabled", false, &mut errors);
+        let run_as = take(
+            &mut rest,
+            "perception",
+            "run_as",
+            RunAs::Thread,
+            &mut errors,
+        );
+        let track = take(&mut rest, "perception", "track", true, &mut errors);
+        rest.entry("detector")
+            .or_insert_with(|| toml::Value::String("hog".into()));
+        let detector = match toml::Value::Table(rest).try_into::<DetectorConfig>() {
+            Ok(detector) => Some(detector),
+            Err(error) => {
+                errors.push(format!("[perception]: {}", error.message().trim()));
+                None
+            }
+        };
+        match detector {
+            Some(detector) if errors.is_empty() => Ok(Self {
+                enabled,
+                run_as,
+                track,
+                detector,
+                given,
+            }),
+            _ => Err(errors),
+        }
+    }
+}
+
+impl Serialize for PerceptionSection {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        self.given.serialize(serializer)
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct SlamKeys {
+    enabled: bool,
+    run_as: RunAs,
+    camera: String,
+    dictionary: String,
+    marker_id: i32,
+    marker_size_m: f64,
+    marker_position_m: [f64; 3],
+    marker_yaw_deg: f64,
+}
+
+impl Default for SlamKeys {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            run_as: RunAs::Thread,
+            camera: String::new(),
+            dictionary: ArucoDictionary::DEFAULT.name().into(),
+            marker_id: 0,
+            marker_size_m: 0.20,
+            marker_position_m: [0.0; 3],
+            marker_yaw_deg: 0.0,
+        }
+    }
+}
+
+/// `[slam]`: the marker-anchored pose node.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SlamSection {
+    /// Run the node; with the sim backend the loop then flies on its pose
+    /// of the rendered frames instead of the simulator's model.
+    pub enabled: bool,
+    pub run_as: RunAs,
+    /// A camera TOML file (docs/slam-lite.md); empty: the Bebop 2 stream.
+    pub camera: String,
+    pub marker: MarkerConfig,
+    given: toml::Table,
+}
+
+impl Default for SlamSection {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            run_as: RunAs::Thread,
+            camera: String::new(),
+            marker: MarkerConfig::default(),
+            given: toml::Table::new(),
+        }
+    }
+}
+
+impl SlamSection {
+    /// Parses and checks the table; all problems at once.
+    pub fn from_value(value: &toml::Value) -> Result<Self, Vec<String>> {
+        let given = as_table("slam", value)?;
+        let keys: SlamKeys =
+            toml::Value::Table(given.clone())
+                .try_into()
+                .map_err(|error: toml::de::Error| {
+                    vec![format!("[slam]: {}", error.message().trim())]
+                })?;
+        let mut errors = Vec::new();
+        let dictionary = keys
+            .dictionary
+            .parse::<ArucoDictionary>()
+            .map_err(|error| errors.push(format!("[slam] dictionary: {error}")))
+            .ok();
+        if let Some(dictionary) = dictionary
+            && !(0..dictionary.size()).contains(&keys.marker_id)
+        {
+            errors.push(format!(
+                "[slam] marker_id = {}: {} has ids 0..{}",
+                keys.marker_id,
+                dictionary.name(),
+                dictionary.size()
+            ));
+        }
+        if !(keys.marker_size_m.is_finite() && keys.marker_size_m > 0.0) {
+            errors.push(format!(
+                "[slam] marker_size_m = {}: must be a positive number of metres",
+                keys.marker_size_m
+            ));
+        }
+        if keys.marker_position_m.iter().any(|v| !v.is_finite()) {
+            errors.push(format!(
+                "[slam] marker_position_m = {:?}: must be finite metres",
+                keys.marker_position_m
+            ));
+        }
+        if !keys.marker_yaw_deg.is_finite() {
+            errors.push(format!(
+                "[slam] marker_yaw_deg = {}: must be finite degrees",
+                keys.marker_yaw_deg
+            ));
+        }
+        match dictionary {
+            Some(dictionary) if errors.is_empty() => {
+                let [x, y, z] = keys.marker_position_m;
+                Ok(Self {
+                    enabled: keys.enabled,
+                    run_as: keys.run_as,
+                    camera: keys.camera,
+                    marker: MarkerConfig {
+                        dictionary,
+                        id: keys.marker_id,
+                        size_m: keys.marker_size_m,
+                        world_from_marker: Isometry3::from_parts(
+                            Translation3::new(x, y, z),
+                            UnitQuaternion::from_axis_angle(
+                                &Vector3::z_axis(),
+                                keys.marker_yaw_deg.to_radians(),
+                            ),
+                        ),
+                    },
+                    given,
+                })
+            }
+            _ => Err(errors),
+        }
+    }
+
+    /// The camera the node sees through: the `camera` file, or the Bebop 2
+    /// stream when it is empty.
+    pub fn camera_model(&self) -> Result<CameraModel, NodeRunError> {
+        if self.camera.is_empty() {
+            return Ok(CameraModel::BEBOP2_STREAM);
+        }
+        let camera_error = |reason: String| NodeRunError::Camera {
+            path: self.camera.clone(),
+            reason,
+        };
+        let text = std::fs::read_to_string(&self.camera)
+            .map_err(|error| camera_error(error.to_string()))?;
+        CameraModel::from_toml_str(&text).map_err(|error| camera_error(error.to_string()))
+    }
+}
+
+impl Serialize for SlamSection {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        self.given.serialize(serializer)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use skyframe_perception::HogConfig;
+
+    fn value(text: &str) -> toml::Value {
+        toml::Value::Table(text.parse::<toml::Table>().expect("toml"))
+    }
+
+    #[test]
+    fn an_empty_perception_table_is_a_disabled_default_hog() {
+        let section = PerceptionSection::from_value(&value("")).expect("parse");
+        assert!(!section.enabled && section.track);
+        assert_eq!(section.run_as, RunAs::Thread);
+        assert_eq!(section.detector, DetectorConfig::Hog(HogConfig::default()));
+    }
+
+    #[test]
+    fn perception_detector_keys_go_to_the_detector() {
+        let text = "enabled = true\nrun_as = \"process\"\ntrack = false\ndetector = \"hog\"\nresize_factor = 1.0\n";
+        let section = PerceptionSection::from_value(&value(text)).expect("parse");
+        assert!(section.enabled && !section.track);
+        assert_eq!(section.run_as, RunAs::Process);
+        assert_eq!(
+            section.detector,
+            DetectorConfig::Hog(HogConfig {
+                resize_factor: 1.0,
+                ..HogConfig::default()
+            })
+        );
+        // The resolved config renders the same keys back.
+        let text = toml::to_string(&section).expect("render");
+        assert_eq!(
+            PerceptionSection::from_value(&value(&text)).expect("again"),
+            section
+        );
+    }
+
+    #[test]
+    fn perception_errors_are_all_listed_by_key() {
+        let text = "enabled = 3\nrun_as = \"fork\"\nresize_factr = 1.0\n";
+        let errors = PerceptionSection::from_value(&value(text)).expect_err("bad");
+        let joined = errors.join("\n");
+        assert_eq!(errors.len(), 3, "{joined}");
+        for key in ["enabled", "run_as", "resize_factr"] {
+            assert!(joined.contains(key), "{key} missing from {joined}");
+        }
+        let errors = PerceptionSection::from_value(&value("detector = \"sift\"")).expect_err("bad");
+        assert!(errors[0].contains("sift"), "{errors:?}");
+    }
+
+    #[test]
+    fn slam_defaults_are_the_locate_defaults() {
+        let section = SlamSection::from_value(&value("")).expect("parse");
+        assert_eq!(section, SlamSection::default());
+        assert_eq!(
+            section.camera_model().expect("camera"),
+            CameraModel::BEBOP2_STREAM
+        );
+    }
+
+    #[test]
+    fn slam_marker_placement_becomes_world_from_marker() {
+        let text = "marker_position_m = [1.0, 2.0, 0.0]\nmarker_yaw_deg = 90.0\nmarker_id = 7\n";
+        let section = SlamSection::from_value(&value(text)).expect("parse");
+        let p = section.marker.world_from_marker
+            * skyframe_slam_lite::nalgebra::Point3::new(1.0, 0.0, 0.0);
+        assert!(
+            (p.x - 1.0).abs() < 1e-12 && (p.y - 3.0).abs() < 1e-12,
+            "{p}"
+        );
+        assert_eq!(section.marker.id, 7);
+    }
+
+    #[test]
+    fn slam_errors_are_all_listed_by_key() {
+        let text = "marker_id = 50\nmarker_size_m = nan\nmarker_yaw_deg = inf\n";
+        let errors = SlamSection::from_value(&value(text)).expect_err("bad");
+        let joined = errors.join("\n");
+        assert_eq!(errors.len(), 3, "{joined}");
+        for key in ["marker_id", "marker_size_m", "marker_yaw_deg"] {
+            assert!(joined.contains(key), "{key} missing from {joined}");
+        }
+        let errors =
+            SlamSection::from_value(&value("dictionary = \"DICT_9X9\"\nmarker_size = 1.0"))
+                .expect_err("bad");
+        assert!(errors[0].contains("marker_size"), "{errors:?}");
+        let errors = SlamSection::from_value(&value("dictionary = \"DICT_9X9\"")).expect_err("bad");
+        assert!(errors[0].contains("DICT_9X9"), "{errors:?}");
+    }
+
+    #[test]
+    fn a_missing_camera_file_is_named() {
+        let section =
+            SlamSection::from_value(&value("camera = \"/no/such/camera.toml\"")).expect("parse");
+        let error = section.camera_model().expect_err("missing").to_string();
+        assert!(error.contains("/no/such/camera.toml"), "{error}");
+    }
+}

@@ -1,0 +1,428 @@
+//! The perception and slam-lite nodes on their threads, over iceoryx2: real
+//! rendered frames in, detections and poses out; a stuck detector that the
+//! loop ticks past; stale frames dropped and counted. Each test has its own
+//! instance name, so tests never hear each other.
+//!
+//! The sim renderer's people are shaded cylinders, and OpenCV's HOG people
+//! detector finds none of them (0 of 3 on each of three views checked while
+//! writing this test); the Haar full-body cascade finds all three, so the
+//! perception test uses it. HOG on real people is measured in
+//! docs/perception.md.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, SyncSender};
+use std::time::Duration;
+
+use opencv::core::Mat;
+use opencv::imgproc;
+use opencv::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use skyframe_msgs::{
+    CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, Pose, Tick, TrackingState, topics,
+};
+use skyframe_perception::{
+    CascadeConfig, Detection, Detector, Frame, PerceptionError, eval::match_frame,
+};
+use skyframe_runtime::bus::{Bus, FramePublisher, Latest};
+use skyframe_runtime::clock::SimClock;
+use skyframe_runtime::logic::{LoopInputs, LoopLogic, LoopOutput};
+use skyframe_runtime::node::{Node, NodeError};
+use skyframe_runtime::nodes::{
+    NodeStatus, NodeThread, PERCEPTION_STATUS_TOPIC, PerceptionNode, SLAM_STATUS_TOPIC, SlamNode,
+};
+use skyframe_runtime::notify::Systemd;
+use skyframe_runtime::runner::{LoopRunner, RunOptions};
+use skyframe_sim::Scene;
+use skyframe_sim::camera::{CameraPose, Intrinsics};
+use skyframe_slam_lite::nalgebra::{Isometry3, Point3};
+use skyframe_slam_lite::synthetic::{FloorScene, look_at};
+use skyframe_slam_lite::{CameraModel, MarkerConfig};
+
+fn unique_instance(tag: &str) -> String {
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    format!(
+        "test-{tag}-{}-{}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::SeqCst)
+    )
+}
+
+/// Waits (yielding the CPU) until `ready` gives a value. The bound only
+/// turns a hang into a failure; no test asserts how long anything took.
+fn wait_for<T>(what: &str, mut ready: impl FnMut() -> Option<T>) -> T {
+    for _ in 0..60_000 {
+        if let Some(value) = ready() {
+            return value;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    panic!("gave up waiting for {what}");
+}
+
+fn sim_view(t_ns: u64) -> (skyframe_msgs::link::CameraFrame, Detections) {
+    let scene = Scene::builtin("three-people").expect("scene");
+    let pose = CameraPose {
+        position_world_m: [0.0, 0.0, 1.2],
+        yaw_rad: std::f64::consts::FRAC_PI_2,
+        tilt_rad: 0.0,
+    };
+    let frame = skyframe_sim::render::render(&scene, &pose, &Intrinsics::BEBOP2, t_ns);
+    let truth = skyframe_sim::truth::true_detections(&scene, &Intrinsics::BEBOP2, &pose);
+    (frame, truth)
+}
+
+fn publish(frames: &FramePublisher, t_ns: u64, width_px: u32, height_px: u32, bgr: &[u8]) {
+    frames
+        .publish(
+            CameraFrameHeader {
+                t_ns,
+                width_px,
+                height_px,
+            },
+            bgr,
+        )
+        .expect("publish frame");
+}
+
+fn boxes(detections: &Detections) -> Vec<Detection> {
+    detections
+        .boxes()
+        .iter()
+        .map(|b| Detection {
+            u0_px: f64::from(b.u0_px),
+            v0_px: f64::from(b.v0_px),
+            u1_px: f64::from(b.u1_px),
+            v1_px: f64::from(b.v1_px),
+            confidence: f64::from(b.confidence),
+        })
+        .collect()
+}
+
+#[test]
+fn perception_thread_finds_the_people_in_a_rendered_sim_frame() {
+    let instance = unique_instance("perception");
+    let detector = skyframe_perception::DetectorConfig::Cascade(CascadeConfig {
+        path: format!(
+            "{}/haarcascade_fullbody.xml",
+            skyframe_perception::cascade::HAAR_DIR
+        )
+        .into(),
+        scale_factor: 1.1,
+        min_neighbors: 3,
+        min_width_px: 0,
+        min_height_px: 0,
+    })
+    .build()
+    .expect("cascade");
+    let node = PerceptionNode::spawn(&instance, detector, None).expect("node");
+
+    let bus = Bus::new(&instance, "test").expect("bus");
+    let frames = bus.frame_publisher().expect("frames");
+    let mut detections: Latest<Detections> = bus.subscriber(topics::DETECTIONS).expect("sub");
+    let mut status: Latest<NodeStatus> = bus.subscriber(PERCEPTION_STATUS_TOPIC).expect("sub");
+    let t_ns = 5 * Tick::PERIOD_NS;
+    let (frame, truth) = sim_view(t_ns);
+    publish(&frames, t_ns, frame.width_px, frame.height_px, &frame.bgr);
+
+    let found = wait_for("detections", || detections.newest().expect("receive"));
+    assert_eq!(found.t_ns, t_ns, "the frame's own capture time");
+    assert_eq!((found.image_width_px, found.image_height_px), (856, 480));
+    let labels = boxes(&truth);
+    assert_eq!(labels.len(), 3);
+    let counts = match_frame(&labels, &boxes(&found));
+    assert_eq!(
+        (counts.found, counts.false_positives),
+        (3, 0),
+        "truth {labels:?}\nfound {:?}",
+        boxes(&found)
+    );
+    let published = wait_for("status", || {
+        status
+            .newest()
+            .expect("receive")
+            .filter(|s| s.results_published == 1)
+    });
+    assert_eq!(
+        (
+            published.t_ns,
+            published.frames_received,
+            published.frames_dropped
+        ),
+        (t_ns, 1, 0)
+    );
+    let last = node.stop().expect("stop");
+    assert_eq!(last, published);
+}
+
+/// `world_from_body` the slam node must report for a camera at
+/// `world_from_camera` on a level Bebop 2 (no tilt, no offset).
+fn expected_world_from_body(world_from_camera: &Isometry3<f64>) -> Isometry3<f64> {
+    world_from_camera * CameraModel::BEBOP2_STREAM.body_from_camera().inverse()
+}
+
+fn gray_to_bgr(gray: &Mat) -> Vec<u8> {
+    let mut bgr = Mat::default();
+    imgproc::cvt_color_def(gray, &mut bgr, imgproc::COLOR_GRAY2BGR).expect("cvt");
+    bgr.data_bytes().expect("bytes").to_vec()
+}
+
+#[test]
+fn slam_thread_reports_the_marker_pose_and_lost_on_blank_frames() {
+    let instance = unique_instance("slam");
+    let camera = CameraModel::BEBOP2_STREAM;
+    let marker = MarkerConfig::default();
+    let node = SlamNode::spawn(&instance, marker.clone(), camera).expect("node");
+    let bus = Bus::new(&instance, "test").expect("bus");
+    let frames = bus.frame_publisher().expect("frames");
+    let mut poses: Latest<Pose> = bus.subscriber(topics::POSE).expect("sub");
+
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let scene = FloorScene::new(&marker, 4.0, 1.0 / 600.0, &mut rng).expect("scene");
+    let views = [
+        (Point3::new(0.0, -1.2, 1.5), Point3::new(0.0, 0.1, 0.0), 0.0),
+        (
+            Point3::new(1.0, -1.0, 1.2),
+            Point3::new(-0.1, 0.0, 0.0),
+            5.0,
+        ),
+    ];
+    for (k, (eye_m, target_m, roll_deg)) in views.into_iter().enumerate() {
+        let world_from_camera = look_at(eye_m, target_m, roll_deg);
+        let gray = scene
+            .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
+            .expect("render");
+        let t_ns = (k as u64 + 1) * Tick::PERIOD_NS;
+        publish(&frames, t_ns, 856, 480, &gray_to_bgr(&gray));
+        let pose = wait_for("pose", || {
+            poses.newest().expect("receive").filter(|p| p.t_ns == t_ns)
+        });
+        assert_eq!(pose.tracking(), Some(TrackingState::Tracking));
+        let expected = expected_world_from_body(&world_from_camera);
+        let t = expected.translation.vector;
+        let error_m = (0..3)
+            .map(|i| (pose.world_from_body_translation_m[i] - t[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let [x, y, z, w] = pose.world_from_body_rotation_xyzw;
+        let rotation = skyframe_slam_lite::nalgebra::UnitQuaternion::from_quaternion(
+            skyframe_slam_lite::nalgebra::Quaternion::new(w, x, y, z),
+        );
+        let angle_deg = rotation.angle_to(&expected.rotation).to_degrees();
+        assert!(error_m < 0.03, "view {k}: position off by {error_m} m");
+        assert!(angle_deg < 1.0, "view {k}: rotation off by {angle_deg} deg");
+        // The covariance is positive and, at these ~2 m views, a few cm.
+        let sigma_m = pose.covariance_diag[0].sqrt();
+        assert!(sigma_m > 0.001 && sigma_m < 0.05, "sigma {sigma_m} m");
+    }
+
+    let blank_t_ns = 10 * Tick::PERIOD_NS;
+    publish(&frames, blank_t_ns, 856, 480, &vec![128u8; 856 * 480 * 3]);
+    let lost = wait_for("lost pose", || {
+        poses
+            .newest()
+            .expect("receive")
+            .filter(|p| p.t_ns == blank_t_ns)
+    });
+    assert_eq!(lost.tracking(), Some(TrackingState::Lost));
+    // A frame of the wrong size is answered Lost and counted as an error.
+    let small_t_ns = 11 * Tick::PERIOD_NS;
+    publish(&frames, small_t_ns, 4, 2, &[0u8; 24]);
+    let lost = wait_for("lost pose", || {
+        poses
+            .newest()
+            .expect("receive")
+            .filter(|p| p.t_ns == small_t_ns)
+    });
+    assert_eq!(lost.tracking(), Some(TrackingState::Lost));
+    let mut status: Latest<NodeStatus> = bus.subscriber(SLAM_STATUS_TOPIC).expect("sub");
+    let last = node.stop().expect("stop");
+    assert_eq!(
+        (
+            last.frames_received,
+            last.results_published,
+            last.frame_errors
+        ),
+        (4, 4, 1)
+    );
+    // Statuses published before this subscriber existed are not kept.
+    assert_eq!(status.newest().expect("receive"), None);
+}
+
+/// Holds each frame until the test lets it go, and reports which frame
+/// (by its first byte) it started on.
+struct Gated {
+    started: SyncSender<u8>,
+    go: Receiver<()>,
+}
+
+impl Detector for Gated {
+    fn detect(&mut self, frame: &Frame) -> Result<Vec<Detection>, PerceptionError> {
+        let tag = frame.bgr_bytes()?[0];
+        let _ = self.started.send(tag);
+        let _ = self.go.recv();
+        Ok(vec![Detection {
+            u0_px: 0.0,
+            v0_px: 0.0,
+            u1_px: 2.0,
+            v1_px: 2.0,
+            confidence: f64::from(tag),
+        }])
+    }
+
+    fn name(&self) -> &'static str {
+        "gated"
+    }
+}
+
+/// A drone link stand-in: publishes one 4×4 frame a tick, its first byte
+/// the tick index (mod 256), its time the tick's.
+struct FrameEveryTick {
+    frames: FramePublisher,
+    _bus: Bus,
+}
+
+impl Node for FrameEveryTick {
+    fn name(&self) -> &'static str {
+        "frames"
+    }
+
+    fn step(&mut self, tick: Tick) -> Result<(), NodeError> {
+        let bgr = [(tick.index % 256) as u8; 48];
+        self.frames
+            .publish(
+                CameraFrameHeader {
+                    t_ns: tick.t_ns,
+                    width_px: 4,
+                    height_px: 4,
+                },
+                &bgr,
+            )
+            .map_err(|error| NodeError::new("frames", "publish", error))
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Seen {
+    detections_t_ns: Option<u64>,
+}
+
+impl LoopOutput for Seen {
+    fn commands(&self) -> &[DroneCommandMsg] {
+        &[]
+    }
+
+    fn phase(&self) -> MissionPhase {
+        MissionPhase::Idle
+    }
+
+    fn finished(&self) -> bool {
+        false
+    }
+}
+
+/// Counts its ticks and remembers the newest detections it saw.
+struct Counting {
+    ticks: u64,
+    seen_detections: u64,
+}
+
+impl LoopLogic for Counting {
+    type Outputs = Seen;
+    type Error = std::convert::Infallible;
+
+    fn step(&mut self, inputs: &LoopInputs) -> Result<Seen, Self::Error> {
+        self.ticks += 1;
+        self.seen_detections += u64::from(inputs.detections.is_some());
+        Ok(Seen {
+            detections_t_ns: inputs.detections.map(|d| d.t_ns),
+        })
+    }
+}
+
+#[test]
+fn the_loop_ticks_on_while_perception_is_stuck_and_stale_frames_are_counted() {
+    let instance = unique_instance("stuck");
+    let (started_tx, started) = mpsc::sync_channel(256);
+    let (go, go_rx) = mpsc::channel();
+    let node: NodeThread = PerceptionNode::spawn(
+        &instance,
+        Box::new(Gated {
+            started: started_tx,
+            go: go_rx,
+        }),
+        None,
+    )
+    .expect("node");
+
+    let frames_bus = Bus::new(&instance, "frames").expect("bus");
+    let link = FrameEveryTick {
+        frames: frames_bus.frame_publisher().expect("frames"),
+        _bus: frames_bus,
+    };
+    let loop_bus = Bus::new(&instance, "loop").expect("bus");
+    let runner = LoopRunner::new(
+        SimClock::new(),
+        loop_bus,
+        vec![Box::new(link)],
+        Counting {
+            ticks: 0,
+            seen_detections: 0,
+        },
+        None,
+        Systemd::without_watchdog(),
+    )
+    .expect("runner");
+    const TICKS: u64 = 300;
+    let summary = runner
+        .run(&RunOptions {
+            max_ticks: Some(TICKS),
+            watch_signals: false,
+            ..RunOptions::default()
+        })
+        .expect("run");
+    // Every tick ran although the detector never finished a frame.
+    assert_eq!(summary.ticks, TICKS);
+    let first = started.recv().expect("the detector took a frame");
+    // The subscriber keeps the newest frame, so the node ends up with the
+    // last tick's, whatever it skipped on the way.
+    let last_tick_ns = Tick::at_index(TICKS - 1).t_ns;
+    wait_for("the last tick's frame", || {
+        (node.status().t_ns == last_tick_ns).then_some(())
+    });
+    let stuck = node.status();
+    assert_eq!(stuck.results_published, 0);
+
+    // Three more frames, each taken before the next is sent, while the
+    // detector is still stuck on the first.
+    let bus = Bus::new(&instance, "test").expect("bus");
+    let frames = bus.frame_publisher().expect("frames");
+    let mut status: Latest<NodeStatus> = bus.subscriber(PERCEPTION_STATUS_TOPIC).expect("sub");
+    for (k, tag) in [250u8, 251, 252].into_iter().enumerate() {
+        publish(&frames, last_tick_ns + 1 + k as u64, 4, 4, &[tag; 48]);
+        let want = stuck.frames_received + k as u64 + 1;
+        wait_for("the frame taken", || {
+            (node.status().frames_received == want).then_some(())
+        });
+    }
+    let received = stuck.frames_received + 3;
+    go.send(()).expect("release the first frame");
+    // The newest frame waited behind the stuck one; it is detected next.
+    assert_eq!(started.recv().expect("the waiting frame"), 252);
+    assert_ne!(first, 252);
+    go.send(()).expect("release it");
+    let done = wait_for("results", || {
+        status
+            .newest()
+            .expect("receive")
+            .filter(|s| s.results_published == 2)
+    });
+    // One frame was being detected and one waited: every other frame
+    // received meanwhile replaced the waiting one and was dropped.
+    assert_eq!(done.frames_received, received);
+    assert_eq!(done.frames_dropped, received - 2);
+    assert_eq!(done.t_ns, last_tick_ns + 3);
+    let last = node.stop().expect("stop");
+    assert_eq!(last, done);
+}
