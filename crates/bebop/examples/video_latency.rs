@@ -1,0 +1,101 @@
+//! Measures the video link on loopback: 856×480 test pictures encoded at
+//! 30 fps, sent as RTP to a `VideoReceiver`, and the datagram-to-decoded-frame
+//! latency (arrival of a picture's last datagram → BGR frame in the slot).
+//!
+//! `cargo run -p skyframe-bebop --example video_latency [-- FRAMES]`
+//! (default 300 frames = 10 s). Prints the receiver's summaries over the last
+//! 256 frames and the sender's encode time.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use skyframe_bebop::h264::test_pattern;
+use skyframe_bebop::video::{VideoReceiver, VideoReceiverConfig, VideoSender, VideoSenderConfig};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let frames: u32 = match std::env::args().nth(1) {
+        Some(arg) => arg.parse().map_err(|e| format!("FRAMES {arg:?}: {e}"))?,
+        None => 300,
+    };
+    let start = Instant::now();
+    let now_ns = Arc::new(move || u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX));
+    let receiver = VideoReceiver::spawn(
+        VideoReceiverConfig {
+            bind: "127.0.0.1".parse()?,
+            port: 0,
+            ..VideoReceiverConfig::default()
+        },
+        now_ns,
+    )?;
+    let mut sender = VideoSender::new(
+        receiver.local_addr(),
+        VideoSenderConfig {
+            bind: "127.0.0.1:0".parse()?,
+            ..VideoSenderConfig::default()
+        },
+    )?;
+    // Rendering is not what is measured: render a cycle of pictures first.
+    let pictures: Vec<_> = (0..60).map(|i| test_pattern(856, 480, i, 0)).collect();
+    let period = Duration::from_nanos(33_333_333);
+    let mut encode_ns = Vec::new();
+    let mut datagrams = 0usize;
+    let mut bytes = 0usize;
+    let t0 = Instant::now();
+    for i in 0..frames {
+        let due = t0 + period * i;
+        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+        let mut frame = pictures[i as usize % pictures.len()].clone();
+        frame.t_ns = u64::from(i) * 33_333_333;
+        let before = Instant::now();
+        let packetized = sender.packetize_frame(&frame)?;
+        encode_ns.push(before.elapsed().as_nanos() as u64);
+        for datagram in &packetized.datagrams {
+            sender.send_datagram(datagram)?;
+        }
+        datagrams += packetized.datagrams.len();
+        bytes += packetized.datagrams.iter().map(Vec::len).sum::<usize>();
+        // The driver polls the newest frame at about the loop rate.
+        receiver.latest();
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let stats = receiver.stats();
+    encode_ns.sort_unstable();
+    let ms = |ns: u64| ns as f64 / 1e6;
+    println!(
+        "frames sent {frames}, datagrams {datagrams}, {:.0} kbit/s",
+        bytes as f64 * 8.0 / (f64::from(frames) / 30.0) / 1e3
+    );
+    println!(
+        "receiver: datagrams {}, frames decoded {}, taken {}, dropped stale {}, dropped decoder-busy {}, decode errors {}, lost packets {}",
+        stats.datagrams,
+        stats.frames_decoded,
+        stats.frames_taken,
+        stats.dropped_stale,
+        stats.dropped_decoder_busy,
+        stats.decode_errors,
+        stats.depacketizer.lost_packets
+    );
+    let l = stats.datagram_to_frame;
+    println!(
+        "datagram-to-frame over the last {} frames: p50 {:.2} ms, p90 {:.2} ms, max {:.2} ms",
+        l.count,
+        ms(l.p50_ns),
+        ms(l.p90_ns),
+        ms(l.max_ns)
+    );
+    let a = stats.age;
+    println!(
+        "frame age (lower bound): p50 {:.2} ms, p90 {:.2} ms, max {:.2} ms",
+        ms(a.p50_ns),
+        ms(a.p90_ns),
+        ms(a.max_ns)
+    );
+    println!(
+        "encode + packetize (sender): p50 {:.2} ms, p90 {:.2} ms",
+        ms(encode_ns[encode_ns.len() / 2]),
+        ms(encode_ns[encode_ns.len() * 9 / 10])
+    );
+    Ok(())
+}
