@@ -1,19 +1,41 @@
-//! Parrot Bebop 2 wire codec (ARSDK3), pure: no sockets, no clock.
+//! Parrot Bebop 2 over its real protocol (ARSDK3): codec, session, driver,
+//! emulator and video.
 //!
-//! Contract: bytes in, typed values out, and back, exactly as
-//! `shared/bebop2-protocol.md` (§2 ARNetworkAL, §3 ARCommands) describes the
-//! wire. [`frame`] splits a UDP datagram into ARNetworkAL frames (several per
-//! datagram, the size field validated) and builds acknowledgements;
-//! [`command`] and [`event`] encode and decode the ARCommands payload of one
-//! frame, controller→drone and drone→controller. No input bytes make any
-//! function here panic: malformed input yields a typed error naming the
-//! offending field, and unknown `(project, class, command)` events decode to
-//! [`Event::Unknown`] so the caller can skip them (their frame is still acked).
-//! Sequence counters, retries and timing belong to the session layer above.
+//! Contract: the codec is pure — bytes in, typed values out, and back,
+//! exactly as `shared/bebop2-protocol.md` (§2 ARNetworkAL, §3 ARCommands)
+//! describes the wire. [`frame`] splits a UDP datagram into ARNetworkAL
+//! frames (several per datagram, the size field validated) and builds
+//! acknowledgements; [`command`] and [`event`] encode and decode the
+//! ARCommands payload of one frame, controller→drone and drone→controller.
+//! No input bytes make any function here panic: malformed input yields a
+//! typed error naming the offending field, and unknown `(project, class,
+//! command)` events decode to [`Event::Unknown`] so the caller can skip them
+//! (their frame is still acked).
+//!
+//! Above it, still pure and driven by an injected `now`: [`transport`]
+//! (sequence counters, duplicate window, stop-and-wait acks), [`handshake`]
+//! (the TCP 44444 JSON), [`session`] (the controller's state machine: acks,
+//! pings, 40 Hz PCMD, link watchdog, failsafe gates), [`emulator`] (the
+//! drone's side flying any `DroneLink` world) and [`faults`] (seeded fault
+//! injection). The thin shells that open sockets and threads — this is the
+//! only crate that talks to a drone — are [`driver`] (`Bebop2`, the real
+//! drone's `DroneLink`) and [`emulator_server`], plus the video modules.
 
 pub mod command;
+pub mod driver;
+pub mod emulator;
+pub mod emulator_server;
 pub mod event;
+pub mod faults;
 pub mod frame;
+#[cfg(feature = "video")]
+pub mod h264;
+pub mod handshake;
+pub mod rtp;
+pub mod session;
+pub mod transport;
+#[cfg(feature = "video")]
+pub mod video;
 mod wire;
 
 #[cfg(test)]

@@ -1,0 +1,669 @@
+//! `Bebop2`: the real-drone [`DroneLink`], a thin socket and thread shell
+//! around the pure [`Session`].
+//!
+//! Contract: [`Bebop2::connect`] does the TCP handshake (§1.2), binds the
+//! controller's UDP port (the configured `d2c_port`, or any free one when it
+//! is 0, and announces the port it got) and starts one timer thread that owns
+//! the session: it waits for a datagram until the session's next deadline,
+//! feeds it in, polls, and sends what is due — so PCMD leaves at 40 Hz from
+//! this thread however the loop is scheduled, always carrying the loop's
+//! newest pilot command (hover when it is older than 200 ms). The thread's
+//! `now` is a monotonic `Instant` since connect, the only clock read here.
+//! When the link has been `Lost` for `reconnect_after_ms`, the thread redoes
+//! the handshake (every `reconnect_after_ms` until it succeeds) and starts a
+//! fresh session whose pilot commands are held at hover for
+//! `resume_after_ms`. `send` and `poll` never block on the network: they
+//! exchange values with the thread under a mutex held for microseconds.
+//! Camera frames are not delivered yet (`LinkInputs::frame` stays `None`).
+
+use std::io::{Read, Write};
+use std::net::{IpAddr, SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use skyframe_msgs::Tick;
+use skyframe_msgs::link::{DroneCommand, DroneLink, LinkInputs, PilotCommand, Telemetry};
+
+use crate::command::Command;
+use crate::event::Event;
+use crate::handshake::{
+    DEFAULT_D2C_PORT, DISCOVERY_PORT, HandshakeError, HandshakeReply, HandshakeRequest,
+    reply_complete,
+};
+use crate::session::{
+    LinkState, Session, SessionConfig, SessionConfigError, SessionError, SessionStats, Startup,
+};
+
+/// Where the drone is and how to talk to it (`[backend.bebop]`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Bebop2Config {
+    /// The drone's address (its own Wi-Fi access point: 192.168.42.1).
+    pub address: String,
+    /// TCP discovery port.
+    pub discovery_port: u16,
+    /// Local UDP port the drone sends to; 0 = any free port.
+    pub d2c_port: u16,
+    /// Local address the UDP socket binds.
+    pub bind_address: String,
+    pub handshake_timeout_ms: u64,
+    /// Redo the handshake after the link has been lost this long.
+    pub reconnect_after_ms: u64,
+    /// Session timing and failsafe thresholds.
+    pub link: SessionConfig,
+}
+
+impl Default for Bebop2Config {
+    fn default() -> Self {
+        Self {
+            address: "192.168.42.1".into(),
+            discovery_port: DISCOVERY_PORT,
+            d2c_port: DEFAULT_D2C_PORT,
+            bind_address: "0.0.0.0".into(),
+            handshake_timeout_ms: 5000,
+            reconnect_after_ms: 5000,
+            link: SessionConfig::default(),
+        }
+    }
+}
+
+impl Bebop2Config {
+    pub fn validate(&self) -> Result<(), DriverError> {
+        self.link.validate()?;
+        for (field, value) in [
+            ("handshake_timeout_ms", self.handshake_timeout_ms),
+            ("reconnect_after_ms", self.reconnect_after_ms),
+        ] {
+            if value == 0 {
+                return Err(DriverError::Config {
+                    field,
+                    reason: "must be positive".into(),
+                });
+            }
+        }
+        if self.discovery_port == 0 {
+            return Err(DriverError::Config {
+                field: "discovery_port",
+                reason: "must be a port (1-65535)".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DriverError {
+    #[error("[backend.bebop] {field}: {reason}")]
+    Config { field: &'static str, reason: String },
+    #[error("[backend.bebop] link: {0}")]
+    Link(#[from] SessionConfigError),
+    #[error("cannot resolve drone address {address:?}: {reason}")]
+    Resolve { address: String, reason: String },
+    #[error("{what}: {source}")]
+    Io {
+        what: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("handshake with {address}: {source}")]
+    Handshake {
+        address: SocketAddr,
+        #[source]
+        source: HandshakeError,
+    },
+    #[error("handshake with {address}: no complete reply within the timeout")]
+    HandshakeTimeout { address: SocketAddr },
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    #[error("camera tilt {tilt_deg} is not finite")]
+    NonFiniteTilt { tilt_deg: f32 },
+    #[error("the session thread stopped: {reason}")]
+    Stopped { reason: String },
+}
+
+fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> DriverError {
+    let what = what.into();
+    move |source| DriverError::Io { what, source }
+}
+
+/// Resolve `address:port` to one socket address.
+fn resolve(address: &str, port: u16) -> Result<SocketAddr, DriverError> {
+    let error = |reason: String| DriverError::Resolve {
+        address: address.to_string(),
+        reason,
+    };
+    (address, port)
+        .to_socket_addrs()
+        .map_err(|e| error(e.to_string()))?
+        .next()
+        .ok_or_else(|| error("no address".into()))
+}
+
+/// One TCP handshake: request out, reply (up to its NUL) in.
+pub fn handshake(
+    drone: SocketAddr,
+    d2c_port: u16,
+    timeout: Duration,
+) -> Result<HandshakeReply, DriverError> {
+    let mut stream = TcpStream::connect_timeout(&drone, timeout)
+        .map_err(io(format!("TCP connect to {drone}")))?;
+    stream
+        .set_read_timeout(Some(timeout))
+        .map_err(io("TCP read timeout"))?;
+    let request = HandshakeRequest::skyframe(d2c_port)
+        .to_bytes()
+        .map_err(|source| DriverError::Handshake {
+            address: drone,
+            source,
+        })?;
+    stream
+        .write_all(&request)
+        .map_err(io(format!("handshake request to {drone}")))?;
+    let mut reply = Vec::new();
+    let mut chunk = [0u8; 512];
+    let deadline = Instant::now() + timeout;
+    while !reply_complete(&reply) {
+        if Instant::now() >= deadline || reply.len() > 64 * 1024 {
+            return Err(DriverError::HandshakeTimeout { address: drone });
+        }
+        match stream.read(&mut chunk) {
+            Ok(0) => break,
+            Ok(n) => reply.extend_from_slice(&chunk[..n]),
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::Interrupted) => {}
+            Err(e) => return Err(io(format!("handshake reply from {drone}"))(e)),
+        }
+    }
+    HandshakeReply::parse(&reply).map_err(|source| DriverError::Handshake {
+        address: drone,
+        source,
+    })
+}
+
+/// The start-up date and time in UTC (`%Y-%m-%d`, `T%H%M%S+0000`) for
+/// seconds since the Unix epoch.
+pub fn utc_startup(unix_s: u64) -> Startup {
+    let days = unix_s / 86_400;
+    let secs = unix_s % 86_400;
+    // Days to the civil date (proleptic Gregorian), H. Hinnant's algorithm.
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    Startup {
+        date: format!("{year:04}-{month:02}-{day:02}"),
+        time: format!(
+            "T{:02}{:02}{:02}+0000",
+            secs / 3600,
+            (secs / 60) % 60,
+            secs % 60
+        ),
+    }
+}
+
+/// The newest values of each telemetry field and when they last changed.
+#[derive(Debug, Clone, Copy, Default)]
+struct TelemetryState {
+    sample: Telemetry,
+    updated: Option<Instant>,
+}
+
+/// What the loop and the timer thread exchange.
+#[derive(Debug, Default)]
+struct Shared {
+    commands: Vec<Command>,
+    pilot: Option<(PilotCommand, Instant)>,
+    telemetry: TelemetryState,
+    telemetry_fresh: bool,
+    link: Option<LinkState>,
+    link_changes: Vec<(Instant, LinkState)>,
+    stats: SessionStats,
+    sessions: u32,
+    refused: u32,
+    rtt: Option<Duration>,
+    startup_complete: bool,
+    stopped: Option<String>,
+}
+
+/// The Bebop 2 over its real protocol.
+pub struct Bebop2 {
+    shared: Arc<Mutex<Shared>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+    local_port: u16,
+}
+
+fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    // A panic in the other holder cannot leave `Shared` half-written in a
+    // way that matters (plain values), so a poisoned lock is still usable.
+    shared
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+impl Bebop2 {
+    /// Connect with the wall-clock date and time for the start-up sequence.
+    pub fn connect(config: &Bebop2Config) -> Result<Self, DriverError> {
+        let unix_s = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        Self::connect_with(config, utc_startup(unix_s))
+    }
+
+    /// Connect, sending `startup` as the drone's date and time.
+    pub fn connect_with(config: &Bebop2Config, startup: Startup) -> Result<Self, DriverError> {
+        config.validate()?;
+        let drone_ip: IpAddr = resolve(&config.address, config.discovery_port)?.ip();
+        let discovery = SocketAddr::new(drone_ip, config.discovery_port);
+        let bind = resolve(&config.bind_address, config.d2c_port)?;
+        let socket = UdpSocket::bind(bind).map_err(io(format!("bind UDP {bind}")))?;
+        let local_port = socket.local_addr().map_err(io("UDP local address"))?.port();
+        let timeout = Duration::from_millis(config.handshake_timeout_ms);
+        let reply = handshake(discovery, local_port, timeout)?;
+        let epoch = Instant::now();
+        let session = Session::new(&config.link, &startup, Duration::ZERO)?;
+        let shared = Arc::new(Mutex::new(Shared {
+            sessions: 1,
+            ..Shared::default()
+        }));
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut timer = Timer {
+            config: config.clone(),
+            startup,
+            socket,
+            drone: SocketAddr::new(drone_ip, reply.c2d_port),
+            discovery,
+            local_port,
+            epoch,
+            session,
+            shared: Arc::clone(&shared),
+            stop: Arc::clone(&stop),
+            reconnect: None,
+            next_reconnect: None,
+        };
+        let thread = std::thread::Builder::new()
+            .name("bebop-session".into())
+            .spawn(move || timer.run())
+            .map_err(io("spawn the session thread"))?;
+        Ok(Self {
+            shared,
+            stop,
+            thread: Some(thread),
+            local_port,
+        })
+    }
+
+    /// The UDP port the drone sends to.
+    pub fn local_port(&self) -> u16 {
+        self.local_port
+    }
+
+    /// The watchdog's verdict now.
+    pub fn link_state(&self) -> LinkState {
+        lock(&self.shared).link.unwrap_or(LinkState::Connected)
+    }
+
+    /// Every link state change so far, with the instant the thread saw it.
+    pub fn link_changes(&self) -> Vec<(Instant, LinkState)> {
+        lock(&self.shared).link_changes.clone()
+    }
+
+    pub fn stats(&self) -> SessionStats {
+        lock(&self.shared).stats
+    }
+
+    /// Sessions started (1 + successful reconnections).
+    pub fn sessions(&self) -> u32 {
+        lock(&self.shared).sessions
+    }
+
+    /// Commands the session refused (take-off on a critical battery).
+    pub fn refused_commands(&self) -> u32 {
+        lock(&self.shared).refused
+    }
+
+    pub fn rtt(&self) -> Option<Duration> {
+        lock(&self.shared).rtt
+    }
+
+    /// AllSettingsChanged and AllStatesChanged arrived on this session.
+    pub fn startup_complete(&self) -> bool {
+        lock(&self.shared).startup_complete
+    }
+
+    /// The newest telemetry values, whether or not `poll` returned them.
+    pub fn latest_telemetry(&self) -> Option<Telemetry> {
+        let shared = lock(&self.shared);
+        shared.telemetry.updated.map(|_| shared.telemetry.sample)
+    }
+
+    fn push(&self, command: Command) -> Result<(), DriverError> {
+        let mut shared = lock(&self.shared);
+        if let Some(reason) = &shared.stopped {
+            return Err(DriverError::Stopped {
+                reason: reason.clone(),
+            });
+        }
+        shared.commands.push(command);
+        Ok(())
+    }
+}
+
+impl Drop for Bebop2 {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+impl DroneLink for Bebop2 {
+    type Error = DriverError;
+
+    fn send(&mut self, _tick: Tick, command: DroneCommand) -> Result<(), DriverError> {
+        match command {
+            DroneCommand::TakeOff => self.push(Command::TakeOff),
+            DroneCommand::Land => self.push(Command::Landing),
+            DroneCommand::Emergency => self.push(Command::Emergency),
+            DroneCommand::TakePhoto => self.push(Command::TakePictureV2),
+            DroneCommand::CameraTilt { tilt_deg } => {
+                if !tilt_deg.is_finite() {
+                    return Err(DriverError::NonFiniteTilt { tilt_deg });
+                }
+                self.push(Command::CameraOrientationV2 {
+                    tilt_deg,
+                    pan_deg: 0.0,
+                })
+            }
+            DroneCommand::Pilot(pilot) => {
+                let mut shared = lock(&self.shared);
+                if let Some(reason) = &shared.stopped {
+                    return Err(DriverError::Stopped {
+                        reason: reason.clone(),
+                    });
+                }
+                shared.pilot = Some((pilot, Instant::now()));
+                Ok(())
+            }
+        }
+    }
+
+    fn poll(&mut self, tick: Tick) -> Result<LinkInputs, DriverError> {
+        let mut shared = lock(&self.shared);
+        if let Some(reason) = &shared.stopped {
+            return Err(DriverError::Stopped {
+                reason: reason.clone(),
+            });
+        }
+        let telemetry = if shared.telemetry_fresh {
+            shared.telemetry_fresh = false;
+            let TelemetryState { sample, updated } = shared.telemetry;
+            let age_ns = updated
+                .map(|at| u64::try_from(at.elapsed().as_nanos()).unwrap_or(u64::MAX))
+                .unwrap_or(0);
+            Some(Telemetry {
+                t_ns: tick.t_ns.saturating_sub(age_ns),
+                ..sample
+            })
+        } else {
+            None
+        };
+        Ok(LinkInputs {
+            telemetry,
+            frame: None,
+            photo: None,
+        })
+    }
+}
+
+/// The timer thread's state.
+struct Timer {
+    config: Bebop2Config,
+    startup: Startup,
+    socket: UdpSocket,
+    drone: SocketAddr,
+    discovery: SocketAddr,
+    local_port: u16,
+    epoch: Instant,
+    session: Session,
+    shared: Arc<Mutex<Shared>>,
+    stop: Arc<AtomicBool>,
+    reconnect: Option<JoinHandle<Result<HandshakeReply, DriverError>>>,
+    next_reconnect: Option<Duration>,
+}
+
+/// Longest wait for a datagram, so `stop` is seen promptly.
+const MAX_WAIT: Duration = Duration::from_millis(25);
+
+impl Timer {
+    fn run(&mut self) {
+        if let Err(error) = self.run_inner() {
+            tracing::error!(%error, "bebop session thread stopped");
+            lock(&self.shared).stopped = Some(error.to_string());
+        }
+    }
+
+    fn now(&self) -> Duration {
+        self.epoch.elapsed()
+    }
+
+    fn run_inner(&mut self) -> Result<(), DriverError> {
+        let mut buf = vec![0u8; 65_536];
+        while !self.stop.load(Ordering::Relaxed) {
+            let now = self.now();
+            let wait = self
+                .session
+                .next_deadline()
+                .saturating_sub(now)
+                .clamp(Duration::from_micros(200), MAX_WAIT);
+            self.socket
+                .set_read_timeout(Some(wait))
+                .map_err(io("UDP read timeout"))?;
+            match self.socket.recv_from(&mut buf) {
+                Ok((n, from)) if from.ip() == self.drone.ip() => {
+                    let now = self.now();
+                    self.session.on_datagram(now, &buf[..n]);
+                }
+                Ok(_) => {}
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::TimedOut
+                            | std::io::ErrorKind::Interrupted
+                            // An ICMP port-unreachable from an earlier send.
+                            | std::io::ErrorKind::ConnectionRefused
+                    ) => {}
+                Err(e) => return Err(io("UDP receive")(e)),
+            }
+            self.exchange();
+            let now = self.now();
+            for datagram in self.session.poll(now) {
+                if let Err(e) = self.socket.send_to(&datagram, self.drone) {
+                    // The Wi-Fi may be gone for a moment; the watchdog, not
+                    // a send error, decides about the link.
+                    tracing::debug!(error = %e, "UDP send failed");
+                }
+            }
+            self.publish();
+            self.reconnect_if_lost()?;
+        }
+        Ok(())
+    }
+
+    /// Move the loop's commands into the session.
+    fn exchange(&mut self) {
+        let (commands, pilot) = {
+            let mut shared = lock(&self.shared);
+            (std::mem::take(&mut shared.commands), shared.pilot)
+        };
+        let now = self.now();
+        let mut refused = 0;
+        if let Some((pilot, at)) = pilot {
+            self.session
+                .set_pilot(at.saturating_duration_since(self.epoch), pilot);
+        }
+        for command in commands {
+            match self.session.send(now, command) {
+                Ok(()) => {}
+                Err(SessionError::TakeOffRefused) => refused += 1,
+                Err(error) => tracing::warn!(%error, "command not sent"),
+            }
+        }
+        lock(&self.shared).refused += refused;
+    }
+
+    fn publish(&mut self) {
+        let events = self.session.take_events();
+        let changes = self.session.take_link_changes();
+        let mut shared = lock(&self.shared);
+        for (at, event) in events {
+            let at = self.epoch + at;
+            let t = &mut shared.telemetry.sample;
+            let updated = match event {
+                Event::FlyingStateChanged { state } => {
+                    t.flying_state = state;
+                    true
+                }
+                Event::AttitudeChanged {
+                    roll_rad,
+                    pitch_rad,
+                    yaw_rad,
+                } => {
+                    t.roll_rad = roll_rad;
+                    t.pitch_rad = pitch_rad;
+                    // The drone's yaw is clockwise (NED); the world's is not.
+                    t.yaw_rad = -yaw_rad;
+                    true
+                }
+                Event::SpeedChanged {
+                    speed_north_m_s,
+                    speed_east_m_s,
+                    speed_down_m_s,
+                } => {
+                    t.velocity_world_m_s = [speed_north_m_s, -speed_east_m_s, -speed_down_m_s];
+                    true
+                }
+                Event::AltitudeChanged { altitude_m } => {
+                    t.altitude_m = altitude_m as f32;
+                    true
+                }
+                Event::BatteryStateChanged { percent } => {
+                    t.battery_pct = percent;
+                    true
+                }
+                _ => false,
+            };
+            if updated {
+                shared.telemetry.updated = Some(at);
+                shared.telemetry_fresh = true;
+            }
+        }
+        for (at, state) in changes {
+            shared.link_changes.push((self.epoch + at, state));
+        }
+        shared.link = Some(self.session.link_state());
+        shared.stats = self.session.stats();
+        shared.rtt = self.session.rtt();
+        shared.startup_complete = self.session.startup_complete();
+    }
+
+    fn reconnect_if_lost(&mut self) -> Result<(), DriverError> {
+        let now = self.now();
+        if let Some(attempt) = &self.reconnect
+            && attempt.is_finished()
+            && let Some(attempt) = self.reconnect.take()
+        {
+            match attempt.join() {
+                Ok(Ok(reply)) => {
+                    tracing::info!(c2d_port = reply.c2d_port, "bebop reconnected");
+                    let pilot_hold = now + Duration::from_millis(self.config.link.resume_after_ms);
+                    self.session = Session::new(&self.config.link, &self.startup, now)?;
+                    self.session.hold_pilot_until(pilot_hold);
+                    self.drone = SocketAddr::new(self.drone.ip(), reply.c2d_port);
+                    let mut shared = lock(&self.shared);
+                    shared.sessions += 1;
+                    shared
+                        .link_changes
+                        .push((Instant::now(), LinkState::Connected));
+                }
+                Ok(Err(error)) => tracing::warn!(%error, "bebop reconnection failed"),
+                Err(_) => tracing::warn!("bebop reconnection thread panicked"),
+            }
+        }
+        let silent = now.saturating_sub(self.session.last_rx());
+        let lost_long = self.session.link_state() == LinkState::Lost
+            && silent >= Duration::from_millis(self.config.reconnect_after_ms);
+        if !lost_long {
+            self.next_reconnect = None;
+            return Ok(());
+        }
+        let due = *self.next_reconnect.get_or_insert(now);
+        if self.reconnect.is_none() && now >= due {
+            self.next_reconnect = Some(now + Duration::from_millis(self.config.reconnect_after_ms));
+            let (discovery, port) = (self.discovery, self.local_port);
+            let timeout = Duration::from_millis(self.config.handshake_timeout_ms);
+            self.reconnect = Some(
+                std::thread::Builder::new()
+                    .name("bebop-reconnect".into())
+                    .spawn(move || handshake(discovery, port, timeout))
+                    .map_err(io("spawn the reconnection thread"))?,
+            );
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn utc_startup_formats_known_dates() {
+        assert_eq!(
+            utc_startup(0),
+            Startup {
+                date: "1970-01-01".into(),
+                time: "T000000+0000".into()
+            }
+        );
+        // 2024-02-29 12:34:56 UTC (a leap day).
+        assert_eq!(
+            utc_startup(1_709_210_096),
+            Startup {
+                date: "2024-02-29".into(),
+                time: "T123456+0000".into()
+            }
+        );
+        // 2000-03-01 00:00:00 UTC, right after a century leap day.
+        assert_eq!(utc_startup(951_868_800).date, "2000-03-01");
+    }
+
+    #[test]
+    fn config_defaults_are_the_real_drone_and_validate() {
+        let config = Bebop2Config::default();
+        assert_eq!(config.address, "192.168.42.1");
+        assert_eq!(config.discovery_port, 44444);
+        assert_eq!(config.d2c_port, 43210);
+        assert!(config.validate().is_ok());
+        let bad = Bebop2Config {
+            reconnect_after_ms: 0,
+            ..config
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(DriverError::Config {
+                field: "reconnect_after_ms",
+                ..
+            })
+        ));
+    }
+}

@@ -1,0 +1,588 @@
+//! The drone side of a Bebop 2 session, flying any [`DroneLink`] world.
+//!
+//! Contract: pure — time is injected as a `Duration` since the emulator
+//! started (it never goes backwards) and the world advances to exactly that
+//! time; no socket, no clock, no sleep. The caller feeds each datagram from
+//! the controller to [`DroneCore::on_datagram`], calls [`DroneCore::step`]
+//! at least every 33 ms and at [`DroneCore::next_deadline`], and sends the
+//! returned datagrams (one frame each, so clients that read only the first
+//! frame of a datagram, like node-bebop, miss nothing) to the controller.
+//!
+//! Protocol (doc §1.4, §2, §3): every DATA_WITH_ACK frame is acked, duplicates
+//! included, unknown commands too; ACK frames on buffers below 128 (pyparrot
+//! acks our ACKs) are ignored; pings are ponged and the drone pings every
+//! `ping_period_ms`; its own events go on the stop-and-wait buffer 126
+//! (150 ms × 5) and navdata on 127. AllSettings / AllStates answer with every
+//! setting / state this codec models, then AllSettingsChanged /
+//! AllStatesChanged. Telemetry from the world (5 Hz on `SimDrone`) becomes
+//! Attitude, Speed, Altitude and Position (500 = no GPS) on 127; flying state
+//! and alerts are sent on change. Frames of the world's z-up world frame
+//! become the drone's north-east-down: north = x, east = −y, down = −z,
+//! yaw_ned = −yaw_world (roll and pitch keep their sign).
+//!
+//! Real-drone behaviour it reproduces (doc §6.2): no PCMD for
+//! `pcmd_hold_ms` → the drone hovers on its own (a hover PCMD to the world);
+//! nothing from the controller for `controller_gone_ms` → controller gone:
+//! keep hovering (no GPS indoors, so no return-home); at or below
+//! `auto_land_battery_pct` in the air the drone lands by itself. Emergency is
+//! obeyed when the controller sends it, never raised here.
+
+use std::time::Duration;
+
+use skyframe_msgs::Tick;
+use skyframe_msgs::link::{DroneCommand, DroneLink, FlyingState, PilotCommand, Telemetry};
+
+use crate::command::{Command, VideoStreamMode};
+use crate::event::{
+    AlertState, Event, PictureEvent, PictureEventError, PictureState, PictureStateError,
+    SettingRange, VideoEnableState,
+};
+use crate::frame::{Frame, FrameType, ack_for, buffer, frames};
+use crate::transport::{AckChannel, AckOutcome, DuplicateFilter, SeqCounters};
+use crate::wire::DecodeError;
+
+/// Behaviour thresholds of the emulated drone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DroneConfig {
+    /// No PCMD for this long: hover.
+    pub pcmd_hold_ms: u64,
+    /// Nothing from the controller for this long: it is gone.
+    pub controller_gone_ms: u64,
+    pub ping_period_ms: u64,
+    pub ack_timeout_ms: u64,
+    pub ack_retries: u32,
+    /// Alerts at these battery levels.
+    pub low_battery_pct: u8,
+    pub critical_battery_pct: u8,
+    /// The drone lands by itself at or below this.
+    pub auto_land_battery_pct: u8,
+}
+
+impl Default for DroneConfig {
+    fn default() -> Self {
+        Self {
+            pcmd_hold_ms: 500,
+            controller_gone_ms: 5000,
+            ping_period_ms: 500,
+            ack_timeout_ms: 150,
+            ack_retries: 5,
+            low_battery_pct: 20,
+            critical_battery_pct: 10,
+            auto_land_battery_pct: 5,
+        }
+    }
+}
+
+/// Why the emulated drone stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum DroneError {
+    #[error("the emulated world failed: {0}")]
+    World(Box<dyn std::error::Error + Send + Sync>),
+}
+
+/// Counters and the state a test or the CLI can watch.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DroneStatus {
+    pub t: Duration,
+    pub telemetry: Option<Telemetry>,
+    /// A controller is talking to the drone (heard within `controller_gone_ms`).
+    pub controller_present: bool,
+    /// The drone hovers on its own because PCMD stopped.
+    pub holding_hover: bool,
+    pub video_enabled: bool,
+    pub datagrams_in: u64,
+    pub commands_in: u64,
+    pub pcmds_in: u64,
+    pub unknown_commands: u64,
+    pub bad_frames: u64,
+    pub duplicates: u64,
+    pub takeoffs: u64,
+    pub landings: u64,
+    pub emergencies: u64,
+    pub auto_landings: u64,
+    pub photos: u64,
+}
+
+/// The emulated drone: protocol state plus the world it flies.
+pub struct DroneCore<W> {
+    world: W,
+    config: DroneConfig,
+    seqs: SeqCounters,
+    dups: DuplicateFilter,
+    events: AckChannel,
+    outbox: Vec<Frame>,
+    last_rx: Option<Duration>,
+    last_pcmd: Option<Duration>,
+    next_ping: Duration,
+    flying_state: Option<FlyingState>,
+    battery_pct: Option<u8>,
+    alert: AlertState,
+    max_altitude_m: SettingRange,
+    max_tilt_deg: SettingRange,
+    max_vertical_speed_m_s: SettingRange,
+    max_rotation_speed_deg_s: SettingRange,
+    camera_tilt_deg: f32,
+    stream_mode: VideoStreamMode,
+    status: DroneStatus,
+}
+
+fn ms(value: u64) -> Duration {
+    Duration::from_millis(value)
+}
+
+/// The world's tick at `t` (30 Hz index, exact nanoseconds).
+fn tick(t: Duration) -> Tick {
+    let t_ns = u64::try_from(t.as_nanos()).unwrap_or(u64::MAX);
+    Tick {
+        index: t_ns / (1_000_000_000 / Tick::RATE_HZ),
+        t_ns,
+    }
+}
+
+fn airborne(state: Option<FlyingState>) -> bool {
+    matches!(
+        state,
+        Some(FlyingState::TakingOff | FlyingState::Hovering | FlyingState::Flying)
+    )
+}
+
+impl<W: DroneLink> DroneCore<W> {
+    pub fn new(world: W, config: DroneConfig) -> Self {
+        Self {
+            world,
+            config,
+            seqs: SeqCounters::default(),
+            dups: DuplicateFilter::default(),
+            events: AckChannel::new(
+                buffer::D2C_EVENT,
+                ms(config.ack_timeout_ms),
+                config.ack_retries,
+            ),
+            outbox: Vec::new(),
+            last_rx: None,
+            last_pcmd: None,
+            next_ping: Duration::ZERO,
+            flying_state: None,
+            battery_pct: None,
+            alert: AlertState::None,
+            // The doc's suggested emulator envelope (§7.2).
+            max_altitude_m: SettingRange {
+                current: 30.0,
+                min: 0.5,
+                max: 150.0,
+            },
+            max_tilt_deg: SettingRange {
+                current: 15.0,
+                min: 5.0,
+                max: 35.0,
+            },
+            max_vertical_speed_m_s: SettingRange {
+                current: 1.0,
+                min: 0.5,
+                max: 6.0,
+            },
+            max_rotation_speed_deg_s: SettingRange {
+                current: 100.0,
+                min: 10.0,
+                max: 200.0,
+            },
+            camera_tilt_deg: 0.0,
+            stream_mode: VideoStreamMode::LowLatency,
+            status: DroneStatus::default(),
+        }
+    }
+
+    pub fn world(&self) -> &W {
+        &self.world
+    }
+
+    pub fn world_mut(&mut self) -> &mut W {
+        &mut self.world
+    }
+
+    pub fn status(&self) -> DroneStatus {
+        self.status
+    }
+
+    /// A new controller completed the handshake at `now`: fresh counters,
+    /// duplicate window and event queue (the SDK makes a new manager per
+    /// connection); the world flies on.
+    pub fn new_session(&mut self, now: Duration) {
+        self.seqs = SeqCounters::default();
+        self.dups = DuplicateFilter::default();
+        self.events = AckChannel::new(
+            buffer::D2C_EVENT,
+            ms(self.config.ack_timeout_ms),
+            self.config.ack_retries,
+        );
+        self.outbox.clear();
+        self.last_rx = Some(now);
+        self.next_ping = now;
+        self.status.controller_present = true;
+    }
+
+    fn world_send(&mut self, now: Duration, command: DroneCommand) -> Result<(), DroneError> {
+        self.world
+            .send(tick(now), command)
+            .map_err(|error| DroneError::World(Box::new(error)))
+    }
+
+    /// Take in one datagram from the controller.
+    pub fn on_datagram(&mut self, now: Duration, datagram: &[u8]) -> Result<(), DroneError> {
+        self.status.datagrams_in += 1;
+        let mut any_good = false;
+        for frame in frames(datagram) {
+            match frame {
+                Ok(frame) => {
+                    any_good = true;
+                    self.on_frame(now, frame)?;
+                }
+                Err(_) => self.status.bad_frames += 1,
+            }
+        }
+        if any_good {
+            self.last_rx = Some(now);
+            self.status.controller_present = true;
+        }
+        Ok(())
+    }
+
+    fn on_frame(&mut self, now: Duration, frame: Frame) -> Result<(), DroneError> {
+        if frame.frame_type == FrameType::Ack {
+            // pyparrot acks our ACKs on buffer 11 (doc §2.6): only ACKs for
+            // our event buffer count.
+            if let Some((buffer::D2C_EVENT, seq)) = frame.acknowledged() {
+                self.events.acked(seq);
+            }
+            return Ok(());
+        }
+        match frame.buffer_id {
+            buffer::PING => {
+                let seq = self.seqs.next(buffer::PONG);
+                self.outbox.push(Frame {
+                    frame_type: FrameType::Data,
+                    buffer_id: buffer::PONG,
+                    seq,
+                    payload: frame.payload,
+                });
+                Ok(())
+            }
+            buffer::PONG => Ok(()),
+            buffer_id => {
+                if let Some(ack) = ack_for(&frame, 0) {
+                    let seq = self.seqs.next(ack.buffer_id);
+                    self.outbox.push(Frame { seq, ..ack });
+                }
+                if !self.dups.accept(buffer_id, frame.seq) {
+                    self.status.duplicates += 1;
+                    return Ok(());
+                }
+                match Command::decode(&frame.payload) {
+                    Ok(command) => self.apply(now, command),
+                    Err(DecodeError::UnknownCommand { .. }) => {
+                        self.status.unknown_commands += 1;
+                        Ok(())
+                    }
+                    Err(_) => {
+                        self.status.bad_frames += 1;
+                        Ok(())
+                    }
+                }
+            }
+        }
+    }
+
+    fn event(&mut self, event: Event) {
+        // Every event this core builds has finite arguments and no interior
+        // NUL, so encoding cannot fail.
+        let Ok(payload) = event.encode() else {
+            return;
+        };
+        if event.frame_type() == FrameType::DataWithAck {
+            let forever = matches!(event, Event::AllSettingsChanged | Event::AllStatesChanged);
+            self.events.push(payload, forever);
+        } else {
+            let seq = self.seqs.next(buffer::D2C_NAVDATA);
+            self.outbox.push(Frame {
+                frame_type: FrameType::Data,
+                buffer_id: buffer::D2C_NAVDATA,
+                seq,
+                payload,
+            });
+        }
+    }
+
+    fn apply(&mut self, now: Duration, command: Command) -> Result<(), DroneError> {
+        self.status.commands_in += 1;
+        match command {
+            Command::Pcmd(pcmd) => {
+                self.status.pcmds_in += 1;
+                self.last_pcmd = Some(now);
+                self.status.holding_hover = false;
+                self.world_send(
+                    now,
+                    DroneCommand::Pilot(PilotCommand {
+                        roll_pct: pcmd.roll_pct,
+                        pitch_pct: pcmd.pitch_pct,
+                        yaw_pct: pcmd.yaw_pct,
+                        gaz_pct: pcmd.gaz_pct,
+                        flag: u8::from(pcmd.use_roll_pitch),
+                    }),
+                )?;
+            }
+            Command::TakeOff => {
+                self.status.takeoffs += 1;
+                self.world_send(now, DroneCommand::TakeOff)?;
+            }
+            Command::Landing => {
+                self.status.landings += 1;
+                self.world_send(now, DroneCommand::Land)?;
+            }
+            Command::Emergency => {
+                self.status.emergencies += 1;
+                self.world_send(now, DroneCommand::Emergency)?;
+            }
+            Command::FlatTrim => self.event(Event::FlatTrimChanged),
+            Command::CameraOrientationV2 { tilt_deg, .. } => {
+                // The Bebop 2's virtual gimbal limits (doc §7.1).
+                self.camera_tilt_deg = tilt_deg.clamp(-83.0, 17.0);
+                self.world_send(
+                    now,
+                    DroneCommand::CameraTilt {
+                        tilt_deg: self.camera_tilt_deg,
+                    },
+                )?;
+                self.event(Event::CameraOrientationV2 {
+                    tilt_deg: self.camera_tilt_deg,
+                    pan_deg: 0.0,
+                });
+            }
+            Command::TakePictureV2 => {
+                self.status.photos += 1;
+                self.world_send(now, DroneCommand::TakePhoto)?;
+                self.event(Event::PictureStateChangedV2 {
+                    state: PictureState::Busy,
+                    error: PictureStateError::Ok,
+                });
+                self.event(Event::PictureEventChanged {
+                    event: PictureEvent::Taken,
+                    error: PictureEventError::Ok,
+                });
+                self.event(Event::PictureStateChangedV2 {
+                    state: PictureState::Ready,
+                    error: PictureStateError::Ok,
+                });
+            }
+            Command::MaxAltitude { current_m } => {
+                set_current(&mut self.max_altitude_m, current_m);
+                self.event(Event::MaxAltitudeChanged {
+                    range_m: self.max_altitude_m,
+                });
+            }
+            Command::MaxTilt { current_deg } => {
+                set_current(&mut self.max_tilt_deg, current_deg);
+                self.event(Event::MaxTiltChanged {
+                    range_deg: self.max_tilt_deg,
+                });
+            }
+            Command::MaxVerticalSpeed { current_m_s } => {
+                set_current(&mut self.max_vertical_speed_m_s, current_m_s);
+                self.event(Event::MaxVerticalSpeedChanged {
+                    range_m_s: self.max_vertical_speed_m_s,
+                });
+            }
+            Command::MaxRotationSpeed { current_deg_s } => {
+                set_current(&mut self.max_rotation_speed_deg_s, current_deg_s);
+                self.event(Event::MaxRotationSpeedChanged {
+                    range_deg_s: self.max_rotation_speed_deg_s,
+                });
+            }
+            Command::VideoEnable { enable } => {
+                self.status.video_enabled = enable;
+                self.event(Event::VideoEnableChanged {
+                    state: self.video_state(),
+                });
+            }
+            Command::VideoStreamMode { mode } => {
+                self.stream_mode = mode;
+                self.event(Event::VideoStreamModeChanged { mode });
+            }
+            Command::AllSettings => {
+                for event in [
+                    Event::MaxAltitudeChanged {
+                        range_m: self.max_altitude_m,
+                    },
+                    Event::MaxTiltChanged {
+                        range_deg: self.max_tilt_deg,
+                    },
+                    Event::MaxVerticalSpeedChanged {
+                        range_m_s: self.max_vertical_speed_m_s,
+                    },
+                    Event::MaxRotationSpeedChanged {
+                        range_deg_s: self.max_rotation_speed_deg_s,
+                    },
+                    Event::VideoStreamModeChanged {
+                        mode: self.stream_mode,
+                    },
+                    Event::AllSettingsChanged,
+                ] {
+                    self.event(event);
+                }
+            }
+            Command::AllStates => {
+                let state = self.flying_state.unwrap_or_default();
+                self.event(Event::BatteryStateChanged {
+                    percent: self.battery_pct.unwrap_or(100),
+                });
+                for event in [
+                    Event::FlyingStateChanged { state },
+                    Event::AlertStateChanged { state: self.alert },
+                    Event::VideoEnableChanged {
+                        state: self.video_state(),
+                    },
+                    Event::CameraOrientationV2 {
+                        tilt_deg: self.camera_tilt_deg,
+                        pan_deg: 0.0,
+                    },
+                    Event::AllStatesChanged,
+                ] {
+                    self.event(event);
+                }
+            }
+            Command::CurrentDate { date } => self.event(Event::CurrentDateChanged { date }),
+            Command::CurrentTime { time } => self.event(Event::CurrentTimeChanged { time }),
+        }
+        Ok(())
+    }
+
+    fn video_state(&self) -> VideoEnableState {
+        if self.status.video_enabled {
+            VideoEnableState::Enabled
+        } else {
+            VideoEnableState::Disabled
+        }
+    }
+
+    /// Advance the world to `now`, apply the drone's own rules, and return
+    /// the datagrams due for the controller.
+    pub fn step(&mut self, now: Duration) -> Result<Vec<Vec<u8>>, DroneError> {
+        let present = self
+            .last_rx
+            .is_some_and(|t| now.saturating_sub(t) < ms(self.config.controller_gone_ms));
+        self.status.controller_present = present;
+        let pcmd_stale = self
+            .last_pcmd
+            .is_some_and(|t| now.saturating_sub(t) >= ms(self.config.pcmd_hold_ms));
+        if pcmd_stale && !self.status.holding_hover {
+            // The drone keeps the last PCMD only briefly (doc §6.2).
+            self.status.holding_hover = true;
+            self.world_send(now, DroneCommand::Pilot(PilotCommand::HOVER))?;
+        }
+        let inputs = self
+            .world
+            .poll(tick(now))
+            .map_err(|error| DroneError::World(Box::new(error)))?;
+        if let Some(telemetry) = inputs.telemetry {
+            self.on_telemetry(now, telemetry)?;
+        }
+        self.status.t = now;
+        let mut out = std::mem::take(&mut self.outbox);
+        if present {
+            let mut outcomes = Vec::new();
+            self.events.poll(now, &mut self.seqs, &mut outcomes);
+            for outcome in outcomes {
+                if let AckOutcome::Send(frame) | AckOutcome::Resend(frame) = outcome {
+                    out.push(frame);
+                }
+            }
+            if now >= self.next_ping {
+                let secs = u32::try_from(now.as_secs()).unwrap_or(u32::MAX);
+                let mut payload = secs.to_le_bytes().to_vec();
+                payload.extend_from_slice(&now.subsec_nanos().to_le_bytes());
+                out.push(Frame {
+                    frame_type: FrameType::Data,
+                    buffer_id: buffer::PING,
+                    seq: self.seqs.next(buffer::PING),
+                    payload,
+                });
+                self.next_ping = now + ms(self.config.ping_period_ms);
+            }
+        } else {
+            // Nobody listens: queued events wait for the next controller.
+            out.clear();
+        }
+        Ok(out.iter().filter_map(|frame| frame.encode().ok()).collect())
+    }
+
+    fn on_telemetry(&mut self, now: Duration, t: Telemetry) -> Result<(), DroneError> {
+        self.status.telemetry = Some(t);
+        if self.flying_state != Some(t.flying_state) {
+            self.flying_state = Some(t.flying_state);
+            self.event(Event::FlyingStateChanged {
+                state: t.flying_state,
+            });
+        }
+        if self.battery_pct != Some(t.battery_pct) {
+            self.battery_pct = Some(t.battery_pct);
+            self.event(Event::BatteryStateChanged {
+                percent: t.battery_pct,
+            });
+        }
+        let alert = if t.battery_pct <= self.config.critical_battery_pct {
+            AlertState::CriticalBattery
+        } else if t.battery_pct <= self.config.low_battery_pct {
+            AlertState::LowBattery
+        } else {
+            AlertState::None
+        };
+        if alert != self.alert {
+            self.alert = alert;
+            self.event(Event::AlertStateChanged { state: alert });
+        }
+        if t.battery_pct <= self.config.auto_land_battery_pct && airborne(self.flying_state) {
+            self.status.auto_landings += 1;
+            self.world_send(now, DroneCommand::Land)?;
+        }
+        let finite = |v: f32| if v.is_finite() { v } else { 0.0 };
+        self.event(Event::AttitudeChanged {
+            roll_rad: finite(t.roll_rad),
+            pitch_rad: finite(t.pitch_rad),
+            yaw_rad: finite(-t.yaw_rad),
+        });
+        let [vx, vy, vz] = t.velocity_world_m_s.map(finite);
+        self.event(Event::SpeedChanged {
+            speed_north_m_s: vx,
+            speed_east_m_s: -vy,
+            speed_down_m_s: -vz,
+        });
+        self.event(Event::AltitudeChanged {
+            altitude_m: f64::from(finite(t.altitude_m)),
+        });
+        self.event(Event::PositionChanged {
+            latitude_deg: 500.0,
+            longitude_deg: 500.0,
+            altitude_m: 500.0,
+        });
+        Ok(())
+    }
+
+    /// When [`DroneCore::step`] next has protocol work to do.
+    pub fn next_deadline(&self) -> Duration {
+        let mut deadline = self.next_ping;
+        if !self.outbox.is_empty() {
+            deadline = Duration::ZERO;
+        }
+        if let Some(t) = self.events.deadline() {
+            deadline = deadline.min(t);
+        }
+        deadline
+    }
+}
+
+fn set_current(range: &mut SettingRange, value: f32) {
+    range.current = value.clamp(range.min, range.max);
+}
+
+#[cfg(test)]
+#[path = "emulator_tests.rs"]
+mod tests;

@@ -1,0 +1,440 @@
+//! The emulator's sockets and threads around the pure [`DroneCore`].
+//!
+//! Contract: [`Emulator::start`] binds the TCP discovery port and the drone's
+//! UDP port on the bind address (127.0.0.1 unless told otherwise; port 0 =
+//! any free port, reported by [`Emulator::discovery_port`] /
+//! [`Emulator::c2d_port`]) and runs two threads: one answers handshakes (the
+//! reply names the UDP port and ends in NUL; the drone then talks to the TCP
+//! peer's address on the request's `d2c_port`; each handshake starts a fresh
+//! protocol session, the world flies on), the other owns the core and the
+//! world and steps them in real time on a monotonic clock started by
+//! `start`. Every datagram in both directions passes the seeded
+//! [`FaultInjector`]; during a cut the handshake is not answered either.
+//! Datagrams from anyone but the current controller are ignored.
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+use std::io::{Read, Write};
+use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, Sender, channel};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use skyframe_msgs::link::DroneLink;
+
+use crate::emulator::{DroneConfig, DroneCore, DroneError, DroneStatus};
+use crate::faults::{Direction, FaultInjector, Faults, FaultsError};
+use crate::handshake::{
+    DEFAULT_C2D_PORT, DISCOVERY_PORT, HandshakeError, HandshakeReply, HandshakeRequest,
+};
+
+/// How to run the emulator.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EmulatorOptions {
+    pub bind: IpAddr,
+    /// TCP discovery port; 0 = any free port.
+    pub discovery_port: u16,
+    /// The drone's UDP port; 0 = any free port.
+    pub c2d_port: u16,
+    pub drone: DroneConfig,
+    pub faults: Faults,
+    /// Seeds the fault draws.
+    pub seed: u64,
+}
+
+impl Default for EmulatorOptions {
+    fn default() -> Self {
+        Self {
+            bind: IpAddr::from([127, 0, 0, 1]),
+            discovery_port: DISCOVERY_PORT,
+            c2d_port: DEFAULT_C2D_PORT,
+            drone: DroneConfig::default(),
+            faults: Faults::default(),
+            seed: 1,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EmulatorError {
+    #[error("{what}: {source}")]
+    Io {
+        what: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Faults(#[from] FaultsError),
+    #[error(transparent)]
+    Drone(#[from] DroneError),
+    #[error("the emulator thread {0} panicked")]
+    Panicked(&'static str),
+}
+
+fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> EmulatorError {
+    let what = what.into();
+    move |source| EmulatorError::Io { what, source }
+}
+
+/// What the emulator is doing, for the CLI and for tests.
+#[derive(Debug, Clone, Default)]
+pub struct EmulatorStatus {
+    pub drone: DroneStatus,
+    /// Where the drone sends its datagrams.
+    pub controller: Option<SocketAddr>,
+    /// Handshakes answered.
+    pub sessions: u32,
+    /// Handshakes not answered (bad request, or during a cut).
+    pub refused_handshakes: u32,
+    pub cut_active: bool,
+    pub datagrams_dropped: u64,
+    pub error: Option<String>,
+}
+
+/// A running emulator; dropping it stops the threads.
+pub struct Emulator {
+    stop: Arc<AtomicBool>,
+    status: Arc<Mutex<EmulatorStatus>>,
+    threads: Vec<(&'static str, JoinHandle<Result<(), EmulatorError>>)>,
+    discovery_port: u16,
+    c2d_port: u16,
+    started: Instant,
+}
+
+fn lock(status: &Mutex<EmulatorStatus>) -> MutexGuard<'_, EmulatorStatus> {
+    // Plain values: a poisoned lock still holds a usable status.
+    status
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+impl Emulator {
+    /// Bind the ports and fly `world` in real time.
+    pub fn start<W>(world: W, options: &EmulatorOptions) -> Result<Self, EmulatorError>
+    where
+        W: DroneLink + Send + 'static,
+    {
+        let injector = FaultInjector::new(options.faults, options.seed)?;
+        let listener = TcpListener::bind((options.bind, options.discovery_port)).map_err(io(
+            format!("bind TCP {}:{}", options.bind, options.discovery_port),
+        ))?;
+        listener
+            .set_nonblocking(true)
+            .map_err(io("TCP non-blocking"))?;
+        let socket = UdpSocket::bind((options.bind, options.c2d_port)).map_err(io(format!(
+            "bind UDP {}:{}",
+            options.bind, options.c2d_port
+        )))?;
+        let discovery_port = listener.local_addr().map_err(io("TCP address"))?.port();
+        let c2d_port = socket.local_addr().map_err(io("UDP address"))?.port();
+        let started = Instant::now();
+        let stop = Arc::new(AtomicBool::new(false));
+        let status = Arc::new(Mutex::new(EmulatorStatus::default()));
+        let (controllers, new_controllers) = channel();
+        let discovery = Discovery {
+            listener,
+            c2d_port,
+            faults: options.faults,
+            started,
+            controllers,
+            stop: Arc::clone(&stop),
+            status: Arc::clone(&status),
+        };
+        let radio = Radio {
+            core: DroneCore::new(world, options.drone),
+            socket,
+            injector,
+            started,
+            new_controllers,
+            controller: None,
+            in_flight: BinaryHeap::new(),
+            order: 0,
+            stop: Arc::clone(&stop),
+            status: Arc::clone(&status),
+        };
+        let mut threads = Vec::new();
+        for (name, body) in [
+            (
+                "bebop-emu-tcp",
+                Box::new(move || discovery.run()) as Box<dyn FnOnce() -> _ + Send>,
+            ),
+            ("bebop-emu-udp", Box::new(move || radio.run())),
+        ] {
+            let handle = std::thread::Builder::new()
+                .name(name.into())
+                .spawn(body)
+                .map_err(io(format!("spawn {name}")))?;
+            threads.push((name, handle));
+        }
+        Ok(Self {
+            stop,
+            status,
+            threads,
+            discovery_port,
+            c2d_port,
+            started,
+        })
+    }
+
+    pub fn discovery_port(&self) -> u16 {
+        self.discovery_port
+    }
+
+    pub fn c2d_port(&self) -> u16 {
+        self.c2d_port
+    }
+
+    /// The instant the emulator clock reads zero (`cut_at_s` counts from it).
+    pub fn started(&self) -> Instant {
+        self.started
+    }
+
+    pub fn status(&self) -> EmulatorStatus {
+        lock(&self.status).clone()
+    }
+
+    /// Whether both threads still run.
+    pub fn running(&self) -> bool {
+        self.threads.iter().all(|(_, t)| !t.is_finished())
+    }
+
+    /// Stop the threads; the first error one of them hit, if any.
+    pub fn stop(mut self) -> Result<(), EmulatorError> {
+        self.shutdown()
+    }
+
+    fn shutdown(&mut self) -> Result<(), EmulatorError> {
+        self.stop.store(true, Ordering::Relaxed);
+        let mut result = Ok(());
+        for (name, thread) in self.threads.drain(..) {
+            let outcome = thread.join().unwrap_or(Err(EmulatorError::Panicked(name)));
+            if result.is_ok() {
+                result = outcome;
+            }
+        }
+        result
+    }
+}
+
+impl Drop for Emulator {
+    fn drop(&mut self) {
+        let _ = self.shutdown();
+    }
+}
+
+/// The TCP 44444 side.
+struct Discovery {
+    listener: TcpListener,
+    c2d_port: u16,
+    faults: Faults,
+    started: Instant,
+    controllers: Sender<SocketAddr>,
+    stop: Arc<AtomicBool>,
+    status: Arc<Mutex<EmulatorStatus>>,
+}
+
+impl Discovery {
+    fn run(self) -> Result<(), EmulatorError> {
+        while !self.stop.load(Ordering::Relaxed) {
+            match self.listener.accept() {
+                Ok((stream, peer)) => {
+                    let answered = if self.faults.cut_active(self.started.elapsed()) {
+                        false
+                    } else {
+                        match self.answer(stream, peer) {
+                            Ok(d2c) => self.controllers.send(d2c).is_ok(),
+                            Err(error) => {
+                                tracing::warn!(%peer, %error, "handshake refused");
+                                false
+                            }
+                        }
+                    };
+                    let mut status = lock(&self.status);
+                    if answered {
+                        status.sessions += 1;
+                    } else {
+                        status.refused_handshakes += 1;
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                Err(e) => return Err(io("TCP accept")(e)),
+            }
+        }
+        Ok(())
+    }
+
+    /// Read one request, answer it; the controller's UDP address.
+    fn answer(
+        &self,
+        mut stream: TcpStream,
+        peer: SocketAddr,
+    ) -> Result<SocketAddr, HandshakeFailure> {
+        stream.set_nonblocking(false)?;
+        stream.set_read_timeout(Some(Duration::from_secs(2)))?;
+        let mut request = Vec::new();
+        let mut chunk = [0u8; 512];
+        // The request has no terminator: it is complete when it parses.
+        let parsed = loop {
+            let n = stream.read(&mut chunk)?;
+            if n == 0 {
+                break HandshakeRequest::parse(&request)?;
+            }
+            request.extend_from_slice(&chunk[..n]);
+            match HandshakeRequest::parse(&request) {
+                Ok(parsed) => break parsed,
+                Err(HandshakeError::Json { .. }) if request.len() < 4096 => {}
+                Err(error) => return Err(error.into()),
+            }
+        };
+        stream.write_all(&HandshakeReply::accept(self.c2d_port).to_bytes()?)?;
+        Ok(SocketAddr::new(peer.ip(), parsed.d2c_port))
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+enum HandshakeFailure {
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    #[error(transparent)]
+    Handshake(#[from] HandshakeError),
+}
+
+/// A datagram on its way, released at `.0`.
+type InFlight = Reverse<(Duration, u64, DirectionKey, Vec<u8>)>;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum DirectionKey {
+    ToDrone,
+    ToController,
+}
+
+/// The UDP side: the core, the world and the faulty air between.
+struct Radio<W> {
+    core: DroneCore<W>,
+    socket: UdpSocket,
+    injector: FaultInjector,
+    started: Instant,
+    new_controllers: Receiver<SocketAddr>,
+    controller: Option<SocketAddr>,
+    in_flight: BinaryHeap<InFlight>,
+    order: u64,
+    stop: Arc<AtomicBool>,
+    status: Arc<Mutex<EmulatorStatus>>,
+}
+
+/// Longest wait between two world steps.
+const MAX_WAIT: Duration = Duration::from_millis(10);
+
+impl<W: DroneLink> Radio<W> {
+    fn run(mut self) -> Result<(), EmulatorError> {
+        let result = self.run_inner();
+        if let Err(error) = &result {
+            lock(&self.status).error = Some(error.to_string());
+        }
+        result
+    }
+
+    fn now(&self) -> Duration {
+        self.started.elapsed()
+    }
+
+    fn enqueue(&mut self, now: Duration, direction: DirectionKey, datagram: Vec<u8>) {
+        let way = match direction {
+            DirectionKey::ToDrone => Direction::ToDrone,
+            DirectionKey::ToController => Direction::ToController,
+        };
+        let arrivals = self.injector.route(now, way);
+        if arrivals.is_empty() {
+            lock(&self.status).datagrams_dropped += 1;
+        }
+        for at in arrivals {
+            self.order += 1;
+            self.in_flight
+                .push(Reverse((at, self.order, direction, datagram.clone())));
+        }
+    }
+
+    fn run_inner(&mut self) -> Result<(), EmulatorError> {
+        let mut buf = vec![0u8; 65_536];
+        while !self.stop.load(Ordering::Relaxed) {
+            let now = self.now();
+            while let Ok(controller) = self.new_controllers.try_recv() {
+                tracing::info!(%controller, "controller connected");
+                self.controller = Some(controller);
+                self.in_flight.clear();
+                self.core.new_session(now);
+            }
+            let mut deadline = self.core.next_deadline();
+            if let Some(Reverse((at, ..))) = self.in_flight.peek() {
+                deadline = deadline.min(*at);
+            }
+            let wait = deadline
+                .saturating_sub(now)
+                .clamp(Duration::from_micros(200), MAX_WAIT);
+            self.socket
+                .set_read_timeout(Some(wait))
+                .map_err(io("UDP read timeout"))?;
+            match self.socket.recv_from(&mut buf) {
+                Ok((n, from)) => {
+                    if self.controller.is_some_and(|c| c.ip() == from.ip()) {
+                        let now = self.now();
+                        self.enqueue(now, DirectionKey::ToDrone, buf[..n].to_vec());
+                    }
+                }
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::TimedOut
+                            | std::io::ErrorKind::Interrupted
+                            | std::io::ErrorKind::ConnectionRefused
+                    ) => {}
+                Err(e) => return Err(io("UDP receive")(e)),
+            }
+            let now = self.now();
+            self.deliver(now, DirectionKey::ToDrone)?;
+            for datagram in self.core.step(now)? {
+                self.enqueue(now, DirectionKey::ToController, datagram);
+            }
+            self.deliver(now, DirectionKey::ToController)?;
+            let mut status = lock(&self.status);
+            status.drone = self.core.status();
+            status.controller = self.controller;
+            status.cut_active = self.injector.faults().cut_active(now);
+        }
+        Ok(())
+    }
+
+    /// Hand over everything due by `now`, in arrival order.
+    fn deliver(&mut self, now: Duration, direction: DirectionKey) -> Result<(), EmulatorError> {
+        let mut later = Vec::new();
+        while let Some(Reverse((at, ..))) = self.in_flight.peek() {
+            if *at > now {
+                break;
+            }
+            let Some(Reverse((at, order, way, datagram))) = self.in_flight.pop() else {
+                break;
+            };
+            if way != direction {
+                later.push(Reverse((at, order, way, datagram)));
+                continue;
+            }
+            match way {
+                DirectionKey::ToDrone => self.core.on_datagram(now, &datagram)?,
+                DirectionKey::ToController => {
+                    if let Some(controller) = self.controller
+                        && let Err(e) = self.socket.send_to(&datagram, controller)
+                    {
+                        tracing::debug!(error = %e, "UDP send to the controller failed");
+                    }
+                }
+            }
+        }
+        self.in_flight.extend(later);
+        Ok(())
+    }
+}

@@ -1,0 +1,243 @@
+//! Drone-side tests with a scripted world and a simulated clock.
+
+use std::convert::Infallible;
+
+use super::*;
+use proptest::prelude::*;
+use skyframe_msgs::link::LinkInputs;
+
+const MS: Duration = Duration::from_millis(1);
+
+#[derive(Default)]
+struct ScriptedWorld {
+    commands: Vec<(u64, DroneCommand)>,
+    next_telemetry: Option<Telemetry>,
+}
+
+impl DroneLink for ScriptedWorld {
+    type Error = Infallible;
+
+    fn send(&mut self, tick: Tick, command: DroneCommand) -> Result<(), Infallible> {
+        self.commands.push((tick.t_ns, command));
+        Ok(())
+    }
+
+    fn poll(&mut self, _tick: Tick) -> Result<LinkInputs, Infallible> {
+        Ok(LinkInputs {
+            telemetry: self.next_telemetry.take(),
+            ..LinkInputs::default()
+        })
+    }
+}
+
+fn core() -> DroneCore<ScriptedWorld> {
+    let mut core = DroneCore::new(ScriptedWorld::default(), DroneConfig::default());
+    core.new_session(Duration::ZERO);
+    core
+}
+
+fn command(command: &Command, seq: u8) -> Vec<u8> {
+    command.to_frame(seq).unwrap().encode().unwrap()
+}
+
+fn decoded(datagrams: &[Vec<u8>]) -> Vec<Frame> {
+    datagrams
+        .iter()
+        .flat_map(|d| {
+            assert_eq!(
+                frames(d).count(),
+                1,
+                "one frame per datagram (node-bebop reads only the first)"
+            );
+            frames(d).map(|f| f.unwrap())
+        })
+        .collect()
+}
+
+fn events_on(frames: &[Frame], buffer_id: u8) -> Vec<(u8, Event)> {
+    frames
+        .iter()
+        .filter(|f| f.buffer_id == buffer_id && f.frame_type != FrameType::Ack)
+        .map(|f| (f.seq, Event::decode(&f.payload).unwrap()))
+        .collect()
+}
+
+#[test]
+fn take_off_is_acked_applied_once_and_its_duplicate_acked_again() {
+    let mut c = core();
+    let take_off = [0x04, 0x0b, 0x01, 0x0b, 0, 0, 0, 0x01, 0x00, 0x01, 0x00];
+    c.on_datagram(MS, &take_off).unwrap();
+    c.on_datagram(2 * MS, &take_off).unwrap();
+    let out = c.step(3 * MS).unwrap();
+    // Doc §2.10: the drone's ACK for buffer 11 seq 1.
+    assert!(out.contains(&vec![0x01, 0x8b, 0x01, 0x08, 0, 0, 0, 0x01]));
+    assert!(out.contains(&vec![0x01, 0x8b, 0x02, 0x08, 0, 0, 0, 0x01]));
+    let take_offs = c
+        .world()
+        .commands
+        .iter()
+        .filter(|(_, cmd)| *cmd == DroneCommand::TakeOff)
+        .count();
+    assert_eq!(take_offs, 1);
+    assert_eq!(c.status().duplicates, 1);
+}
+
+#[test]
+fn acks_of_acks_and_unknown_commands_are_harmless() {
+    let mut c = core();
+    // pyparrot acks the drone's ACK on buffer 11 (type 1).
+    c.on_datagram(MS, &[0x01, 0x0b, 0x01, 0x08, 0, 0, 0, 0x01])
+        .unwrap();
+    // moveBy (1,0,7) is not modelled: still acked.
+    let move_by = [
+        0x04, 0x0b, 0x06, 0x1b, 0, 0, 0, 0x01, 0x00, 0x07, 0x00, 0x00, 0x00, 0x80, 0x3f, 0, 0, 0,
+        0, 0, 0, 0, 0xbf, 0, 0, 0x80, 0x3e,
+    ];
+    c.on_datagram(2 * MS, &move_by).unwrap();
+    let out = c.step(3 * MS).unwrap();
+    assert!(out.contains(&vec![0x01, 0x8b, 0x01, 0x08, 0, 0, 0, 0x06]));
+    assert_eq!(c.status().unknown_commands, 1);
+    assert!(c.world().commands.is_empty());
+}
+
+#[test]
+fn all_settings_and_all_states_end_with_their_changed_event() {
+    let mut c = core();
+    c.on_datagram(MS, &command(&Command::AllSettings, 1))
+        .unwrap();
+    c.on_datagram(MS, &command(&Command::AllStates, 2)).unwrap();
+    let mut got = Vec::new();
+    let mut t = 2 * MS;
+    for _ in 0..40 {
+        let frames = decoded(&c.step(t).unwrap());
+        for (seq, event) in events_on(&frames, buffer::D2C_EVENT) {
+            got.push(event);
+            let ack = Frame {
+                frame_type: FrameType::Ack,
+                buffer_id: buffer::D2C_EVENT + buffer::ACK_OFFSET,
+                seq: 1,
+                payload: vec![seq],
+            };
+            c.on_datagram(t, &ack.encode().unwrap()).unwrap();
+        }
+        t += MS;
+    }
+    let settings_end = got
+        .iter()
+        .position(|e| *e == Event::AllSettingsChanged)
+        .unwrap();
+    let states_end = got
+        .iter()
+        .position(|e| *e == Event::AllStatesChanged)
+        .unwrap();
+    assert!(
+        got[..settings_end]
+            .iter()
+            .any(|e| matches!(e, Event::MaxTiltChanged { range_deg } if range_deg.current == 15.0))
+    );
+    assert!(settings_end < states_end);
+    assert!(
+        got[settings_end..states_end].contains(&Event::FlyingStateChanged {
+            state: FlyingState::Landed
+        })
+    );
+}
+
+#[test]
+fn without_pcmd_the_drone_hovers_on_its_own() {
+    let mut c = core();
+    let pcmd = Command::Pcmd(crate::command::Pcmd {
+        use_roll_pitch: true,
+        pitch_pct: 40,
+        ..Default::default()
+    });
+    c.on_datagram(Duration::ZERO, &command(&pcmd, 1)).unwrap();
+    c.step(499 * MS).unwrap();
+    assert!(!c.status().holding_hover);
+    c.step(500 * MS).unwrap();
+    assert!(c.status().holding_hover);
+    assert_eq!(
+        c.world().commands.last(),
+        Some(&(500_000_000, DroneCommand::Pilot(PilotCommand::HOVER)))
+    );
+    c.step(6000 * MS).unwrap();
+    assert!(!c.status().controller_present, "5 s of silence");
+    assert!(c.step(6100 * MS).unwrap().is_empty(), "nobody to talk to");
+}
+
+#[test]
+fn telemetry_becomes_navdata_in_north_east_down() {
+    let mut c = core();
+    c.world_mut().next_telemetry = Some(Telemetry {
+        t_ns: 0,
+        flying_state: FlyingState::Flying,
+        roll_rad: 0.1,
+        pitch_rad: -0.2,
+        yaw_rad: 0.5,
+        velocity_world_m_s: [1.0, 2.0, 3.0],
+        altitude_m: 1.25,
+        battery_pct: 87,
+    });
+    let frames = decoded(&c.step(MS).unwrap());
+    let navdata: Vec<Event> = events_on(&frames, buffer::D2C_NAVDATA)
+        .into_iter()
+        .map(|(_, e)| e)
+        .collect();
+    assert!(navdata.contains(&Event::AttitudeChanged {
+        roll_rad: 0.1,
+        pitch_rad: -0.2,
+        yaw_rad: -0.5
+    }));
+    assert!(navdata.contains(&Event::SpeedChanged {
+        speed_north_m_s: 1.0,
+        speed_east_m_s: -2.0,
+        speed_down_m_s: -3.0
+    }));
+    assert!(navdata.contains(&Event::AltitudeChanged { altitude_m: 1.25 }));
+    assert!(navdata.contains(&Event::BatteryStateChanged { percent: 87 }));
+    let first_event = events_on(&frames, buffer::D2C_EVENT);
+    assert_eq!(
+        first_event,
+        vec![(
+            1,
+            Event::FlyingStateChanged {
+                state: FlyingState::Flying
+            }
+        )]
+    );
+}
+
+#[test]
+fn the_drone_lands_itself_on_an_empty_battery_and_alerts_before() {
+    let mut c = core();
+    let sample = |battery_pct| Telemetry {
+        flying_state: FlyingState::Hovering,
+        battery_pct,
+        ..Telemetry::default()
+    };
+    c.world_mut().next_telemetry = Some(sample(9));
+    c.step(MS).unwrap();
+    assert_eq!(c.status().auto_landings, 0);
+    c.world_mut().next_telemetry = Some(sample(5));
+    c.step(2 * MS).unwrap();
+    assert_eq!(c.status().auto_landings, 1);
+    assert_eq!(
+        c.world().commands.last(),
+        Some(&(2_000_000, DroneCommand::Land))
+    );
+    assert_eq!(c.status().emergencies, 0, "never an Emergency by itself");
+}
+
+proptest! {
+    #[test]
+    fn arbitrary_datagrams_never_panic(
+        datagrams in proptest::collection::vec(proptest::collection::vec(any::<u8>(), 0..80), 1..20),
+    ) {
+        let mut c = core();
+        for (i, d) in datagrams.iter().enumerate() {
+            let t = MS * (10 * i as u32);
+            c.on_datagram(t, d).unwrap();
+            c.step(t).unwrap();
+        }
+    }
+}
