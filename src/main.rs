@@ -30,6 +30,8 @@ enum Command {
     Sim(cli::sim::SimArgs),
     /// Camera pose from the ArUco marker at the world origin, for each image.
     Locate(cli::locate::LocateArgs),
+    /// Run the perception or slam-lite node as its own process on the daemon's bus.
+    Node(cli::node::NodeArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -48,6 +50,7 @@ fn main() -> std::process::ExitCode {
         Command::Replay(args) => cli::replay::run(args),
         Command::Sim(args) => cli::sim::run(args),
         Command::Locate(args) => cli::locate::run(args),
+        Command::Node(args) => cli::node::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

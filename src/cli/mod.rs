@@ -2,6 +2,7 @@
 //! that wires library crates; none holds algorithm code.
 
 pub mod locate;
+pub mod node;
 pub mod plan;
 pub mod replay;
 pub mod run;

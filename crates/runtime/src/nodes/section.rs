@@ -355,6 +355,44 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_config_documents_the_defaults() {
+        let shipped: toml::Table = include_str!(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/skyframe.toml"
+        ))
+        .parse()
+        .expect("config/skyframe.toml");
+        let perception =
+            PerceptionSection::from_value(&shipped["perception"]).expect("[perception]");
+        let default = PerceptionSection::default();
+        assert_eq!(
+            (
+                perception.enabled,
+                perception.run_as,
+                perception.track,
+                &perception.detector
+            ),
+            (
+                default.enabled,
+                default.run_as,
+                default.track,
+                &default.detector
+            )
+        );
+        let slam = SlamSection::from_value(&shipped["slam"]).expect("[slam]");
+        let default = SlamSection::default();
+        assert_eq!(
+            (slam.enabled, slam.run_as, &slam.camera, &slam.marker),
+            (
+                default.enabled,
+                default.run_as,
+                &default.camera,
+                &default.marker
+            )
+        );
+    }
+
+    #[test]
     fn a_missing_camera_file_is_named() {
         let section =
             SlamSection::from_value(&value("camera = \"/no/such/camera.toml\"")).expect("parse");

@@ -1,0 +1,181 @@
+//! `skyframe node perception` as a separate process: it joins the test's
+//! bus instance (given by `--instance`, overriding the config), detects the
+//! people in rendered sim frames the test publishes, publishes its status,
+//! and exits cleanly on SIGTERM with a summary. Bad invocations fail before
+//! joining any bus, naming what is wrong.
+//!
+//! The detector is the Haar full-body cascade: OpenCV's HOG finds none of
+//! the sim renderer's cylinder people (see crates/runtime/tests/runtime_nodes.rs).
+
+use std::io::Read;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use skyframe_msgs::{CameraFrameHeader, Detections, topics};
+use skyframe_perception::Detection;
+use skyframe_perception::eval::match_frame;
+use skyframe_runtime::bus::{Bus, Latest};
+use skyframe_runtime::nodes::{NodeStatus, PERCEPTION_STATUS_TOPIC};
+use skyframe_sim::Scene;
+use skyframe_sim::camera::{CameraPose, Intrinsics};
+
+fn skyframe() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_skyframe"))
+}
+
+fn write_config(dir: &Path, perception: &str) -> std::path::PathBuf {
+    let path = dir.join("skyframe.toml");
+    let text =
+        format!("[runtime]\ninstance = \"not-the-test-instance\"\n[perception]\n{perception}\n");
+    std::fs::write(&path, text).expect("write config");
+    path
+}
+
+const CASCADE: &str =
+    "detector = \"cascade\"\npath = \"/usr/share/opencv4/haarcascades/haarcascade_fullbody.xml\"";
+
+fn boxes(detections: &Detections) -> Vec<Detection> {
+    detections
+        .boxes()
+        .iter()
+        .map(|b| Detection {
+            u0_px: f64::from(b.u0_px),
+            v0_px: f64::from(b.v0_px),
+            u1_px: f64::from(b.u1_px),
+            v1_px: f64::from(b.v1_px),
+            confidence: f64::from(b.confidence),
+        })
+        .collect()
+}
+
+fn stderr_of(child: &mut Child) -> String {
+    let mut text = String::new();
+    if let Some(stderr) = child.stderr.as_mut() {
+        let _ = stderr.read_to_string(&mut text);
+    }
+    text
+}
+
+#[test]
+fn a_perception_process_serves_the_test_instance_and_stops_on_sigterm() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = write_config(
+        dir.path(),
+        &format!("enabled = true\nrun_as = \"process\"\n{CASCADE}"),
+    );
+    let instance = format!("test-node-process-{}", std::process::id());
+    let mut child = skyframe()
+        .args(["node", "perception", "--config"])
+        .arg(&config)
+        .args(["--instance", &instance])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start skyframe node");
+
+    let bus = Bus::new(&instance, "test").expect("bus");
+    let frames = bus.frame_publisher().expect("frames");
+    let mut detections: Latest<Detections> = bus.subscriber(topics::DETECTIONS).expect("sub");
+    let mut status: Latest<NodeStatus> = bus.subscriber(PERCEPTION_STATUS_TOPIC).expect("sub");
+    let scene = Scene::builtin("three-people").expect("scene");
+    let pose = CameraPose {
+        position_world_m: [0.0, 0.0, 1.2],
+        yaw_rad: std::f64::consts::FRAC_PI_2,
+        tilt_rad: 0.0,
+    };
+    let truth = skyframe_sim::truth::true_detections(&scene, &Intrinsics::BEBOP2, &pose);
+
+    // The process needs a moment to start; history is off, so keep sending
+    // (each frame with a new capture time) until a result comes back. The
+    // bound only turns a hang into a failure.
+    let mut found = None;
+    for k in 1..=1200_u64 {
+        if let Some(exit) = child.try_wait().expect("poll child") {
+            panic!(
+                "skyframe node exited early ({exit}): {}",
+                stderr_of(&mut child)
+            );
+        }
+        let frame = skyframe_sim::render::render(&scene, &pose, &Intrinsics::BEBOP2, k);
+        frames
+            .publish(
+                CameraFrameHeader {
+                    t_ns: k,
+                    width_px: frame.width_px,
+                    height_px: frame.height_px,
+                },
+                &frame.bgr,
+            )
+            .expect("publish");
+        std::thread::sleep(Duration::from_millis(100));
+        if let Some(d) = detections.newest().expect("receive") {
+            found = Some((k, d));
+            break;
+        }
+    }
+    let (sent, found) = found.expect("no detections from the node process");
+    assert!(
+        (1..=sent).contains(&found.t_ns),
+        "detections carry the capture time of a frame sent ({} of 1..={sent})",
+        found.t_ns
+    );
+    let counts = match_frame(&boxes(&truth), &boxes(&found));
+    assert_eq!((counts.found, counts.false_positives), (3, 0), "{found:?}");
+    let node_status = status
+        .newest()
+        .expect("receive")
+        .expect("the node publishes its status");
+    assert!(node_status.results_published >= 1, "{node_status:?}");
+    assert_eq!(node_status.frame_errors, 0);
+
+    let killed = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(killed.success());
+    let output = child.wait_with_output().expect("wait");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "exit {}: {}",
+        output.status,
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert!(
+        stdout.contains(&format!("perception on instance {instance}:"))
+            && stdout.contains("results published"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn a_node_the_config_does_not_hand_to_a_process_is_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    for (table, expected) in [
+        ("enabled = true", "run_as = \"process\""),
+        (
+            "enabled = true\nrun_as = \"process\"\ndetector = \"cascade\"\npath = \"/no/such.xml\"",
+            "/no/such.xml",
+        ),
+        (
+            "enabled = true\nrun_as = \"process\"\nwin_stride = 8",
+            "win_stride",
+        ),
+    ] {
+        let config = write_config(dir.path(), table);
+        let output = skyframe()
+            .args(["node", "perception", "--config"])
+            .arg(&config)
+            .output()
+            .expect("run");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "{table}: {stderr}");
+        assert!(stderr.contains(expected), "{table}: {stderr}");
+    }
+    let output = skyframe()
+        .args(["node", "mapping", "--config", "x.toml"])
+        .output()
+        .expect("run");
+    assert_eq!(output.status.code(), Some(2), "clap rejects unknown names");
+}
