@@ -43,6 +43,14 @@ pub enum SlamError {
         expected: &'static str,
         value: f64,
     },
+    #[error("tracker config `{field}` must be {expected}, got {value}")]
+    InvalidTrackerField {
+        field: &'static str,
+        expected: &'static str,
+        value: f64,
+    },
+    #[error("telemetry field `{field}` must be finite, got {value}")]
+    InvalidTelemetry { field: &'static str, value: f64 },
     #[error("OpenCV {call}: {source}")]
     OpenCv {
         call: &'static str,

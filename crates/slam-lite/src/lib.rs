@@ -12,11 +12,17 @@
 
 mod camera;
 mod error;
+pub mod fusion;
 mod marker;
 pub mod synthetic;
+mod tracker;
+pub mod vo;
 
 pub use camera::CameraModel;
 pub use error::SlamError;
 pub use marker::{ArucoDictionary, MarkerConfig, MarkerFix, MarkerLocator, read_image};
 /// Re-exported so callers build poses with the same nalgebra version.
 pub use nalgebra;
+pub use skyframe_msgs::TrackingState;
+pub use tracker::{MAX_QUEUED_TELEMETRY, PoseSource, PoseTracker, PoseTrackerConfig, TrackedPose};
+pub use vo::{VisualOdometry, VoConfig, VoOutput, VoQuality};

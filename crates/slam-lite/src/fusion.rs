@@ -1,0 +1,385 @@
+//! The fusion filter: an extended Kalman filter over the body's world
+//! position, world velocity and the yaw offset between the drone's own
+//! heading reference and the marker's world frame, fed by Bebop 2 telemetry
+//! (world velocity, altitude, attitude at ~5 Hz) and by vision poses (marker
+//! or visual odometry). Contract: pure and deterministic — time is the
+//! caller's `t_ns`, nothing reads a clock, the same calls give bit-identical
+//! states. Time never runs backwards inside the filter: a sample stamped
+//! before the filter's time is applied at the filter's time.
+//!
+//! State `x = [p_x, p_y, p_z, v_x, v_y, v_z, δ]` (world metres, m/s, rad).
+//! The world yaw of the body is `ψ = ψ_tel + δ`, where `ψ_tel` is the newest
+//! telemetry yaw (0 before any telemetry), so a vision yaw measures δ and the
+//! telemetry velocity (in the drone's heading frame) is `R_z(−δ) v`. Roll and
+//! pitch are not estimated: they come from the newest telemetry, or from the
+//! newest vision pose while no telemetry has arrived.
+//!
+//! Process model: constant velocity driven by white acceleration noise of
+//! spectral density `accel_noise_m_s2²`, δ a random walk.
+
+use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
+
+type State = SVector<f64, 7>;
+type Cov = SMatrix<f64, 7, 7>;
+
+const NS_PER_S: f64 = 1e9;
+/// A first estimate of δ is unknown within ±π.
+const INITIAL_YAW_OFFSET_VAR_RAD2: f64 = std::f64::consts::PI * std::f64::consts::PI;
+/// Before any position measurement the filter knows nothing of where it is.
+const INITIAL_POSITION_VAR_M2: f64 = 100.0;
+const INITIAL_VELOCITY_VAR_M2_S2: f64 = 4.0;
+
+/// Noise figures of the filter (all standard deviations).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FusionNoise {
+    pub accel_noise_m_s2: f64,
+    pub yaw_offset_noise_rad_s: f64,
+    pub telemetry_velocity_sigma_m_s: f64,
+    pub telemetry_altitude_sigma_m: f64,
+    pub telemetry_attitude_sigma_rad: f64,
+}
+
+/// One telemetry sample as the filter uses it (already checked finite).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TelemetrySample {
+    pub t_ns: u64,
+    pub roll_rad: f64,
+    pub pitch_rad: f64,
+    pub yaw_rad: f64,
+    /// In the drone's own heading frame (x along its yaw-zero direction, z up).
+    pub velocity_m_s: Vector3<f64>,
+    /// Height above take-off, which the world frame puts at z = 0 (the floor).
+    pub altitude_m: f64,
+}
+
+/// A vision pose of the body with its standard deviations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VisionMeasurement {
+    pub position_m: Vector3<f64>,
+    pub rotation: UnitQuaternion<f64>,
+    pub position_sigma_m: f64,
+    pub yaw_sigma_rad: f64,
+}
+
+/// The filter.
+#[derive(Debug, Clone)]
+pub struct FusionFilter {
+    noise: FusionNoise,
+    t_ns: Option<u64>,
+    x: State,
+    p: Cov,
+    /// Newest telemetry attitude, if any.
+    telemetry: Option<TelemetrySample>,
+    /// Roll and pitch of the newest vision pose, used until telemetry arrives.
+    vision_roll_pitch_rad: Option<(f64, f64)>,
+    /// Whether a position measurement has been applied yet.
+    has_position: bool,
+}
+
+impl FusionFilter {
+    pub fn new(noise: FusionNoise) -> Self {
+        let mut p = Cov::zeros();
+        for i in 0..3 {
+            p[(i, i)] = INITIAL_POSITION_VAR_M2;
+            p[(i + 3, i + 3)] = INITIAL_VELOCITY_VAR_M2_S2;
+        }
+        p[(6, 6)] = INITIAL_YAW_OFFSET_VAR_RAD2;
+        FusionFilter {
+            noise,
+            t_ns: None,
+            x: State::zeros(),
+            p,
+            telemetry: None,
+            vision_roll_pitch_rad: None,
+            has_position: false,
+        }
+    }
+
+    /// Whether any vision pose has anchored the position yet.
+    pub fn has_position(&self) -> bool {
+        self.has_position
+    }
+
+    /// Advances the state to `t_ns` (no-op for an earlier time).
+    pub fn predict(&mut self, t_ns: u64) {
+        let Some(from_ns) = self.t_ns else {
+            self.t_ns = Some(t_ns);
+            return;
+        };
+        if t_ns <= from_ns {
+            return;
+        }
+        let dt = (t_ns - from_ns) as f64 / NS_PER_S;
+        self.t_ns = Some(t_ns);
+        let mut f = Cov::identity();
+        for i in 0..3 {
+            f[(i, i + 3)] = dt;
+        }
+        self.x = f * self.x;
+        // Discrete white-acceleration noise per axis: q·[dt³/3 dt²/2; dt²/2 dt].
+        let q_a = self.noise.accel_noise_m_s2.powi(2);
+        let mut q = Cov::zeros();
+        for i in 0..3 {
+            q[(i, i)] = q_a * dt.powi(3) / 3.0;
+            q[(i, i + 3)] = q_a * dt.powi(2) / 2.0;
+            q[(i + 3, i)] = q_a * dt.powi(2) / 2.0;
+            q[(i + 3, i + 3)] = q_a * dt;
+        }
+        q[(6, 6)] = self.noise.yaw_offset_noise_rad_s.powi(2) * dt;
+        self.p = f * self.p * f.transpose() + q;
+    }
+
+    /// Applies one telemetry sample: its velocity and altitude, and keeps
+    /// its attitude for the output.
+    pub fn update_telemetry(&mut self, sample: &TelemetrySample) {
+        self.predict(sample.t_ns);
+        // δ is the constant offset between the two heading references, so a
+        // new telemetry yaw turns ψ with it and leaves δ alone.
+        self.telemetry = Some(*sample);
+        let (s, c) = self.x[6].sin_cos();
+        let (vx, vy) = (self.x[3], self.x[4]);
+        // h(x) = R_z(−δ) v
+        let predicted = Vector3::new(c * vx + s * vy, -s * vx + c * vy, self.x[5]);
+        let mut h = SMatrix::<f64, 3, 7>::zeros();
+        h[(0, 3)] = c;
+        h[(0, 4)] = s;
+        h[(1, 3)] = -s;
+        h[(1, 4)] = c;
+        h[(2, 5)] = 1.0;
+        h[(0, 6)] = -s * vx + c * vy;
+        h[(1, 6)] = -c * vx - s * vy;
+        let r = SMatrix::<f64, 3, 3>::identity() * self.noise.telemetry_velocity_sigma_m_s.powi(2);
+        self.update(sample.velocity_m_s - predicted, &h, &r);
+        let mut h_alt = SMatrix::<f64, 1, 7>::zeros();
+        h_alt[(0, 2)] = 1.0;
+        let r_alt = SMatrix::<f64, 1, 1>::new(self.noise.telemetry_altitude_sigma_m.powi(2));
+        let innovation = SVector::<f64, 1>::new(sample.altitude_m - self.x[2]);
+        self.update(innovation, &h_alt, &r_alt);
+    }
+
+    /// Applies a vision pose of the body at `t_ns`.
+    pub fn update_vision(&mut self, t_ns: u64, vision: &VisionMeasurement) {
+        self.predict(t_ns);
+        let (roll, pitch, yaw) = vision.rotation.euler_angles();
+        self.vision_roll_pitch_rad = Some((roll, pitch));
+        let reference_yaw = self.telemetry.map_or(0.0, |t| t.yaw_rad);
+        let mut h = SMatrix::<f64, 4, 7>::zeros();
+        for i in 0..3 {
+            h[(i, i)] = 1.0;
+        }
+        h[(3, 6)] = 1.0;
+        let mut r = SMatrix::<f64, 4, 4>::identity() * vision.position_sigma_m.powi(2);
+        r[(3, 3)] = vision.yaw_sigma_rad.powi(2);
+        let innovation = SVector::<f64, 4>::new(
+            vision.position_m.x - self.x[0],
+            vision.position_m.y - self.x[1],
+            vision.position_m.z - self.x[2],
+            wrap_angle(yaw - reference_yaw - self.x[6]),
+        );
+        self.update(innovation, &h, &r);
+        self.has_position = true;
+    }
+
+    fn update<const M: usize>(
+        &mut self,
+        innovation: SVector<f64, M>,
+        h: &SMatrix<f64, M, 7>,
+        r: &SMatrix<f64, M, M>,
+    ) {
+        let s = h * self.p * h.transpose() + r;
+        // S is a covariance plus a positive-definite R, so it is invertible;
+        // a non-invertible S can only come from non-finite input, which the
+        // tracker rejects before it gets here — skip such an update.
+        let Some(s_inv) = s.try_inverse() else {
+            return;
+        };
+        let k = self.p * h.transpose() * s_inv;
+        self.x += k * innovation;
+        self.x[6] = wrap_angle(self.x[6]);
+        // Joseph form keeps P symmetric and positive semi-definite.
+        let i_kh = Cov::identity() - k * h;
+        self.p = i_kh * self.p * i_kh.transpose() + k * r * k.transpose();
+    }
+
+    pub fn position_m(&self) -> Vector3<f64> {
+        Vector3::new(self.x[0], self.x[1], self.x[2])
+    }
+
+    pub fn velocity_m_s(&self) -> Vector3<f64> {
+        Vector3::new(self.x[3], self.x[4], self.x[5])
+    }
+
+    /// The body's world rotation: roll and pitch from telemetry (or the last
+    /// vision pose), yaw ψ_tel + δ. Body frame x forward, y left, z up;
+    /// roll + is right wing down (about +x) and pitch + is nose up, which is a
+    /// negative turn about the body's +y (left) axis.
+    pub fn rotation(&self) -> UnitQuaternion<f64> {
+        let yaw = wrap_angle(self.telemetry.map_or(0.0, |t| t.yaw_rad) + self.x[6]);
+        let (roll, pitch) = match (self.telemetry, self.vision_roll_pitch_rad) {
+            (Some(t), _) => (t.roll_rad, -t.pitch_rad),
+            (None, Some(rp)) => rp,
+            (None, None) => (0.0, 0.0),
+        };
+        UnitQuaternion::from_euler_angles(roll, pitch, yaw)
+    }
+
+    /// Covariance diagonal: x, y, z (m²), roll, pitch, yaw (rad²).
+    pub fn covariance_diag(&self, attitude_var_rad2: f64) -> [f64; 6] {
+        let yaw_var = self.p[(6, 6)]
+            + if self.telemetry.is_some() {
+                self.noise.telemetry_attitude_sigma_rad.powi(2)
+            } else {
+                0.0
+            };
+        let roll_pitch_var = if self.telemetry.is_some() {
+            self.noise.telemetry_attitude_sigma_rad.powi(2)
+        } else {
+            attitude_var_rad2
+        };
+        [
+            self.p[(0, 0)],
+            self.p[(1, 1)],
+            self.p[(2, 2)],
+            roll_pitch_var,
+            roll_pitch_var,
+            yaw_var,
+        ]
+    }
+}
+
+/// The angle in (−π, π].
+pub(crate) fn wrap_angle(angle_rad: f64) -> f64 {
+    let wrapped = angle_rad.rem_euclid(std::f64::consts::TAU);
+    if wrapped > std::f64::consts::PI {
+        wrapped - std::f64::consts::TAU
+    } else {
+        wrapped
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const NOISE: FusionNoise = FusionNoise {
+        accel_noise_m_s2: 1.0,
+        yaw_offset_noise_rad_s: 0.005,
+        telemetry_velocity_sigma_m_s: 0.05,
+        telemetry_altitude_sigma_m: 0.05,
+        telemetry_attitude_sigma_rad: 0.02,
+    };
+
+    fn vision(position: [f64; 3], yaw_rad: f64) -> VisionMeasurement {
+        VisionMeasurement {
+            position_m: Vector3::from(position),
+            rotation: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_rad),
+            position_sigma_m: 0.01,
+            yaw_sigma_rad: 0.01,
+        }
+    }
+
+    fn telemetry(t_ns: u64, yaw_rad: f64, velocity: [f64; 3], altitude_m: f64) -> TelemetrySample {
+        TelemetrySample {
+            t_ns,
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            yaw_rad,
+            velocity_m_s: Vector3::from(velocity),
+            altitude_m,
+        }
+    }
+
+    #[test]
+    fn yaw_offset_and_velocity_frame_are_learnt_from_vision_and_telemetry() {
+        // The drone's heading reference is 0.5 rad behind the world's: its yaw
+        // reads 0.3 where the world yaw is 0.8, and its velocity (1, 0) in its
+        // own frame is (cos 0.5, sin 0.5) in the world.
+        let offset = 0.5_f64;
+        let world_velocity = Vector3::new(offset.cos(), offset.sin(), 0.0);
+        let mut filter = FusionFilter::new(NOISE);
+        let mut t_ns = 0;
+        for step in 0..60u64 {
+            t_ns = step * 33_333_333;
+            let position = world_velocity * (t_ns as f64 / 1e9) + Vector3::new(0.0, 0.0, 1.0);
+            if step.is_multiple_of(6) {
+                filter.update_telemetry(&telemetry(t_ns, 0.3, [1.0, 0.0, 0.0], 1.0));
+            }
+            if step < 30 {
+                filter.update_vision(t_ns, &vision(position.into(), 0.3 + offset));
+            }
+        }
+        filter.predict(t_ns);
+        let (_, _, yaw) = filter.rotation().euler_angles();
+        assert!((yaw - 0.8).abs() < 0.02, "yaw {yaw}");
+        // After 1 s without vision the position comes from the telemetry velocity.
+        let truth = world_velocity * (t_ns as f64 / 1e9) + Vector3::new(0.0, 0.0, 1.0);
+        let error = (filter.position_m() - truth).norm();
+        assert!(error < 0.05, "dead-reckoning error {error}");
+        assert!((filter.velocity_m_s() - world_velocity).norm() < 0.05);
+    }
+
+    #[test]
+    fn covariance_grows_without_vision_and_shrinks_with_it() {
+        let mut filter = FusionFilter::new(NOISE);
+        filter.update_vision(0, &vision([1.0, 2.0, 1.5], 0.0));
+        let anchored = filter.covariance_diag(0.0)[0];
+        assert!(anchored < 0.01 * 0.01 * 1.01, "{anchored}");
+        filter.predict(2_000_000_000);
+        let drifted = filter.covariance_diag(0.0)[0];
+        assert!(drifted > 10.0 * anchored, "{drifted} vs {anchored}");
+        filter.update_vision(2_000_000_000, &vision([1.0, 2.0, 1.5], 0.0));
+        assert!(filter.covariance_diag(0.0)[0] < anchored * 1.01);
+        // An earlier time is a no-op, not a rewind.
+        let before = filter.position_m();
+        filter.predict(1);
+        assert_eq!(filter.position_m(), before);
+    }
+
+    #[test]
+    fn vision_yaw_near_pi_wraps() {
+        let mut filter = FusionFilter::new(NOISE);
+        for step in 0..10 {
+            let yaw = if step % 2 == 0 { 3.13 } else { -3.13 };
+            filter.update_vision(step * 1_000_000, &vision([0.0; 3], yaw));
+        }
+        let (_, _, yaw) = filter.rotation().euler_angles();
+        assert!(yaw.abs() > 3.1, "yaw {yaw} should stay near ±π");
+    }
+
+    #[test]
+    fn wrap_angle_is_in_range() {
+        for angle in [-10.0, -std::f64::consts::PI, 0.0, 3.2, 100.0] {
+            let wrapped = wrap_angle(angle);
+            assert!(wrapped > -std::f64::consts::PI - 1e-12 && wrapped <= std::f64::consts::PI);
+            assert!(
+                ((angle - wrapped) / std::f64::consts::TAU).fract().abs() < 1e-9
+                    || ((angle - wrapped) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
+            );
+        }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn finite_inputs_give_finite_states(
+            steps in proptest::collection::vec(
+                (0u64..500_000_000, -10.0f64..10.0, -3.5f64..3.5, -5.0f64..5.0, 0u8..3),
+                1..40,
+            ),
+        ) {
+            let mut filter = FusionFilter::new(NOISE);
+            let mut t_ns = 0;
+            for (dt, position, yaw, velocity, kind) in steps {
+                t_ns += dt;
+                match kind {
+                    0 => filter.update_telemetry(&telemetry(t_ns, yaw, [velocity, -velocity, 0.1], position.abs())),
+                    1 => filter.update_vision(t_ns, &vision([position, -position, 1.0], yaw)),
+                    _ => filter.predict(t_ns),
+                }
+                let q = filter.rotation();
+                proptest::prop_assert!(filter.position_m().iter().all(|v| v.is_finite()));
+                proptest::prop_assert!(q.coords.iter().all(|v| v.is_finite()));
+                proptest::prop_assert!(filter.covariance_diag(0.01).iter().all(|v| v.is_finite() && *v >= 0.0));
+            }
+        }
+    }
+}

@@ -1,0 +1,643 @@
+//! The pose tracker the daemon's slam-lite node runs: one call per camera
+//! frame gives the body's world pose at camera rate, its covariance and a
+//! tracking state.
+//!
+//! ```text
+//! let mut tracker = PoseTracker::new(PoseTrackerConfig::default(), camera, MarkerConfig::default())?;
+//! tracker.push_telemetry(&telemetry_msg)?;      // whenever a TelemetryMsg arrives (~5 Hz)
+//! let pose = tracker.track(frame_t_ns, &bgr)?;  // every frame, 8-bit BGR (or gray), camera size
+//! publish(pose.to_msg());                        // skyframe_msgs::Pose
+//! ```
+//!
+//! Contract: pure and deterministic. Time is the caller's `t_ns` (the
+//! frame's capture time, the telemetry sample's `t_ns`, on the loop clock);
+//! the tracker reads no clock and holds no RNG, so the same calls give
+//! bit-identical poses. Telemetry is queued and applied, in time order, by
+//! the first `track` whose frame time is at or after the sample; telemetry
+//! older than the filter's time is applied at the filter's time. At most
+//! [`MAX_QUEUED_TELEMETRY`] samples wait; older ones are dropped first.
+//!
+//! Each frame: the marker is searched; visual odometry (ORB, [`crate::vo`])
+//! tracks its map, re-anchored to the marker whenever the marker is in view;
+//! the fusion filter ([`crate::fusion`]) takes the marker pose if there is
+//! one, else the VO pose, after the queued telemetry. State:
+//! `Tracking` while a marker fix or a good VO pose (≥ `vo.good_inliers` PnP
+//! inliers) is at most `degraded_after_ms` old; `Degraded` after that, or
+//! while VO is weak; `Lost` before the first fix and when nothing good came
+//! for `lost_after_ms` (the pose is then dead reckoning and must not be flown on).
+
+use std::collections::VecDeque;
+
+use nalgebra::{Isometry3, Translation3, Vector3};
+use opencv::core::{self, Mat};
+use opencv::imgproc;
+use opencv::prelude::*;
+use serde::Deserialize;
+use skyframe_msgs::link::Telemetry;
+use skyframe_msgs::{Pose, TelemetryMsg, TrackingState};
+
+use crate::error::OpenCvContext;
+use crate::fusion::{FusionFilter, FusionNoise, TelemetrySample, VisionMeasurement};
+use crate::vo::{VisualOdometry, VoConfig, VoQuality};
+use crate::{CameraModel, MarkerConfig, MarkerLocator, SlamError};
+
+/// Telemetry samples waiting for a frame; the oldest go first beyond this.
+pub const MAX_QUEUED_TELEMETRY: usize = 64;
+
+const NS_PER_MS: u64 = 1_000_000;
+
+/// Filter noise, vision weights and state timeouts. Every field has a
+/// default (`PoseTrackerConfig::default()`); TOML/serde input rejects unknown
+/// keys, and [`PoseTrackerConfig::validate`] rejects non-finite or
+/// non-positive numbers by field name.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PoseTrackerConfig {
+    /// White acceleration noise of the constant-velocity model, m/s².
+    pub accel_noise_m_s2: f64,
+    /// Random walk of the telemetry-to-world yaw offset, rad/√s.
+    pub yaw_offset_noise_rad_s: f64,
+    pub telemetry_velocity_sigma_m_s: f64,
+    pub telemetry_altitude_sigma_m: f64,
+    /// Roll, pitch and yaw noise of the Bebop's attitude, rad.
+    pub telemetry_attitude_sigma_rad: f64,
+    pub marker_position_sigma_m: f64,
+    pub marker_yaw_sigma_rad: f64,
+    /// Marker fixes whose corner reprojection RMS is above this are ignored, px.
+    pub marker_max_reprojection_px: f64,
+    /// A good VO pose's position noise, m (weak poses count 4× this).
+    pub vo_position_sigma_m: f64,
+    pub vo_yaw_sigma_rad: f64,
+    /// Tracking → Degraded after this long without a good fix, ms.
+    pub degraded_after_ms: u64,
+    /// → Lost after this long without a good fix, ms.
+    pub lost_after_ms: u64,
+    pub vo: VoConfig,
+}
+
+impl Default for PoseTrackerConfig {
+    fn default() -> Self {
+        PoseTrackerConfig {
+            accel_noise_m_s2: 2.0,
+            yaw_offset_noise_rad_s: 0.005,
+            telemetry_velocity_sigma_m_s: 0.1,
+            telemetry_altitude_sigma_m: 0.1,
+            telemetry_attitude_sigma_rad: 0.02,
+            marker_position_sigma_m: 0.02,
+            marker_yaw_sigma_rad: 0.01,
+            marker_max_reprojection_px: 2.0,
+            vo_position_sigma_m: 0.03,
+            vo_yaw_sigma_rad: 0.01,
+            degraded_after_ms: 300,
+            lost_after_ms: 2000,
+            vo: VoConfig::default(),
+        }
+    }
+}
+
+impl PoseTrackerConfig {
+    pub fn validate(&self) -> Result<(), SlamError> {
+        let positive = [
+            ("accel_noise_m_s2", self.accel_noise_m_s2),
+            ("yaw_offset_noise_rad_s", self.yaw_offset_noise_rad_s),
+            (
+                "telemetry_velocity_sigma_m_s",
+                self.telemetry_velocity_sigma_m_s,
+            ),
+            (
+                "telemetry_altitude_sigma_m",
+                self.telemetry_altitude_sigma_m,
+            ),
+            (
+                "telemetry_attitude_sigma_rad",
+                self.telemetry_attitude_sigma_rad,
+            ),
+            ("marker_position_sigma_m", self.marker_position_sigma_m),
+            ("marker_yaw_sigma_rad", self.marker_yaw_sigma_rad),
+            (
+                "marker_max_reprojection_px",
+                self.marker_max_reprojection_px,
+            ),
+            ("vo_position_sigma_m", self.vo_position_sigma_m),
+            ("vo_yaw_sigma_rad", self.vo_yaw_sigma_rad),
+        ];
+        for (field, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(SlamError::InvalidTrackerField {
+                    field,
+                    expected: "finite and > 0",
+                    value,
+                });
+            }
+        }
+        if self.lost_after_ms < self.degraded_after_ms {
+            return Err(SlamError::InvalidTrackerField {
+                field: "lost_after_ms",
+                expected: ">= degraded_after_ms",
+                value: self.lost_after_ms as f64,
+            });
+        }
+        self.vo.validate()
+    }
+}
+
+/// What the pose of one frame rests on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PoseSource {
+    /// The marker was in view.
+    Marker,
+    /// Visual odometry gave the pose (marker out of view).
+    VisualOdometry,
+    /// Neither: the filter's prediction from telemetry (dead reckoning).
+    Prediction,
+}
+
+/// The tracker's answer for one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackedPose {
+    /// The frame's capture time.
+    pub t_ns: u64,
+    /// Body (x forward, y left, z up) into world (marker origin, z up), metres.
+    pub world_from_body: Isometry3<f64>,
+    /// x, y, z in m², roll, pitch, yaw in rad².
+    pub covariance_diag: [f64; 6],
+    pub state: TrackingState,
+    pub source: PoseSource,
+    /// PnP inliers of this frame's VO pose (0 when VO gave none).
+    pub vo_inliers: u32,
+}
+
+impl TrackedPose {
+    pub fn translation_m(&self) -> [f64; 3] {
+        let t = self.world_from_body.translation.vector;
+        [t.x, t.y, t.z]
+    }
+
+    pub fn rotation_xyzw(&self) -> [f64; 4] {
+        let q = self.world_from_body.rotation.quaternion();
+        [q.i, q.j, q.k, q.w]
+    }
+
+    /// The `skyframe_msgs::Pose` the node publishes.
+    pub fn to_msg(&self) -> Pose {
+        Pose {
+            t_ns: self.t_ns,
+            world_from_body_translation_m: self.translation_m(),
+            world_from_body_rotation_xyzw: self.rotation_xyzw(),
+            covariance_diag: self.covariance_diag,
+            tracking_state: self.state as u8,
+            _reserved: [0; 7],
+        }
+    }
+}
+
+/// Marker + visual odometry + telemetry fusion for one camera.
+pub struct PoseTracker {
+    config: PoseTrackerConfig,
+    camera: CameraModel,
+    locator: MarkerLocator,
+    vo: VisualOdometry,
+    filter: FusionFilter,
+    queued_telemetry: VecDeque<TelemetrySample>,
+    last_good_fix_ns: Option<u64>,
+}
+
+impl PoseTracker {
+    pub fn new(
+        config: PoseTrackerConfig,
+        camera: CameraModel,
+        marker: MarkerConfig,
+    ) -> Result<Self, SlamError> {
+        config.validate()?;
+        let locator = MarkerLocator::new(marker, camera)?;
+        let vo = VisualOdometry::new(config.vo, camera)?;
+        let filter = FusionFilter::new(FusionNoise {
+            accel_noise_m_s2: config.accel_noise_m_s2,
+            yaw_offset_noise_rad_s: config.yaw_offset_noise_rad_s,
+            telemetry_velocity_sigma_m_s: config.telemetry_velocity_sigma_m_s,
+            telemetry_altitude_sigma_m: config.telemetry_altitude_sigma_m,
+            telemetry_attitude_sigma_rad: config.telemetry_attitude_sigma_rad,
+        });
+        Ok(PoseTracker {
+            config,
+            camera,
+            locator,
+            vo,
+            filter,
+            queued_telemetry: VecDeque::new(),
+            last_good_fix_ns: None,
+        })
+    }
+
+    pub fn config(&self) -> &PoseTrackerConfig {
+        &self.config
+    }
+
+    /// Queues a telemetry sample from the bus. Non-finite numbers are
+    /// rejected with the field's name and the sample is not used.
+    pub fn push_telemetry(&mut self, telemetry: &TelemetryMsg) -> Result<(), SlamError> {
+        let fields = [
+            ("roll_rad", telemetry.roll_rad),
+            ("pitch_rad", telemetry.pitch_rad),
+            ("yaw_rad", telemetry.yaw_rad),
+            ("velocity_world_m_s[0]", telemetry.velocity_world_m_s[0]),
+            ("velocity_world_m_s[1]", telemetry.velocity_world_m_s[1]),
+            ("velocity_world_m_s[2]", telemetry.velocity_world_m_s[2]),
+            ("altitude_m", telemetry.altitude_m),
+        ];
+        for (field, value) in fields {
+            if !value.is_finite() {
+                return Err(SlamError::InvalidTelemetry {
+                    field,
+                    value: f64::from(value),
+                });
+            }
+        }
+        let [vx, vy, vz] = telemetry.velocity_world_m_s.map(f64::from);
+        let sample = TelemetrySample {
+            t_ns: telemetry.t_ns,
+            roll_rad: f64::from(telemetry.roll_rad),
+            pitch_rad: f64::from(telemetry.pitch_rad),
+            yaw_rad: f64::from(telemetry.yaw_rad),
+            velocity_m_s: Vector3::new(vx, vy, vz),
+            altitude_m: f64::from(telemetry.altitude_m),
+        };
+        // Keep the queue in time order; equal stamps keep arrival order.
+        let at = self
+            .queued_telemetry
+            .partition_point(|queued| queued.t_ns <= sample.t_ns);
+        self.queued_telemetry.insert(at, sample);
+        if self.queued_telemetry.len() > MAX_QUEUED_TELEMETRY {
+            self.queued_telemetry.pop_front();
+        }
+        Ok(())
+    }
+
+    /// [`Self::push_telemetry`] for the link's value type.
+    pub fn push_link_telemetry(&mut self, telemetry: &Telemetry) -> Result<(), SlamError> {
+        self.push_telemetry(&TelemetryMsg::from(*telemetry))
+    }
+
+    /// The pose for the frame captured at `t_ns` (8-bit BGR or gray, the
+    /// camera's size). Errors: wrong image size or type, an OpenCV failure.
+    pub fn track(&mut self, t_ns: u64, image: &Mat) -> Result<TrackedPose, SlamError> {
+        let gray = to_gray(image)?;
+        let marker = self
+            .locator
+            .locate(&gray)?
+            .filter(|fix| fix.reprojection_rms_px <= self.config.marker_max_reprojection_px);
+        while let Some(sample) = self
+            .queued_telemetry
+            .front()
+            .filter(|sample| sample.t_ns <= t_ns)
+            .copied()
+        {
+            self.queued_telemetry.pop_front();
+            self.filter.update_telemetry(&sample);
+        }
+        self.filter.predict(t_ns);
+        let body_from_camera = self.camera.body_from_camera();
+        // VO is seeded from the marker, or from the filter while it still
+        // knows where it is (a dead-reckoned keyframe), never from a lost pose.
+        let prior_world_from_camera = (self.filter.has_position()
+            && self.state_at(t_ns) != TrackingState::Lost)
+            .then(|| self.filter_world_from_body() * body_from_camera);
+        let vo = self.vo.process(
+            &gray,
+            marker.as_ref().map(|fix| fix.world_from_camera),
+            prior_world_from_camera,
+        )?;
+        let mut source = PoseSource::Prediction;
+        let mut weak = false;
+        if let Some(fix) = &marker {
+            self.filter.update_vision(
+                t_ns,
+                &VisionMeasurement {
+                    position_m: fix.world_from_body.translation.vector,
+                    rotation: fix.world_from_body.rotation,
+                    position_sigma_m: self.config.marker_position_sigma_m,
+                    yaw_sigma_rad: self.config.marker_yaw_sigma_rad,
+                },
+            );
+            self.last_good_fix_ns = Some(t_ns);
+            source = PoseSource::Marker;
+        } else if let Some(world_from_camera) = vo.world_from_camera {
+            let world_from_body = world_from_camera * body_from_camera.inverse();
+            // Weak VO still informs the filter, with less weight.
+            let scale = if vo.quality == VoQuality::Good {
+                1.0
+            } else {
+                4.0
+            };
+            self.filter.update_vision(
+                t_ns,
+                &VisionMeasurement {
+                    position_m: world_from_body.translation.vector,
+                    rotation: world_from_body.rotation,
+                    position_sigma_m: scale * self.config.vo_position_sigma_m,
+                    yaw_sigma_rad: scale * self.config.vo_yaw_sigma_rad,
+                },
+            );
+            if vo.quality == VoQuality::Good {
+                self.last_good_fix_ns = Some(t_ns);
+            } else {
+                weak = true;
+            }
+            source = PoseSource::VisualOdometry;
+        }
+        let mut state = self.state_at(t_ns);
+        if weak && state == TrackingState::Tracking {
+            state = TrackingState::Degraded;
+        }
+        let attitude_var = match source {
+            PoseSource::Marker => self.config.marker_yaw_sigma_rad.powi(2),
+            _ => self.config.vo_yaw_sigma_rad.powi(2),
+        };
+        Ok(TrackedPose {
+            t_ns,
+            world_from_body: self.filter_world_from_body(),
+            covariance_diag: self.filter.covariance_diag(attitude_var),
+            state,
+            source,
+            vo_inliers: vo.inliers,
+        })
+    }
+
+    fn filter_world_from_body(&self) -> Isometry3<f64> {
+        let p = self.filter.position_m();
+        Isometry3::from_parts(Translation3::new(p.x, p.y, p.z), self.filter.rotation())
+    }
+
+    /// The state from the age of the newest good fix.
+    fn state_at(&self, t_ns: u64) -> TrackingState {
+        let Some(last_ns) = self.last_good_fix_ns else {
+            return TrackingState::Lost;
+        };
+        let age_ns = t_ns.saturating_sub(last_ns);
+        if age_ns > self.config.lost_after_ms.saturating_mul(NS_PER_MS) {
+            TrackingState::Lost
+        } else if age_ns > self.config.degraded_after_ms.saturating_mul(NS_PER_MS) {
+            TrackingState::Degraded
+        } else {
+            TrackingState::Tracking
+        }
+    }
+}
+
+/// 8-bit gray from 8-bit gray or BGR.
+pub(crate) fn to_gray(image: &Mat) -> Result<Mat, SlamError> {
+    match image.typ() {
+        core::CV_8UC1 => Ok(image.clone()),
+        core::CV_8UC3 => {
+            let mut gray = Mat::default();
+            imgproc::cvt_color(image, &mut gray, imgproc::COLOR_BGR2GRAY, 0)
+                .call("imgproc::cvtColor")?;
+            Ok(gray)
+        }
+        other => Err(SlamError::UnsupportedImageType(other)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{RoomScene, look_at};
+    use nalgebra::Point3;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    const FRAME_NS: u64 = 33_333_333;
+
+    fn blank(camera: &CameraModel) -> Mat {
+        Mat::new_rows_cols_with_default(
+            camera.height_px as i32,
+            camera.width_px as i32,
+            core::CV_8UC3,
+            core::Scalar::all(128.0),
+        )
+        .unwrap()
+    }
+
+    fn bgr(gray: &Mat) -> Mat {
+        let mut out = Mat::default();
+        imgproc::cvt_color(gray, &mut out, imgproc::COLOR_GRAY2BGR, 0).unwrap();
+        out
+    }
+
+    fn hover_telemetry(t_ns: u64, altitude_m: f32) -> TelemetryMsg {
+        TelemetryMsg {
+            t_ns,
+            altitude_m,
+            flying_state: 2,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn marker_then_blank_frames_degrade_then_lose_then_recover() {
+        let camera = CameraModel::BEBOP2_STREAM;
+        let marker = MarkerConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let scene = RoomScene::new(&marker, 6.0, 2.5, 0.004, &mut rng).unwrap();
+        let world_from_camera = look_at(Point3::new(0.3, -1.5, 1.3), Point3::origin(), 0.0);
+        let truth_body = world_from_camera * camera.body_from_camera().inverse();
+        let view = bgr(&scene
+            .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
+            .unwrap());
+        let config = PoseTrackerConfig::default();
+        let mut tracker = PoseTracker::new(config, camera, marker).unwrap();
+        let mut states = Vec::new();
+        let frame = std::cell::Cell::new(0u64);
+        let step = |tracker: &mut PoseTracker, image: &Mat| {
+            let t_ns = frame.get() * FRAME_NS;
+            if frame.get().is_multiple_of(6) {
+                tracker
+                    .push_telemetry(&hover_telemetry(t_ns, truth_body.translation.z as f32))
+                    .unwrap();
+            }
+            frame.set(frame.get() + 1);
+            tracker.track(t_ns, image).unwrap()
+        };
+        let mut last = None;
+        for _ in 0..10 {
+            let pose = step(&mut tracker, &view);
+            assert_eq!(pose.source, PoseSource::Marker);
+            states.push(pose.state);
+            last = Some(pose);
+        }
+        let pose = last.unwrap();
+        assert_eq!(pose.state, TrackingState::Tracking);
+        let error_m =
+            (pose.world_from_body.translation.vector - truth_body.translation.vector).norm();
+        let yaw_error = (pose.world_from_body.rotation.euler_angles().2
+            - truth_body.rotation.euler_angles().2)
+            .abs();
+        eprintln!(
+            "marker-anchored body error {error_m:.4} m, yaw {:.3} deg",
+            yaw_error.to_degrees()
+        );
+        assert!(error_m < 0.03, "{error_m}");
+        assert!(yaw_error < 1f64.to_radians(), "{yaw_error}");
+        // The message carries the same numbers.
+        let msg = pose.to_msg();
+        assert_eq!(msg.t_ns, pose.t_ns);
+        assert_eq!(msg.tracking(), Some(TrackingState::Tracking));
+        assert_eq!(msg.world_from_body_translation_m, pose.translation_m());
+        assert!((msg.yaw_rad() - pose.world_from_body.rotation.euler_angles().2).abs() < 1e-9);
+        assert!(
+            msg.covariance_diag
+                .iter()
+                .all(|v| v.is_finite() && *v > 0.0)
+        );
+
+        // Blank frames: Tracking up to 300 ms, Degraded to 2 s, then Lost.
+        let blank = blank(&camera);
+        let blank_start_ns = frame.get() * FRAME_NS;
+        let mut saw = Vec::new();
+        for _ in 0..75 {
+            let pose = step(&mut tracker, &blank);
+            assert_eq!(pose.source, PoseSource::Prediction);
+            let age_ms = (pose.t_ns - (blank_start_ns - FRAME_NS)) / NS_PER_MS;
+            let expected = if age_ms > 2000 {
+                TrackingState::Lost
+            } else if age_ms > 300 {
+                TrackingState::Degraded
+            } else {
+                TrackingState::Tracking
+            };
+            assert_eq!(pose.state, expected, "at {age_ms} ms");
+            if saw.last() != Some(&pose.state) {
+                saw.push(pose.state);
+            }
+        }
+        assert_eq!(
+            saw,
+            [
+                TrackingState::Tracking,
+                TrackingState::Degraded,
+                TrackingState::Lost
+            ]
+        );
+        // The marker comes back: tracking again at once, on the marker's pose.
+        let pose = step(&mut tracker, &view);
+        assert_eq!(pose.state, TrackingState::Tracking);
+        assert_eq!(pose.source, PoseSource::Marker);
+        let error_m =
+            (pose.world_from_body.translation.vector - truth_body.translation.vector).norm();
+        assert!(error_m < 0.03, "{error_m}");
+    }
+
+    #[test]
+    fn before_any_fix_the_state_is_lost() {
+        let camera = CameraModel::BEBOP2_STREAM;
+        let mut tracker = PoseTracker::new(
+            PoseTrackerConfig::default(),
+            camera,
+            MarkerConfig::default(),
+        )
+        .unwrap();
+        tracker.push_telemetry(&hover_telemetry(0, 1.0)).unwrap();
+        let pose = tracker.track(FRAME_NS, &blank(&camera)).unwrap();
+        assert_eq!(pose.state, TrackingState::Lost);
+        assert_eq!(pose.to_msg().tracking(), Some(TrackingState::Lost));
+    }
+
+    #[test]
+    fn bad_config_telemetry_and_images_are_typed_errors() {
+        let camera = CameraModel::BEBOP2_STREAM;
+        let config = PoseTrackerConfig {
+            vo_position_sigma_m: f64::NAN,
+            ..PoseTrackerConfig::default()
+        };
+        let message = PoseTracker::new(config, camera, MarkerConfig::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(message.contains("vo_position_sigma_m"), "{message}");
+        let config = PoseTrackerConfig {
+            lost_after_ms: 10,
+            ..PoseTrackerConfig::default()
+        };
+        assert!(matches!(
+            PoseTracker::new(config, camera, MarkerConfig::default()),
+            Err(SlamError::InvalidTrackerField {
+                field: "lost_after_ms",
+                ..
+            })
+        ));
+        let vo = VoConfig {
+            match_ratio: 1.5,
+            ..VoConfig::default()
+        };
+        let config = PoseTrackerConfig {
+            vo,
+            ..PoseTrackerConfig::default()
+        };
+        assert!(matches!(
+            PoseTracker::new(config, camera, MarkerConfig::default()),
+            Err(SlamError::InvalidTrackerField {
+                field: "vo.match_ratio",
+                ..
+            })
+        ));
+        // serde rejects unknown keys, here in the nested vo table.
+        let toml_error = toml::from_str::<PoseTrackerConfig>("[vo]\nmax_feature = 5\n")
+            .unwrap_err()
+            .to_string();
+        assert!(toml_error.contains("max_feature"), "{toml_error}");
+        let parsed: PoseTrackerConfig = toml::from_str("lost_after_ms = 3000\n").unwrap();
+        assert_eq!(parsed.lost_after_ms, 3000);
+        assert_eq!(parsed.vo, VoConfig::default());
+
+        let mut tracker = PoseTracker::new(
+            PoseTrackerConfig::default(),
+            camera,
+            MarkerConfig::default(),
+        )
+        .unwrap();
+        let bad = TelemetryMsg {
+            velocity_world_m_s: [0.0, f32::NAN, 0.0],
+            ..Default::default()
+        };
+        match tracker.push_telemetry(&bad) {
+            Err(SlamError::InvalidTelemetry { field, .. }) => {
+                assert_eq!(field, "velocity_world_m_s[1]")
+            }
+            other => panic!("{other:?}"),
+        }
+        let small =
+            Mat::new_rows_cols_with_default(10, 10, core::CV_8UC3, core::Scalar::all(0.0)).unwrap();
+        assert!(matches!(
+            tracker.track(0, &small),
+            Err(SlamError::ImageSizeMismatch { .. })
+        ));
+        let float =
+            Mat::new_rows_cols_with_default(480, 856, core::CV_32FC1, core::Scalar::all(0.0))
+                .unwrap();
+        assert!(matches!(
+            tracker.track(0, &float),
+            Err(SlamError::UnsupportedImageType(_))
+        ));
+    }
+
+    #[test]
+    fn telemetry_queue_is_bounded_and_time_ordered() {
+        let camera = CameraModel::BEBOP2_STREAM;
+        let mut tracker = PoseTracker::new(
+            PoseTrackerConfig::default(),
+            camera,
+            MarkerConfig::default(),
+        )
+        .unwrap();
+        for i in (0..100u64).rev() {
+            tracker
+                .push_telemetry(&hover_telemetry(i * 1000, 1.0))
+                .unwrap();
+        }
+        assert_eq!(tracker.queued_telemetry.len(), MAX_QUEUED_TELEMETRY);
+        let stamps: Vec<u64> = tracker.queued_telemetry.iter().map(|s| s.t_ns).collect();
+        assert!(stamps.windows(2).all(|w| w[0] <= w[1]));
+        tracker.track(50_000, &blank(&camera)).unwrap();
+        assert!(tracker.queued_telemetry.iter().all(|s| s.t_ns > 50_000));
+    }
+}

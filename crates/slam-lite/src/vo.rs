@@ -1,0 +1,895 @@
+//! ORB visual odometry in the marker's world frame, metric.
+//!
+//! Contract: [`VisualOdometry::process`] takes one 8-bit gray frame (the
+//! camera's size), the marker's `world_from_camera` if the marker is in view,
+//! and the fusion filter's `world_from_camera` if the filter still knows
+//! where it is; it returns this frame's `world_from_camera` from PnP against
+//! its landmark map, or none. Deterministic: OpenCV's RANSAC loops seed
+//! their own fixed RNG, nothing reads a clock.
+//!
+//! Steps (OpenCV 4.6 features2d + calib3d):
+//! - ORB keypoints and descriptors on each frame; keypoints undistorted to
+//!   ideal pixels, so everything after uses K alone.
+//! - Matching: brute-force Hamming, 2 nearest neighbours, Lowe's ratio test,
+//!   and at most one query per train descriptor (the closest).
+//! - Initialisation: a first keyframe at an anchor pose (the marker, or the
+//!   filter); once a later frame has `init_min_parallax_px` median parallax
+//!   and an anchor `init_min_baseline_m` away, `findEssentialMat` (RANSAC) +
+//!   `recoverPose` give the rotation and the direction of motion, the
+//!   anchors' baseline the metric scale, and the matches are triangulated
+//!   into world landmarks.
+//! - Tracking: `solvePnPRansac` of the frame's keypoints matched to the
+//!   landmarks, then `solvePnPRefineLM` on the inliers.
+//! - Keyframes: when the camera is `keyframe_distance_m` from the keyframe
+//!   or fewer than `keyframe_min_inliers` landmarks are tracked, matches
+//!   between the keyframe and this frame that are not landmarks yet are
+//!   triangulated (checked for depth, reprojection and ray angle); the map
+//!   becomes this frame's tracked landmarks plus the new ones.
+//! - Re-anchoring: whenever the marker is in view while tracking, the map,
+//!   the keyframe and the pose are moved rigidly so that the pose equals the
+//!   marker's, which removes the drift accumulated without it.
+//! - Failure: a frame with fewer than `min_inliers` PnP inliers gives no
+//!   pose; with the marker in view, or after `reinit_after_failures` failed
+//!   frames, the map is dropped and initialisation restarts at the anchor.
+
+use std::collections::HashSet;
+
+use nalgebra::{Isometry3, Matrix3, Matrix3x4, Point3, Translation3, UnitQuaternion, Vector3};
+use opencv::core::{self, DMatch, KeyPoint, Mat, Point2d, Point3d, Vector};
+use opencv::prelude::*;
+use opencv::{calib3d, features2d};
+use serde::Deserialize;
+
+use crate::error::OpenCvContext;
+use crate::{CameraModel, SlamError};
+
+/// ORB descriptors are 256 bits.
+const DESCRIPTOR_BYTES: usize = 32;
+/// Landmarks nearer than this to a camera are triangulation noise, m.
+const MIN_DEPTH_M: f64 = 0.05;
+
+/// Visual-odometry settings (serde: unknown keys rejected, every field defaulted).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VoConfig {
+    /// ORB keypoints kept per frame.
+    pub max_features: u32,
+    /// ORB pyramid levels (scale 1.2 between levels).
+    pub pyramid_levels: u32,
+    /// FAST corner threshold of ORB, grey levels.
+    pub fast_threshold: u32,
+    /// Lowe's ratio: best / second-best Hamming distance must be below this.
+    pub match_ratio: f64,
+    /// PnP RANSAC inlier threshold, px.
+    pub ransac_reprojection_px: f64,
+    /// Fewer PnP inliers than this: no pose.
+    pub min_inliers: u32,
+    /// At least this many inliers: a good pose (else weak, the tracker degrades).
+    pub good_inliers: u32,
+    /// A new keyframe once the camera is this far from the keyframe, m.
+    pub keyframe_distance_m: f64,
+    /// Or once fewer landmarks than this are tracked, if the camera is at
+    /// least `keyframe_min_baseline_m` from the keyframe (triangulation
+    /// needs a baseline).
+    pub keyframe_min_inliers: u32,
+    pub keyframe_min_baseline_m: f64,
+    /// A PnP pose farther than this from the previous VO pose is a wrong
+    /// solution and is rejected, m.
+    pub max_step_m: f64,
+    pub init_min_parallax_px: f64,
+    pub init_min_baseline_m: f64,
+    /// Triangulated rays must meet at this angle or more, degrees.
+    pub min_triangulation_angle_deg: f64,
+    pub reinit_after_failures: u32,
+}
+
+impl Default for VoConfig {
+    fn default() -> Self {
+        VoConfig {
+            max_features: 1000,
+            pyramid_levels: 4,
+            fast_threshold: 12,
+            match_ratio: 0.8,
+            ransac_reprojection_px: 2.0,
+            min_inliers: 20,
+            good_inliers: 50,
+            keyframe_distance_m: 0.25,
+            keyframe_min_inliers: 150,
+            keyframe_min_baseline_m: 0.08,
+            max_step_m: 0.5,
+            init_min_parallax_px: 20.0,
+            init_min_baseline_m: 0.5,
+            min_triangulation_angle_deg: 1.0,
+            reinit_after_failures: 15,
+        }
+    }
+}
+
+impl VoConfig {
+    pub fn validate(&self) -> Result<(), SlamError> {
+        let invalid = |field, expected, value| SlamError::InvalidTrackerField {
+            field,
+            expected,
+            value,
+        };
+        let counts = [
+            ("vo.max_features", self.max_features),
+            ("vo.pyramid_levels", self.pyramid_levels),
+            ("vo.min_inliers", self.min_inliers),
+            ("vo.good_inliers", self.good_inliers),
+            ("vo.keyframe_min_inliers", self.keyframe_min_inliers),
+        ];
+        for (field, value) in counts {
+            if value == 0 || value > 100_000 {
+                return Err(invalid(field, "in 1..=100000", f64::from(value)));
+            }
+        }
+        if self.fast_threshold > 255 {
+            return Err(invalid(
+                "vo.fast_threshold",
+                "<= 255",
+                f64::from(self.fast_threshold),
+            ));
+        }
+        if self.min_inliers < 6 {
+            return Err(invalid(
+                "vo.min_inliers",
+                ">= 6 (PnP RANSAC needs a sample and support)",
+                f64::from(self.min_inliers),
+            ));
+        }
+        if self.good_inliers < self.min_inliers {
+            return Err(invalid(
+                "vo.good_inliers",
+                ">= vo.min_inliers",
+                f64::from(self.good_inliers),
+            ));
+        }
+        if !(self.match_ratio.is_finite() && self.match_ratio > 0.0 && self.match_ratio <= 1.0) {
+            return Err(invalid("vo.match_ratio", "in (0, 1]", self.match_ratio));
+        }
+        let positive = [
+            ("vo.ransac_reprojection_px", self.ransac_reprojection_px),
+            ("vo.keyframe_distance_m", self.keyframe_distance_m),
+            ("vo.keyframe_min_baseline_m", self.keyframe_min_baseline_m),
+            ("vo.max_step_m", self.max_step_m),
+            ("vo.init_min_baseline_m", self.init_min_baseline_m),
+            (
+                "vo.min_triangulation_angle_deg",
+                self.min_triangulation_angle_deg,
+            ),
+        ];
+        for (field, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(invalid(field, "finite and > 0", value));
+            }
+        }
+        if !(self.init_min_parallax_px.is_finite() && self.init_min_parallax_px >= 0.0) {
+            return Err(invalid(
+                "vo.init_min_parallax_px",
+                "finite and >= 0",
+                self.init_min_parallax_px,
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// How much one frame's VO pose can be trusted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VoQuality {
+    /// At least `good_inliers` PnP inliers.
+    Good,
+    /// Between `min_inliers` and `good_inliers`.
+    Weak,
+    /// No pose this frame (initialising, too few features or inliers).
+    Failed,
+}
+
+/// One frame's VO answer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VoOutput {
+    pub world_from_camera: Option<Isometry3<f64>>,
+    pub quality: VoQuality,
+    pub inliers: u32,
+}
+
+impl VoOutput {
+    const FAILED: VoOutput = VoOutput {
+        world_from_camera: None,
+        quality: VoQuality::Failed,
+        inliers: 0,
+    };
+}
+
+/// One frame's features (ideal pixels) and descriptors.
+struct Features {
+    points_px: Vec<Point2d>,
+    descriptors: Vec<[u8; DESCRIPTOR_BYTES]>,
+}
+
+struct Keyframe {
+    features: Features,
+    world_from_camera: Isometry3<f64>,
+    /// Whether `world_from_camera` came from the marker (else from the filter or PnP).
+    from_marker: bool,
+}
+
+/// World landmarks and the descriptor each was last seen with.
+struct LandmarkMap {
+    points_world_m: Vec<Point3<f64>>,
+    descriptors: Vec<[u8; DESCRIPTOR_BYTES]>,
+}
+
+enum VoState {
+    Empty,
+    Initialising(Keyframe),
+    Tracking {
+        map: LandmarkMap,
+        keyframe: Keyframe,
+        world_from_camera: Isometry3<f64>,
+    },
+}
+
+/// The odometry of one camera.
+pub struct VisualOdometry {
+    config: VoConfig,
+    camera: CameraModel,
+    k: Matrix3<f64>,
+    camera_matrix: Mat,
+    distortion: Mat,
+    undistort: bool,
+    orb: core::Ptr<features2d::ORB>,
+    matcher: core::Ptr<features2d::BFMatcher>,
+    state: VoState,
+    failures: u32,
+}
+
+impl VisualOdometry {
+    pub fn new(config: VoConfig, camera: CameraModel) -> Result<Self, SlamError> {
+        config.validate()?;
+        camera.validate()?;
+        let k = camera.camera_matrix();
+        let rows: [[f64; 3]; 3] = [
+            [k[(0, 0)], k[(0, 1)], k[(0, 2)]],
+            [k[(1, 0)], k[(1, 1)], k[(1, 2)]],
+            [k[(2, 0)], k[(2, 1)], k[(2, 2)]],
+        ];
+        let camera_matrix = Mat::from_slice_2d(&rows).call("Mat::from_slice_2d(K)")?;
+        let distortion =
+            Mat::from_slice_2d(&[camera.distortion]).call("Mat::from_slice_2d(distortion)")?;
+        // validate() bounds every count to 100000, so these casts are exact.
+        let orb = features2d::ORB::create(
+            config.max_features as i32,
+            1.2,
+            config.pyramid_levels as i32,
+            31,
+            0,
+            2,
+            features2d::ORB_ScoreType::HARRIS_SCORE,
+            31,
+            config.fast_threshold as i32,
+        )
+        .call("features2d::ORB::create")?;
+        let matcher =
+            features2d::BFMatcher::create(core::NORM_HAMMING, false).call("BFMatcher::create")?;
+        Ok(VisualOdometry {
+            config,
+            camera,
+            k,
+            camera_matrix,
+            distortion,
+            undistort: camera.distortion.iter().any(|&d| d != 0.0),
+            orb,
+            matcher,
+            state: VoState::Empty,
+            failures: 0,
+        })
+    }
+
+    /// Whether a landmark map is being tracked.
+    pub fn is_tracking(&self) -> bool {
+        matches!(self.state, VoState::Tracking { .. })
+    }
+
+    /// One frame. `marker_world_from_camera`: the marker's pose of this
+    /// frame, if in view; `prior_world_from_camera`: the filter's, if it
+    /// still knows. Either anchors an initialisation; the marker also
+    /// re-anchors a tracked map.
+    pub fn process(
+        &mut self,
+        gray: &Mat,
+        marker_world_from_camera: Option<Isometry3<f64>>,
+        prior_world_from_camera: Option<Isometry3<f64>>,
+    ) -> Result<VoOutput, SlamError> {
+        let size = gray.size().call("Mat::size")?;
+        if size.width != self.camera.width_px as i32 || size.height != self.camera.height_px as i32
+        {
+            return Err(SlamError::ImageSizeMismatch {
+                width_px: size.width,
+                height_px: size.height,
+                camera_width_px: self.camera.width_px,
+                camera_height_px: self.camera.height_px,
+            });
+        }
+        if gray.typ() != core::CV_8UC1 {
+            return Err(SlamError::UnsupportedImageType(gray.typ()));
+        }
+        let features = self.detect(gray)?;
+        let anchor = marker_world_from_camera.or(prior_world_from_camera);
+        let state = std::mem::replace(&mut self.state, VoState::Empty);
+        let (state, output) = match state {
+            VoState::Empty => (
+                Self::start(features, anchor, marker_world_from_camera.is_some()),
+                VoOutput::FAILED,
+            ),
+            VoState::Initialising(keyframe) => {
+                self.initialise(keyframe, features, marker_world_from_camera, anchor)?
+            }
+            VoState::Tracking {
+                map,
+                keyframe,
+                world_from_camera,
+            } => self.track(
+                map,
+                keyframe,
+                world_from_camera,
+                features,
+                marker_world_from_camera,
+                anchor,
+            )?,
+        };
+        self.state = state;
+        Ok(output)
+    }
+
+    fn start(features: Features, anchor: Option<Isometry3<f64>>, from_marker: bool) -> VoState {
+        match anchor {
+            Some(world_from_camera) if !features.points_px.is_empty() => {
+                VoState::Initialising(Keyframe {
+                    features,
+                    world_from_camera,
+                    from_marker,
+                })
+            }
+            _ => VoState::Empty,
+        }
+    }
+
+    fn initialise(
+        &mut self,
+        keyframe: Keyframe,
+        features: Features,
+        marker_world_from_camera: Option<Isometry3<f64>>,
+        anchor: Option<Isometry3<f64>>,
+    ) -> Result<(VoState, VoOutput), SlamError> {
+        let matches =
+            self.match_descriptors(&features.descriptors, &keyframe.features.descriptors)?;
+        let min_matches = 2 * self.config.min_inliers as usize;
+        if matches.len() < min_matches {
+            // The keyframe is out of sight: start again from this frame.
+            return Ok((
+                Self::start(features, anchor, marker_world_from_camera.is_some()),
+                VoOutput::FAILED,
+            ));
+        }
+        let Some(world_from_camera_anchor) = anchor else {
+            return Ok((VoState::Initialising(keyframe), VoOutput::FAILED));
+        };
+        let baseline_m = (world_from_camera_anchor.translation.vector
+            - keyframe.world_from_camera.translation.vector)
+            .norm();
+        let mut parallax_px: Vec<f64> = matches
+            .iter()
+            .map(|&(query, train)| {
+                let a = features.points_px[query];
+                let b = keyframe.features.points_px[train];
+                ((a.x - b.x).powi(2) + (a.y - b.y).powi(2)).sqrt()
+            })
+            .collect();
+        parallax_px.sort_by(f64::total_cmp);
+        let median_parallax_px = parallax_px[parallax_px.len() / 2];
+        if median_parallax_px < self.config.init_min_parallax_px
+            || baseline_m < self.config.init_min_baseline_m
+        {
+            return Ok((VoState::Initialising(keyframe), VoOutput::FAILED));
+        }
+        let points_keyframe: Vector<Point2d> = matches
+            .iter()
+            .map(|&(_, train)| keyframe.features.points_px[train])
+            .collect();
+        let points_current: Vector<Point2d> = matches
+            .iter()
+            .map(|&(query, _)| features.points_px[query])
+            .collect();
+        let mut mask = Mat::default();
+        let essential = calib3d::find_essential_mat_matrix(
+            &points_keyframe,
+            &points_current,
+            &self.camera_matrix,
+            calib3d::RANSAC,
+            0.999,
+            1.0,
+            &mut mask,
+        )
+        .call("calib3d::findEssentialMat")?;
+        if essential.rows() < 3 || essential.cols() != 3 {
+            return Ok((VoState::Initialising(keyframe), VoOutput::FAILED));
+        }
+        // Several solutions come stacked; the first is RANSAC's best.
+        let essential = essential
+            .row_range(&core::Range::new(0, 3).call("Range")?)
+            .call("Mat::row_range")?
+            .try_clone()
+            .call("Mat::try_clone")?;
+        let mut r_mat = Mat::default();
+        let mut t_mat = Mat::default();
+        let good = calib3d::recover_pose_estimated(
+            &essential,
+            &points_keyframe,
+            &points_current,
+            &self.camera_matrix,
+            &mut r_mat,
+            &mut t_mat,
+            &mut mask,
+        )
+        .call("calib3d::recoverPose")?;
+        if (good as u32) < self.config.min_inliers {
+            return Ok((VoState::Initialising(keyframe), VoOutput::FAILED));
+        }
+        let world_from_camera = match marker_world_from_camera {
+            // With the marker at both ends its two metric poses are the
+            // relative pose: on a floor-dominated view the essential matrix
+            // is near its planar degeneracy (measured: 11.7° wrong rotation
+            // at initialisation on the room test path), so it only picks the
+            // inlier matches then.
+            Some(marker) if keyframe.from_marker => marker,
+            _ => {
+                let rotation = matrix3(&r_mat)?;
+                let direction = vector3(&t_mat)?;
+                // recoverPose: x_current = R x_keyframe + t, with |t| = 1.
+                let current_from_keyframe = Isometry3::from_parts(
+                    Translation3::from(direction * baseline_m),
+                    UnitQuaternion::from_matrix(&rotation),
+                );
+                keyframe.world_from_camera * current_from_keyframe.inverse()
+            }
+        };
+        let mask_bytes = mask.data_bytes().call("Mat::data_bytes(mask)")?;
+        let inlier_matches: Vec<(usize, usize)> = matches
+            .iter()
+            .zip(mask_bytes.iter())
+            .filter(|&(_, &inlier)| inlier != 0)
+            .map(|(&pair, _)| pair)
+            .collect();
+        let landmarks = self.triangulate(
+            &keyframe,
+            &features,
+            &world_from_camera,
+            &inlier_matches,
+            &HashSet::new(),
+        )?;
+        if landmarks.len() < min_matches {
+            return Ok((VoState::Initialising(keyframe), VoOutput::FAILED));
+        }
+        let map = LandmarkMap {
+            points_world_m: landmarks.iter().map(|&(p, _)| p).collect(),
+            descriptors: landmarks
+                .iter()
+                .map(|&(_, query)| features.descriptors[query])
+                .collect(),
+        };
+        let inliers = landmarks.len() as u32;
+        self.failures = 0;
+        let output = VoOutput {
+            world_from_camera: Some(world_from_camera),
+            quality: self.quality(inliers),
+            inliers,
+        };
+        Ok((
+            VoState::Tracking {
+                map,
+                keyframe: Keyframe {
+                    features,
+                    world_from_camera,
+                    from_marker: marker_world_from_camera.is_some(),
+                },
+                world_from_camera,
+            },
+            output,
+        ))
+    }
+
+    fn track(
+        &mut self,
+        map: LandmarkMap,
+        keyframe: Keyframe,
+        previous_world_from_camera: Isometry3<f64>,
+        features: Features,
+        marker_world_from_camera: Option<Isometry3<f64>>,
+        anchor: Option<Isometry3<f64>>,
+    ) -> Result<(VoState, VoOutput), SlamError> {
+        let Some((mut world_from_camera, inlier_pairs)) =
+            self.locate_in_map(&map, &features, &previous_world_from_camera)?
+        else {
+            self.failures += 1;
+            let state = if marker_world_from_camera.is_some()
+                || self.failures >= self.config.reinit_after_failures
+            {
+                self.failures = 0;
+                Self::start(features, anchor, marker_world_from_camera.is_some())
+            } else {
+                VoState::Tracking {
+                    map,
+                    keyframe,
+                    world_from_camera: previous_world_from_camera,
+                }
+            };
+            return Ok((state, VoOutput::FAILED));
+        };
+        self.failures = 0;
+        let mut map = map;
+        let mut keyframe = keyframe;
+        if let Some(marker) = marker_world_from_camera {
+            // Re-anchor: move the map so that this frame's pose is the marker's.
+            let correction = marker * world_from_camera.inverse();
+            for point in &mut map.points_world_m {
+                *point = correction * *point;
+            }
+            keyframe.world_from_camera = correction * keyframe.world_from_camera;
+            world_from_camera = marker;
+        }
+        let inliers = inlier_pairs.len() as u32;
+        let moved_m = (world_from_camera.translation.vector
+            - keyframe.world_from_camera.translation.vector)
+            .norm();
+        if moved_m >= self.config.keyframe_distance_m
+            || (inliers < self.config.keyframe_min_inliers
+                && moved_m >= self.config.keyframe_min_baseline_m)
+        {
+            let tracked: HashSet<usize> = inlier_pairs.iter().map(|&(query, _)| query).collect();
+            let matches =
+                self.match_descriptors(&features.descriptors, &keyframe.features.descriptors)?;
+            let new =
+                self.triangulate(&keyframe, &features, &world_from_camera, &matches, &tracked)?;
+            let mut next = LandmarkMap {
+                points_world_m: Vec::with_capacity(inlier_pairs.len() + new.len()),
+                descriptors: Vec::with_capacity(inlier_pairs.len() + new.len()),
+            };
+            for &(query, landmark) in &inlier_pairs {
+                next.points_world_m.push(map.points_world_m[landmark]);
+                next.descriptors.push(features.descriptors[query]);
+            }
+            for &(point, query) in &new {
+                next.points_world_m.push(point);
+                next.descriptors.push(features.descriptors[query]);
+            }
+            map = next;
+            keyframe = Keyframe {
+                features,
+                world_from_camera,
+                from_marker: marker_world_from_camera.is_some(),
+            };
+        }
+        let output = VoOutput {
+            world_from_camera: Some(world_from_camera),
+            quality: self.quality(inliers),
+            inliers,
+        };
+        Ok((
+            VoState::Tracking {
+                map,
+                keyframe,
+                world_from_camera,
+            },
+            output,
+        ))
+    }
+
+    fn quality(&self, inliers: u32) -> VoQuality {
+        if inliers >= self.config.good_inliers {
+            VoQuality::Good
+        } else if inliers >= self.config.min_inliers {
+            VoQuality::Weak
+        } else {
+            VoQuality::Failed
+        }
+    }
+
+    /// PnP of the frame against the map: the pose and the (query keypoint,
+    /// landmark) inlier pairs, or `None` below `min_inliers`.
+    #[allow(clippy::type_complexity)]
+    fn locate_in_map(
+        &mut self,
+        map: &LandmarkMap,
+        features: &Features,
+        previous_world_from_camera: &Isometry3<f64>,
+    ) -> Result<Option<(Isometry3<f64>, Vec<(usize, usize)>)>, SlamError> {
+        let min_inliers = self.config.min_inliers as usize;
+        if map.descriptors.len() < min_inliers || features.descriptors.len() < min_inliers {
+            return Ok(None);
+        }
+        let matches = self.match_descriptors(&features.descriptors, &map.descriptors)?;
+        if matches.len() < min_inliers {
+            return Ok(None);
+        }
+        let object: Vector<Point3d> = matches
+            .iter()
+            .map(|&(_, landmark)| {
+                let p = map.points_world_m[landmark];
+                Point3d::new(p.x, p.y, p.z)
+            })
+            .collect();
+        let image: Vector<Point2d> = matches
+            .iter()
+            .map(|&(query, _)| features.points_px[query])
+            .collect();
+        // Start from the previous pose: between frames the camera moves little.
+        let camera_from_world = previous_world_from_camera.inverse();
+        let mut rvec = pose_vector(&camera_from_world.rotation.scaled_axis())?;
+        let mut tvec = pose_vector(&camera_from_world.translation.vector)?;
+        let mut inlier_indices = Vector::<i32>::new();
+        let no_distortion = Mat::default();
+        let found = calib3d::solve_pnp_ransac(
+            &object,
+            &image,
+            &self.camera_matrix,
+            &no_distortion,
+            &mut rvec,
+            &mut tvec,
+            true,
+            100,
+            self.config.ransac_reprojection_px as f32,
+            0.99,
+            &mut inlier_indices,
+            calib3d::SOLVEPNP_ITERATIVE,
+        )
+        .call("calib3d::solvePnPRansac")?;
+        if !found || inlier_indices.len() < min_inliers {
+            return Ok(None);
+        }
+        let inlier_object: Vector<Point3d> = inlier_indices
+            .iter()
+            .filter_map(|i| object.get(i as usize).ok())
+            .collect();
+        let inlier_image: Vector<Point2d> = inlier_indices
+            .iter()
+            .filter_map(|i| image.get(i as usize).ok())
+            .collect();
+        calib3d::solve_pnp_refine_lm_def(
+            &inlier_object,
+            &inlier_image,
+            &self.camera_matrix,
+            &no_distortion,
+            &mut rvec,
+            &mut tvec,
+        )
+        .call("calib3d::solvePnPRefineLM")?;
+        let r = vector3(&rvec)?;
+        let t = vector3(&tvec)?;
+        if !(r.iter().chain(t.iter()).all(|v| v.is_finite())) {
+            return Ok(None);
+        }
+        let camera_from_world =
+            Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(r));
+        let world_from_camera = camera_from_world.inverse();
+        let step_m = (world_from_camera.translation.vector
+            - previous_world_from_camera.translation.vector)
+            .norm();
+        if step_m > self.config.max_step_m {
+            return Ok(None);
+        }
+        let pairs = inlier_indices
+            .iter()
+            .filter_map(|i| matches.get(i as usize).copied())
+            .collect();
+        Ok(Some((world_from_camera, pairs)))
+    }
+
+    /// ORB on the frame, keypoints in ideal (undistorted) pixels.
+    fn detect(&mut self, gray: &Mat) -> Result<Features, SlamError> {
+        let mut keypoints = Vector::<KeyPoint>::new();
+        let mut descriptors = Mat::default();
+        self.orb
+            .detect_and_compute_def(gray, &core::no_array(), &mut keypoints, &mut descriptors)
+            .call("ORB::detectAndCompute")?;
+        let mut points_px: Vec<Point2d> = keypoints
+            .iter()
+            .map(|k| Point2d::new(f64::from(k.pt().x), f64::from(k.pt().y)))
+            .collect();
+        if self.undistort && !points_px.is_empty() {
+            let distorted: Vector<Point2d> = points_px.iter().copied().collect();
+            let mut ideal = Vector::<Point2d>::new();
+            calib3d::undistort_points(
+                &distorted,
+                &mut ideal,
+                &self.camera_matrix,
+                &self.distortion,
+                &core::no_array(),
+                &self.camera_matrix,
+            )
+            .call("calib3d::undistortPoints")?;
+            points_px = ideal.to_vec();
+        }
+        let bytes = if points_px.is_empty() {
+            &[][..]
+        } else {
+            descriptors
+                .data_bytes()
+                .call("Mat::data_bytes(descriptors)")?
+        };
+        let descriptors: Vec<[u8; DESCRIPTOR_BYTES]> = bytes
+            .chunks_exact(DESCRIPTOR_BYTES)
+            .filter_map(|row| row.try_into().ok())
+            .collect();
+        points_px.truncate(descriptors.len());
+        Ok(Features {
+            points_px,
+            descriptors,
+        })
+    }
+
+    /// (query, train) index pairs passing the ratio test, one query per train.
+    fn match_descriptors(
+        &self,
+        query: &[[u8; DESCRIPTOR_BYTES]],
+        train: &[[u8; DESCRIPTOR_BYTES]],
+    ) -> Result<Vec<(usize, usize)>, SlamError> {
+        if query.len() < 2 || train.len() < 2 {
+            return Ok(Vec::new());
+        }
+        let query_mat = Mat::from_slice_2d(query).call("Mat::from_slice_2d(query)")?;
+        let train_mat = Mat::from_slice_2d(train).call("Mat::from_slice_2d(train)")?;
+        let mut knn = Vector::<Vector<DMatch>>::new();
+        self.matcher
+            .knn_train_match_def(&query_mat, &train_mat, &mut knn, 2)
+            .call("BFMatcher::knnMatch")?;
+        // best[train] = (distance, query)
+        let mut best: Vec<Option<(f32, usize)>> = vec![None; train.len()];
+        for pair in &knn {
+            let (Ok(first), Ok(second)) = (pair.get(0), pair.get(1)) else {
+                continue;
+            };
+            if f64::from(first.distance) >= self.config.match_ratio * f64::from(second.distance) {
+                continue;
+            }
+            let (query_index, train_index) = (first.query_idx as usize, first.train_idx as usize);
+            let Some(slot) = best.get_mut(train_index) else {
+                continue;
+            };
+            if slot.is_none_or(|(distance, _)| first.distance < distance) {
+                *slot = Some((first.distance, query_index));
+            }
+        }
+        Ok(best
+            .iter()
+            .enumerate()
+            .filter_map(|(train_index, slot)| {
+                slot.map(|(_, query_index)| (query_index, train_index))
+            })
+            .collect())
+    }
+
+    /// Triangulates (query in `features`, train in the keyframe) matches
+    /// whose query is not in `skip`; keeps points in front of both cameras,
+    /// within the RANSAC threshold of both observations, and seen under at
+    /// least the minimum ray angle. Returns (world point, query index).
+    fn triangulate(
+        &self,
+        keyframe: &Keyframe,
+        features: &Features,
+        world_from_camera: &Isometry3<f64>,
+        matches: &[(usize, usize)],
+        skip: &HashSet<usize>,
+    ) -> Result<Vec<(Point3<f64>, usize)>, SlamError> {
+        let candidates: Vec<(usize, usize)> = matches
+            .iter()
+            .copied()
+            .filter(|(query, _)| !skip.contains(query))
+            .collect();
+        if candidates.is_empty() {
+            return Ok(Vec::new());
+        }
+        let keyframe_from_world = keyframe.world_from_camera.inverse();
+        let current_from_world = world_from_camera.inverse();
+        let projection = |camera_from_world: &Isometry3<f64>| -> Result<Mat, SlamError> {
+            let m: Matrix3x4<f64> = self.k * camera_from_world.to_matrix().fixed_view::<3, 4>(0, 0);
+            let rows: [[f64; 4]; 3] = [
+                [m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(0, 3)]],
+                [m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(1, 3)]],
+                [m[(2, 0)], m[(2, 1)], m[(2, 2)], m[(2, 3)]],
+            ];
+            Mat::from_slice_2d(&rows).call("Mat::from_slice_2d(P)")
+        };
+        let p_keyframe = projection(&keyframe_from_world)?;
+        let p_current = projection(&current_from_world)?;
+        let points_keyframe: Vector<Point2d> = candidates
+            .iter()
+            .map(|&(_, train)| keyframe.features.points_px[train])
+            .collect();
+        let points_current: Vector<Point2d> = candidates
+            .iter()
+            .map(|&(query, _)| features.points_px[query])
+            .collect();
+        let mut homogeneous = Mat::default();
+        calib3d::triangulate_points(
+            &p_keyframe,
+            &p_current,
+            &points_keyframe,
+            &points_current,
+            &mut homogeneous,
+        )
+        .call("calib3d::triangulatePoints")?;
+        let min_cos = self.config.min_triangulation_angle_deg.to_radians().cos();
+        let max_error_px = self.config.ransac_reprojection_px;
+        let keyframe_centre = Point3::from(keyframe.world_from_camera.translation.vector);
+        let current_centre = Point3::from(world_from_camera.translation.vector);
+        let mut out = Vec::new();
+        for (column, &(query, train)) in candidates.iter().enumerate() {
+            let column = column as i32;
+            // Points in f64 give a CV_64F result.
+            let w = *homogeneous.at_2d::<f64>(3, column).call("Mat::at_2d")?;
+            if w.abs() < 1e-12 {
+                continue;
+            }
+            let mut xyz = [0.0; 3];
+            for (row, slot) in xyz.iter_mut().enumerate() {
+                *slot = *homogeneous
+                    .at_2d::<f64>(row as i32, column)
+                    .call("Mat::at_2d")?
+                    / w;
+            }
+            let point = Point3::new(xyz[0], xyz[1], xyz[2]);
+            if !xyz.iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            let observations = [
+                (&keyframe_from_world, keyframe.features.points_px[train]),
+                (&current_from_world, features.points_px[query]),
+            ];
+            let consistent = observations.iter().all(|(camera_from_world, observed)| {
+                let p = *camera_from_world * point;
+                if p.z < MIN_DEPTH_M {
+                    return false;
+                }
+                let u = self.k[(0, 0)] * p.x / p.z + self.k[(0, 2)];
+                let v = self.k[(1, 1)] * p.y / p.z + self.k[(1, 2)];
+                ((u - observed.x).powi(2) + (v - observed.y).powi(2)).sqrt() <= max_error_px
+            });
+            let ray_a = (point - keyframe_centre).normalize();
+            let ray_b = (point - current_centre).normalize();
+            if consistent && ray_a.dot(&ray_b) <= min_cos {
+                out.push((point, query));
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// A 3×1 Mat for rvec/tvec.
+fn pose_vector(v: &Vector3<f64>) -> Result<Mat, SlamError> {
+    Mat::from_slice(&[v.x, v.y, v.z])
+        .call("Mat::from_slice(pose vector)")?
+        .try_clone()
+        .call("Mat::try_clone")
+}
+
+fn vector3(mat: &Mat) -> Result<Vector3<f64>, SlamError> {
+    let mut out = Vector3::zeros();
+    for i in 0..3 {
+        out[i] = *mat.at::<f64>(i as i32).call("Mat::at<f64>(vector)")?;
+    }
+    Ok(out)
+}
+
+fn matrix3(mat: &Mat) -> Result<Matrix3<f64>, SlamError> {
+    let mut out = Matrix3::zeros();
+    for row in 0..3 {
+        for col in 0..3 {
+            out[(row, col)] = *mat
+                .at_2d::<f64>(row as i32, col as i32)
+                .call("Mat::at_2d<f64>(matrix)")?;
+        }
+    }
+    Ok(out)
+}
