@@ -30,6 +30,7 @@ fn emulator(faults: Faults, dynamics: DynamicsParams) -> Emulator {
             seed: 11,
             ..EmulatorOptions::default()
         },
+        None,
     )
     .unwrap()
 }
@@ -40,6 +41,7 @@ fn driver_config(emulator: &Emulator) -> Bebop2Config {
         discovery_port: emulator.discovery_port(),
         d2c_port: 0,
         bind_address: "127.0.0.1".into(),
+        video: false,
         ..Bebop2Config::default()
     }
 }
@@ -321,5 +323,62 @@ fn emergency_is_sent_only_when_asked_and_cuts_the_motors() {
         p.state() == Some(FlyingState::Emergency)
     });
     assert_eq!(emu.status().drone.emergencies, 1);
+    emu.stop().unwrap();
+}
+
+#[test]
+fn camera_frames_stream_from_the_emulated_world_to_the_driver() {
+    let world = SimDrone::new(
+        Scene::builtin("three-people").unwrap(),
+        DynamicsParams::default(),
+        5,
+    )
+    .unwrap();
+    let emu = Emulator::start(
+        world,
+        &EmulatorOptions {
+            bind: IpAddr::from(LOOPBACK),
+            discovery_port: 0,
+            c2d_port: 0,
+            ..EmulatorOptions::default()
+        },
+        Some(SimDrone::set_frame_output),
+    )
+    .unwrap();
+    let link = Bebop2::connect(&Bebop2Config {
+        video: true,
+        video_port: 0,
+        ..driver_config(&emu)
+    })
+    .unwrap();
+    let mut p = Pilot::new(link);
+    let limit = Instant::now() + Duration::from_secs(60);
+    let frame = loop {
+        assert!(Instant::now() < limit, "no frame arrived");
+        p.index += 1;
+        let tick = Tick::at_index(p.index);
+        std::thread::sleep(
+            (p.start + Duration::from_nanos(tick.t_ns)).saturating_duration_since(Instant::now()),
+        );
+        p.link.send(tick, HOVER).unwrap();
+        if let Some(frame) = p.link.poll(tick).unwrap().frame {
+            assert!(frame.t_ns <= tick.t_ns, "captured before it was polled");
+            break frame;
+        }
+    };
+    assert_eq!((frame.width_px, frame.height_px), (856, 480));
+    assert_eq!(frame.bgr.len(), 856 * 480 * 3);
+    let mean = frame.bgr.iter().map(|&b| f64::from(b)).sum::<f64>() / frame.bgr.len() as f64;
+    let spread = frame
+        .bgr
+        .iter()
+        .map(|&b| (f64::from(b) - mean).powi(2))
+        .sum::<f64>()
+        / frame.bgr.len() as f64;
+    assert!(spread.sqrt() > 5.0, "a rendered scene, not a flat picture");
+    assert!(emu.status().drone.video_enabled);
+    assert!(emu.status().video_frames_sent > 0);
+    let stats = p.link.video_stats().unwrap();
+    println!("video: {stats:?}");
     emu.stop().unwrap();
 }

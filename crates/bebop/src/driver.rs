@@ -14,7 +14,13 @@
 //! fresh session whose pilot commands are held at hover for
 //! `resume_after_ms`. `send` and `poll` never block on the network: they
 //! exchange values with the thread under a mutex held for microseconds.
-//! Camera frames are not delivered yet (`LinkInputs::frame` stays `None`).
+//! With `video` on (the default in builds with the `video` feature), a
+//! [`crate::video::VideoReceiver`] is bound before the handshake, its port is
+//! offered as `arstream2_client_stream_port`, the session asks for
+//! `VideoStreamMode(low_latency)` and `VideoEnable(1)` after its start-up
+//! sequence, and `poll` returns the newest decoded frame with its capture
+//! time moved onto the loop clock. Photos (`PictureV2`) stay on the drone's
+//! storage, so `LinkInputs::photo` is always `None`.
 
 use std::io::{Read, Write};
 use std::net::{IpAddr, SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
@@ -24,6 +30,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use skyframe_msgs::Tick;
+#[cfg(feature = "video")]
+use skyframe_msgs::link::CameraFrame;
 use skyframe_msgs::link::{DroneCommand, DroneLink, LinkInputs, PilotCommand, Telemetry};
 
 use crate::command::Command;
@@ -51,6 +59,10 @@ pub struct Bebop2Config {
     pub handshake_timeout_ms: u64,
     /// Redo the handshake after the link has been lost this long.
     pub reconnect_after_ms: u64,
+    /// Receive the camera stream (RTP H.264) and deliver decoded frames.
+    pub video: bool,
+    /// Local RTP port offered in the handshake; 0 = any free port.
+    pub video_port: u16,
     /// Session timing and failsafe thresholds.
     pub link: SessionConfig,
 }
@@ -64,6 +76,8 @@ impl Default for Bebop2Config {
             bind_address: "0.0.0.0".into(),
             handshake_timeout_ms: 5000,
             reconnect_after_ms: 5000,
+            video: cfg!(feature = "video"),
+            video_port: crate::handshake::CLIENT_STREAM_PORT,
             link: SessionConfig::default(),
         }
     }
@@ -82,6 +96,12 @@ impl Bebop2Config {
                     reason: "must be positive".into(),
                 });
             }
+        }
+        if self.video && !cfg!(feature = "video") {
+            return Err(DriverError::Config {
+                field: "video",
+                reason: "this build has no video (feature `video` off)".into(),
+            });
         }
         if self.discovery_port == 0 {
             return Err(DriverError::Config {
@@ -121,6 +141,9 @@ pub enum DriverError {
     NonFiniteTilt { tilt_deg: f32 },
     #[error("the session thread stopped: {reason}")]
     Stopped { reason: String },
+    #[cfg(feature = "video")]
+    #[error(transparent)]
+    Video(#[from] crate::video::VideoError),
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> DriverError {
@@ -144,7 +167,7 @@ fn resolve(address: &str, port: u16) -> Result<SocketAddr, DriverError> {
 /// One TCP handshake: request out, reply (up to its NUL) in.
 pub fn handshake(
     drone: SocketAddr,
-    d2c_port: u16,
+    request: &HandshakeRequest,
     timeout: Duration,
 ) -> Result<HandshakeReply, DriverError> {
     let mut stream = TcpStream::connect_timeout(&drone, timeout)
@@ -152,7 +175,7 @@ pub fn handshake(
     stream
         .set_read_timeout(Some(timeout))
         .map_err(io("TCP read timeout"))?;
-    let request = HandshakeRequest::skyframe(d2c_port)
+    let request = request
         .to_bytes()
         .map_err(|source| DriverError::Handshake {
             address: drone,
@@ -207,6 +230,18 @@ pub fn utc_startup(unix_s: u64) -> Startup {
     }
 }
 
+/// Ask for the low-latency stream, then start it (after the start-up
+/// sequence on the same stop-and-wait buffer).
+fn start_video(session: &mut Session, now: Duration) -> Result<(), SessionError> {
+    session.send(
+        now,
+        Command::VideoStreamMode {
+            mode: crate::command::VideoStreamMode::LowLatency,
+        },
+    )?;
+    session.send(now, Command::VideoEnable { enable: true })
+}
+
 /// The newest values of each telemetry field and when they last changed.
 #[derive(Debug, Clone, Copy, Default)]
 struct TelemetryState {
@@ -237,6 +272,10 @@ pub struct Bebop2 {
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     local_port: u16,
+    #[cfg(feature = "video")]
+    epoch: Instant,
+    #[cfg(feature = "video")]
+    video: Option<crate::video::VideoReceiver>,
 }
 
 fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
@@ -265,10 +304,35 @@ impl Bebop2 {
         let bind = resolve(&config.bind_address, config.d2c_port)?;
         let socket = UdpSocket::bind(bind).map_err(io(format!("bind UDP {bind}")))?;
         let local_port = socket.local_addr().map_err(io("UDP local address"))?.port();
-        let timeout = Duration::from_millis(config.handshake_timeout_ms);
-        let reply = handshake(discovery, local_port, timeout)?;
         let epoch = Instant::now();
-        let session = Session::new(&config.link, &startup, Duration::ZERO)?;
+        // Open the video socket before the drone can start streaming, so
+        // the first SPS/PPS are not missed (doc §4.1).
+        #[cfg(feature = "video")]
+        let video = if config.video {
+            let now_ns: crate::video::NowNs =
+                Arc::new(move || u64::try_from(epoch.elapsed().as_nanos()).unwrap_or(u64::MAX));
+            Some(crate::video::VideoReceiver::spawn(
+                crate::video::VideoReceiverConfig {
+                    bind: bind.ip(),
+                    port: config.video_port,
+                    ..crate::video::VideoReceiverConfig::default()
+                },
+                now_ns,
+            )?)
+        } else {
+            None
+        };
+        #[cfg(feature = "video")]
+        let stream_port = video.as_ref().map(|v| v.local_addr().port());
+        #[cfg(not(feature = "video"))]
+        let stream_port = None;
+        let request = HandshakeRequest::skyframe(local_port, stream_port);
+        let timeout = Duration::from_millis(config.handshake_timeout_ms);
+        let reply = handshake(discovery, &request, timeout)?;
+        let mut session = Session::new(&config.link, &startup, epoch.elapsed())?;
+        if stream_port.is_some() {
+            start_video(&mut session, epoch.elapsed())?;
+        }
         let shared = Arc::new(Mutex::new(Shared {
             sessions: 1,
             ..Shared::default()
@@ -280,7 +344,7 @@ impl Bebop2 {
             socket,
             drone: SocketAddr::new(drone_ip, reply.c2d_port),
             discovery,
-            local_port,
+            request,
             epoch,
             session,
             shared: Arc::clone(&shared),
@@ -297,7 +361,17 @@ impl Bebop2 {
             stop,
             thread: Some(thread),
             local_port,
+            #[cfg(feature = "video")]
+            epoch,
+            #[cfg(feature = "video")]
+            video,
         })
+    }
+
+    /// The video receiver's counters and latency summaries, when video is on.
+    #[cfg(feature = "video")]
+    pub fn video_stats(&self) -> Option<crate::video::VideoStats> {
+        self.video.as_ref().map(|v| v.stats())
     }
 
     /// The UDP port the drone sends to.
@@ -416,9 +490,22 @@ impl DroneLink for Bebop2 {
         } else {
             None
         };
+        drop(shared);
+        #[cfg(feature = "video")]
+        let frame = self.video.as_ref().and_then(|v| v.latest()).map(|frame| {
+            // Capture time on the driver's clock, moved onto the loop's.
+            let now_ns = u64::try_from(self.epoch.elapsed().as_nanos()).unwrap_or(u64::MAX);
+            let age_ns = now_ns.saturating_sub(frame.t_ns);
+            CameraFrame {
+                t_ns: tick.t_ns.saturating_sub(age_ns),
+                ..frame
+            }
+        });
+        #[cfg(not(feature = "video"))]
+        let frame = None;
         Ok(LinkInputs {
             telemetry,
-            frame: None,
+            frame,
             photo: None,
         })
     }
@@ -431,7 +518,7 @@ struct Timer {
     socket: UdpSocket,
     drone: SocketAddr,
     discovery: SocketAddr,
-    local_port: u16,
+    request: HandshakeRequest,
     epoch: Instant,
     session: Session,
     shared: Arc<Mutex<Shared>>,
@@ -588,6 +675,9 @@ impl Timer {
                     let pilot_hold = now + Duration::from_millis(self.config.link.resume_after_ms);
                     self.session = Session::new(&self.config.link, &self.startup, now)?;
                     self.session.hold_pilot_until(pilot_hold);
+                    if self.request.stream_port.is_some() {
+                        start_video(&mut self.session, now)?;
+                    }
                     self.drone = SocketAddr::new(self.drone.ip(), reply.c2d_port);
                     let mut shared = lock(&self.shared);
                     shared.sessions += 1;
@@ -609,12 +699,12 @@ impl Timer {
         let due = *self.next_reconnect.get_or_insert(now);
         if self.reconnect.is_none() && now >= due {
             self.next_reconnect = Some(now + Duration::from_millis(self.config.reconnect_after_ms));
-            let (discovery, port) = (self.discovery, self.local_port);
+            let (discovery, request) = (self.discovery, self.request.clone());
             let timeout = Duration::from_millis(self.config.handshake_timeout_ms);
             self.reconnect = Some(
                 std::thread::Builder::new()
                     .name("bebop-reconnect".into())
-                    .spawn(move || handshake(discovery, port, timeout))
+                    .spawn(move || handshake(discovery, &request, timeout))
                     .map_err(io("spawn the reconnection thread"))?,
             );
         }

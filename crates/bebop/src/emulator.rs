@@ -26,11 +26,17 @@
 //! keep hovering (no GPS indoors, so no return-home); at or below
 //! `auto_land_battery_pct` in the air the drone lands by itself. Emergency is
 //! obeyed when the controller sends it, never raised here.
+//!
+//! Video: with a camera switch, `VideoEnable(1)` turns the world's camera on
+//! and [`DroneCore::take_frame`] hands out its newest frame for the server to
+//! encode and stream; `VideoEnable(0)` turns it off again.
 
 use std::time::Duration;
 
 use skyframe_msgs::Tick;
-use skyframe_msgs::link::{DroneCommand, DroneLink, FlyingState, PilotCommand, Telemetry};
+use skyframe_msgs::link::{
+    CameraFrame, DroneCommand, DroneLink, FlyingState, PilotCommand, Telemetry,
+};
 
 use crate::command::{Command, VideoStreamMode};
 use crate::event::{
@@ -103,9 +109,14 @@ pub struct DroneStatus {
     pub photos: u64,
 }
 
+/// Switches the world's camera on or off (`SimDrone::set_frame_output`).
+pub type CameraSwitch<W> = fn(&mut W, bool);
+
 /// The emulated drone: protocol state plus the world it flies.
 pub struct DroneCore<W> {
     world: W,
+    camera: Option<CameraSwitch<W>>,
+    frame: Option<CameraFrame>,
     config: DroneConfig,
     seqs: SeqCounters,
     dups: DuplicateFilter,
@@ -147,9 +158,13 @@ fn airborne(state: Option<FlyingState>) -> bool {
 }
 
 impl<W: DroneLink> DroneCore<W> {
-    pub fn new(world: W, config: DroneConfig) -> Self {
+    /// A drone flying `world`; with `camera`, the world renders frames only
+    /// while the controller has the video stream enabled.
+    pub fn new(world: W, config: DroneConfig, camera: Option<CameraSwitch<W>>) -> Self {
         Self {
             world,
+            camera,
+            frame: None,
             config,
             seqs: SeqCounters::default(),
             dups: DuplicateFilter::default(),
@@ -399,6 +414,9 @@ impl<W: DroneLink> DroneCore<W> {
             }
             Command::VideoEnable { enable } => {
                 self.status.video_enabled = enable;
+                if let Some(switch) = self.camera {
+                    switch(&mut self.world, enable);
+                }
                 self.event(Event::VideoEnableChanged {
                     state: self.video_state(),
                 });
@@ -485,6 +503,9 @@ impl<W: DroneLink> DroneCore<W> {
         if let Some(telemetry) = inputs.telemetry {
             self.on_telemetry(now, telemetry)?;
         }
+        if self.status.video_enabled && inputs.frame.is_some() {
+            self.frame = inputs.frame;
+        }
         self.status.t = now;
         let mut out = std::mem::take(&mut self.outbox);
         if present {
@@ -564,6 +585,11 @@ impl<W: DroneLink> DroneCore<W> {
             altitude_m: 500.0,
         });
         Ok(())
+    }
+
+    /// The newest camera frame since the last call, while video is enabled.
+    pub fn take_frame(&mut self) -> Option<CameraFrame> {
+        self.frame.take()
     }
 
     /// When [`DroneCore::step`] next has protocol work to do.

@@ -10,7 +10,10 @@
 //! world and steps them in real time on a monotonic clock started by
 //! `start`. Every datagram in both directions passes the seeded
 //! [`FaultInjector`]; during a cut the handshake is not answered either.
-//! Datagrams from anyone but the current controller are ignored.
+//! Datagrams from anyone but the current controller are ignored. With a
+//! camera switch, a third thread encodes the world's frames (OpenH264) and
+//! streams them as RTP H.264 to the controller's offered stream port while
+//! video is enabled; video datagrams see the loss and the cut.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -24,7 +27,7 @@ use std::time::{Duration, Instant};
 
 use skyframe_msgs::link::DroneLink;
 
-use crate::emulator::{DroneConfig, DroneCore, DroneError, DroneStatus};
+use crate::emulator::{CameraSwitch, DroneConfig, DroneCore, DroneError, DroneStatus};
 use crate::faults::{Direction, FaultInjector, Faults, FaultsError};
 use crate::handshake::{
     DEFAULT_C2D_PORT, DISCOVERY_PORT, HandshakeError, HandshakeReply, HandshakeRequest,
@@ -71,6 +74,8 @@ pub enum EmulatorError {
     Drone(#[from] DroneError),
     #[error("the emulator thread {0} panicked")]
     Panicked(&'static str),
+    #[error("video: {0}")]
+    Video(String),
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> EmulatorError {
@@ -90,6 +95,8 @@ pub struct EmulatorStatus {
     pub refused_handshakes: u32,
     pub cut_active: bool,
     pub datagrams_dropped: u64,
+    /// Camera frames encoded and streamed as RTP H.264.
+    pub video_frames_sent: u64,
     pub error: Option<String>,
 }
 
@@ -111,8 +118,15 @@ fn lock(status: &Mutex<EmulatorStatus>) -> MutexGuard<'_, EmulatorStatus> {
 }
 
 impl Emulator {
-    /// Bind the ports and fly `world` in real time.
-    pub fn start<W>(world: W, options: &EmulatorOptions) -> Result<Self, EmulatorError>
+    /// Bind the ports and fly `world` in real time. With `camera`, the
+    /// world's frames are streamed as RTP H.264 to the controller's
+    /// `arstream2_client_stream_port` while it has video enabled (builds
+    /// with the `video` feature; without it, no frames are streamed).
+    pub fn start<W>(
+        world: W,
+        options: &EmulatorOptions,
+        camera: Option<CameraSwitch<W>>,
+    ) -> Result<Self, EmulatorError>
     where
         W: DroneLink + Send + 'static,
     {
@@ -142,19 +156,45 @@ impl Emulator {
             stop: Arc::clone(&stop),
             status: Arc::clone(&status),
         };
+        #[cfg(feature = "video")]
+        let (video, video_thread) = if camera.is_some() {
+            let (frames, queue) = std::sync::mpsc::sync_channel(1);
+            let streamer = Streamer {
+                queue,
+                bind: SocketAddr::new(options.bind, 0),
+                // Its own draws, so video never shifts the control link's.
+                injector: FaultInjector::new(options.faults, options.seed ^ 0x5649_4445_4f00)?,
+                started,
+                status: Arc::clone(&status),
+            };
+            (Some(frames), Some(streamer))
+        } else {
+            (None, None)
+        };
         let radio = Radio {
-            core: DroneCore::new(world, options.drone),
+            core: DroneCore::new(world, options.drone, camera),
+            #[cfg(feature = "video")]
+            video,
             socket,
             injector,
             started,
             new_controllers,
             controller: None,
+            stream_dest: None,
             in_flight: BinaryHeap::new(),
             order: 0,
             stop: Arc::clone(&stop),
             status: Arc::clone(&status),
         };
         let mut threads = Vec::new();
+        #[cfg(feature = "video")]
+        if let Some(streamer) = video_thread {
+            let handle = std::thread::Builder::new()
+                .name("bebop-emu-video".into())
+                .spawn(move || streamer.run())
+                .map_err(io("spawn bebop-emu-video"))?;
+            threads.push(("bebop-emu-video", handle));
+        }
         for (name, body) in [
             (
                 "bebop-emu-tcp",
@@ -230,9 +270,18 @@ struct Discovery {
     c2d_port: u16,
     faults: Faults,
     started: Instant,
-    controllers: Sender<SocketAddr>,
+    controllers: Sender<Controller>,
     stop: Arc<AtomicBool>,
     status: Arc<Mutex<EmulatorStatus>>,
+}
+
+/// A controller that completed the handshake.
+#[derive(Debug, Clone, Copy)]
+struct Controller {
+    /// Its UDP address for the control link.
+    d2c: SocketAddr,
+    /// Its RTP address, when it offered one.
+    stream: Option<SocketAddr>,
 }
 
 impl Discovery {
@@ -267,12 +316,12 @@ impl Discovery {
         Ok(())
     }
 
-    /// Read one request, answer it; the controller's UDP address.
+    /// Read one request, answer it; the controller's UDP addresses.
     fn answer(
         &self,
         mut stream: TcpStream,
         peer: SocketAddr,
-    ) -> Result<SocketAddr, HandshakeFailure> {
+    ) -> Result<Controller, HandshakeFailure> {
         stream.set_nonblocking(false)?;
         stream.set_read_timeout(Some(Duration::from_secs(2)))?;
         let mut request = Vec::new();
@@ -291,7 +340,10 @@ impl Discovery {
             }
         };
         stream.write_all(&HandshakeReply::accept(self.c2d_port).to_bytes()?)?;
-        Ok(SocketAddr::new(peer.ip(), parsed.d2c_port))
+        Ok(Controller {
+            d2c: SocketAddr::new(peer.ip(), parsed.d2c_port),
+            stream: parsed.stream_port.map(|p| SocketAddr::new(peer.ip(), p)),
+        })
     }
 }
 
@@ -318,8 +370,11 @@ struct Radio<W> {
     socket: UdpSocket,
     injector: FaultInjector,
     started: Instant,
-    new_controllers: Receiver<SocketAddr>,
+    new_controllers: Receiver<Controller>,
     controller: Option<SocketAddr>,
+    stream_dest: Option<SocketAddr>,
+    #[cfg(feature = "video")]
+    video: Option<std::sync::mpsc::SyncSender<(skyframe_msgs::link::CameraFrame, SocketAddr)>>,
     in_flight: BinaryHeap<InFlight>,
     order: u64,
     stop: Arc<AtomicBool>,
@@ -363,8 +418,9 @@ impl<W: DroneLink> Radio<W> {
         while !self.stop.load(Ordering::Relaxed) {
             let now = self.now();
             while let Ok(controller) = self.new_controllers.try_recv() {
-                tracing::info!(%controller, "controller connected");
-                self.controller = Some(controller);
+                tracing::info!(controller = %controller.d2c, "controller connected");
+                self.controller = Some(controller.d2c);
+                self.stream_dest = controller.stream;
                 self.in_flight.clear();
                 self.core.new_session(now);
             }
@@ -401,6 +457,14 @@ impl<W: DroneLink> Radio<W> {
                 self.enqueue(now, DirectionKey::ToController, datagram);
             }
             self.deliver(now, DirectionKey::ToController)?;
+            let frame = self.core.take_frame();
+            #[cfg(feature = "video")]
+            if let (Some(frame), Some(video), Some(dest)) = (frame, &self.video, self.stream_dest) {
+                // A busy encoder drops the frame: the newest one matters.
+                let _ = video.try_send((frame, dest));
+            }
+            #[cfg(not(feature = "video"))]
+            let _ = (frame, self.stream_dest);
             let mut status = lock(&self.status);
             status.drone = self.core.status();
             status.controller = self.controller;
@@ -435,6 +499,62 @@ impl<W: DroneLink> Radio<W> {
             }
         }
         self.in_flight.extend(later);
+        Ok(())
+    }
+}
+
+/// The video thread: encode, packetize, fault-inject, send.
+#[cfg(feature = "video")]
+struct Streamer {
+    queue: Receiver<(skyframe_msgs::link::CameraFrame, SocketAddr)>,
+    bind: SocketAddr,
+    injector: FaultInjector,
+    started: Instant,
+    status: Arc<Mutex<EmulatorStatus>>,
+}
+
+#[cfg(feature = "video")]
+impl Streamer {
+    fn run(mut self) -> Result<(), EmulatorError> {
+        use crate::video::{VideoSender, VideoSenderConfig};
+        let mut sender: Option<VideoSender> = None;
+        // Ends when the radio thread (the only sender) is gone.
+        while let Ok((frame, dest)) = self.queue.recv() {
+            let video = match &mut sender {
+                Some(video) => {
+                    video.set_dest(dest);
+                    video
+                }
+                None => sender.insert(
+                    VideoSender::new(
+                        dest,
+                        VideoSenderConfig {
+                            bind: self.bind,
+                            ..VideoSenderConfig::default()
+                        },
+                    )
+                    .map_err(|e| EmulatorError::Video(e.to_string()))?,
+                ),
+            };
+            let packets = match video.packetize_frame(&frame) {
+                Ok(packets) => packets,
+                Err(error) => {
+                    tracing::warn!(%error, "frame not encoded");
+                    continue;
+                }
+            };
+            let now = self.started.elapsed();
+            for datagram in &packets.datagrams {
+                // Video sees loss and the cut; delay and reordering apply
+                // to the control link only.
+                if !self.injector.route(now, Direction::ToController).is_empty()
+                    && let Err(error) = video.send_datagram(datagram)
+                {
+                    tracing::debug!(%error, "video datagram not sent");
+                }
+            }
+            lock(&self.status).video_frames_sent += 1;
+        }
         Ok(())
     }
 }

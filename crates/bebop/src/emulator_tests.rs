@@ -31,7 +31,7 @@ impl DroneLink for ScriptedWorld {
 }
 
 fn core() -> DroneCore<ScriptedWorld> {
-    let mut core = DroneCore::new(ScriptedWorld::default(), DroneConfig::default());
+    let mut core = DroneCore::new(ScriptedWorld::default(), DroneConfig::default(), None);
     core.new_session(Duration::ZERO);
     core
 }

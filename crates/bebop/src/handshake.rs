@@ -109,14 +109,15 @@ fn json_error(error: serde_json::Error) -> HandshakeError {
 }
 
 impl HandshakeRequest {
-    /// The request skyframe's driver sends.
-    pub fn skyframe(d2c_port: u16) -> Self {
+    /// The request skyframe's driver sends; `stream_port` is where it
+    /// receives RTP (RTCP is offered on the next port, as the SDK does).
+    pub fn skyframe(d2c_port: u16, stream_port: Option<u16>) -> Self {
         Self {
             d2c_port,
             controller_type: "computer".into(),
             controller_name: "skyframe".into(),
-            stream_port: Some(CLIENT_STREAM_PORT),
-            control_port: Some(CLIENT_CONTROL_PORT),
+            stream_port,
+            control_port: stream_port.map(|p| p.saturating_add(1)),
         }
     }
 
@@ -248,12 +249,11 @@ mod tests {
         let node =
             br#"{"controller_type":"computer","controller_name":"node-bebop","d2c_port":"43210"}"#;
         assert_eq!(HandshakeRequest::parse(node).unwrap().d2c_port, 43210);
-        let ours = HandshakeRequest::skyframe(40000).to_bytes().unwrap();
+        let request = HandshakeRequest::skyframe(40000, Some(CLIENT_STREAM_PORT));
+        assert_eq!(request.control_port, Some(CLIENT_CONTROL_PORT));
+        let ours = request.to_bytes().unwrap();
         assert!(!ours.contains(&0), "the SDK sends no NUL");
-        assert_eq!(
-            HandshakeRequest::parse(&ours).unwrap(),
-            HandshakeRequest::skyframe(40000)
-        );
+        assert_eq!(HandshakeRequest::parse(&ours).unwrap(), request);
     }
 
     #[test]
