@@ -36,6 +36,14 @@ if command -v python3 >/dev/null 2>&1 && ! python3 -c "import mcap, mcap_protobu
     python3 -m pip install --quiet --user --break-system-packages mcap mcap-protobuf-support protobuf
 fi
 
+# A third-party Bebop 2 client the emulator test flies (tests/bebop_pyparrot.rs).
+# 1.5.20 is the release whose XML still has FlatTrim (shared/bebop2-protocol.md §3.1).
+if command -v python3 >/dev/null 2>&1 && ! python3 -c "import pyparrot.Bebop" 2>/dev/null; then
+  echo "setup: installing pyparrot 1.5.20" >&2
+  python3 -m pip install --quiet --user pyparrot==1.5.20 untangle zeroconf 2>/dev/null ||
+    python3 -m pip install --quiet --user --break-system-packages pyparrot==1.5.20 untangle zeroconf
+fi
+
 if ! command -v cargo >/dev/null 2>&1; then
   echo "setup: cargo not found; install Rust with rustup (https://rustup.rs) first" >&2
   exit 1

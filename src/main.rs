@@ -28,6 +28,8 @@ enum Command {
     Replay(cli::replay::ReplayArgs),
     /// Fly a simulated photo mission (or compare the planners over many seeds).
     Sim(cli::sim::SimArgs),
+    /// Emulate a Bebop 2 (its real protocol and video) flying the simulator, with fault injection.
+    Emulate(cli::emulate::EmulateArgs),
     /// Camera pose from the ArUco marker at the world origin, for each image.
     Locate(cli::locate::LocateArgs),
     /// Run the perception or slam-lite node as its own process on the daemon's bus.
@@ -49,6 +51,7 @@ fn main() -> std::process::ExitCode {
         Command::Run(args) => cli::run::run(args),
         Command::Replay(args) => cli::replay::run(args),
         Command::Sim(args) => cli::sim::run(args),
+        Command::Emulate(args) => cli::emulate::run(args),
         Command::Locate(args) => cli::locate::run(args),
         Command::Node(args) => cli::node::run(args),
     };

@@ -1,6 +1,7 @@
 //! One module per subcommand. Each declares its clap arguments and a `run`
 //! that wires library crates; none holds algorithm code.
 
+pub mod emulate;
 pub mod locate;
 pub mod node;
 pub mod plan;

@@ -1,0 +1,129 @@
+//! `skyframe emulate [--bind 127.0.0.1] [--scene NAME] [--loss-pct P]
+//! [--delay-ms D] [--duplicate-pct P] [--reorder-pct P] [--cut-at-s T]
+//! [--cut-for-s D] [--seed N] [--duration-s S]`: a Bebop 2 emulator.
+//!
+//! Serves the drone side of the real protocol (TCP 44444 handshake, UDP
+//! 54321, RTP H.264 video to the controller's stream port) for the
+//! simulator's `SimDrone` in the scene, in real time, with the injected
+//! faults; any Bebop 2 client (skyframe's driver, pyparrot, node-bebop) can
+//! connect. Prints one status line a second on stderr; runs until killed,
+//! or for `--duration-s`. The protocol and the failsafe behaviour are in
+//! docs/bebop.md.
+
+use std::net::IpAddr;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use skyframe_bebop::emulator::DroneConfig;
+use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions};
+use skyframe_bebop::faults::Faults;
+use skyframe_bebop::handshake::{DEFAULT_C2D_PORT, DISCOVERY_PORT};
+use skyframe_sim::{DynamicsParams, SimDrone};
+
+#[derive(Debug, Args)]
+pub struct EmulateArgs {
+    /// Address to serve on (keep 127.0.0.1 unless a real client elsewhere needs it).
+    #[arg(long, default_value = "127.0.0.1")]
+    bind: IpAddr,
+    /// A built-in scene name or a scene TOML file.
+    #[arg(long, default_value = "three-people")]
+    scene: String,
+    /// TCP discovery port (0: any free port, printed at start).
+    #[arg(long, default_value_t = DISCOVERY_PORT)]
+    discovery_port: u16,
+    /// The drone's UDP port announced in the handshake (0: any free port).
+    #[arg(long, default_value_t = DEFAULT_C2D_PORT)]
+    c2d_port: u16,
+    /// Chance that a datagram is lost, % (each direction, video too).
+    #[arg(long, default_value_t = 0.0)]
+    loss_pct: f64,
+    /// Added one-way delay of the control link, ms.
+    #[arg(long, default_value_t = 0)]
+    delay_ms: u64,
+    /// Chance that a control datagram arrives twice, %.
+    #[arg(long, default_value_t = 0.0)]
+    duplicate_pct: f64,
+    /// Chance that a control datagram is held back by --reorder-extra-ms, %.
+    #[arg(long, default_value_t = 0.0)]
+    reorder_pct: f64,
+    #[arg(long, default_value_t = 30)]
+    reorder_extra_ms: u64,
+    /// Cut the link (nothing passes, no handshake) at this time, s after start.
+    #[arg(long)]
+    cut_at_s: Option<f64>,
+    /// Length of the cut, s (default: for good).
+    #[arg(long, requires = "cut_at_s")]
+    cut_for_s: Option<f64>,
+    /// Seeds the fault draws and the simulator's sensor noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Do not stream video.
+    #[arg(long)]
+    no_video: bool,
+    /// Stop after this many seconds (default: run until killed).
+    #[arg(long)]
+    duration_s: Option<f64>,
+}
+
+pub fn run(args: EmulateArgs) -> Result<()> {
+    let scene = skyframe_runtime::config::load_scene(&args.scene)
+        .map_err(anyhow::Error::msg)
+        .with_context(|| format!("--scene {:?}", args.scene))?;
+    let world = SimDrone::new(scene, DynamicsParams::default(), args.seed)
+        .context("cannot build the simulated drone")?;
+    let faults = Faults {
+        loss_pct: args.loss_pct,
+        delay_ms: args.delay_ms,
+        duplicate_pct: args.duplicate_pct,
+        reorder_pct: args.reorder_pct,
+        reorder_extra_ms: args.reorder_extra_ms,
+        cut_at_s: args.cut_at_s,
+        cut_for_s: args.cut_for_s,
+    };
+    let duration = match args.duration_s {
+        Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
+        Some(s) => bail!("--duration-s {s}: must be a positive number of seconds"),
+        None => None,
+    };
+    let options = EmulatorOptions {
+        bind: args.bind,
+        discovery_port: args.discovery_port,
+        c2d_port: args.c2d_port,
+        drone: DroneConfig::default(),
+        faults,
+        seed: args.seed,
+    };
+    let camera = (!args.no_video).then_some(SimDrone::set_frame_output as fn(&mut SimDrone, bool));
+    let emulator = Emulator::start(world, &options, camera).context("cannot start the emulator")?;
+    eprintln!(
+        "emulating a Bebop 2 on {}: TCP {} (handshake), UDP {} (commands), video {}",
+        args.bind,
+        emulator.discovery_port(),
+        emulator.c2d_port(),
+        if args.no_video { "off" } else { "on request" }
+    );
+    let start = Instant::now();
+    while emulator.running() && duration.is_none_or(|d| start.elapsed() < d) {
+        std::thread::sleep(Duration::from_secs(1));
+        let status = emulator.status();
+        let drone = status.drone;
+        let (state, altitude_m, battery_pct) = drone
+            .telemetry
+            .map(|t| (format!("{:?}", t.flying_state), t.altitude_m, t.battery_pct))
+            .unwrap_or_else(|| ("-".into(), 0.0, 100));
+        eprintln!(
+            "t={:6.1}s {state:<9} alt={altitude_m:4.2}m battery={battery_pct:3}% controller={} pcmd={} hover-on-own={} cut={} video-frames={} dropped={}",
+            drone.t.as_secs_f64(),
+            status
+                .controller
+                .map_or_else(|| "none".to_string(), |c| c.to_string()),
+            drone.pcmds_in,
+            drone.holding_hover,
+            status.cut_active,
+            status.video_frames_sent,
+            status.datagrams_dropped,
+        );
+    }
+    emulator.stop().context("the emulator stopped")
+}
