@@ -426,3 +426,78 @@ fn the_loop_ticks_on_while_perception_is_stuck_and_stale_frames_are_counted() {
     let last = node.stop().expect("stop");
     assert_eq!(last, done);
 }
+
+fn perception_config(instance: &str) -> skyframe_runtime::config::DaemonConfig {
+    let text = format!(
+        "[runtime]\ninstance = \"{instance}\"\n[backend]\nframe_every_ticks = 5\n\
+         [perception]\nenabled = true\ndetector = \"cascade\"\n\
+         path = \"/usr/share/opencv4/haarcascades/haarcascade_fullbody.xml\"\n"
+    );
+    skyframe_runtime::config::DaemonConfig::from_toml_str(&text).expect("config")
+}
+
+#[test]
+fn with_perception_enabled_the_daemon_flies_on_the_node_not_the_sim_model() {
+    use skyframe_runtime::daemon::{FlyOptions, fly};
+    let instance = unique_instance("fly");
+    let config = perception_config(&instance);
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let (done_tx, done_rx) = mpsc::channel::<()>();
+    let listener_instance = instance.clone();
+    // Hears every Detections on the daemon's bus.
+    let listener = std::thread::spawn(move || {
+        let bus = Bus::new(&listener_instance, "listener").expect("bus");
+        let mut detections = bus.queue::<Detections>(topics::DETECTIONS).expect("queue");
+        ready_tx.send(()).expect("ready");
+        let mut heard = Vec::new();
+        loop {
+            let done = done_rx.try_recv().is_ok();
+            heard.extend(detections.drain().expect("drain"));
+            if done {
+                return heard;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    });
+    ready_rx.recv().expect("listener ready");
+    let summary = fly(
+        &config,
+        &FlyOptions {
+            real_time: true,
+            max_ticks: Some(150),
+            ..FlyOptions::default()
+        },
+    )
+    .expect("fly");
+    assert_eq!(summary.ticks, 150);
+    done_tx.send(()).expect("done");
+    let heard = listener.join().expect("listener");
+    // The simulator's model would publish a frame's detections every tick
+    // (30 Hz) with confidences like 0.9; the node publishes at most once per
+    // rendered frame (every 5th tick), with the cascade's whole-number
+    // confidences (merged hits).
+    assert!(!heard.is_empty(), "the node published nothing");
+    for pair in heard.windows(2) {
+        assert!(
+            pair[1].t_ns >= pair[0].t_ns + 4 * Tick::PERIOD_NS,
+            "two results {} and {} ns are closer than the rendered frames",
+            pair[0].t_ns,
+            pair[1].t_ns
+        );
+    }
+    for d in &heard {
+        assert_eq!((d.image_width_px, d.image_height_px), (856, 480));
+        assert!(
+            d.boxes().iter().all(|b| b.confidence.fract() == 0.0),
+            "{d:?}"
+        );
+    }
+}
+
+#[test]
+fn lockstep_refuses_to_fly_on_nodes() {
+    use skyframe_runtime::daemon::{FlyError, FlyOptions, fly};
+    let config = perception_config(&unique_instance("lockstep"));
+    let error = fly(&config, &FlyOptions::default()).expect_err("lockstep with a node");
+    assert!(matches!(error, FlyError::LockstepWithNodes), "{error}");
+}
