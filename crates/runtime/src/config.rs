@@ -44,7 +44,10 @@ impl Default for RuntimeSection {
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BackendSection {
-    /// `sim` (the only backend so far; `bebop` plugs in here).
+    /// `sim` (the simulator) or `bebop` (a Bebop 2, or `skyframe emulate`,
+    /// over its real protocol; `scene` still names the reference and the
+    /// search box, pose and detections come from the slam and perception
+    /// nodes).
     pub kind: String,
     /// A built-in scene name or a scene TOML file (sim).
     pub scene: String,
@@ -56,6 +59,9 @@ pub struct BackendSection {
     pub frame_every_ticks: u64,
     /// The mission is abandoned (the drone lands) after this long, s.
     pub max_mission_s: f64,
+    /// `[backend.bebop]`: the drone's address, ports and link thresholds
+    /// (kind `bebop`; defaults for the real drone at 192.168.42.1).
+    pub bebop: skyframe_bebop::driver::Bebop2Config,
 }
 
 impl Default for BackendSection {
@@ -67,6 +73,7 @@ impl Default for BackendSection {
             planner: "skyframe".into(),
             frame_every_ticks: 15,
             max_mission_s: 300.0,
+            bebop: skyframe_bebop::driver::Bebop2Config::default(),
         }
     }
 }
@@ -211,11 +218,14 @@ impl DaemonConfig {
             }
         }
         if let Some(backend) = &backend {
-            if backend.kind != "sim" {
+            if backend.kind != "sim" && backend.kind != "bebop" {
                 errors.push(format!(
-                    "[backend] kind = {:?}: the only backend is \"sim\"",
+                    "[backend] kind = {:?}: must be \"sim\" or \"bebop\"",
                     backend.kind
                 ));
+            }
+            if let Err(error) = backend.bebop.validate() {
+                errors.push(error.to_string());
             }
             if backend.planner.parse::<PlannerKind>().is_err() {
                 errors.push(format!(
@@ -391,6 +401,46 @@ mod tests {
         let again = DaemonConfig::from_toml_str(&config.resolved_toml().expect("render"))
             .expect("round trip");
         assert_eq!(again, config);
+    }
+
+    #[test]
+    fn the_bebop_backend_parses_and_names_bad_link_keys() {
+        let text = "[backend]\nkind = \"bebop\"\n[backend.bebop]\naddress = \"127.0.0.1\"\ndiscovery_port = 4444\n[backend.bebop.link]\nlink_lost_ms = 800\n";
+        let config = DaemonConfig::from_toml_str(text).expect("valid");
+        assert_eq!(config.backend.kind, "bebop");
+        assert_eq!(config.backend.bebop.address, "127.0.0.1");
+        assert_eq!(config.backend.bebop.discovery_port, 4444);
+        assert_eq!(config.backend.bebop.link.link_lost_ms, 800);
+        assert_eq!(
+            config.backend.bebop.d2c_port, 43210,
+            "defaults fill the rest"
+        );
+        let again = DaemonConfig::from_toml_str(&config.resolved_toml().expect("render"))
+            .expect("round trip");
+        assert_eq!(again, config);
+        let bad = "[backend]\nkind = \"bebop\"\n[backend.bebop.link]\nlink_degraded_ms = 900\n";
+        let errors = DaemonConfig::from_toml_str(bad)
+            .expect_err("degraded after lost")
+            .0;
+        assert!(errors[0].contains("link_degraded_ms"), "{errors:?}");
+        let typo = "[backend.bebop]\nadress = \"x\"\n";
+        let errors = DaemonConfig::from_toml_str(typo)
+            .expect_err("unknown key")
+            .0;
+        assert!(errors[0].contains("adress"), "{errors:?}");
+    }
+
+    #[test]
+    fn the_shipped_config_documents_the_bebop_defaults() {
+        let text = include_str!(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/skyframe.toml"
+        ));
+        let config = DaemonConfig::from_toml_str(text).expect("config/skyframe.toml");
+        assert_eq!(
+            config.backend.bebop,
+            skyframe_bebop::driver::Bebop2Config::default()
+        );
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! `skyframe run` as a library call: a config in, a flown (and recorded)
 //! mission out.
 //!
-//! Contract: builds the backend the config names (`sim`), the mission logic,
+//! Contract: builds the backend the config names (`sim`, or `bebop`: the
+//! Bebop 2 driver, real time only), the mission logic,
 //! the recorder thread and the loop on one bus instance, and runs them on the
 //! real clock (the daemon) or the simulated one (lockstep, same outputs).
 //! The perception and slam-lite nodes the config enables as threads start
@@ -12,10 +13,12 @@ use std::path::PathBuf;
 
 use skyframe_msgs::Tick;
 
+use crate::bebop_backend::{BebopBackend, BebopBackendError};
 use crate::bus::{Bus, BusError};
 use crate::clock::{Clock, RealClock, SimClock};
 use crate::config::{ConfigErrors, DaemonConfig};
 use crate::mission::{MissionError, MissionLogic, MissionOutputs, SimBackend, SimBackendError};
+use crate::node::Node;
 use crate::nodes::{NodeRunError, start_threads};
 use crate::notify::Systemd;
 use crate::record::{FlightRecorder, RecordError, RecordSettings};
@@ -43,6 +46,10 @@ pub enum FlyError {
         "lockstep flies on the simulator's models only: the perception and slam nodes run beside the loop in real time (set [perception] and [slam] enabled = false, or drop --lockstep)"
     )]
     LockstepWithNodes,
+    #[error(transparent)]
+    Bebop(#[from] BebopBackendError),
+    #[error("a real drone flies in real time only: drop --lockstep for [backend] kind = \"bebop\"")]
+    LockstepWithDrone,
 }
 
 /// How to fly.
@@ -65,16 +72,25 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
     let instance = &config.runtime.instance;
     let sim = config.sim_mission()?;
     let logic = MissionLogic::new(sim.scene.clone(), &sim.mission)?;
-    let backend = SimBackend::new(
-        instance,
-        sim.scene,
-        &sim.mission,
-        config.backend.frame_every_ticks,
-    )?
-    .replaced_by_nodes(config.perception.enabled, config.slam.enabled);
     if !options.real_time && (config.perception.enabled || config.slam.enabled) {
         return Err(FlyError::LockstepWithNodes);
     }
+    let backend: Box<dyn Node> = if config.backend.kind == "bebop" {
+        if !options.real_time {
+            return Err(FlyError::LockstepWithDrone);
+        }
+        Box::new(BebopBackend::connect(instance, &config.backend.bebop)?)
+    } else {
+        Box::new(
+            SimBackend::new(
+                instance,
+                sim.scene,
+                &sim.mission,
+                config.backend.frame_every_ticks,
+            )?
+            .replaced_by_nodes(config.perception.enabled, config.slam.enabled),
+        )
+    };
     // The recording pins the search tuning actually used (the scene's or the
     // defaults when the config has none), so a replay does not depend on
     // defaults that may change.
@@ -153,21 +169,14 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
 fn run_with<C: Clock>(
     clock: C,
     bus: Bus,
-    backend: SimBackend,
+    backend: Box<dyn Node>,
     logic: MissionLogic,
     recorder: Option<FlightRecorder<MissionOutputs>>,
     systemd: Systemd,
     run: &RunOptions,
     options: &FlyOptions,
 ) -> Result<RunSummary, FlyError> {
-    let mut runner = LoopRunner::new(
-        clock,
-        bus,
-        vec![Box::new(backend)],
-        logic,
-        recorder,
-        systemd,
-    )?;
+    let mut runner = LoopRunner::new(clock, bus, vec![backend], logic, recorder, systemd)?;
     if let Some(stop) = &options.stop {
         runner = runner.set_stop_handle(stop.clone());
     }

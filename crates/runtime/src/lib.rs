@@ -9,6 +9,7 @@
 //! [`replay`] hosts it offline on a recording, with the same results bit for
 //! bit. Modules:
 //! - [`clock`]: `Clock`, `RealClock` (absolute deadlines), `SimClock`;
+//! - [`bebop_backend`]: the Bebop 2 driver as the loop's drone node;
 //! - [`bus`]: iceoryx2 services `skyframe/<instance>/<topic>`;
 //! - [`node`]: the `Node` trait;
 //! - [`nodes`]: perception and slam-lite beside the loop (threads or processes);
@@ -19,6 +20,7 @@
 //! - [`notify`]: systemd `READY=1` / `WATCHDOG=1`;
 //! - [`realtime`]: `SCHED_FIFO` for the loop thread.
 
+pub mod bebop_backend;
 pub mod bus;
 pub mod clock;
 pub mod config;

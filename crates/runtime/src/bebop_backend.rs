@@ -1,0 +1,100 @@
+//! The real Bebop 2 (or anything speaking its protocol, such as `skyframe
+//! emulate`) behind the bus.
+//!
+//! Contract: [`BebopBackend`] is the `Bebop2` driver as a [`Node`], the
+//! counterpart of `mission::SimBackend`. Each tick it drains the loop's
+//! command queue into the driver (a pilot command is held by the driver's
+//! own 40 Hz timer, which falls back to hover when the loop goes quiet for
+//! 200 ms), then polls it and publishes the telemetry and the newest decoded
+//! camera frame. It publishes no pose and no detections: on a real drone
+//! those come from the slam-lite and perception nodes, which read the frames
+//! published here. Telemetry stops while the link is down, so the loop's
+//! failsafe sees the silence; the driver's own failsafe (hover while the
+//! link is not healthy, land on a critical battery) is in docs/bebop.md.
+
+use skyframe_bebop::driver::{Bebop2, Bebop2Config, DriverError};
+use skyframe_msgs::link::DroneLink;
+use skyframe_msgs::{CameraFrameHeader, DroneCommandMsg, TelemetryMsg, Tick, topics};
+
+use crate::bus::{Bus, BusError, FramePublisher, Queue, TopicPublisher};
+use crate::node::{Node, NodeError};
+
+#[derive(Debug, thiserror::Error)]
+pub enum BebopBackendError {
+    #[error(transparent)]
+    Driver(#[from] DriverError),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Command(#[from] skyframe_msgs::UnknownCommandKind),
+}
+
+/// The Bebop 2 behind the bus.
+pub struct BebopBackend {
+    link: Bebop2,
+    /// Kept alive for the ports below.
+    _bus: Bus,
+    commands: Queue<DroneCommandMsg>,
+    telemetry: TopicPublisher<TelemetryMsg>,
+    frames: FramePublisher,
+}
+
+impl BebopBackend {
+    /// Connect to the drone `config` names (handshake, start-up sequence,
+    /// video) and open the ports on `instance`'s bus.
+    pub fn connect(instance: &str, config: &Bebop2Config) -> Result<Self, BebopBackendError> {
+        let link = Bebop2::connect(config)?;
+        tracing::info!(
+            address = %config.address,
+            d2c_port = link.local_port(),
+            "connected to the Bebop 2"
+        );
+        let bus = Bus::new(instance, "bebop")?;
+        Ok(Self {
+            link,
+            commands: bus.queue(topics::COMMAND)?,
+            telemetry: bus.publisher(topics::TELEMETRY)?,
+            frames: bus.frame_publisher()?,
+            _bus: bus,
+        })
+    }
+
+    /// The driver, for its link state and counters.
+    pub fn link(&self) -> &Bebop2 {
+        &self.link
+    }
+
+    fn step_inner(&mut self, tick: Tick) -> Result<(), BebopBackendError> {
+        for message in self.commands.drain()? {
+            if let Some(command) = message.command()? {
+                self.link.send(tick, command)?;
+            }
+        }
+        let inputs = self.link.poll(tick)?;
+        if let Some(telemetry) = inputs.telemetry {
+            self.telemetry.publish(TelemetryMsg::from(telemetry))?;
+        }
+        if let Some(frame) = inputs.frame {
+            self.frames.publish(
+                CameraFrameHeader {
+                    t_ns: frame.t_ns,
+                    width_px: frame.width_px,
+                    height_px: frame.height_px,
+                },
+                &frame.bgr,
+            )?;
+        }
+        Ok(())
+    }
+}
+
+impl Node for BebopBackend {
+    fn name(&self) -> &'static str {
+        "bebop"
+    }
+
+    fn step(&mut self, tick: Tick) -> Result<(), NodeError> {
+        self.step_inner(tick)
+            .map_err(|error| NodeError::new("bebop", "step", error))
+    }
+}
