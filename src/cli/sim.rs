@@ -115,6 +115,7 @@ fn fly_recorded(
             planner: config.planner.name().into(),
             frame_every_ticks: config.frame_every_ticks,
             max_mission_s: config.max_mission_s,
+            ..BackendSection::default()
         },
         search: Some(config.search.clone()),
         ..DaemonConfig::default()
