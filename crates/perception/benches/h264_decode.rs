@@ -198,7 +198,11 @@ fn h264_decode(c: &mut Criterion) {
 criterion_group!(benches, h264_decode);
 
 fn main() {
-    live_fifo_latency();
+    // `cargo test --all-targets` runs this binary without `--bench`: the
+    // 15-second live measurement is for `cargo bench` only.
+    if std::env::args().any(|arg| arg == "--bench") {
+        live_fifo_latency();
+    }
     benches();
     Criterion::default().configure_from_args().final_summary();
 }
