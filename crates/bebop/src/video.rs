@@ -381,12 +381,23 @@ fn decode_loop(
     shared: &Shared,
     now_ns: &(dyn Fn() -> u64 + Send + Sync),
 ) {
+    // Warn once per run of errors; a broken stream would otherwise log at
+    // the frame rate.
+    let mut failing = false;
     for job in jobs {
         let frame = match decoder.decode(&job.access_unit.annex_b, job.capture_ns) {
-            Ok(Some(frame)) => frame,
+            Ok(Some(frame)) => {
+                failing = false;
+                frame
+            }
             Ok(None) => continue,
             Err(error) => {
-                tracing::warn!(%error, "video access unit did not decode; waiting for an IDR");
+                if failing {
+                    tracing::debug!(%error, "video access unit did not decode");
+                } else {
+                    tracing::warn!(%error, "video access unit did not decode; waiting for an IDR");
+                }
+                failing = true;
                 shared.need_idr.store(true, Ordering::Relaxed);
                 lock(&shared.stats).stats.decode_errors += 1;
                 continue;

@@ -114,7 +114,9 @@ fn a_lost_datagram_skips_pictures_until_the_next_idr() {
                 sender.send_datagram(datagram).unwrap();
             }
         }
-        std::thread::sleep(Duration::from_millis(2));
+        // Let the receiver drain each burst: the socket buffer is the
+        // system default (about 90 small loopback datagrams).
+        std::thread::sleep(Duration::from_millis(10));
     }
     let stats = wait_for(&receiver, |s| s.frames_decoded == 6);
     assert_eq!(stats.frames_decoded, 6);
