@@ -23,7 +23,7 @@ use skyframe_runtime::nodes::{
 pub enum NodeName {
     /// Camera frames → person detections.
     Perception,
-    /// Camera frames → the body's pose from the marker.
+    /// Camera frames and telemetry → the body's pose (marker, visual odometry, filter).
     Slam,
 }
 
@@ -83,8 +83,13 @@ pub fn run(args: NodeArgs) -> Result<()> {
                 .slam
                 .camera_model()
                 .context("cannot start the slam node")?;
-            let (mut node, status) = SlamNode::new(&instance, config.slam.marker.clone(), camera)
-                .context("cannot start the slam node")?;
+            let (mut node, status) = SlamNode::new(
+                &instance,
+                config.slam.tracker,
+                config.slam.marker.clone(),
+                camera,
+            )
+            .context("cannot start the slam node")?;
             (
                 node.name(),
                 run_until_stopped(&mut node, &status, &counters, &stop, true),

@@ -20,7 +20,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use skyframe_msgs::{
-    CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, Pose, Tick, TrackingState, topics,
+    CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick,
+    TrackingState, topics,
 };
 use skyframe_perception::{
     CascadeConfig, Detection, Detector, Frame, PerceptionError, eval::match_frame,
@@ -36,9 +37,9 @@ use skyframe_runtime::notify::Systemd;
 use skyframe_runtime::runner::{LoopRunner, RunOptions};
 use skyframe_sim::Scene;
 use skyframe_sim::camera::{CameraPose, Intrinsics};
-use skyframe_slam_lite::nalgebra::{Isometry3, Point3};
-use skyframe_slam_lite::synthetic::{FloorScene, look_at};
-use skyframe_slam_lite::{CameraModel, MarkerConfig};
+use skyframe_slam_lite::nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use skyframe_slam_lite::synthetic::FloorScene;
+use skyframe_slam_lite::{CameraModel, MarkerConfig, PoseTrackerConfig};
 
 fn unique_instance(tag: &str) -> String {
     static NEXT: AtomicU64 = AtomicU64::new(0);
@@ -156,95 +157,129 @@ fn perception_thread_finds_the_people_in_a_rendered_sim_frame() {
     assert_eq!(last, published);
 }
 
-/// `world_from_body` the slam node must report for a camera at
-/// `world_from_camera` on a level Bebop 2 (no tilt, no offset).
-fn expected_world_from_body(world_from_camera: &Isometry3<f64>) -> Isometry3<f64> {
-    world_from_camera * CameraModel::BEBOP2_STREAM.body_from_camera().inverse()
-}
-
 fn gray_to_bgr(gray: &Mat) -> Vec<u8> {
     let mut bgr = Mat::default();
     imgproc::cvt_color_def(gray, &mut bgr, imgproc::COLOR_GRAY2BGR).expect("cvt");
     bgr.data_bytes().expect("bytes").to_vec()
 }
 
+/// A level Bebop 2 at `position_m` heading `yaw_rad` (body x forward, z up).
+fn level_body(position_m: [f64; 3], yaw_rad: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(position_m[0], position_m[1], position_m[2]),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad),
+    )
+}
+
+fn wait_pose(poses: &mut Latest<Pose>, t_ns: u64) -> Pose {
+    wait_for("pose", || {
+        poses.newest().expect("receive").filter(|p| p.t_ns == t_ns)
+    })
+}
+
 #[test]
-fn slam_thread_reports_the_marker_pose_and_lost_on_blank_frames() {
+fn slam_thread_tracks_a_flight_past_the_marker_then_degrades_and_is_lost_on_blank_frames() {
     let instance = unique_instance("slam");
-    let camera = CameraModel::BEBOP2_STREAM;
+    // The camera tilted 43° down, as the Bebop's virtual tilt would be to
+    // keep the marker in view from 1.6 m away at 1.5 m height.
+    let camera = CameraModel {
+        tilt_down_deg: 43.0,
+        ..CameraModel::BEBOP2_STREAM
+    };
     let marker = MarkerConfig::default();
-    let node = SlamNode::spawn(&instance, marker.clone(), camera).expect("node");
+    let tracker = PoseTrackerConfig::default();
+    let node = SlamNode::spawn(&instance, tracker, marker.clone(), camera).expect("node");
     let bus = Bus::new(&instance, "test").expect("bus");
     let frames = bus.frame_publisher().expect("frames");
+    let telemetry = bus
+        .publisher::<TelemetryMsg>(topics::TELEMETRY)
+        .expect("telemetry");
     let mut poses: Latest<Pose> = bus.subscriber(topics::POSE).expect("sub");
 
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let scene = FloorScene::new(&marker, 4.0, 1.0 / 600.0, &mut rng).expect("scene");
-    let views = [
-        (Point3::new(0.0, -1.2, 1.5), Point3::new(0.0, 0.1, 0.0), 0.0),
-        (
-            Point3::new(1.0, -1.0, 1.2),
-            Point3::new(-0.1, 0.0, 0.0),
-            5.0,
-        ),
-    ];
-    for (k, (eye_m, target_m, roll_deg)) in views.into_iter().enumerate() {
-        let world_from_camera = look_at(eye_m, target_m, roll_deg);
+    // 15 frames at 30 Hz, flying +x at 0.3 m/s, facing the marker (+y).
+    let speed_m_s = 0.3;
+    let yaw_rad = std::f64::consts::FRAC_PI_2;
+    let body_at = |k: u64| {
+        level_body(
+            [-0.1 + speed_m_s * Tick::at_index(k).t_s(), -1.6, 1.5],
+            yaw_rad,
+        )
+    };
+    let last = 15;
+    for k in 0..=last {
+        let t_ns = Tick::at_index(k).t_ns;
+        if k % 6 == 0 {
+            // Bebop telemetry at 5 Hz: attitude, world velocity, altitude.
+            telemetry
+                .publish(TelemetryMsg {
+                    t_ns,
+                    yaw_rad: yaw_rad as f32,
+                    velocity_world_m_s: [speed_m_s as f32, 0.0, 0.0],
+                    altitude_m: 1.5,
+                    flying_state: skyframe_msgs::link::FlyingState::Flying as u8,
+                    battery_pct: 80,
+                    ..TelemetryMsg::default()
+                })
+                .expect("publish telemetry");
+        }
+        let world_from_camera = body_at(k) * camera.body_from_camera();
         let gray = scene
             .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
             .expect("render");
-        let t_ns = (k as u64 + 1) * Tick::PERIOD_NS;
         publish(&frames, t_ns, 856, 480, &gray_to_bgr(&gray));
-        let pose = wait_for("pose", || {
-            poses.newest().expect("receive").filter(|p| p.t_ns == t_ns)
-        });
-        assert_eq!(pose.tracking(), Some(TrackingState::Tracking));
-        let expected = expected_world_from_body(&world_from_camera);
-        let t = expected.translation.vector;
+        let pose = wait_pose(&mut poses, t_ns);
+        assert_eq!(pose.tracking(), Some(TrackingState::Tracking), "frame {k}");
+        let truth = body_at(k);
+        let t = truth.translation.vector;
         let error_m = (0..3)
             .map(|i| (pose.world_from_body_translation_m[i] - t[i]).powi(2))
             .sum::<f64>()
             .sqrt();
         let [x, y, z, w] = pose.world_from_body_rotation_xyzw;
-        let rotation = skyframe_slam_lite::nalgebra::UnitQuaternion::from_quaternion(
-            skyframe_slam_lite::nalgebra::Quaternion::new(w, x, y, z),
+        let rotation = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+        let angle_deg = rotation.angle_to(&truth.rotation).to_degrees();
+        assert!(error_m < 0.03, "frame {k}: position off by {error_m} m");
+        assert!(
+            angle_deg < 1.0,
+            "frame {k}: rotation off by {angle_deg} deg"
         );
-        let angle_deg = rotation.angle_to(&expected.rotation).to_degrees();
-        assert!(error_m < 0.03, "view {k}: position off by {error_m} m");
-        assert!(angle_deg < 1.0, "view {k}: rotation off by {angle_deg} deg");
-        // The covariance is positive and, at these ~2 m views, a few cm.
         let sigma_m = pose.covariance_diag[0].sqrt();
-        assert!(sigma_m > 0.001 && sigma_m < 0.05, "sigma {sigma_m} m");
+        assert!(
+            sigma_m > 0.0 && sigma_m < 0.1,
+            "frame {k}: sigma {sigma_m} m"
+        );
     }
 
-    let blank_t_ns = 10 * Tick::PERIOD_NS;
-    publish(&frames, blank_t_ns, 856, 480, &vec![128u8; 856 * 480 * 3]);
-    let lost = wait_for("lost pose", || {
-        poses
-            .newest()
-            .expect("receive")
-            .filter(|p| p.t_ns == blank_t_ns)
-    });
+    // Blank frames: no marker, nothing for visual odometry. Half a second
+    // after the last fix the pose is dead reckoning (Degraded); after the
+    // tracker's lost_after_ms it is Lost.
+    let blank = vec![128u8; 856 * 480 * 3];
+    let last_ns = Tick::at_index(last).t_ns;
+    let degraded_t_ns = last_ns + 500_000_000;
+    publish(&frames, degraded_t_ns, 856, 480, &blank);
+    let degraded = wait_pose(&mut poses, degraded_t_ns);
+    assert_eq!(degraded.tracking(), Some(TrackingState::Degraded));
+    let lost_t_ns = last_ns + (tracker.lost_after_ms + 100) * 1_000_000;
+    publish(&frames, lost_t_ns, 856, 480, &blank);
+    let lost = wait_pose(&mut poses, lost_t_ns);
     assert_eq!(lost.tracking(), Some(TrackingState::Lost));
     // A frame of the wrong size is answered Lost and counted as an error.
-    let small_t_ns = 11 * Tick::PERIOD_NS;
+    let small_t_ns = lost_t_ns + 1;
     publish(&frames, small_t_ns, 4, 2, &[0u8; 24]);
-    let lost = wait_for("lost pose", || {
-        poses
-            .newest()
-            .expect("receive")
-            .filter(|p| p.t_ns == small_t_ns)
-    });
+    let lost = wait_pose(&mut poses, small_t_ns);
     assert_eq!(lost.tracking(), Some(TrackingState::Lost));
     let mut status: Latest<NodeStatus> = bus.subscriber(SLAM_STATUS_TOPIC).expect("sub");
-    let last = node.stop().expect("stop");
+    let done = node.stop().expect("stop");
+    let frames_sent = last + 1 + 3;
     assert_eq!(
         (
-            last.frames_received,
-            last.results_published,
-            last.frame_errors
+            done.frames_received,
+            done.results_published,
+            done.frame_errors
         ),
-        (4, 4, 1)
+        (frames_sent, frames_sent, 1)
     );
     // Statuses published before this subscriber existed are not kept.
     assert_eq!(status.newest().expect("receive"), None);

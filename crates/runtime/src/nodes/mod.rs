@@ -29,7 +29,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 pub use perception::{PerceptionNode, detections_message};
 pub use section::{PerceptionSection, RunAs, SlamSection};
-pub use slam::{SlamNode, marker_pose_message};
+pub use slam::{SlamNode, lost_pose};
 
 use crate::bus::{Bus, BusError, TopicPublisher};
 

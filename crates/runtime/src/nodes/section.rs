@@ -11,7 +11,7 @@
 use serde::{Deserialize, Serialize};
 use skyframe_perception::DetectorConfig;
 use skyframe_slam_lite::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use skyframe_slam_lite::{ArucoDictionary, CameraModel, MarkerConfig};
+use skyframe_slam_lite::{ArucoDictionary, CameraModel, MarkerConfig, PoseTrackerConfig};
 
 use super::NodeRunError;
 
@@ -129,6 +129,7 @@ struct SlamKeys {
     marker_size_m: f64,
     marker_position_m: [f64; 3],
     marker_yaw_deg: f64,
+    tracker: PoseTrackerConfig,
 }
 
 impl Default for SlamKeys {
@@ -142,6 +143,7 @@ impl Default for SlamKeys {
             marker_size_m: 0.20,
             marker_position_m: [0.0; 3],
             marker_yaw_deg: 0.0,
+            tracker: PoseTrackerConfig::default(),
         }
     }
 }
@@ -156,6 +158,8 @@ pub struct SlamSection {
     /// A camera TOML file (docs/slam-lite.md); empty: the Bebop 2 stream.
     pub camera: String,
     pub marker: MarkerConfig,
+    /// `[slam.tracker]`: filter noise, state timeouts, `[slam.tracker.vo]`.
+    pub tracker: PoseTrackerConfig,
     given: toml::Table,
 }
 
@@ -166,6 +170,7 @@ impl Default for SlamSection {
             run_as: RunAs::Thread,
             camera: String::new(),
             marker: MarkerConfig::default(),
+            tracker: PoseTrackerConfig::default(),
             given: toml::Table::new(),
         }
     }
@@ -215,6 +220,9 @@ impl SlamSection {
                 keys.marker_yaw_deg
             ));
         }
+        if let Err(error) = keys.tracker.validate() {
+            errors.push(format!("[slam.tracker]: {error}"));
+        }
         match dictionary {
             Some(dictionary) if errors.is_empty() => {
                 let [x, y, z] = keys.marker_position_m;
@@ -234,6 +242,7 @@ impl SlamSection {
                             ),
                         ),
                     },
+                    tracker: keys.tracker,
                     given,
                 })
             }
@@ -326,8 +335,10 @@ mod tests {
 
     #[test]
     fn slam_marker_placement_becomes_world_from_marker() {
-        let text = "marker_position_m = [1.0, 2.0, 0.0]\nmarker_yaw_deg = 90.0\nmarker_id = 7\n";
+        let text = "marker_position_m = [1.0, 2.0, 0.0]\nmarker_yaw_deg = 90.0\nmarker_id = 7\n\
+                    [tracker]\nlost_after_ms = 5000\n";
         let section = SlamSection::from_value(&value(text)).expect("parse");
+        assert_eq!(section.tracker.lost_after_ms, 5000);
         let p = section.marker.world_from_marker
             * skyframe_slam_lite::nalgebra::Point3::new(1.0, 0.0, 0.0);
         assert!(
@@ -352,6 +363,12 @@ mod tests {
         assert!(errors[0].contains("marker_size"), "{errors:?}");
         let errors = SlamSection::from_value(&value("dictionary = \"DICT_9X9\"")).expect_err("bad");
         assert!(errors[0].contains("DICT_9X9"), "{errors:?}");
+        let errors = SlamSection::from_value(&value("[tracker]\naccel_noise_m_s2 = -1.0\n"))
+            .expect_err("bad");
+        assert!(errors[0].contains("accel_noise_m_s2"), "{errors:?}");
+        let errors =
+            SlamSection::from_value(&value("[tracker]\nlost_after = 5\n")).expect_err("bad");
+        assert!(errors[0].contains("lost_after"), "{errors:?}");
     }
 
     #[test]
@@ -382,12 +399,19 @@ mod tests {
         let slam = SlamSection::from_value(&shipped["slam"]).expect("[slam]");
         let default = SlamSection::default();
         assert_eq!(
-            (slam.enabled, slam.run_as, &slam.camera, &slam.marker),
+            (
+                slam.enabled,
+                slam.run_as,
+                &slam.camera,
+                &slam.marker,
+                slam.tracker
+            ),
             (
                 default.enabled,
                 default.run_as,
                 &default.camera,
-                &default.marker
+                &default.marker,
+                default.tracker
             )
         );
     }
