@@ -143,3 +143,53 @@ fn force_idr_makes_the_next_picture_an_idr() {
         .collect();
     assert_eq!(kinds, [true, false, true, false]);
 }
+
+mod corrupt {
+    use super::*;
+    use proptest::prelude::*;
+    use std::sync::OnceLock;
+
+    /// Six 128×96 access units (IDR + 5 P), encoded once.
+    fn stream() -> &'static [Vec<u8>] {
+        static STREAM: OnceLock<Vec<Vec<u8>>> = OnceLock::new();
+        STREAM.get_or_init(|| {
+            let mut encoder = H264Encoder::new(EncoderSettings::default()).unwrap();
+            (0..6)
+                .map(|i| annex_b(&encoder.encode(&test_pattern(128, 96, i, 0)).unwrap()))
+                .collect()
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        /// Bytes from the network reach the C decoder: corrupted access
+        /// units and random NAL units give frames or errors, never a panic
+        /// or a crash, and every frame has the size its buffer says.
+        #[test]
+        fn corrupted_access_units_never_panic(
+            flips in prop::collection::vec((0usize..6, any::<prop::sample::Index>(), any::<u8>()), 0..12),
+            random_nal in prop::collection::vec(any::<u8>(), 0..200),
+        ) {
+            let mut units: Vec<Vec<u8>> = stream().to_vec();
+            for (unit, at, xor) in flips {
+                let len = units[unit].len();
+                // Keep the first start code so that the unit stays Annex-B.
+                let at = START_CODE.len() + at.index(len - START_CODE.len());
+                units[unit][at] ^= xor;
+            }
+            let mut extra = START_CODE.to_vec();
+            extra.extend_from_slice(&random_nal);
+            units.insert(3, extra);
+            let mut decoder = H264Decoder::bebop().unwrap();
+            for unit in &units {
+                if let Ok(Some(frame)) = decoder.decode(unit, 0) {
+                    prop_assert_eq!(
+                        frame.bgr.len(),
+                        frame.width_px as usize * frame.height_px as usize * 3
+                    );
+                }
+            }
+        }
+    }
+}
