@@ -638,8 +638,8 @@ impl Packetizer {
         max_payload_len: usize,
         first_sequence: u16,
     ) -> Result<Self, PacketizerError> {
-        // 65507 = the largest UDP payload over IPv4 minus nothing: the RTP
-        // header is added on top, so keep the total under 65535 − 28.
+        // 65 507 bytes is the largest UDP payload over IPv4 (65 535 − 20 IP
+        // − 8 UDP), and the 12-byte RTP header is part of it.
         if !(3..=65_507 - HEADER_LEN).contains(&max_payload_len) {
             return Err(PacketizerError::MaxPayloadLen { max_payload_len });
         }
