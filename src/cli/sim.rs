@@ -16,7 +16,8 @@ use skyframe_runtime::config::{BackendSection, DaemonConfig, RuntimeSection};
 use skyframe_runtime::mission::{MissionOutputs, MissionView, loop_inputs};
 use skyframe_runtime::record::{FlightRecorder, RecordSettings};
 use skyframe_sim::camera::Intrinsics;
-use skyframe_sim::mission::{MissionReport, TickRecord};
+use skyframe_sim::faults::FaultSchedule;
+use skyframe_sim::mission::{Faults, MissionReport, TickRecord};
 use skyframe_sim::plots;
 use skyframe_sim::report::{Runs, Summary, compare};
 use skyframe_sim::truth::{Scorer, TRUTH_DIMS, TruthGrid};
@@ -31,15 +32,19 @@ pub struct SimArgs {
     #[arg(long, value_name = "NAME|FILE", default_value = "three-people")]
     scene: String,
     /// The viewpoint planner: paper, skyframe, pso (PSO alone) or grid (the paper's 4x2x2 grid).
-    #[arg(long, value_name = "METHOD", default_value = "skyframe")]
-    method: String,
+    /// One mission: skyframe when absent; with --runs: all four when absent.
+    #[arg(long, value_name = "METHOD")]
+    method: Option<String>,
+    /// Faults to inject: none, random (drawn from each mission's seed) or a fault schedule TOML file.
+    #[arg(long, value_name = "none|random|FILE", default_value = "none")]
+    faults: String,
     /// Seed of the sensor noise and the planner (with --runs: the first seed).
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Output directory.
     #[arg(long, value_name = "DIR", default_value = "out/sim")]
     out: PathBuf,
-    /// Compare paper, pso, grid and skyframe over N seeds instead of flying one mission.
+    /// Compare paper, pso, grid and skyframe (or only --method) over N seeds instead of flying one mission.
     #[arg(long, value_name = "N")]
     runs: Option<u64>,
     /// Threads for --runs.
@@ -62,6 +67,22 @@ fn load_scene(arg: &str) -> anyhow::Result<Scene> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading scene {}", path.display()))?;
     Scene::from_toml_str(&text).with_context(|| format!("scene {}", path.display()))
+}
+
+/// `--faults`: none, random, or a schedule file.
+fn load_faults(arg: &str) -> anyhow::Result<Faults> {
+    Ok(match arg {
+        "none" => Faults::None,
+        "random" => Faults::Random,
+        path => {
+            let text = std::fs::read_to_string(path).with_context(|| {
+                format!("--faults {path}: neither none, random nor a readable file")
+            })?;
+            Faults::Schedule(
+                FaultSchedule::from_toml_str(&text).with_context(|| format!("--faults {path}"))?,
+            )
+        }
+    })
 }
 
 /// A one-line progress display on stderr, only when stderr is a terminal.
@@ -177,7 +198,14 @@ fn fly_recorded(
 
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let scene = load_scene(&args.scene)?;
-    let planner: PlannerKind = args.method.parse().context("--method")?;
+    let method: Option<PlannerKind> = args
+        .method
+        .as_deref()
+        .map(str::parse)
+        .transpose()
+        .context("--method")?;
+    let planner = method.unwrap_or(PlannerKind::Skyframe);
+    let faults = load_faults(&args.faults)?;
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating output directory {}", args.out.display()))?;
     let progress = Progress::new();
@@ -194,14 +222,19 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         if runs == 0 {
             bail!("--runs must be at least 1");
         }
-        let base = MissionConfig::for_scene(&scene, planner, args.seed);
+        let mut base = MissionConfig::for_scene(&scene, planner, args.seed);
+        base.faults = faults;
+        let methods: Vec<PlannerKind> = match method {
+            Some(m) => vec![m],
+            None => PlannerKind::ALL.to_vec(),
+        };
         let show = |done: usize, total: usize| {
             progress.line(&format!("skyframe sim: mission {done}/{total}"));
         };
         let comparison = compare(
             &scene,
             &base,
-            &PlannerKind::ALL,
+            &methods,
             Runs {
                 seed0: args.seed,
                 runs,
@@ -226,6 +259,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         scene.name, args.seed
     ));
     let mut config = MissionConfig::for_scene(&scene, planner, args.seed);
+    config.faults = faults;
     config.frame_every_ticks = RECORD_FRAME_EVERY_TICKS;
     let flight_path = args.out.join("flight.mcap");
     let report = fly_recorded(&args.scene, &scene, &config, &flight_path)?;
@@ -276,7 +310,8 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
 
     println!(
         "{}: {} with {planner}, seed {}: final D^c {:.4} (true optimum {:.4}, gap {:.1} %), \
-         {} observations, search {:.1} s, flight {:.1} s, path {:.1} m",
+         {} observations, search {:.1} s, flight {:.1} s, path {:.1} m, \
+         geofence excursion {:.3} m, closest to a person {:.3} m (keep-out {:.2} m)",
         summary.status,
         scene.name,
         args.seed,
@@ -286,7 +321,10 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         summary.observations.len(),
         summary.search_time_s,
         summary.flight_time_s,
-        summary.path_length_m
+        summary.path_length_m,
+        summary.max_geofence_excursion_m,
+        summary.min_subject_distance_m,
+        summary.keep_out_m
     );
     println!(
         "wrote {}, {}",

@@ -1,24 +1,14 @@
-//! A simple position controller and state observer for simulated missions.
+//! The mission's state observer.
 //!
 //! Contract: [`Observer`] fuses the 30 Hz marker pose (position, yaw) with the
 //! 5 Hz telemetry (velocity, attitude) and a prediction from the commanded
-//! tilt through the documented dynamics model between telemetry samples.
-//! [`PositionController`] maps that estimate and a setpoint to a PCMD; the
-//! mission uses [`PdController`], a cascaded P (position → velocity) and P
-//! (velocity → acceleration, with drag feed-forward) law, converted to tilt
-//! by `atan(a/g)`. The control crate replaces it through the trait. Pure.
+//! tilt through the documented dynamics model between telemetry samples; the
+//! control crate's controller flies on its estimate. Pure.
 
 use skyframe_msgs::link::{PilotCommand, Telemetry};
 
 use crate::dynamics::{DynamicsParams, wrap_angle};
 use crate::sensors::PoseEstimate;
-
-/// Where the drone should be and face.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Setpoint {
-    pub position_m: [f64; 3],
-    pub yaw_rad: f64,
-}
 
 /// The mission's estimate of the drone's state.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -118,126 +108,11 @@ impl Observer {
     }
 }
 
-/// Anything that flies the drone to a setpoint.
-pub trait PositionController {
-    fn command(&mut self, estimate: &Estimate, setpoint: &Setpoint) -> PilotCommand;
-}
-
-/// The cascaded proportional controller (see the module contract).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PdController {
-    pub model: DynamicsParams,
-    /// Position error → velocity, 1/s.
-    pub kp_per_s: f64,
-    /// Velocity error → acceleration, 1/s.
-    pub kv_per_s: f64,
-    pub max_speed_m_s: f64,
-    /// Height error → vertical speed, 1/s.
-    pub kz_per_s: f64,
-    /// Yaw error → yaw rate, 1/s.
-    pub kyaw_per_s: f64,
-}
-
-impl PdController {
-    pub fn new(model: DynamicsParams) -> Self {
-        Self {
-            model,
-            kp_per_s: 1.2,
-            kv_per_s: 3.5,
-            max_speed_m_s: 1.2,
-            kz_per_s: 1.8,
-            kyaw_per_s: 2.5,
-        }
-    }
-}
-
-fn pct(value: f64) -> i8 {
-    // Clamped to the PCMD range first, so the cast cannot overflow.
-    (value.clamp(-100.0, 100.0)).round() as i8
-}
-
-impl PositionController for PdController {
-    fn command(&mut self, e: &Estimate, sp: &Setpoint) -> PilotCommand {
-        let m = &self.model;
-        let mut v_des = [0.0; 2];
-        let ex = sp.position_m[0] - e.position_m[0];
-        let ey = sp.position_m[1] - e.position_m[1];
-        let dist = ex.hypot(ey);
-        let speed = (self.kp_per_s * dist).min(self.max_speed_m_s);
-        if dist > 1e-9 {
-            v_des = [ex / dist * speed, ey / dist * speed];
-        }
-        let a: [f64; 2] = std::array::from_fn(|k| {
-            self.kv_per_s * (v_des[k] - e.velocity_m_s[k]) + m.k_drag_per_s * e.velocity_m_s[k]
-        });
-        let (sy, cy) = e.yaw_rad.sin_cos();
-        let a_fwd = cy * a[0] + sy * a[1];
-        let a_left = -sy * a[0] + cy * a[1];
-        let max_tilt = m.max_tilt_deg.to_radians();
-        let tilt_fwd = (a_fwd / m.gravity_m_s2).atan();
-        let tilt_right = (-a_left / m.gravity_m_s2).atan();
-        let vz = self.kz_per_s * (sp.position_m[2] - e.position_m[2]);
-        let yaw_rate = self.kyaw_per_s * wrap_angle(sp.yaw_rad - e.yaw_rad);
-        PilotCommand {
-            roll_pct: pct(100.0 * tilt_right / max_tilt),
-            pitch_pct: pct(100.0 * tilt_fwd / max_tilt),
-            // PCMD yaw + is clockwise from above, the opposite of the world yaw.
-            yaw_pct: pct(-100.0 * yaw_rate / m.max_rotation_speed_deg_s.to_radians()),
-            gaz_pct: pct(100.0 * vz / m.max_vertical_speed_m_s),
-            flag: 1,
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::dynamics::Dynamics;
     use skyframe_msgs::link::FlyingState;
-
-    /// Flies the true dynamics with perfect state knowledge; returns the settle time.
-    fn settle_time_s(target: [f64; 3], yaw: f64) -> Option<f64> {
-        let params = DynamicsParams::default();
-        let mut d = Dynamics::new(params, [0.0, 0.0], 0.3).unwrap();
-        d.take_off();
-        while d.state().flying_state != FlyingState::Hovering {
-            d.step();
-        }
-        let mut c = PdController::new(params);
-        let sp = Setpoint {
-            position_m: target,
-            yaw_rad: yaw,
-        };
-        for tick in 0..30 * 20 {
-            let s = *d.state();
-            let e = Estimate {
-                position_m: s.position_m,
-                velocity_m_s: s.velocity_m_s,
-                yaw_rad: s.yaw_rad,
-                tilt_rad: [s.tilt_forward_rad, s.tilt_right_rad],
-            };
-            let err: f64 = (0..3)
-                .map(|k| (target[k] - s.position_m[k]).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            if err < 0.05 && e.speed_m_s() < 0.1 && wrap_angle(yaw - s.yaw_rad).abs() < 0.05 {
-                return Some(tick as f64 / 30.0);
-            }
-            d.set_pilot(c.command(&e, &sp));
-            for _ in 0..33 {
-                d.step();
-            }
-        }
-        None
-    }
-
-    #[test]
-    fn the_controller_settles_on_a_target_without_oscillating() {
-        let t = settle_time_s([1.0, 0.5, 1.5], 1.5).expect("settled");
-        assert!(t < 6.0, "{t} s");
-        let t = settle_time_s([-0.3, 0.0, 1.0], -2.0).expect("settled");
-        assert!(t < 6.0, "{t} s");
-    }
 
     #[test]
     fn the_observer_tracks_the_prediction_between_telemetry_samples() {

@@ -10,10 +10,13 @@
 //! - [`sensors`]: the person detector model and the marker-based pose;
 //! - [`render`]: a recognisable 856×480 camera frame, rendered only on demand;
 //! - [`drone`]: `SimDrone`, the `DroneLink` implementation;
-//! - [`autopilot`]: the state observer and the simple position controller missions fly with;
+//! - [`autopilot`]: the state observer the mission's controller flies on;
+//! - [`subjects`]: the keep-out subjects estimated from detections (feet back-projected onto the floor);
+//! - [`faults`]: fault schedules (packet loss, detection drop-outs, pose loss, gusts);
 //! - [`planner`]: the viewpoint planners (`paper`, `skyframe`, PSO alone, the paper's grid);
 //! - [`truth`]: frame scoring and the scene's noise-free optimum;
-//! - [`step`]: the photo mission as a pure per-tick state machine (`MissionStep`), shared with the daemon;
+//! - [`step`]: the photo mission as a pure per-tick state machine (`MissionStep`, flown by the
+//!   control crate's `Controller`), shared with the daemon;
 //! - [`mission`]: the lockstep driver of `MissionStep` over a `SimDrone`, and its report;
 //! - [`report`]: `summary.json` and the planners' comparison table;
 //! - [`plots`]: `map.png`, `trajectory.png` and `photo.png`.
@@ -22,6 +25,7 @@ pub mod autopilot;
 pub mod camera;
 pub mod drone;
 pub mod dynamics;
+pub mod faults;
 pub mod mission;
 pub mod planner;
 pub mod plots;
@@ -30,6 +34,7 @@ pub mod report;
 pub mod scene;
 pub mod sensors;
 pub mod step;
+pub mod subjects;
 pub mod truth;
 
 pub use drone::{SimDrone, SimError};

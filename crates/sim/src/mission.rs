@@ -15,6 +15,7 @@
 use std::ops::ControlFlow;
 
 use skyframe_composition::{CompositionError, Gmm2};
+use skyframe_control::{FlightState, Subject, min_subject_distance};
 use skyframe_msgs::link::{CameraFrame, DroneCommand, DroneLink};
 use skyframe_msgs::{
     Detections, DroneCommandMsg, Pose, TelemetryMsg, Tick, TrackingState, UnknownCommandKind,
@@ -23,10 +24,13 @@ use skyframe_viewpoint::{CompositionMap, ObservationRecord, Outcome, SearchConfi
 
 use crate::drone::{SimDrone, SimError};
 use crate::dynamics::{DroneState, DynamicsParams};
+use crate::faults::FaultSchedule;
 use crate::planner::PlannerKind;
 use crate::scene::Scene;
 use crate::sensors::PoseEstimate;
-pub use crate::step::{MissionInputs, MissionOutputs, MissionSpec, MissionStep, StepError};
+pub use crate::step::{
+    MissionInputs, MissionOutputs, MissionSpec, MissionStep, StateChange, StepError, control_config,
+};
 use crate::truth::true_dc;
 
 /// Why a mission could not run at all.
@@ -52,12 +56,34 @@ pub struct MissionConfig {
     pub dynamics: DynamicsParams,
     /// The mission lands (status `timeout`) after this much simulated time.
     pub max_mission_s: f64,
-    pub framing_timeout_s: f64,
+    /// The faults injected between the drone and the mission step.
+    pub faults: Faults,
     /// Render the photo (costly; whole-system tests may skip it).
     pub render_photo: bool,
     /// Render a camera frame every this many ticks for the tick callback
     /// (0: never; rendering does not change the mission).
     pub frame_every_ticks: u64,
+}
+
+/// Which faults a mission flies with.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum Faults {
+    #[default]
+    None,
+    /// `FaultSchedule::random` of the mission's seed.
+    Random,
+    Schedule(FaultSchedule),
+}
+
+impl Faults {
+    /// The schedule a mission with `seed` flies.
+    pub fn schedule(&self, seed: u64) -> FaultSchedule {
+        match self {
+            Self::None => FaultSchedule::default(),
+            Self::Random => FaultSchedule::random(seed),
+            Self::Schedule(schedule) => schedule.clone(),
+        }
+    }
 }
 
 /// After `max_mission_s` the mission lands; the driver gives up this much later.
@@ -83,6 +109,7 @@ pub fn pose_message(pose: &PoseEstimate) -> Pose {
 pub fn mission_spec(scene: &Scene, config: &MissionConfig) -> MissionSpec {
     let mut search = config.search.clone();
     search.search_box = scene.search_box;
+    let intrinsics = crate::camera::Intrinsics::BEBOP2;
     MissionSpec {
         planner: config.planner,
         // A planner seed independent of the sensor seed.
@@ -90,15 +117,19 @@ pub fn mission_spec(scene: &Scene, config: &MissionConfig) -> MissionSpec {
             .seed
             .wrapping_mul(0x9E37_79B9_7F4A_7C15)
             .wrapping_add(1),
-        search,
         takeoff_m: scene.takeoff.position_m,
         reference: scene.reference.clone(),
         expected_subjects: scene.expected_subjects,
-        intrinsics: crate::camera::Intrinsics::BEBOP2,
+        control: control_config(
+            &search,
+            scene.takeoff.position_m,
+            &config.dynamics,
+            &intrinsics,
+        ),
+        search,
+        intrinsics,
         airframe: config.dynamics,
-        facing_point_m: scene.subjects_centroid_m(),
         max_mission_s: config.max_mission_s,
-        framing_timeout_s: config.framing_timeout_s,
     }
 }
 
@@ -113,7 +144,7 @@ impl MissionConfig {
             search,
             dynamics: DynamicsParams::default(),
             max_mission_s: 300.0,
-            framing_timeout_s: 5.0,
+            faults: Faults::None,
             render_photo: true,
             frame_every_ticks: 0,
         }
@@ -161,6 +192,20 @@ pub struct MissionReport {
     pub map: Option<CompositionMap>,
     pub photo: Option<Photo>,
     pub ticks: u64,
+    /// The fault schedule flown.
+    pub faults: FaultSchedule,
+    /// Worst distance of the true position outside the controller's geofence,
+    /// m, over the ticks the controller flew a mission state (`Search`,
+    /// `Frame`, `Shoot`, `Return`, `Hold`) once the drone had been inside the
+    /// fence (take-off starts below it, landing ends below it).
+    pub max_geofence_excursion_m: f64,
+    /// Closest horizontal distance from the true position to a true person's
+    /// cylinder surface, m, over every tick.
+    pub min_subject_distance_m: f64,
+    /// The controller's keep-out distance, m.
+    pub keep_out_m: f64,
+    /// The controller's state changes, with their reasons.
+    pub state_changes: Vec<StateChange>,
 }
 
 /// One tick of a lockstep mission, for the tick callback.
@@ -189,6 +234,20 @@ pub fn run_mission_with(
     let mut drone = SimDrone::new(scene.clone(), config.dynamics, config.seed)?;
     let intrinsics = *drone.intrinsics();
     let mut step = MissionStep::new(mission_spec(scene, config))?;
+    let faults = config.faults.schedule(config.seed);
+    let fence = step.controller().geofence();
+    let keep_out_m = step.controller().config().mpc.keep_out_m;
+    let true_subjects: Vec<Subject> = scene
+        .people
+        .iter()
+        .map(|p| Subject {
+            floor_position_m: p.position_m,
+            radius_m: 0.5 * p.width_m,
+        })
+        .collect();
+    let mut fence_reached = false;
+    let mut max_geofence_excursion_m: f64 = 0.0;
+    let mut min_subject_distance_m = f64::INFINITY;
     let mut held = MissionInputs::default();
     let mut previous: Vec<DroneCommandMsg> = Vec::new();
     let mut photo_frame: Option<CameraFrame> = None;
@@ -201,8 +260,12 @@ pub fn run_mission_with(
     loop {
         let tick = Tick::at_index(index);
         let t_s = tick.t_s();
+        let active = faults.at(t_s);
         if index > 0 {
             let sent_at = Tick::at_index(index - 1);
+            if faults.at(sent_at.t_s()).packet_loss {
+                previous.clear();
+            }
             for message in previous.drain(..) {
                 match message.command()? {
                     Some(DroneCommand::TakePhoto) if !config.render_photo => {}
@@ -214,14 +277,22 @@ pub fn run_mission_with(
         if config.frame_every_ticks > 0 {
             drone.set_frame_output(index.is_multiple_of(config.frame_every_ticks));
         }
+        drone.set_gust(active.gust_m_s2);
         let polled = drone.poll(tick)?;
-        if let Some(telemetry) = polled.telemetry {
+        // A faulty channel loses its samples; the loop keeps the last one it had.
+        if let Some(telemetry) = polled.telemetry
+            && !active.packet_loss
+        {
             held.telemetry = Some(TelemetryMsg::from(telemetry));
         }
-        if let Some(pose) = drone.take_pose() {
+        if let Some(pose) = drone.take_pose()
+            && !active.pose_loss
+        {
             held.pose = Some(pose_message(&pose));
         }
-        if let Some(detections) = drone.take_detections() {
+        if let Some(detections) = drone.take_detections()
+            && !active.detection_dropout
+        {
             held.detections = Some(detections);
         }
         if polled.photo.is_some() {
@@ -241,6 +312,22 @@ pub fn run_mission_with(
         });
 
         let outputs = step.step(&held)?;
+        let excursion_m = fence.excursion_m(truth.position_m);
+        fence_reached |= excursion_m == 0.0;
+        let mission_state = matches!(
+            step.controller().state(),
+            FlightState::Search
+                | FlightState::Frame
+                | FlightState::Shoot
+                | FlightState::Return
+                | FlightState::Hold
+        );
+        if fence_reached && mission_state {
+            max_geofence_excursion_m = max_geofence_excursion_m.max(excursion_m);
+        }
+        if let Some(d) = min_subject_distance(truth.position_m, &true_subjects) {
+            min_subject_distance_m = min_subject_distance_m.min(d);
+        }
         let photo_now = outputs
             .commands
             .iter()
@@ -315,6 +402,11 @@ pub fn run_mission_with(
         map: step.planner().map(),
         photo,
         ticks: index + 1,
+        faults,
+        max_geofence_excursion_m,
+        min_subject_distance_m,
+        keep_out_m,
+        state_changes: step.state_changes().to_vec(),
     })
 }
 #[cfg(test)]

@@ -7,10 +7,12 @@
 //! count) and reduces them to the paper-style table: mean and variance of the
 //! final noise-free D^c, median and 90th-percentile relative gap to the
 //! scene's optimum (nearest-rank percentiles), median and maximum search time,
-//! median path length. Pure apart from the optional progress callback.
+//! median path length, the worst geofence excursion and the closest approach
+//! to a person. Pure apart from the optional progress callback.
 
 use serde::Serialize;
 
+use crate::faults::FaultSchedule;
 use crate::mission::{MissionConfig, MissionError, MissionReport, run_mission};
 use crate::planner::PlannerKind;
 use crate::scene::Scene;
@@ -44,6 +46,24 @@ pub struct Summary {
     pub search_time_s: f64,
     pub flight_time_s: f64,
     pub path_length_m: f64,
+    /// Worst distance of the true position outside the geofence, m (see `MissionReport`).
+    pub max_geofence_excursion_m: f64,
+    /// Closest true distance to a true person's cylinder surface, m.
+    pub min_subject_distance_m: f64,
+    /// The controller's keep-out distance, m (`min_subject_distance_m` should exceed it).
+    pub keep_out_m: f64,
+    /// The fault schedule flown (`docs/sim.md`, Faults).
+    pub faults: FaultSchedule,
+    /// The controller's state changes.
+    pub state_changes: Vec<SummaryStateChange>,
+}
+
+/// One state change of the controller as `summary.json` lists it.
+#[derive(Debug, Clone, Serialize)]
+pub struct SummaryStateChange {
+    pub t_s: f64,
+    pub state: String,
+    pub reason: String,
 }
 
 impl Summary {
@@ -73,6 +93,19 @@ impl Summary {
             search_time_s: report.search_time_s,
             flight_time_s: report.flight_time_s,
             path_length_m: report.path_length_m,
+            max_geofence_excursion_m: report.max_geofence_excursion_m,
+            min_subject_distance_m: report.min_subject_distance_m,
+            keep_out_m: report.keep_out_m,
+            faults: report.faults.clone(),
+            state_changes: report
+                .state_changes
+                .iter()
+                .map(|c| SummaryStateChange {
+                    t_s: c.t_s,
+                    state: format!("{:?}", c.state),
+                    reason: format!("{:?}", c.reason),
+                })
+                .collect(),
         }
     }
 }
@@ -88,6 +121,8 @@ pub struct RunRow {
     pub search_time_s: f64,
     pub observations: usize,
     pub path_length_m: f64,
+    pub max_geofence_excursion_m: f64,
+    pub min_subject_distance_m: f64,
 }
 
 /// One planner's line of the table.
@@ -104,6 +139,10 @@ pub struct MethodStats {
     pub max_search_time_s: f64,
     pub median_observations: f64,
     pub median_path_length_m: f64,
+    /// The worst run's geofence excursion, m.
+    pub max_geofence_excursion_m: f64,
+    /// The closest any run came to a person's cylinder surface, m.
+    pub min_subject_distance_m: f64,
 }
 
 /// `comparison.json`.
@@ -153,6 +192,12 @@ fn stats(method: PlannerKind, rows: &[RunRow]) -> MethodStats {
         max_search_time_s: times.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         median_observations: percentile(&col(|r| r.observations as f64), 0.5),
         median_path_length_m: percentile(&col(|r| r.path_length_m), 0.5),
+        max_geofence_excursion_m: col(|r| r.max_geofence_excursion_m)
+            .into_iter()
+            .fold(f64::NEG_INFINITY, f64::max),
+        min_subject_distance_m: col(|r| r.min_subject_distance_m)
+            .into_iter()
+            .fold(f64::INFINITY, f64::min),
     }
 }
 
@@ -205,6 +250,8 @@ pub fn compare(
             search_time_s: report.search_time_s,
             observations: report.observations.len(),
             path_length_m: report.path_length_m,
+            max_geofence_excursion_m: report.max_geofence_excursion_m,
+            min_subject_distance_m: report.min_subject_distance_m,
         })
     };
     // Thread t takes jobs t, t + threads, …; rows are put back in job order.
@@ -259,7 +306,7 @@ impl Comparison {
             self.true_best_position_m[2]
         );
         out.push_str(&format!(
-            "{:<9} {:>5} {:>10} {:>10} {:>9} {:>9} {:>10} {:>9} {:>6} {:>8}\n",
+            "{:<9} {:>5} {:>10} {:>10} {:>9} {:>9} {:>10} {:>9} {:>6} {:>8} {:>10} {:>10}\n",
             "method",
             "ok",
             "mean D^c",
@@ -269,11 +316,13 @@ impl Comparison {
             "time p50",
             "time max",
             "obs",
-            "path m"
+            "path m",
+            "fence max",
+            "subj min"
         ));
         for m in &self.methods {
             out.push_str(&format!(
-                "{:<9} {:>5} {:>10.4} {:>10.5} {:>8.1}% {:>8.1}% {:>9.1}s {:>8.1}s {:>6.0} {:>8.1}\n",
+                "{:<9} {:>5} {:>10.4} {:>10.5} {:>8.1}% {:>8.1}% {:>9.1}s {:>8.1}s {:>6.0} {:>8.1} {:>9.3}m {:>9.3}m\n",
                 m.method,
                 format!("{}/{}", m.ok_runs, m.runs),
                 m.mean_final_dc,
@@ -283,7 +332,9 @@ impl Comparison {
                 m.median_search_time_s,
                 m.max_search_time_s,
                 m.median_observations,
-                m.median_path_length_m
+                m.median_path_length_m,
+                m.max_geofence_excursion_m,
+                m.min_subject_distance_m
             ));
         }
         out
@@ -311,7 +362,9 @@ mod tests {
         let scene = Scene::builtin("three-people").unwrap();
         let k = Intrinsics::BEBOP2;
         let truth = TruthGrid::compute(&scene, &Scorer::new(&scene, &k), &k, [7, 4, 3]).unwrap();
-        let base = MissionConfig::for_scene(&scene, PlannerKind::Grid, 0);
+        let mut base = MissionConfig::for_scene(&scene, PlannerKind::Grid, 0);
+        // Short missions (they land at the cap): determinism, not results, is under test.
+        base.max_mission_s = 12.0;
         let methods = [PlannerKind::Grid, PlannerKind::Skyframe];
         let run = |threads| {
             let runs = Runs {

@@ -1,41 +1,57 @@
 //! The photo mission as one pure per-tick state machine, shared by
 //! `skyframe sim` (lockstep, [`crate::mission::run_mission`]) and
-//! `skyframe run` (the daemon's loop logic, `runtime::mission::MissionLogic`).
+//! `skyframe run` (the daemon's loop logic, `runtime::mission::MissionLogic`),
+//! flown by the control crate's [`Controller`] (MPC, geofence, keep-out, yaw
+//! servo, failsafe state machine).
 //!
 //! Contract: [`MissionStep`] is built from a [`MissionSpec`] — only what a real
 //! flight knows before take-off (search box, take-off/home point, reference
 //! composition and scorer settings, camera intrinsics, the airframe model,
-//! planner and its seed) — and each tick [`MissionStep::step`] maps exactly what
-//! the loop sees ([`MissionInputs`]: the newest telemetry, pose and detections,
-//! each held across ticks with its own `t_ns`, and the stop request) to the
-//! tick's [`MissionOutputs`] (the drone commands and diagnostics). A sample is
-//! used once, on the first tick it appears (by its `t_ns`). No clock, no I/O,
-//! no scene: the same spec and inputs give the same outputs bit for bit.
+//! the control config, planner and its seed) — and each tick
+//! [`MissionStep::step`] maps exactly what the loop sees ([`MissionInputs`]:
+//! the newest telemetry, pose and detections, each held across ticks with its
+//! own `t_ns`, and the stop request) to the tick's [`MissionOutputs`] (the
+//! drone commands and diagnostics). A sample is used once, on the first tick it
+//! appears (by its own `t_ns`). No clock, no I/O, no scene: the same spec and
+//! inputs give the same outputs bit for bit.
 //!
-//! The mission: send `TakeOff` on tick 0; once hovering, fly to the entry point
-//! (the take-off spot clamped into the box, at mid height), where the search
-//! clock starts; run the planner: fly to each target facing the subjects'
-//! centroid, and once settled (within half the arrival radius, slower than
-//! 0.1 m/s, yaw within 3°) collect `frames_per_observation` frames of D^c and
-//! the mean estimated position, and observe (re-settle if the mean drifted
-//! past 0.9 × the arrival radius); when the planner is done, fly to its
-//! recommendation, turn until the subject mixture's horizontal centre matches
-//! the reference's (5 frames within 4 px, or `framing_timeout_s`), take the
-//! photo and land. A stop request or `max_mission_s` lands at once.
+//! Each tick: the state observer folds in the new samples; new detections are
+//! scored (D^c), give the framing measurement for the yaw servo (the subject
+//! mixture's centre against the reference's horizontal centre; the vertical
+//! framing is left to the search over z, so the camera is not tilted) and
+//! feed the keep-out subject tracker ([`crate::subjects`]); the controller
+//! steps with the search's current target. Mission events: `Start` until the
+//! controller leaves `Idle`; once it searches, fly to the entry point (the
+//! take-off spot clamped into the box, at mid height), where the search clock
+//! starts; then the planner's targets: when the controller reports `settled`
+//! in `Search`, collect `frames_per_observation` frames of D^c and the mean
+//! estimated position and observe (re-settle if the mean drifted past
+//! 0.9 × the arrival radius, or if the controller left `Search`); when the
+//! planner is done, `SearchConverged` with its recommendation as the target
+//! (the controller frames, shoots — its `TakePhoto` — and, on `PhotoTaken`
+//! the tick after, returns home and lands). A stop request is the
+//! controller's SIGTERM; `max_mission_s`, or a planner with nothing to try,
+//! is an operator abort (land). The mission is finished once the controller is
+//! back in `Idle` after flying, or may exit on the ground after a stop.
 
 use serde::{Deserialize, Serialize};
 use skyframe_composition::{CompositionError, Gmm2, Reference};
-use skyframe_msgs::link::{DroneCommand, FlyingState, PilotCommand, Telemetry};
+use skyframe_control::{
+    ConfigError, ControlConfig, ControlInputs, Controller, FlightState, FramingMeasurement,
+    MissionEvent, PoseEstimate as ControlPose, Reason, Subject,
+};
+use skyframe_msgs::link::{DroneCommand, PilotCommand, Telemetry};
 use skyframe_msgs::{
     Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick, TrackingState,
 };
 use skyframe_viewpoint::{Observation, ObservationRecord, Outcome, SearchConfig, ViewpointError};
 
-use crate::autopilot::{Estimate, Observer, PdController, PositionController, Setpoint};
-use crate::camera::Intrinsics;
-use crate::dynamics::{DynamicsParams, wrap_angle};
+use crate::autopilot::{Estimate, Observer};
+use crate::camera::{CameraPose, Intrinsics};
+use crate::dynamics::DynamicsParams;
 use crate::planner::{self, Planner, PlannerKind};
 use crate::sensors::PoseEstimate;
+use crate::subjects::SubjectTracker;
 use crate::truth::Scorer;
 
 /// Why a mission step failed.
@@ -47,6 +63,8 @@ pub enum StepError {
     Composition(#[from] CompositionError),
     #[error(transparent)]
     Telemetry(#[from] skyframe_msgs::UnknownFlyingState),
+    #[error(transparent)]
+    Control(#[from] ConfigError),
 }
 
 /// Everything the mission knows before take-off.
@@ -56,7 +74,7 @@ pub struct MissionSpec {
     pub planner_seed: u64,
     /// Budgets, tuning and the search box (`search.search_box`).
     pub search: SearchConfig,
-    /// Where the drone takes off and comes home to (floor x, y), m.
+    /// Where the drone takes off (floor x, y), m.
     pub takeoff_m: [f64; 2],
     /// The user's reference composition.
     pub reference: Reference,
@@ -65,12 +83,52 @@ pub struct MissionSpec {
     pub intrinsics: Intrinsics,
     /// The airframe model the state observer predicts with.
     pub airframe: DynamicsParams,
-    /// The floor point the drone faces while searching, m (the subjects' centroid).
-    pub facing_point_m: [f64; 2],
+    /// The controller's config (its search box, home, limits and airframe).
+    pub control: ControlConfig,
     /// The drone lands after this much mission time, s.
     pub max_mission_s: f64,
-    pub framing_timeout_s: f64,
 }
+
+/// The controller's config for a search box, take-off spot, airframe and
+/// camera: the box is the search box, home is the entry point (take-off spot
+/// at the box's mid height; the controller clamps it into the box), the
+/// limits and the model are the airframe's, the servo uses the camera's focal
+/// lengths and the mission's tighter deadband and framed tolerance;
+/// everything else is `ControlConfig::default()`.
+pub fn control_config(
+    search: &SearchConfig,
+    takeoff_m: [f64; 2],
+    airframe: &DynamicsParams,
+    intrinsics: &Intrinsics,
+) -> ControlConfig {
+    let mut config = ControlConfig::default();
+    let search_box = search.search_box;
+    config.search_box = skyframe_control::Aabb {
+        min_m: search_box.min_m,
+        max_m: search_box.max_m,
+    };
+    config.failsafe.home_m = [takeoff_m[0], takeoff_m[1], search_box.center_m()[2]];
+    config.limits.max_tilt_deg = airframe.max_tilt_deg;
+    config.limits.max_vertical_speed_m_s = airframe.max_vertical_speed_m_s;
+    config.limits.max_rotation_speed_deg_s = airframe.max_rotation_speed_deg_s;
+    config.airframe.tau_tilt_s = airframe.tau_tilt_s;
+    config.airframe.k_drag_per_s = airframe.k_drag_per_s;
+    config.airframe.tau_z_s = airframe.tau_z_s;
+    config.airframe.tau_yaw_s = airframe.tau_yaw_s;
+    config.airframe.gravity_m_s2 = airframe.gravity_m_s2;
+    config.servo.fx_px = intrinsics.fx_px;
+    config.servo.fy_px = intrinsics.fy_px;
+    // D^c punishes a horizontal offset: centre the subjects to a few pixels
+    // (the detector's edge jitter is ~2 px) before the photo.
+    config.servo.yaw_deadband_px = YAW_DEADBAND_PX;
+    config.servo.framed_tolerance_px = FRAMED_TOLERANCE_PX;
+    config
+}
+
+/// The mission's yaw-servo deadband, px (the control crate's default is 8).
+pub const YAW_DEADBAND_PX: f64 = 3.0;
+/// The mission's "framed" tolerance for the photo, px (the default is 20).
+pub const FRAMED_TOLERANCE_PX: f64 = 6.0;
 
 /// Exactly what one tick of the loop sees.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -85,16 +143,24 @@ pub struct MissionInputs {
 /// One tick's exact outputs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MissionOutputs {
-    /// Commands for the drone, in order (at most a few per tick).
+    /// Commands for the drone, in order: a one-shot command (take-off, land,
+    /// photo) when there is one, then the PCMD (every tick).
     pub commands: Vec<DroneCommandMsg>,
     /// A [`MissionPhase`] code.
     pub phase: u8,
-    /// Where the controller is steering, m.
+    /// The controller's [`FlightState`], as `FlightState as u8` (declaration order).
+    pub flight_state: u8,
+    /// The position target the controller aimed at, m.
     pub setpoint_m: Option<[f64; 3]>,
-    pub setpoint_yaw_rad: Option<f64>,
+    /// The yaw servo's rate command, rad/s (+ counter-clockwise).
+    pub yaw_rate_rad_s: f64,
+    /// Interior-point iterations of this tick's MPC solve.
+    pub mpc_iterations: Option<u32>,
     /// The observer's estimate after this tick's inputs.
     pub estimate_position_m: [f64; 3],
     pub estimate_yaw_rad: f64,
+    /// The keep-out subjects estimated from the detections: floor x, y and radius, m.
+    pub subjects_m: Vec<[f64; 3]>,
     /// D^c of this tick's new detections, when there were any and they scored.
     pub frame_dc: Option<f64>,
     pub observations: u32,
@@ -110,9 +176,9 @@ impl MissionOutputs {
     }
 }
 
+/// Where the search stands.
 #[derive(Debug, Clone)]
-enum Phase {
-    TakeOff,
+enum SearchPhase {
     Enter,
     Fly {
         target_m: [f64; 3],
@@ -122,38 +188,15 @@ enum Phase {
         dc_frames: Vec<f64>,
         positions: Vec<[f64; 3]>,
     },
-    GoToBest {
-        best_m: [f64; 3],
-    },
-    Frame {
-        best_m: [f64; 3],
-        yaw_rad: f64,
-        started_s: f64,
-        good_frames: usize,
-    },
-    Land,
-    Done,
+    Converged,
 }
 
-impl Phase {
-    fn code(&self) -> MissionPhase {
-        match self {
-            Self::TakeOff => MissionPhase::TakingOff,
-            Self::Enter => MissionPhase::Climbing,
-            Self::Fly { .. } | Self::Collect { .. } => MissionPhase::Searching,
-            Self::GoToBest { .. } | Self::Frame { .. } => MissionPhase::Framing,
-            Self::Land => MissionPhase::Landing,
-            Self::Done => MissionPhase::Done,
-        }
-    }
-}
-
-/// The subject mixture's horizontal centre, phantoms left out.
-pub fn mixture_centre_u(mixture: &Gmm2, phantoms: usize) -> Option<f64> {
+/// The subject mixture's centre (u, v), phantoms left out.
+pub fn mixture_centre_px(mixture: &Gmm2, phantoms: usize) -> Option<[f64; 2]> {
     let comps = mixture.components();
     let real = &comps[..comps.len().saturating_sub(phantoms)];
     let w: f64 = real.iter().map(|c| c.weight).sum();
-    (w > 0.0).then(|| real.iter().map(|c| c.weight * c.mean_px[0]).sum::<f64>() / w)
+    (w > 0.0).then(|| [0, 1].map(|k| real.iter().map(|c| c.weight * c.mean_px[k]).sum::<f64>() / w))
 }
 
 fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -184,6 +227,14 @@ enum Ending {
     Stopped,
 }
 
+/// A state change of the controller, for the report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateChange {
+    pub t_s: f64,
+    pub state: FlightState,
+    pub reason: Reason,
+}
+
 /// The mission state machine (see the module contract).
 pub struct MissionStep {
     spec: MissionSpec,
@@ -191,12 +242,15 @@ pub struct MissionStep {
     reference_u_px: f64,
     entry_m: [f64; 3],
     planner: Box<dyn Planner + Send>,
-    controller: PdController,
+    controller: Controller,
     observer: Observer,
+    tracker: SubjectTracker,
     frames_needed: usize,
-    phase: Phase,
+    search: SearchPhase,
+    /// The PCMD sent last tick (the observer predicts with it).
     command: PilotCommand,
-    flying_state: FlyingState,
+    launched: bool,
+    photo_requested: bool,
     search_t0_s: Option<f64>,
     search_end_s: Option<f64>,
     outcome: Option<Outcome>,
@@ -205,10 +259,12 @@ pub struct MissionStep {
     last_telemetry_ns: Option<u64>,
     last_pose_ns: Option<u64>,
     last_detections_ns: Option<u64>,
+    framing: Option<FramingMeasurement>,
     /// The newest frame's subject mixture (for views).
     last_mixture: Option<Gmm2>,
     /// The detections the photo was taken on.
     photo_detections: Option<Detections>,
+    state_changes: Vec<StateChange>,
 }
 
 impl MissionStep {
@@ -220,7 +276,7 @@ impl MissionStep {
         );
         let reference_u_px = {
             let reference = scorer.reference_pixels()?;
-            mixture_centre_u(&reference, 0).unwrap_or(spec.intrinsics.cx_px)
+            mixture_centre_px(&reference, 0).map_or(spec.intrinsics.cx_px, |c| c[0])
         };
         let search_box = spec.search.search_box;
         let entry_m = search_box.clamp([
@@ -237,12 +293,14 @@ impl MissionStep {
             reference_u_px,
             entry_m,
             planner,
-            controller: PdController::new(spec.airframe),
+            controller: Controller::new(spec.control)?,
             observer: Observer::new(spec.airframe),
+            tracker: SubjectTracker::new(spec.intrinsics),
             frames_needed,
-            phase: Phase::TakeOff,
+            search: SearchPhase::Enter,
             command: PilotCommand::HOVER,
-            flying_state: FlyingState::Landed,
+            launched: false,
+            photo_requested: false,
             search_t0_s: None,
             search_end_s: None,
             outcome: None,
@@ -251,8 +309,10 @@ impl MissionStep {
             last_telemetry_ns: None,
             last_pose_ns: None,
             last_detections_ns: None,
+            framing: None,
             last_mixture: None,
             photo_detections: None,
+            state_changes: Vec::new(),
             spec,
         })
     }
@@ -263,6 +323,11 @@ impl MissionStep {
 
     pub fn scorer(&self) -> &Scorer {
         &self.scorer
+    }
+
+    /// The controller (its geofence and state).
+    pub fn controller(&self) -> &Controller {
+        &self.controller
     }
 
     /// The planner (its history and map).
@@ -278,6 +343,11 @@ impl MissionStep {
     /// Every observation the planner made.
     pub fn observations(&self) -> Vec<ObservationRecord> {
         self.planner.history()
+    }
+
+    /// Every state change of the controller, with its reason.
+    pub fn state_changes(&self) -> &[StateChange] {
+        &self.state_changes
     }
 
     /// Search time: from the search start to the planner's stop, or to `now_s`
@@ -310,34 +380,30 @@ impl MissionStep {
         }
     }
 
-    fn finish_search(&mut self, t_s: f64) -> Option<[f64; 3]> {
-        let done = self.planner.outcome()?;
-        self.outcome = Some(done);
-        self.search_end_s = Some(t_s);
-        let best_m = self.spec.search.search_box.clamp(done.best_position_m);
-        self.best_m = Some(best_m);
-        Some(best_m)
+    fn finish_search(&mut self, t_s: f64) {
+        if let Some(done) = self.planner.outcome() {
+            self.outcome = Some(done);
+            self.search_end_s = Some(t_s);
+            self.best_m = Some(self.spec.search.search_box.clamp(done.best_position_m));
+            self.search = SearchPhase::Converged;
+        }
     }
 
-    /// One tick (see the module contract).
-    pub fn step(&mut self, inputs: &MissionInputs) -> Result<MissionOutputs, StepError> {
-        let tick = inputs.tick;
-        let t_s = tick.t_s();
-        let dt_s = 1.0 / Tick::RATE_HZ as f64;
-        let mut commands = Vec::new();
-        if tick.index == 0 {
-            commands.push(DroneCommandMsg::new(tick.t_ns, DroneCommand::TakeOff));
-        }
-        self.observer
-            .predict(self.command, if tick.index == 0 { 0.0 } else { dt_s });
+    /// Folds in this tick's new samples; returns the new detections, if any.
+    fn read_inputs(&mut self, inputs: &MissionInputs) -> Result<Option<Detections>, StepError> {
+        let dt_s = if inputs.tick.index == 0 {
+            0.0
+        } else {
+            1.0 / Tick::RATE_HZ as f64
+        };
+        self.observer.predict(self.command, dt_s);
         if let Some(message) = fresh(
             inputs.telemetry,
             |t: &TelemetryMsg| t.t_ns,
             &mut self.last_telemetry_ns,
         ) {
-            let telemetry = Telemetry::try_from(message)?;
-            self.observer.update_telemetry(&telemetry);
-            self.flying_state = telemetry.flying_state;
+            self.observer
+                .update_telemetry(&Telemetry::try_from(message)?);
         }
         if let Some(pose) = fresh(inputs.pose, |p: &Pose| p.t_ns, &mut self.last_pose_ns)
             && pose.tracking() != Some(TrackingState::Lost)
@@ -348,168 +414,187 @@ impl MissionStep {
                 yaw_rad: pose.yaw_rad(),
             });
         }
-        let detections: Option<Detections> = fresh(
+        Ok(fresh(
             inputs.detections,
             |d: &Detections| d.t_ns,
             &mut self.last_detections_ns,
-        );
-        let estimate: Estimate = *self.observer.estimate();
+        ))
+    }
 
-        if self.search_t0_s.is_some() && self.best_m.is_none() {
+    /// D^c, the framing measurement and the subject tracks from new detections.
+    fn perceive(
+        &mut self,
+        detections: &Detections,
+        estimate: &Estimate,
+        pose_ok: bool,
+    ) -> Option<f64> {
+        if pose_ok {
+            let camera = CameraPose {
+                position_world_m: estimate.position_m,
+                yaw_rad: estimate.yaw_rad,
+                tilt_rad: 0.0,
+            };
+            self.tracker.update(&camera, detections);
+        }
+        let score = self.scorer.score(detections).ok()?;
+        if let Some(centre) = mixture_centre_px(&score.mixture, score.phantom_subjects) {
+            self.framing = Some(FramingMeasurement {
+                t_ns: detections.t_ns,
+                // The search owns the vertical composition (z): no tilt servo.
+                desired_center_px: [self.reference_u_px, centre[1]],
+                measured_center_px: centre,
+            });
+        }
+        let dc = score.dc;
+        self.last_mixture = Some(score.mixture);
+        Some(dc)
+    }
+
+    /// One tick (see the module contract).
+    pub fn step(&mut self, inputs: &MissionInputs) -> Result<MissionOutputs, StepError> {
+        let tick = inputs.tick;
+        let t_s = tick.t_s();
+        let new_detections = self.read_inputs(inputs)?;
+        let estimate: Estimate = *self.observer.estimate();
+        let pose = inputs
+            .pose
+            .filter(|p| p.tracking() != Some(TrackingState::Lost));
+        let frame_dc = match &new_detections {
+            Some(d) => self.perceive(d, &estimate, pose.is_some()),
+            None => None,
+        };
+
+        if self.search_t0_s.is_some() && self.outcome.is_none() {
             let t0 = self.search_t0_s.unwrap_or(t_s);
             self.planner.check_time(t_s - t0);
-            if let Some(best_m) = self.finish_search(t_s) {
-                self.phase = Phase::GoToBest { best_m };
-            }
+            self.finish_search(t_s);
         }
-
-        let facing_point = self.spec.facing_point_m;
-        let facing = |p: [f64; 3]| (facing_point[1] - p[1]).atan2(facing_point[0] - p[0]);
-        let settle_radius_m = 0.5 * self.spec.search.arrival_radius_m;
-        let settled = |target: [f64; 3], yaw: f64| {
-            distance(target, estimate.position_m) < settle_radius_m
-                && estimate.speed_m_s() < 0.1
-                && wrap_angle(yaw - estimate.yaw_rad).abs() < 3f64.to_radians()
+        let target = match &self.search {
+            SearchPhase::Enter => Some(self.entry_m),
+            SearchPhase::Fly { target_m } | SearchPhase::Collect { target_m, .. } => {
+                Some(*target_m)
+            }
+            SearchPhase::Converged => self.best_m,
         };
-        let mut frame_dc = None;
-        if let Some(d) = &detections
-            && let Ok(score) = self.scorer.score(d)
-        {
-            frame_dc = Some(score.dc);
-            self.last_mixture = Some(score.mixture);
+        let state = self.controller.state();
+        let mission = if !self.launched && state == FlightState::Idle {
+            MissionEvent::Start
+        } else if state == FlightState::Search && matches!(self.search, SearchPhase::Converged) {
+            MissionEvent::SearchConverged
+        } else if state == FlightState::Shoot && self.photo_requested {
+            MissionEvent::PhotoTaken
+        } else {
+            MissionEvent::None
+        };
+        if t_s >= self.spec.max_mission_s && self.ending == Ending::Normal {
+            self.ending = Ending::TimedOut;
         }
-        let mut setpoint: Option<Setpoint> = None;
-        let mut next_phase: Option<Phase> = None;
-        let timed_out = t_s >= self.spec.max_mission_s;
-        let entry_m = self.entry_m;
-        let must_land = (inputs.stop_requested || timed_out)
-            && !matches!(self.phase, Phase::Land | Phase::Done);
-        if must_land {
-            self.ending = if inputs.stop_requested {
-                Ending::Stopped
-            } else {
-                Ending::TimedOut
-            };
+        if inputs.stop_requested && self.ending == Ending::Normal {
+            self.ending = Ending::Stopped;
         }
+        let telemetry = match inputs.telemetry {
+            Some(message) => Some(Telemetry::try_from(message)?),
+            None => None,
+        };
+        let subjects: Vec<Subject> = self.tracker.subjects();
+        let out = self.controller.step(
+            tick,
+            &ControlInputs {
+                pose: pose.map(|p| ControlPose {
+                    t_ns: p.t_ns,
+                    position_world_m: estimate.position_m,
+                    velocity_world_m_s: estimate.velocity_m_s,
+                    yaw_rad: estimate.yaw_rad,
+                    tracking: true,
+                }),
+                target_world_m: target,
+                subjects: &subjects,
+                framing: self.framing,
+                detections_t_ns: inputs.detections.map(|d| d.t_ns),
+                link_last_rx_t_ns: inputs.telemetry.map(|t| t.t_ns),
+                telemetry,
+                mission,
+                operator_abort: matches!(self.ending, Ending::TimedOut | Ending::NoRecommendation),
+                sigterm: inputs.stop_requested,
+            },
+        );
+        if let Some(reason) = out.reason {
+            self.state_changes.push(StateChange {
+                t_s,
+                state: out.state,
+                reason,
+            });
+        }
+        if out.state != FlightState::Idle {
+            self.launched = true;
+        }
+        let mut commands = Vec::with_capacity(2);
+        if let Some(command) = out.command {
+            if command == DroneCommand::TakePhoto && !self.photo_requested {
+                self.photo_requested = true;
+                self.photo_detections = Some(inputs.detections.unwrap_or_default());
+            }
+            commands.push(DroneCommandMsg::new(tick.t_ns, command));
+        }
+        commands.push(DroneCommandMsg::new(
+            tick.t_ns,
+            DroneCommand::Pilot(out.pilot),
+        ));
+        self.command = out.pilot;
+
+        let in_search = out.state == FlightState::Search;
         let mut observed = None;
-        match &mut self.phase {
-            _ if must_land => {
-                next_phase = Some(Phase::Land);
-            }
-            Phase::TakeOff => {
-                if self.flying_state == FlyingState::Hovering {
-                    next_phase = Some(Phase::Enter);
-                }
-            }
-            Phase::Enter => {
-                setpoint = Some(Setpoint {
-                    position_m: entry_m,
-                    yaw_rad: facing(entry_m),
-                });
-                if distance(entry_m, estimate.position_m) < 0.15 {
+        match &mut self.search {
+            SearchPhase::Enter => {
+                if in_search && distance(self.entry_m, estimate.position_m) < 0.15 {
                     self.search_t0_s = Some(t_s);
-                    next_phase = Some(match self.planner.next_target() {
-                        Some(target_m) => Phase::Fly { target_m },
+                    self.search = match self.planner.next_target() {
+                        Some(target_m) => SearchPhase::Fly { target_m },
                         None => {
                             self.ending = Ending::NoRecommendation;
-                            Phase::Land
+                            SearchPhase::Converged
                         }
-                    });
+                    };
                 }
             }
-            Phase::Fly { target_m } => {
-                let target = *target_m;
-                let yaw = facing(target);
-                setpoint = Some(Setpoint {
-                    position_m: target,
-                    yaw_rad: yaw,
-                });
-                if settled(target, yaw) {
-                    next_phase = Some(Phase::Collect {
-                        target_m: target,
+            SearchPhase::Fly { target_m } => {
+                if in_search && out.settled {
+                    self.search = SearchPhase::Collect {
+                        target_m: *target_m,
                         dc_frames: Vec::with_capacity(self.frames_needed),
                         positions: Vec::with_capacity(self.frames_needed),
-                    });
+                    };
                 }
             }
-            Phase::Collect {
+            SearchPhase::Collect {
                 target_m,
                 dc_frames,
                 positions,
             } => {
-                let target = *target_m;
-                setpoint = Some(Setpoint {
-                    position_m: target,
-                    yaw_rad: facing(target),
-                });
-                if let Some(d) = &detections {
-                    dc_frames.push(self.scorer.score(d)?.dc);
-                    positions.push(estimate.position_m);
-                }
-                if dc_frames.len() >= self.frames_needed {
-                    let n = positions.len() as f64;
-                    let mean_m: [f64; 3] =
-                        std::array::from_fn(|k| positions.iter().map(|p| p[k]).sum::<f64>() / n);
-                    if distance(mean_m, target) <= 0.9 * self.spec.search.arrival_radius_m {
-                        observed = Some((mean_m, std::mem::take(dc_frames)));
-                    } else {
-                        // Drifted while hovering: settle again.
-                        next_phase = Some(Phase::Fly { target_m: target });
+                let target_m = *target_m;
+                if !in_search {
+                    // A hold interrupted the observation: settle again.
+                    self.search = SearchPhase::Fly { target_m };
+                } else {
+                    if let Some(dc) = frame_dc {
+                        dc_frames.push(dc);
+                        positions.push(estimate.position_m);
                     }
-                }
-            }
-            Phase::GoToBest { best_m } => {
-                let best = *best_m;
-                let yaw = facing(best);
-                setpoint = Some(Setpoint {
-                    position_m: best,
-                    yaw_rad: yaw,
-                });
-                if settled(best, yaw) {
-                    next_phase = Some(Phase::Frame {
-                        best_m: best,
-                        yaw_rad: yaw,
-                        started_s: t_s,
-                        good_frames: 0,
-                    });
-                }
-            }
-            Phase::Frame {
-                best_m,
-                yaw_rad,
-                started_s,
-                good_frames,
-            } => {
-                if let Some(d) = &detections {
-                    let score = self.scorer.score(d)?;
-                    if let Some(u) = mixture_centre_u(&score.mixture, score.phantom_subjects) {
-                        let error_px = u - self.reference_u_px;
-                        // Subjects right of where the reference wants them: turn right (yaw −).
-                        *yaw_rad =
-                            estimate.yaw_rad - 0.7 * (error_px / self.spec.intrinsics.fx_px).atan();
-                        *good_frames = if error_px.abs() < 4.0 {
-                            *good_frames + 1
+                    if dc_frames.len() >= self.frames_needed {
+                        let n = positions.len() as f64;
+                        let mean_m: [f64; 3] = std::array::from_fn(|k| {
+                            positions.iter().map(|p| p[k]).sum::<f64>() / n
+                        });
+                        if distance(mean_m, target_m) <= 0.9 * self.spec.search.arrival_radius_m {
+                            observed = Some((mean_m, std::mem::take(dc_frames)));
                         } else {
-                            0
-                        };
+                            // Drifted while hovering: settle again.
+                            self.search = SearchPhase::Fly { target_m };
+                        }
                     }
                 }
-                setpoint = Some(Setpoint {
-                    position_m: *best_m,
-                    yaw_rad: *yaw_rad,
-                });
-                if *good_frames >= 5 || t_s - *started_s >= self.spec.framing_timeout_s {
-                    commands.push(DroneCommandMsg::new(tick.t_ns, DroneCommand::TakePhoto));
-                    self.photo_detections = Some(inputs.detections.unwrap_or_default());
-                    next_phase = Some(Phase::Land);
-                }
             }
-            Phase::Land => {
-                if self.flying_state == FlyingState::Landed && tick.index > 0 {
-                    next_phase = Some(Phase::Done);
-                }
-            }
-            Phase::Done => {}
+            SearchPhase::Converged => {}
         }
         if let Some((mean_m, dc_frames)) = observed {
             let t0 = self.search_t0_s.unwrap_or(t_s);
@@ -518,38 +603,45 @@ impl MissionStep {
                 dc_frames,
                 t_s: t_s - t0,
             })?;
-            if let Some(best_m) = self.finish_search(t_s) {
-                next_phase = Some(Phase::GoToBest { best_m });
-            } else if let Some(next) = self.planner.next_target() {
-                next_phase = Some(Phase::Fly { target_m: next });
+            self.finish_search(t_s);
+            if self.outcome.is_none()
+                && let Some(next) = self.planner.next_target()
+            {
+                self.search = SearchPhase::Fly { target_m: next };
             }
         }
-        if let Some(next) = next_phase {
-            if matches!(next, Phase::Land) {
-                self.command = PilotCommand::HOVER;
-                setpoint = None;
-                commands.push(DroneCommandMsg::new(tick.t_ns, DroneCommand::Land));
+
+        let finished = out.ready_to_exit || (self.launched && out.state == FlightState::Idle);
+        let phase = match out.state {
+            FlightState::Idle if finished => MissionPhase::Done,
+            FlightState::Idle => MissionPhase::Idle,
+            FlightState::TakeOff => MissionPhase::TakingOff,
+            FlightState::Search if matches!(self.search, SearchPhase::Enter) => {
+                MissionPhase::Climbing
             }
-            self.phase = next;
-        }
-        if let Some(sp) = setpoint {
-            self.command = self.controller.command(&estimate, &sp);
-            commands.push(DroneCommandMsg::new(
-                tick.t_ns,
-                DroneCommand::Pilot(self.command),
-            ));
-        }
+            FlightState::Search => MissionPhase::Searching,
+            FlightState::Frame => MissionPhase::Framing,
+            FlightState::Shoot => MissionPhase::TakingPhoto,
+            FlightState::Return | FlightState::Land => MissionPhase::Landing,
+            FlightState::Hold | FlightState::Emergency => MissionPhase::Failsafe,
+        };
         Ok(MissionOutputs {
             commands,
-            phase: self.phase.code() as u8,
-            setpoint_m: setpoint.map(|sp| sp.position_m),
-            setpoint_yaw_rad: setpoint.map(|sp| sp.yaw_rad),
+            phase: phase as u8,
+            flight_state: out.state as u8,
+            setpoint_m: out.diagnostics.position_target_m,
+            yaw_rate_rad_s: out.diagnostics.world_command.yaw_rate_rad_s,
+            mpc_iterations: out.diagnostics.mpc_iterations,
             estimate_position_m: estimate.position_m,
             estimate_yaw_rad: estimate.yaw_rad,
+            subjects_m: subjects
+                .iter()
+                .map(|s| [s.floor_position_m[0], s.floor_position_m[1], s.radius_m])
+                .collect(),
             frame_dc,
             observations: self.planner.history().len() as u32,
             best_position_m: self.best_m,
-            finished: matches!(self.phase, Phase::Done),
+            finished,
         })
     }
 }
