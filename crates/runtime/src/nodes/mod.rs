@@ -200,7 +200,14 @@ impl NodeThread {
                     }
                 };
                 // The loop handles SIGTERM; a thread node stops on the flag.
-                run_until_stopped(&mut node, &status, &thread_counters, &thread_stop, false)
+                let result =
+                    run_until_stopped(&mut node, &status, &thread_counters, &thread_stop, false);
+                // Said now, not only when the daemon stops: the loop flies on
+                // without this node's results until then.
+                if let Err(error) = &result {
+                    tracing::error!(node = name, %error, "node failed; its topic goes stale");
+                }
+                result
             })
             .map_err(|source| NodeRunError::Spawn { node: name, source })?;
         match ready_rx.recv() {
