@@ -65,6 +65,9 @@ pub struct PoseTrackerConfig {
     pub marker_yaw_sigma_rad: f64,
     /// Marker fixes whose corner reprojection RMS is above this are ignored, px.
     pub marker_max_reprojection_px: f64,
+    /// Marker fixes from farther than this are ignored (their noise would
+    /// move the VO map at every re-anchoring), m.
+    pub marker_max_distance_m: f64,
     /// A good VO pose's position noise, m (weak poses count 4× this).
     pub vo_position_sigma_m: f64,
     pub vo_yaw_sigma_rad: f64,
@@ -86,6 +89,7 @@ impl Default for PoseTrackerConfig {
             marker_position_sigma_m: 0.02,
             marker_yaw_sigma_rad: 0.01,
             marker_max_reprojection_px: 2.0,
+            marker_max_distance_m: 2.5,
             vo_position_sigma_m: 0.03,
             vo_yaw_sigma_rad: 0.01,
             degraded_after_ms: 300,
@@ -282,10 +286,11 @@ impl PoseTracker {
     /// camera's size). Errors: wrong image size or type, an OpenCV failure.
     pub fn track(&mut self, t_ns: u64, image: &Mat) -> Result<TrackedPose, SlamError> {
         let gray = to_gray(image)?;
-        let marker = self
-            .locator
-            .locate(&gray)?
-            .filter(|fix| fix.reprojection_rms_px <= self.config.marker_max_reprojection_px);
+        let marker = self.locator.locate(&gray)?.filter(|fix| {
+            fix.reprojection_rms_px <= self.config.marker_max_reprojection_px
+                && fix.camera_from_marker.translation.vector.norm()
+                    <= self.config.marker_max_distance_m
+        });
         while let Some(sample) = self
             .queued_telemetry
             .front()
@@ -639,5 +644,125 @@ mod tests {
         assert!(stamps.windows(2).all(|w| w[0] <= w[1]));
         tracker.track(50_000, &blank(&camera)).unwrap();
         assert!(tracker.queued_telemetry.iter().all(|s| s.t_ns > 50_000));
+    }
+}
+
+#[cfg(test)]
+mod path_tests {
+    use super::*;
+    use crate::synthetic::RoomScene;
+    use crate::vo::tests::path_pose;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    const FRAME_NS: u64 = 33_333_333;
+
+    /// Out along the VO test path until the marker is far out of use, and
+    /// back: VO carries the pose in between, the marker re-anchors it on return.
+    #[test]
+    fn vo_carries_the_pose_without_the_marker_and_the_marker_re_anchors_it() {
+        let camera = CameraModel::BEBOP2_STREAM;
+        let marker = MarkerConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let scene = RoomScene::new(&marker, 10.0, 3.0, 0.004, &mut rng).unwrap();
+        let config = PoseTrackerConfig {
+            marker_max_distance_m: 2.2,
+            ..PoseTrackerConfig::default()
+        };
+        let mut tracker = PoseTracker::new(config, camera, marker).unwrap();
+        let body_from_camera = camera.body_from_camera();
+        let step_m = 0.05;
+        let out_steps = 56;
+        let arclength: Vec<f64> = (0..=out_steps)
+            .chain((0..out_steps).rev())
+            .map(|i| f64::from(i) * step_m)
+            .collect();
+        let mut vo_frames = 0;
+        let mut worst_vo_error_m: f64 = 0.0;
+        let mut returned = None;
+        let mut previous_source = None;
+        let mut previous_truth = path_pose(0.0);
+        for (frame, &s_m) in arclength.iter().enumerate() {
+            let t_ns = frame as u64 * FRAME_NS;
+            let world_from_camera = path_pose(s_m);
+            let truth = world_from_camera * body_from_camera.inverse();
+            if frame % 6 == 0 {
+                // 5 Hz telemetry: the true world velocity (heading frame = world
+                // frame here) and height, attitude from the true pose.
+                let velocity = (world_from_camera.translation.vector
+                    - previous_truth.translation.vector)
+                    / (FRAME_NS as f64 / 1e9);
+                let (roll, pitch, yaw) = truth.rotation.euler_angles();
+                let msg = TelemetryMsg {
+                    t_ns,
+                    roll_rad: roll as f32,
+                    pitch_rad: -pitch as f32,
+                    yaw_rad: yaw as f32,
+                    velocity_world_m_s: [velocity.x as f32, velocity.y as f32, velocity.z as f32],
+                    altitude_m: truth.translation.z as f32,
+                    flying_state: 3,
+                    ..Default::default()
+                };
+                tracker.push_telemetry(&msg).unwrap();
+            }
+            previous_truth = world_from_camera;
+            let image = scene
+                .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
+                .unwrap();
+            let pose = tracker.track(t_ns, &image).unwrap();
+            let error_m =
+                (pose.world_from_body.translation.vector - truth.translation.vector).norm();
+            if pose.source == PoseSource::VisualOdometry {
+                vo_frames += 1;
+                worst_vo_error_m = worst_vo_error_m.max(error_m);
+                assert_eq!(pose.state, TrackingState::Tracking, "frame {frame}");
+            }
+            if frame > out_steps as usize
+                && pose.source == PoseSource::Marker
+                && previous_source == Some(PoseSource::VisualOdometry)
+            {
+                returned = Some((frame, error_m, pose));
+            }
+            previous_source = Some(pose.source);
+        }
+        let (frame, error_m, pose) = returned.expect("the marker came back into use");
+        eprintln!(
+            "{vo_frames} VO frames, worst fused error without the marker {worst_vo_error_m:.4} m; \
+             marker back at frame {frame}: error {error_m:.4} m"
+        );
+        assert!(vo_frames >= 40, "{vo_frames}");
+        assert!(worst_vo_error_m < 0.15, "{worst_vo_error_m}");
+        assert!(error_m < 0.03, "{error_m}");
+        assert_eq!(pose.state, TrackingState::Tracking);
+    }
+
+    #[test]
+    fn the_same_inputs_give_bit_identical_poses() {
+        let run = || {
+            let camera = CameraModel::BEBOP2_STREAM;
+            let marker = MarkerConfig::default();
+            let mut rng = ChaCha8Rng::seed_from_u64(5);
+            let scene = RoomScene::new(&marker, 8.0, 3.0, 0.004, &mut rng).unwrap();
+            let mut tracker =
+                PoseTracker::new(PoseTrackerConfig::default(), camera, marker).unwrap();
+            (0..16u32)
+                .map(|i| {
+                    let image = scene
+                        .render(&camera, &path_pose(f64::from(i) * 0.04), 0.8, 3.0, &mut rng)
+                        .unwrap();
+                    tracker
+                        .track(u64::from(i) * FRAME_NS, &image)
+                        .unwrap()
+                        .to_msg()
+                })
+                .collect::<Vec<_>>()
+        };
+        let first = run();
+        assert!(
+            first
+                .iter()
+                .any(|pose| pose.tracking() == Some(TrackingState::Tracking))
+        );
+        assert_eq!(first, run());
     }
 }

@@ -98,8 +98,8 @@ impl Default for VoConfig {
             keyframe_min_baseline_m: 0.08,
             max_step_m: 0.5,
             init_min_parallax_px: 20.0,
-            init_min_baseline_m: 0.5,
-            min_triangulation_angle_deg: 1.0,
+            init_min_baseline_m: 0.3,
+            min_triangulation_angle_deg: 3.0,
             reinit_after_failures: 15,
         }
     }
@@ -202,6 +202,33 @@ impl VoOutput {
     };
 }
 
+/// Moves every landmark with `point` and every camera pose in the map
+/// with `pose` (a `world_from_camera` map).
+fn transform_map(
+    map: &mut LandmarkMap,
+    keyframe: &mut Keyframe,
+    point: impl Fn(Point3<f64>) -> Point3<f64>,
+    pose: impl Fn(Isometry3<f64>) -> Isometry3<f64>,
+) {
+    for p in &mut map.points_world_m {
+        *p = point(*p);
+    }
+    for seen in &mut map.first_seen {
+        seen.camera_from_world = pose(seen.camera_from_world.inverse()).inverse();
+    }
+    keyframe.world_from_camera = pose(keyframe.world_from_camera);
+}
+
+/// The initial keyframe's marker position, in the world and in the map
+/// (which re-anchoring moves), and the longest marker baseline from it
+/// that has set the map's scale.
+#[derive(Debug, Clone, Copy)]
+struct ScaleAnchor {
+    world_m: Point3<f64>,
+    map_m: Point3<f64>,
+    baseline_m: f64,
+}
+
 /// One frame's features (ideal pixels) and descriptors.
 struct Features {
     points_px: Vec<Point2d>,
@@ -219,6 +246,15 @@ struct Keyframe {
 struct LandmarkMap {
     points_world_m: Vec<Point3<f64>>,
     descriptors: Vec<[u8; DESCRIPTOR_BYTES]>,
+    /// Where each landmark was first seen: at each keyframe it is
+    /// re-triangulated from there, over the longest baseline it has.
+    first_seen: Vec<Observation>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Observation {
+    point_px: Point2d,
+    camera_from_world: Isometry3<f64>,
 }
 
 enum VoState {
@@ -243,6 +279,7 @@ pub struct VisualOdometry {
     matcher: core::Ptr<features2d::BFMatcher>,
     state: VoState,
     failures: u32,
+    scale_anchor: Option<ScaleAnchor>,
 }
 
 impl VisualOdometry {
@@ -284,6 +321,7 @@ impl VisualOdometry {
             matcher,
             state: VoState::Empty,
             failures: 0,
+            scale_anchor: None,
         })
     }
 
@@ -472,15 +510,32 @@ impl VisualOdometry {
         if landmarks.len() < min_matches {
             return Ok((VoState::Initialising(keyframe), VoOutput::FAILED));
         }
+        let keyframe_from_world = keyframe.world_from_camera.inverse();
         let map = LandmarkMap {
-            points_world_m: landmarks.iter().map(|&(p, _)| p).collect(),
+            points_world_m: landmarks.iter().map(|&(p, _, _)| p).collect(),
             descriptors: landmarks
                 .iter()
-                .map(|&(_, query)| features.descriptors[query])
+                .map(|&(_, query, _)| features.descriptors[query])
+                .collect(),
+            first_seen: landmarks
+                .iter()
+                .map(|&(_, _, train)| Observation {
+                    point_px: keyframe.features.points_px[train],
+                    camera_from_world: keyframe_from_world,
+                })
                 .collect(),
         };
         let inliers = landmarks.len() as u32;
         self.failures = 0;
+        self.scale_anchor =
+            (keyframe.from_marker && marker_world_from_camera.is_some()).then(|| {
+                let centre = Point3::from(keyframe.world_from_camera.translation.vector);
+                ScaleAnchor {
+                    world_m: centre,
+                    map_m: centre,
+                    baseline_m,
+                }
+            });
         let output = VoOutput {
             world_from_camera: Some(world_from_camera),
             quality: self.quality(inliers),
@@ -531,12 +586,36 @@ impl VisualOdometry {
         let mut map = map;
         let mut keyframe = keyframe;
         if let Some(marker) = marker_world_from_camera {
+            // Metric scale: the longest marker baseline from the initial
+            // keyframe so far fixes it better than the initial one did.
+            if let Some(anchor) = &mut self.scale_anchor {
+                let baseline_world_m = (marker.translation.vector - anchor.world_m.coords).norm();
+                let baseline_map_m =
+                    (world_from_camera.translation.vector - anchor.map_m.coords).norm();
+                if baseline_world_m > anchor.baseline_m && baseline_map_m > MIN_DEPTH_M {
+                    let scale = baseline_world_m / baseline_map_m;
+                    let centre = anchor.map_m;
+                    let about = |p: Point3<f64>| centre + (p - centre) * scale;
+                    let pose = |world_from_camera: Isometry3<f64>| {
+                        let t = about(Point3::from(world_from_camera.translation.vector));
+                        Isometry3::from_parts(t.coords.into(), world_from_camera.rotation)
+                    };
+                    transform_map(&mut map, &mut keyframe, about, pose);
+                    world_from_camera = pose(world_from_camera);
+                    anchor.baseline_m = baseline_world_m;
+                }
+            }
             // Re-anchor: move the map so that this frame's pose is the marker's.
             let correction = marker * world_from_camera.inverse();
-            for point in &mut map.points_world_m {
-                *point = correction * *point;
+            transform_map(
+                &mut map,
+                &mut keyframe,
+                |p| correction * p,
+                |pose| correction * pose,
+            );
+            if let Some(anchor) = &mut self.scale_anchor {
+                anchor.map_m = correction * anchor.map_m;
             }
-            keyframe.world_from_camera = correction * keyframe.world_from_camera;
             world_from_camera = marker;
         }
         let inliers = inlier_pairs.len() as u32;
@@ -552,17 +631,34 @@ impl VisualOdometry {
                 self.match_descriptors(&features.descriptors, &keyframe.features.descriptors)?;
             let new =
                 self.triangulate(&keyframe, &features, &world_from_camera, &matches, &tracked)?;
+            let capacity = inlier_pairs.len() + new.len();
             let mut next = LandmarkMap {
-                points_world_m: Vec::with_capacity(inlier_pairs.len() + new.len()),
-                descriptors: Vec::with_capacity(inlier_pairs.len() + new.len()),
+                points_world_m: Vec::with_capacity(capacity),
+                descriptors: Vec::with_capacity(capacity),
+                first_seen: Vec::with_capacity(capacity),
             };
+            let current_from_world = world_from_camera.inverse();
             for &(query, landmark) in &inlier_pairs {
-                next.points_world_m.push(map.points_world_m[landmark]);
-                next.descriptors.push(features.descriptors[query]);
-            }
-            for &(point, query) in &new {
+                let first = map.first_seen[landmark];
+                let seen_now = Observation {
+                    point_px: features.points_px[query],
+                    camera_from_world: current_from_world,
+                };
+                let point = self
+                    .triangulate_pair(&first, &seen_now)
+                    .unwrap_or(map.points_world_m[landmark]);
                 next.points_world_m.push(point);
                 next.descriptors.push(features.descriptors[query]);
+                next.first_seen.push(first);
+            }
+            let keyframe_from_world = keyframe.world_from_camera.inverse();
+            for &(point, query, train) in &new {
+                next.points_world_m.push(point);
+                next.descriptors.push(features.descriptors[query]);
+                next.first_seen.push(Observation {
+                    point_px: keyframe.features.points_px[train],
+                    camera_from_world: keyframe_from_world,
+                });
             }
             map = next;
             keyframe = Keyframe {
@@ -770,6 +866,47 @@ impl VisualOdometry {
             .collect())
     }
 
+    /// Linear (DLT) triangulation of one landmark from two observations,
+    /// kept only if in front of both cameras, within the RANSAC threshold of
+    /// both observations, and seen under the minimum ray angle.
+    fn triangulate_pair(&self, a: &Observation, b: &Observation) -> Option<Point3<f64>> {
+        let mut design = nalgebra::Matrix4::<f64>::zeros();
+        for (row, seen) in [a, b].iter().enumerate() {
+            let p: Matrix3x4<f64> =
+                self.k * seen.camera_from_world.to_matrix().fixed_view::<3, 4>(0, 0);
+            let x_row = p.row(2) * seen.point_px.x - p.row(0);
+            let y_row = p.row(2) * seen.point_px.y - p.row(1);
+            design.set_row(2 * row, &x_row);
+            design.set_row(2 * row + 1, &y_row);
+        }
+        let svd = design.svd(false, true);
+        let v_t = svd.v_t?;
+        let smallest =
+            (0..4).min_by(|&i, &j| svd.singular_values[i].total_cmp(&svd.singular_values[j]))?;
+        let h = v_t.row(smallest);
+        if h[3].abs() < 1e-12 {
+            return None;
+        }
+        let point = Point3::new(h[0] / h[3], h[1] / h[3], h[2] / h[3]);
+        let mut rays = [Vector3::zeros(); 2];
+        for (ray, seen) in rays.iter_mut().zip([a, b]) {
+            let p = seen.camera_from_world * point;
+            if !p.z.is_finite() || p.z < MIN_DEPTH_M {
+                return None;
+            }
+            let u = self.k[(0, 0)] * p.x / p.z + self.k[(0, 2)];
+            let v = self.k[(1, 1)] * p.y / p.z + self.k[(1, 2)];
+            let error_px = ((u - seen.point_px.x).powi(2) + (v - seen.point_px.y).powi(2)).sqrt();
+            if error_px > self.config.ransac_reprojection_px {
+                return None;
+            }
+            // The ray in world axes (the rotation part of world_from_camera).
+            *ray = seen.camera_from_world.rotation.inverse() * p.coords.normalize();
+        }
+        let min_cos = self.config.min_triangulation_angle_deg.to_radians().cos();
+        (rays[0].dot(&rays[1]) <= min_cos).then_some(point)
+    }
+
     /// Triangulates (query in `features`, train in the keyframe) matches
     /// whose query is not in `skip`; keeps points in front of both cameras,
     /// within the RANSAC threshold of both observations, and seen under at
@@ -781,7 +918,7 @@ impl VisualOdometry {
         world_from_camera: &Isometry3<f64>,
         matches: &[(usize, usize)],
         skip: &HashSet<usize>,
-    ) -> Result<Vec<(Point3<f64>, usize)>, SlamError> {
+    ) -> Result<Vec<(Point3<f64>, usize, usize)>, SlamError> {
         let candidates: Vec<(usize, usize)> = matches
             .iter()
             .copied()
@@ -859,7 +996,7 @@ impl VisualOdometry {
             let ray_a = (point - keyframe_centre).normalize();
             let ray_b = (point - current_centre).normalize();
             if consistent && ray_a.dot(&ray_b) <= min_cos {
-                out.push((point, query));
+                out.push((point, query, train));
             }
         }
         Ok(out)
@@ -892,4 +1029,173 @@ fn matrix3(mat: &Mat) -> Result<Matrix3<f64>, SlamError> {
         }
     }
     Ok(out)
+}
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::synthetic::{RoomScene, look_at};
+    use crate::{MarkerConfig, MarkerLocator};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// The camera's true pose `s_m` along a path along +x at ~1.3 m height,
+    /// 1.6 m from the marker's row, looking across the room and down, with a
+    /// gentle yaw, height and roll sway; the marker is in view for about the
+    /// first 1.5 m.
+    pub(crate) fn path_pose(s_m: f64) -> Isometry3<f64> {
+        let eye = Point3::new(-0.9 + s_m, -1.6, 1.3 + 0.1 * (s_m * 2.0).sin());
+        let yaw = 0.25 * (s_m * 1.7).sin();
+        let target = eye + Vector3::new(yaw.sin(), yaw.cos(), -0.75);
+        look_at(eye, target, 3.0 * (s_m * 2.3).sin())
+    }
+
+    /// Runs VO along the path with the marker used for the first 1.2 m
+    /// only; returns (error at the end, path length since the last
+    /// marker frame, max error) in metres.
+    fn drift_run_with(seed: u64, config: VoConfig) -> (f64, f64, f64) {
+        let camera = CameraModel::BEBOP2_STREAM;
+        let marker = MarkerConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let scene = RoomScene::new(&marker, 10.0, 3.0, 0.004, &mut rng).unwrap();
+        let locator = MarkerLocator::new(marker, camera).unwrap();
+        let mut vo = VisualOdometry::new(config, camera).unwrap();
+        let step_m = 0.04;
+        let steps = 118;
+        const MARKER_PATH_M: f64 = 1.2;
+        let mut last_marker_step = 0;
+        let mut end_error = f64::NAN;
+        let mut max_error: f64 = 0.0;
+        for i in 0..=steps {
+            let truth = path_pose(i as f64 * step_m);
+            let image = scene.render(&camera, &truth, 0.8, 3.0, &mut rng).unwrap();
+            // The marker anchors the first MARKER_PATH_M, then is ignored.
+            let fix = if i as f64 * step_m <= MARKER_PATH_M {
+                locator.locate(&image).unwrap().map(|f| f.world_from_camera)
+            } else {
+                None
+            };
+            if fix.is_some() {
+                last_marker_step = i;
+            }
+            let marker_gone = i as f64 * step_m > MARKER_PATH_M;
+            let out = vo.process(&image, fix, None).unwrap();
+            if let Some(pose) = out.world_from_camera {
+                let error = (pose.translation.vector - truth.translation.vector).norm();
+                end_error = if i == steps { error } else { f64::NAN };
+                if marker_gone {
+                    max_error = max_error.max(error);
+                }
+            }
+        }
+        let travelled_m: f64 = (last_marker_step..steps)
+            .map(|i| {
+                (path_pose((i + 1) as f64 * step_m).translation.vector
+                    - path_pose(i as f64 * step_m).translation.vector)
+                    .norm()
+            })
+            .sum();
+        (end_error, travelled_m, max_error)
+    }
+
+    fn drift_run(seed: u64) -> (f64, f64, f64) {
+        drift_run_with(seed, VoConfig::default())
+    }
+
+    #[test]
+    fn vo_drift_over_3m_without_the_marker_is_within_5_percent() {
+        // Two room textures: 11, and 13, the worst of seeds 11-15 before
+        // the 3° triangulation-angle floor (docs/slam-lite.md).
+        for seed in [11, 13] {
+            let (end_error_m, travelled_m, max_error_m) = drift_run(seed);
+            eprintln!(
+                "seed {seed}: VO without the marker: {travelled_m:.2} m travelled, end error {end_error_m:.4} m = {:.2} %, max {max_error_m:.4} m",
+                100.0 * end_error_m / travelled_m
+            );
+            assert!(travelled_m >= 3.0, "{travelled_m}");
+            assert!(
+                end_error_m <= 0.05 * travelled_m,
+                "{end_error_m} over {travelled_m}"
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod render_consistency_tests {
+    use super::*;
+    use crate::MarkerConfig;
+    use crate::synthetic::RoomScene;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn ray_cast(world_from_camera: &Isometry3<f64>, k: &Matrix3<f64>, px: Point2d) -> Point3<f64> {
+        let dir_c = Vector3::new(
+            (px.x - k[(0, 2)]) / k[(0, 0)],
+            (px.y - k[(1, 2)]) / k[(1, 1)],
+            1.0,
+        );
+        let dir = world_from_camera.rotation * dir_c;
+        let o = world_from_camera.translation.vector;
+        let mut best = f64::INFINITY;
+        for (axis, value) in [(2usize, 0.0), (0, 4.0), (0, -4.0), (1, 4.0), (1, -4.0)] {
+            if dir[axis].abs() < 1e-12 {
+                continue;
+            }
+            let t = (value - o[axis]) / dir[axis];
+            if t > 0.0 && t < best {
+                best = t;
+            }
+        }
+        Point3::from(o + dir * best)
+    }
+
+    /// Matched ORB keypoints of two RoomScene views agree with the scene's
+    /// own geometry (ray cast onto the floor and walls): no bias, so the
+    /// VO drift figures measure VO, not the renderer.
+    #[test]
+    fn matched_keypoints_agree_with_ray_cast_geometry() {
+        let camera = CameraModel::BEBOP2_STREAM;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let scene = RoomScene::new(&MarkerConfig::default(), 8.0, 3.0, 0.004, &mut rng).unwrap();
+        let mut vo = VisualOdometry::new(VoConfig::default(), camera).unwrap();
+        let a = super::tests::path_pose(0.5);
+        let b = super::tests::path_pose(0.75);
+        for (blur, noise) in [(0.0, 0.0), (0.8, 3.0)] {
+            let ia = scene.render(&camera, &a, blur, noise, &mut rng).unwrap();
+            let ib = scene.render(&camera, &b, blur, noise, &mut rng).unwrap();
+            let fa = vo.detect(&ia).unwrap();
+            let fb = vo.detect(&ib).unwrap();
+            let matches = vo
+                .match_descriptors(&fb.descriptors, &fa.descriptors)
+                .unwrap();
+            let k = vo.k;
+            let mut sum = (0.0, 0.0);
+            let mut n = 0.0;
+            let mut sq = 0.0;
+            for &(q, t) in &matches {
+                let p = ray_cast(&a, &k, fa.points_px[t]);
+                let pc = b.inverse() * p;
+                let u = k[(0, 0)] * pc.x / pc.z + k[(0, 2)];
+                let v = k[(1, 1)] * pc.y / pc.z + k[(1, 2)];
+                let (dx, dy) = (fb.points_px[q].x - u, fb.points_px[q].y - v);
+                if dx.abs() < 5.0 && dy.abs() < 5.0 {
+                    sum.0 += dx;
+                    sum.1 += dy;
+                    n += 1.0;
+                    sq += dx * dx + dy * dy;
+                }
+            }
+            let (mean_x, mean_y, rms) = (sum.0 / n, sum.1 / n, (sq / n).sqrt());
+            eprintln!(
+                "blur {blur}: {} matches, {n} within 5 px, mean ({mean_x:.3}, {mean_y:.3}) px, rms {rms:.3} px",
+                matches.len()
+            );
+            assert!(n > 200.0, "{n}");
+            assert!(
+                mean_x.abs() < 0.1 && mean_y.abs() < 0.1,
+                "{mean_x} {mean_y}"
+            );
+            assert!(rms < 1.5, "{rms}");
+        }
+    }
 }
