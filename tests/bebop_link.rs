@@ -233,6 +233,7 @@ fn a_link_cut_makes_the_drone_hover_and_the_flight_ends_with_a_landing() {
     let status = emu.status();
     assert_eq!(status.drone.emergencies, 0);
     assert_eq!(status.drone.auto_landings, 0);
+    assert!(status.drone.airborne_hover_holds >= 1);
     emu.stop().unwrap();
 }
 

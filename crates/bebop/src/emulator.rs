@@ -95,6 +95,8 @@ pub struct DroneStatus {
     pub controller_present: bool,
     /// The drone hovers on its own because PCMD stopped.
     pub holding_hover: bool,
+    /// Times it began to hover on its own while in the air.
+    pub airborne_hover_holds: u64,
     pub video_enabled: bool,
     pub datagrams_in: u64,
     pub commands_in: u64,
@@ -494,6 +496,9 @@ impl<W: DroneLink> DroneCore<W> {
         if pcmd_stale && !self.status.holding_hover {
             // The drone keeps the last PCMD only briefly (doc §6.2).
             self.status.holding_hover = true;
+            if airborne(self.flying_state) {
+                self.status.airborne_hover_holds += 1;
+            }
             self.world_send(now, DroneCommand::Pilot(PilotCommand::HOVER))?;
         }
         let inputs = self

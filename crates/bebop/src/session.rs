@@ -21,7 +21,8 @@
 //!   without a well-formed frame, `Lost` after `link_lost_ms`.
 //!
 //! Failsafe contract (docs/bebop.md): while the link is not `Connected`, and
-//! for `resume_after_ms` after it is again, the PCMD is hover; when the
+//! for `resume_after_ms` after it is again, the PCMD is hover (and after a
+//! `Lost` spell AllStates is asked again, as events may have been lost); when the
 //! battery turns critical (≤ `battery_critical_pct`, or the drone's
 //! critical-battery alert) in the air, the session lands once by itself and
 //! refuses take-off from then on; Emergency is sent only when the caller
@@ -456,6 +457,12 @@ impl Session {
         if state != self.link {
             if state == LinkState::Connected {
                 self.hold_pilot_until(now + self.resume_after);
+                if self.link == LinkState::Lost {
+                    // State events sent during the outage were given up by
+                    // the drone: ask for all of them again. AllStates has a
+                    // fixed 4-byte payload, so queueing cannot fail.
+                    let _ = self.queue(Command::AllStates);
+                }
             }
             self.link = state;
             self.link_changes.push((now, state));

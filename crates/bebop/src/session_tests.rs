@@ -210,8 +210,10 @@ fn watchdog_degrades_then_loses_the_link_and_hovers_until_resumed() {
     );
     // The drone is back: hover for resume_after_ms, then the pilot passes.
     let back = 3000 * MS;
+    let queued = s.pending_commands();
     keepalive(&mut s, back, 2);
     assert_eq!(s.link_state(), LinkState::Connected);
+    assert_eq!(s.pending_commands(), queued + 1, "AllStates asked again");
     let resume = back + ms(config.resume_after_ms);
     let mut t = back;
     let mut seq = 3u8;
