@@ -2,27 +2,54 @@
 //! 30 fps, sent as RTP to a `VideoReceiver`, and the datagram-to-decoded-frame
 //! latency (arrival of a picture's last datagram → BGR frame in the slot).
 //!
-//! `cargo run -p skyframe-bebop --example video_latency [-- FRAMES]`
-//! (default 300 frames = 10 s). Prints the receiver's summaries over the last
-//! 256 frames and the sender's encode time.
+//! `cargo run -p skyframe-bebop --example video_latency [-- FRAMES [LOSS_PCT
+//! [IDR_INTERVAL [wait-idr|drop-au]]]]` (defaults: 300 frames = 10 s, no
+//! loss, an IDR every 30 frames, `WaitForIdr`). With a loss, each datagram is
+//! dropped with that probability (seeded, so runs repeat) to show how many
+//! pictures survive under each gap policy. Prints the receiver's summaries
+//! over the last 256 frames and the sender's encode time.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use skyframe_bebop::h264::test_pattern;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use skyframe_bebop::h264::{EncoderSettings, test_pattern};
+use skyframe_bebop::rtp::GapPolicy;
 use skyframe_bebop::video::{VideoReceiver, VideoReceiverConfig, VideoSender, VideoSenderConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let frames: u32 = match std::env::args().nth(1) {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let frames: u32 = match args.first() {
         Some(arg) => arg.parse().map_err(|e| format!("FRAMES {arg:?}: {e}"))?,
         None => 300,
     };
+    let loss_pct: f64 = match args.get(1) {
+        Some(arg) => arg.parse().map_err(|e| format!("LOSS_PCT {arg:?}: {e}"))?,
+        None => 0.0,
+    };
+    if !(0.0..=100.0).contains(&loss_pct) {
+        return Err(format!("LOSS_PCT {loss_pct} is outside 0..=100").into());
+    }
+    let idr_interval_frames: u32 = match args.get(2) {
+        Some(arg) => arg
+            .parse()
+            .map_err(|e| format!("IDR_INTERVAL {arg:?}: {e}"))?,
+        None => 30,
+    };
+    let gap_policy = match args.get(3).map(String::as_str) {
+        None | Some("wait-idr") => GapPolicy::WaitForIdr,
+        Some("drop-au") => GapPolicy::DropAccessUnit,
+        Some(other) => return Err(format!("policy {other:?}: wait-idr or drop-au").into()),
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
     let start = Instant::now();
     let now_ns = Arc::new(move || u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX));
     let receiver = VideoReceiver::spawn(
         VideoReceiverConfig {
             bind: "127.0.0.1".parse()?,
             port: 0,
+            gap_policy,
             ..VideoReceiverConfig::default()
         },
         now_ns,
@@ -31,6 +58,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         receiver.local_addr(),
         VideoSenderConfig {
             bind: "127.0.0.1:0".parse()?,
+            encoder: EncoderSettings {
+                idr_interval_frames,
+                ..EncoderSettings::default()
+            },
             ..VideoSenderConfig::default()
         },
     )?;
@@ -52,7 +83,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let packetized = sender.packetize_frame(&frame)?;
         encode_ns.push(before.elapsed().as_nanos() as u64);
         for datagram in &packetized.datagrams {
-            sender.send_datagram(datagram)?;
+            if !rng.random_bool(loss_pct / 100.0) {
+                sender.send_datagram(datagram)?;
+            }
         }
         datagrams += packetized.datagrams.len();
         bytes += packetized.datagrams.iter().map(Vec::len).sum::<usize>();
@@ -63,6 +96,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let stats = receiver.stats();
     encode_ns.sort_unstable();
     let ms = |ns: u64| ns as f64 / 1e6;
+    println!("loss {loss_pct} %, IDR every {idr_interval_frames} frames, {gap_policy:?}");
     println!(
         "frames sent {frames}, datagrams {datagrams}, {:.0} kbit/s",
         bytes as f64 * 8.0 / (f64::from(frames) / 30.0) / 1e3
