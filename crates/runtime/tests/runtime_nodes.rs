@@ -536,3 +536,66 @@ fn lockstep_refuses_to_fly_on_nodes() {
     let error = fly(&config, &FlyOptions::default()).expect_err("lockstep with a node");
     assert!(matches!(error, FlyError::LockstepWithNodes), "{error}");
 }
+
+#[test]
+fn slam_frames_are_answered_or_counted_as_dropped_newest_first() {
+    let instance = unique_instance("slam-drops");
+    let camera = CameraModel::BEBOP2_STREAM;
+    let marker = MarkerConfig::default();
+    let node = SlamNode::spawn(
+        &instance,
+        PoseTrackerConfig::default(),
+        marker.clone(),
+        camera,
+    )
+    .expect("node");
+    let bus = Bus::new(&instance, "test").expect("bus");
+    let frames = bus.frame_publisher().expect("frames");
+    let mut poses = bus.queue::<Pose>(topics::POSE).expect("queue");
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let scene = FloorScene::new(&marker, 4.0, 1.0 / 600.0, &mut rng).expect("scene");
+    let world_from_camera = skyframe_slam_lite::synthetic::look_at(
+        skyframe_slam_lite::nalgebra::Point3::new(0.0, -1.2, 1.5),
+        skyframe_slam_lite::nalgebra::Point3::new(0.0, 0.1, 0.0),
+        0.0,
+    );
+    let bgr = gray_to_bgr(
+        &scene
+            .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
+            .expect("render"),
+    );
+    // Each frame is sent once the node has taken the one before, as fast as
+    // that goes: the tracker (marker, ORB) falls behind and frames wait.
+    const FRAMES: u64 = 40;
+    let mut heard = Vec::new();
+    for k in 1..=FRAMES {
+        publish(&frames, k * Tick::PERIOD_NS, 856, 480, &bgr);
+        wait_for("the frame taken", || {
+            heard.extend(poses.drain().expect("drain"));
+            (node.status().frames_received == k).then_some(())
+        });
+    }
+    let settled = wait_for("every frame answered or dropped", || {
+        heard.extend(poses.drain().expect("drain"));
+        let s = node.status();
+        (s.results_published + s.frames_dropped == FRAMES).then_some(s)
+    });
+    // The last frame is never dropped: nothing newer replaced it.
+    wait_for("the last pose", || {
+        heard.extend(poses.drain().expect("drain"));
+        heard
+            .last()
+            .filter(|p| p.t_ns == FRAMES * Tick::PERIOD_NS)
+            .map(|_| ())
+    });
+    eprintln!("slam: {settled:?}");
+    assert_eq!(settled.frame_errors, 0);
+    assert_eq!(heard.len() as u64, settled.results_published);
+    assert!(heard.windows(2).all(|w| w[0].t_ns < w[1].t_ns), "in order");
+    assert!(
+        heard
+            .iter()
+            .all(|p| p.tracking() == Some(TrackingState::Tracking))
+    );
+    node.stop().expect("stop");
+}

@@ -1,19 +1,23 @@
 //! The slam-lite node: camera frames and telemetry in, the body's [`Pose`]
 //! out.
 //!
-//! Contract: every telemetry sample on the bus is handed to a
-//! `slam_lite::PoseTracker` (marker anchoring, ORB visual odometry and the
-//! telemetry filter), which applies it in time order at the first frame at or
-//! after it; every frame the node takes gives one `Pose` with that frame's
-//! `t_ns`, the filter's covariance and its tracking state (`Tracking`,
-//! `Degraded`, or `Lost` — before the first fix and when nothing good came
-//! for `lost_after_ms`; the loop must not fly on a Lost pose). A frame the
-//! tracker cannot use (wrong size for the camera model) is counted, logged
-//! and answered `Lost`, as is a telemetry sample it refuses (non-finite)
-//! logged and skipped. The node works on the newest frame: a frame that
-//! arrives while one is processed overwrites any older waiting one in the
-//! one-frame subscriber buffer (iceoryx2 safe overflow), so it never falls
-//! behind.
+//! Contract: a tracking thread owns a `slam_lite::PoseTracker` (marker
+//! anchoring, ORB visual odometry and the telemetry filter). The node thread
+//! takes every telemetry sample and every frame from the bus without waiting
+//! for it and hands them over in a one-frame slot: when a frame is still
+//! waiting because the tracker is busy, the new frame replaces it (the newest
+//! wins) and the drop is counted and logged; telemetry is never dropped (the
+//! tracker applies it in time order at the first frame at or after it). Each
+//! tracked frame gives one `Pose` with that frame's `t_ns`, the filter's
+//! covariance and its tracking state (`Tracking`, `Degraded`, or `Lost` —
+//! before the first fix and when nothing good came for `lost_after_ms`; the
+//! loop must not fly on a Lost pose). A frame the tracker cannot use (wrong
+//! size for the camera model) is counted, logged and answered `Lost`; a
+//! telemetry sample it refuses (non-finite) is logged and skipped.
+
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
 
 use skyframe_msgs::{Pose, TelemetryMsg, TrackingState, topics};
 use skyframe_perception::Frame;
@@ -34,34 +38,129 @@ pub fn lost_pose(t_ns: u64) -> Pose {
     }
 }
 
+/// What the node thread hands to the tracking thread.
+#[derive(Default)]
+struct Slot {
+    frame: Option<(u64, Frame)>,
+    telemetry: Vec<TelemetryMsg>,
+    dropped_frames: u64,
+    stop: bool,
+}
+
+type Shared = Arc<(Mutex<Slot>, Condvar)>;
+
+fn lock(shared: &Shared) -> MutexGuard<'_, Slot> {
+    // Only plain assignments happen under the lock, so a slot whose holder
+    // panicked is still consistent.
+    shared
+        .0
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// One tracked frame: its pose, or why it could not be tracked.
+struct Tracked {
+    t_ns: u64,
+    pose: Result<Pose, skyframe_slam_lite::SlamError>,
+}
+
+/// The tracking thread: waits for a frame, applies the telemetry handed over
+/// with it, tracks it, sends the pose.
+fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Tracked>) {
+    loop {
+        let (frame, telemetry) = {
+            let mut slot = lock(shared);
+            loop {
+                if slot.stop {
+                    return;
+                }
+                if let Some(frame) = slot.frame.take() {
+                    break (frame, std::mem::take(&mut slot.telemetry));
+                }
+                slot = shared.1.wait(slot).unwrap_or_else(|p| p.into_inner());
+            }
+        };
+        for sample in &telemetry {
+            if let Err(error) = tracker.push_telemetry(sample) {
+                tracing::warn!(t_ns = sample.t_ns, %error, "slam: telemetry skipped");
+            }
+        }
+        let (t_ns, frame) = frame;
+        let pose = tracker
+            .track(t_ns, frame.mat())
+            .map(|tracked| tracked.to_msg());
+        if results.send(Tracked { t_ns, pose }).is_err() {
+            return; // The node is gone.
+        }
+    }
+}
+
 /// Slam-lite on one instance's bus.
 pub struct SlamNode {
     bus: Bus,
     frames: FrameSubscriber,
     telemetry: Queue<TelemetryMsg>,
     pose: TopicPublisher<Pose>,
-    tracker: PoseTracker,
+    shared: Shared,
+    results: Receiver<Tracked>,
+    thread: Option<JoinHandle<()>>,
 }
 
 impl SlamNode {
-    /// Joins `instance`'s bus (on this thread: the tracker's OpenCV objects
-    /// stay on it too); returns the node and its status publisher.
+    /// Joins `instance`'s bus (on this thread) and starts the tracking
+    /// thread (the tracker's OpenCV objects are built and stay on it);
+    /// returns the node and its status publisher.
     pub fn new(
         instance: &str,
         tracker: PoseTrackerConfig,
         marker: MarkerConfig,
         camera: CameraModel,
     ) -> Result<(Self, TopicPublisher<NodeStatus>), NodeRunError> {
-        let tracker = PoseTracker::new(tracker, camera, marker)?;
         let bus = Bus::new(instance, "slam")?;
+        let frames = bus.frame_subscriber()?;
+        let telemetry = bus.queue(topics::TELEMETRY)?;
+        let pose = bus.publisher(topics::POSE)?;
+        let status = bus.publisher(SLAM_STATUS_TOPIC)?;
+        let shared: Shared = Arc::new((Mutex::new(Slot::default()), Condvar::new()));
+        let (results_tx, results) = mpsc::channel();
+        let (ready_tx, ready_rx) = mpsc::sync_channel(1);
+        let thread_shared = Arc::clone(&shared);
+        let thread = std::thread::Builder::new()
+            .name("slam-tracker".into())
+            .spawn(move || match PoseTracker::new(tracker, camera, marker) {
+                Ok(tracker) => {
+                    // The receiver waits for this one message.
+                    let _ = ready_tx.send(Ok(()));
+                    track_frames(tracker, &thread_shared, &results_tx);
+                }
+                Err(error) => {
+                    let _ = ready_tx.send(Err(error));
+                }
+            })
+            .map_err(|source| NodeRunError::Spawn {
+                node: "slam",
+                source,
+            })?;
+        match ready_rx.recv() {
+            Ok(Ok(())) => {}
+            Ok(Err(error)) => {
+                let _ = thread.join();
+                return Err(error.into());
+            }
+            Err(mpsc::RecvError) => {
+                let _ = thread.join();
+                return Err(NodeRunError::Panicked { node: "slam" });
+            }
+        }
         let node = Self {
-            frames: bus.frame_subscriber()?,
-            telemetry: bus.queue(topics::TELEMETRY)?,
-            pose: bus.publisher(topics::POSE)?,
-            tracker,
             bus,
+            frames,
+            telemetry,
+            pose,
+            shared,
+            results,
+            thread: Some(thread),
         };
-        let status = node.bus.publisher(SLAM_STATUS_TOPIC)?;
         Ok((node, status))
     }
 
@@ -94,13 +193,16 @@ impl SlamNode {
             section.camera_model()?,
         )
     }
+}
 
-    fn track(
-        &mut self,
-        t_ns: u64,
-        frame: Result<Frame, NodeRunError>,
-    ) -> Result<Pose, NodeRunError> {
-        Ok(self.tracker.track(t_ns, frame?.mat())?.to_msg())
+impl Drop for SlamNode {
+    fn drop(&mut self) {
+        lock(&self.shared).stop = true;
+        self.shared.1.notify_one();
+        if let Some(thread) = self.thread.take() {
+            // A tracking thread that panicked has nothing left to clean up.
+            let _ = thread.join();
+        }
     }
 }
 
@@ -114,25 +216,56 @@ impl BesideLoop for SlamNode {
     }
 
     fn poll(&mut self, counters: &NodeCounters) -> Result<bool, NodeRunError> {
-        let mut busy = false;
-        for sample in self.telemetry.drain()? {
-            busy = true;
-            if let Err(error) = self.tracker.push_telemetry(&sample) {
-                tracing::warn!(t_ns = sample.t_ns, %error, "slam: telemetry skipped");
+        let telemetry = self.telemetry.drain()?;
+        let mut busy = !telemetry.is_empty();
+        let frame = match self.frames.take_newest()? {
+            None => None,
+            Some((header, bgr)) => {
+                busy = true;
+                counters.received(header.t_ns);
+                match Frame::from_bgr(header.width_px, header.height_px, &bgr) {
+                    Ok(frame) => Some((header.t_ns, frame)),
+                    Err(error) => {
+                        counters.frame_error();
+                        tracing::warn!(t_ns = header.t_ns, %error, "slam: unusable frame");
+                        self.pose.publish(lost_pose(header.t_ns))?;
+                        counters.published();
+                        None
+                    }
+                }
             }
-        }
-        let Some((header, bgr)) = self.frames.take_newest()? else {
-            return Ok(busy);
         };
-        counters.received(header.t_ns);
-        let frame = Frame::from_bgr(header.width_px, header.height_px, &bgr).map_err(Into::into);
-        let message = self.track(header.t_ns, frame).unwrap_or_else(|error| {
-            counters.frame_error();
-            tracing::warn!(t_ns = header.t_ns, %error, "slam: unusable frame");
-            lost_pose(header.t_ns)
-        });
-        self.pose.publish(message)?;
-        counters.published();
-        Ok(true)
+        if busy {
+            let mut slot = lock(&self.shared);
+            slot.telemetry.extend(telemetry);
+            if let Some(frame) = frame
+                && let Some((dropped_t_ns, _)) = slot.frame.replace(frame)
+            {
+                slot.dropped_frames += 1;
+                let dropped = slot.dropped_frames;
+                // The first drop and then every 100th, so the log stays readable.
+                if dropped == 1 || dropped.is_multiple_of(100) {
+                    tracing::warn!(
+                        dropped_frames = dropped,
+                        dropped_t_ns,
+                        "slam is behind: dropped a stale frame, the newest wins"
+                    );
+                }
+            }
+            counters.set_dropped(slot.dropped_frames);
+            drop(slot);
+            self.shared.1.notify_one();
+        }
+        for tracked in self.results.try_iter() {
+            busy = true;
+            let message = tracked.pose.unwrap_or_else(|error| {
+                counters.frame_error();
+                tracing::warn!(t_ns = tracked.t_ns, %error, "slam: frame not tracked");
+                lost_pose(tracked.t_ns)
+            });
+            self.pose.publish(message)?;
+            counters.published();
+        }
+        Ok(busy)
     }
 }
