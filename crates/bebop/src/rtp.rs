@@ -23,7 +23,10 @@
 //!   until an IDR picture restarts the reference chain, which the emulator
 //!   sends every second; `DropAccessUnit` feeds the next pictures to the
 //!   decoder anyway, for streams that refresh with intra slices instead of
-//!   IDRs. Access units with only parameter sets (SPS, PPS, SEI) are always
+//!   IDRs; `KeepIntactSlices` drops only the NAL units that lost a packet
+//!   and passes the rest of the picture on (marked `is_partial`), for a
+//!   decoder that conceals missing slices and a stream cut in slices of one
+//!   datagram each (the emulator's). Access units with only parameter sets (SPS, PPS, SEI) are always
 //!   passed on, and the stream starts in the waiting state (nothing decodes
 //!   before the first IDR). The access unit in which a stream is first
 //!   heard (or restarts: new SSRC, sequence jump backwards) is kept only if
@@ -202,6 +205,10 @@ pub enum GapPolicy {
     WaitForIdr,
     /// Drop only the damaged access unit and go on with the next one.
     DropAccessUnit,
+    /// Drop only the NAL units that lost a packet and pass the rest of the
+    /// picture on, for a decoder that conceals missing slices. Meant for
+    /// streams cut in slices that fit one datagram each.
+    KeepIntactSlices,
 }
 
 /// One complete H.264 access unit (one picture) in Annex-B form.
@@ -213,6 +220,8 @@ pub struct AccessUnit {
     pub timestamp_90khz: u64,
     /// Holds an IDR slice (type 5): decoding can start here.
     pub is_idr: bool,
+    /// NAL units of it were lost (only under `KeepIntactSlices`).
+    pub is_partial: bool,
     /// Holds at least one slice (types 1–5); false for parameter sets alone.
     pub has_picture: bool,
     /// Caller's clock when the first and the last datagram of this access
@@ -244,6 +253,10 @@ pub struct DepacketizerStats {
     /// The access unit a stream was first heard in, dropped because it did
     /// not begin with an access unit delimiter or an SPS.
     pub dropped_partial_start: u64,
+    /// Under `KeepIntactSlices`: NAL units cut out because a packet of
+    /// theirs was lost, and access units passed on with something missing.
+    pub dropped_nal_units: u64,
+    pub partial_access_units: u64,
 }
 
 /// Reassembles access units from RTP packets; see the module doc.
@@ -271,13 +284,20 @@ struct Assembly {
     timestamp: u32,
     timestamp_90khz: u64,
     damaged: bool,
+    /// Under `KeepIntactSlices` damage drops only the NAL unit it hit.
+    keep_intact: bool,
+    /// Something was lost (under `keep_intact`, where that is not fatal).
+    lost_parts: bool,
+    dropped_nal_units: u64,
     /// Begun by the first packet heard from this stream: earlier packets of
     /// it may have been sent before we listened.
     unverified_start: bool,
-    is_idr: bool,
-    has_picture: bool,
-    /// The type of the FU-A NAL unit being reassembled, if one is open.
+    /// The type of each NAL unit in `annex_b`, in order.
+    nal_types: Vec<u8>,
+    /// The type of the FU-A NAL unit being reassembled, if one is open, and
+    /// where it starts in `annex_b` (its start code).
     open_fu: Option<u8>,
+    open_fu_start: usize,
     first_arrival_ns: u64,
     last_arrival_ns: u64,
 }
@@ -347,7 +367,7 @@ impl Depacketizer {
         };
         let mut access_units = Vec::new();
         if gap && let Some(current) = &mut self.current {
-            current.damaged = true;
+            current.damage();
         }
         if let Some(current) = &self.current
             && current.timestamp != packet.timestamp
@@ -355,17 +375,22 @@ impl Depacketizer {
             // The marker packet of the previous access unit never came.
             access_units.extend(self.finish());
         }
-        let current = self
-            .current
-            .get_or_insert_with(|| Assembly::new(&packet, timestamp_90khz, arrival_ns));
-        // The lost packets may have begun this packet's access unit.
-        current.damaged |= gap;
+        let keep_intact = self.policy == GapPolicy::KeepIntactSlices;
+        let current = self.current.get_or_insert_with(|| {
+            Assembly::new(&packet, timestamp_90khz, arrival_ns, keep_intact)
+        });
+        // The lost packets may have begun this packet's access unit (under
+        // keep_intact that only costs what they carried).
+        if gap {
+            current.damaged |= !keep_intact;
+            current.lost_parts = true;
+        }
         current.unverified_start |= start;
         current.last_arrival_ns = arrival_ns;
         let error = current.append(packet.payload).err();
         if error.is_some() {
             self.stats.malformed += 1;
-            current.damaged = true;
+            current.damage();
         }
         if packet.marker {
             access_units.extend(self.finish());
@@ -420,34 +445,48 @@ impl Depacketizer {
 
     /// Closes the access unit being assembled and decides whether to emit it.
     fn finish(&mut self) -> Option<AccessUnit> {
-        let assembly = self.current.take()?;
-        let damaged = assembly.damaged || assembly.open_fu.is_some();
-        if damaged {
+        let mut assembly = self.current.take()?;
+        if assembly.open_fu.is_some() {
+            // Its end fragment never came.
+            assembly.damage();
+        }
+        self.stats.dropped_nal_units += assembly.dropped_nal_units;
+        if assembly.damaged {
             self.stats.dropped_damaged += 1;
             self.require_idr();
             return None;
         }
         if assembly.annex_b.is_empty() {
+            if assembly.lost_parts {
+                self.stats.dropped_damaged += 1;
+            }
             return None;
         }
+        let has_picture = assembly
+            .nal_types
+            .iter()
+            .any(|t| (nal_type::NON_IDR_SLICE..=nal_type::IDR_SLICE).contains(t));
+        let is_idr = assembly.nal_types.contains(&nal_type::IDR_SLICE);
         let first_type = assembly.annex_b.get(START_CODE.len()).map(|h| h & 0x1f);
         if assembly.unverified_start && !matches!(first_type, Some(nal_type::AUD | nal_type::SPS)) {
             self.stats.dropped_partial_start += 1;
             return None;
         }
-        if assembly.has_picture && self.waiting_for_idr {
-            if !assembly.is_idr {
+        if has_picture && self.waiting_for_idr {
+            if !is_idr {
                 self.stats.dropped_waiting_idr += 1;
                 return None;
             }
             self.waiting_for_idr = false;
         }
         self.stats.access_units += 1;
+        self.stats.partial_access_units += u64::from(assembly.lost_parts);
         Some(AccessUnit {
             annex_b: assembly.annex_b,
             timestamp_90khz: assembly.timestamp_90khz,
-            is_idr: assembly.is_idr,
-            has_picture: assembly.has_picture,
+            is_idr,
+            is_partial: assembly.lost_parts,
+            has_picture,
             first_arrival_ns: assembly.first_arrival_ns,
             last_arrival_ns: assembly.last_arrival_ns,
         })
@@ -463,34 +502,50 @@ enum Sequence {
 }
 
 impl Assembly {
-    fn new(packet: &RtpPacket<'_>, timestamp_90khz: u64, arrival_ns: u64) -> Self {
+    fn new(
+        packet: &RtpPacket<'_>,
+        timestamp_90khz: u64,
+        arrival_ns: u64,
+        keep_intact: bool,
+    ) -> Self {
         Self {
             annex_b: Vec::new(),
             timestamp: packet.timestamp,
             timestamp_90khz,
             damaged: false,
+            keep_intact,
+            lost_parts: false,
+            dropped_nal_units: 0,
             unverified_start: false,
-            is_idr: false,
-            has_picture: false,
+            nal_types: Vec::new(),
             open_fu: None,
+            open_fu_start: 0,
             first_arrival_ns: arrival_ns,
             last_arrival_ns: arrival_ns,
+        }
+    }
+
+    /// Something of this access unit is lost or broken: all of it, or under
+    /// `keep_intact` only the NAL unit being reassembled.
+    fn damage(&mut self) {
+        if self.keep_intact {
+            self.lost_parts = true;
+            if self.open_fu.take().is_some() {
+                // The open unit is always the last one.
+                self.annex_b.truncate(self.open_fu_start);
+                self.nal_types.pop();
+                self.dropped_nal_units += 1;
+            }
+        } else {
+            // The whole unit goes; later fragments may still append to it.
+            self.damaged = true;
         }
     }
 
     fn push_nal(&mut self, nal: &[u8]) {
         self.annex_b.extend_from_slice(&START_CODE);
         self.annex_b.extend_from_slice(nal);
-        self.note_type(nal[0] & 0x1f);
-    }
-
-    fn note_type(&mut self, nal_type: u8) {
-        if (nal_type::NON_IDR_SLICE..=nal_type::IDR_SLICE).contains(&nal_type) {
-            self.has_picture = true;
-        }
-        if nal_type == nal_type::IDR_SLICE {
-            self.is_idr = true;
-        }
+        self.nal_types.push(nal[0] & 0x1f);
     }
 
     /// Appends one RTP payload (RFC 6184 §5.6–5.8).
@@ -502,8 +557,7 @@ impl Assembly {
         let nal_type = indicator & 0x1f;
         if nal_type != nal_type::FU_A && self.open_fu.is_some() {
             // The end fragment was lost; the open NAL unit is incomplete.
-            self.open_fu = None;
-            self.damaged = true;
+            self.damage();
         }
         match nal_type {
             1..=23 => {
@@ -550,21 +604,22 @@ impl Assembly {
         }
         if start {
             if self.open_fu.is_some() {
-                self.damaged = true;
+                self.damage();
             }
             // The NAL header is rebuilt from the indicator's F and NRI bits
             // and the FU header's type (RFC 6184 §5.8).
+            self.open_fu_start = self.annex_b.len();
             self.annex_b.extend_from_slice(&START_CODE);
             self.annex_b.push(indicator & 0xe0 | nal_type);
             self.annex_b.extend_from_slice(fragment);
-            self.note_type(nal_type);
+            self.nal_types.push(nal_type);
             self.open_fu = Some(nal_type);
         } else {
             let Some(expected) = self.open_fu else {
                 return Err(RtpError::FuWithoutStart);
             };
             if expected != nal_type {
-                self.open_fu = None;
+                // The caller damages the unit, which drops the open one.
                 return Err(RtpError::FuTypeMismatch { nal_type, expected });
             }
             self.annex_b.extend_from_slice(fragment);

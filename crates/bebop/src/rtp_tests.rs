@@ -183,6 +183,59 @@ fn drop_access_unit_policy_keeps_going_after_a_gap() {
 }
 
 #[test]
+fn keep_intact_slices_drops_only_the_nal_unit_that_lost_a_packet() {
+    let mut d = Depacketizer::new(GapPolicy::KeepIntactSlices, PT);
+    let slice_a: &[u8] = &[0x41, 0x9a, 0x01];
+    let slice_b: &[u8] = &[0x41, 0x9a, 0x02];
+    let mut packets = idr_packets(1, 0); // seq 1..=4
+    // A P frame of three slices: A alone (seq 5), B as FU-A (6, 7, 8),
+    // the P_SLICE alone (9, marker). The middle fragment 7 is lost.
+    packets.push(packet(5, 3000, false, slice_a));
+    let frags = fu_a(slice_b, &[1]);
+    packets.push(packet(6, 3000, false, &frags[0]));
+    packets.push(packet(8, 3000, false, &frags[1]));
+    packets.push(packet(9, 3000, true, P_SLICE));
+    // The next frame loses its first packet (10) but not its second (11).
+    packets.push(packet(11, 6000, true, P_SLICE));
+    let mut units = Vec::new();
+    for (k, p) in packets.iter().enumerate() {
+        units.extend(d.push(p, k as u64).access_units);
+    }
+    let stamps: Vec<u64> = units.iter().map(|u| u.timestamp_90khz).collect();
+    assert_eq!(stamps, [0, 3000, 6000]);
+    assert!(!units[0].is_partial);
+    assert_eq!(units[1].annex_b, annex_b(&[slice_a, P_SLICE]));
+    assert!(units[1].is_partial && units[1].has_picture && !units[1].is_idr);
+    assert_eq!(units[2].annex_b, annex_b(&[P_SLICE]));
+    assert!(units[2].is_partial);
+    let s = d.stats();
+    assert_eq!(
+        (s.lost_packets, s.dropped_nal_units, s.partial_access_units),
+        (2, 1, 2)
+    );
+    assert_eq!(s.dropped_damaged, 0);
+}
+
+#[test]
+fn keep_intact_slices_does_not_call_a_picture_idr_when_its_idr_slice_was_lost() {
+    let mut d = Depacketizer::new(GapPolicy::KeepIntactSlices, PT);
+    let mut packets = idr_packets(1, 0);
+    packets.remove(2); // the IDR's middle fragment: only SPS and PPS remain
+    let units = push_all_lenient(&mut d, &packets);
+    assert_eq!(units.len(), 1);
+    assert_eq!(units[0].annex_b, annex_b(&[SPS, PPS]));
+    assert!(!units[0].is_idr && !units[0].has_picture && units[0].is_partial);
+    assert!(d.waiting_for_idr());
+}
+
+fn push_all_lenient(d: &mut Depacketizer, packets: &[Vec<u8>]) -> Vec<AccessUnit> {
+    packets
+        .iter()
+        .flat_map(|p| d.push(p, 0).access_units)
+        .collect()
+}
+
+#[test]
 fn a_lost_marker_packet_is_found_by_the_timestamp_change() {
     let mut d = Depacketizer::new(GapPolicy::DropAccessUnit, PT);
     let mut packets = idr_packets(1, 0);
@@ -588,6 +641,40 @@ proptest! {
                 }
                 for au in d.push(datagram, 0).access_units {
                     prop_assert_eq!(Some(&au.annex_b), sent.get(&au.timestamp_90khz));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn keeping_intact_slices_under_loss_emits_only_sent_nal_units_in_order(
+        units in arb_access_units(12),
+        max_payload_len in 3usize..600,
+        keep in prop::collection::vec(prop::bool::weighted(0.85), 400),
+    ) {
+        let mut p = Packetizer::new(SSRC, PT, max_payload_len, 65_000).unwrap();
+        let mut d = Depacketizer::new(GapPolicy::KeepIntactSlices, PT);
+        let mut sent = std::collections::HashMap::new();
+        let mut k_packet = 0;
+        for (k, nals) in units.iter().enumerate() {
+            let ts = 3000 * k as u32;
+            sent.insert(u64::from(ts), nals.clone());
+            let mut out = Vec::new();
+            p.packetize(nals.iter().map(Vec::as_slice), ts, &mut out);
+            for datagram in &out {
+                let kept = keep.get(k_packet).copied().unwrap_or(true);
+                k_packet += 1;
+                if !kept {
+                    continue;
+                }
+                for au in d.push(datagram, 0).access_units {
+                    // Bodies hold no zero byte, so the split is exact.
+                    let got = annex_b_nal_units(&au.annex_b);
+                    let expected = &sent[&au.timestamp_90khz];
+                    let mut rest = expected.iter();
+                    for nal in got {
+                        prop_assert!(rest.any(|e| e.as_slice() == nal), "NAL not sent, or out of order");
+                    }
                 }
             }
         }
