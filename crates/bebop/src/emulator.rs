@@ -597,8 +597,12 @@ impl<W: DroneLink> DroneCore<W> {
         self.frame.take()
     }
 
-    /// When [`DroneCore::step`] next has protocol work to do.
+    /// When [`DroneCore::step`] next has protocol work to do (`MAX`: none
+    /// while no controller listens).
     pub fn next_deadline(&self) -> Duration {
+        if !self.status.controller_present {
+            return Duration::MAX;
+        }
         let mut deadline = self.next_ping;
         if !self.outbox.is_empty() {
             deadline = Duration::ZERO;
