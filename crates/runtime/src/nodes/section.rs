@@ -416,6 +416,61 @@ mod tests {
         );
     }
 
+    /// A value of any TOML kind, incl. non-finite floats.
+    fn any_value() -> impl proptest::strategy::Strategy<Value = toml::Value> {
+        use proptest::prelude::*;
+        prop_oneof![
+            any::<bool>().prop_map(toml::Value::Boolean),
+            any::<i64>().prop_map(toml::Value::Integer),
+            any::<f64>().prop_map(toml::Value::Float),
+            prop_oneof![Just(f64::NAN), Just(f64::INFINITY), Just(-0.0)]
+                .prop_map(toml::Value::Float),
+            "[a-z_0-9]{0,12}".prop_map(toml::Value::String),
+            proptest::collection::vec(any::<f64>(), 0..4)
+                .prop_map(|v| toml::Value::Array(v.into_iter().map(toml::Value::Float).collect())),
+        ]
+    }
+
+    const KEYS: [&str; 12] = [
+        "enabled",
+        "run_as",
+        "track",
+        "detector",
+        "resize_factor",
+        "camera",
+        "dictionary",
+        "marker_id",
+        "marker_size_m",
+        "marker_position_m",
+        "marker_yaw_deg",
+        "tracker",
+    ];
+
+    proptest::proptest! {
+        /// Any mix of known keys with values of any kind: a section or a
+        /// list of errors, never a panic, and an accepted marker is finite.
+        #[test]
+        fn node_tables_never_panic_on_any_values(
+            entries in proptest::collection::vec((0..KEYS.len(), any_value()), 0..8)
+        ) {
+            let table: toml::Table = entries
+                .into_iter()
+                .map(|(k, v)| (KEYS[k].to_string(), v))
+                .collect();
+            let value = toml::Value::Table(table);
+            if let Err(errors) = PerceptionSection::from_value(&value) {
+                proptest::prop_assert!(!errors.is_empty());
+            }
+            match SlamSection::from_value(&value) {
+                Ok(slam) => {
+                    proptest::prop_assert!(slam.marker.size_m.is_finite() && slam.marker.size_m > 0.0);
+                    proptest::prop_assert!(slam.marker.world_from_marker.translation.vector.iter().all(|v| v.is_finite()));
+                }
+                Err(errors) => proptest::prop_assert!(!errors.is_empty()),
+            }
+        }
+    }
+
     #[test]
     fn a_missing_camera_file_is_named() {
         let section =
