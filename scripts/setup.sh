@@ -44,6 +44,19 @@ if command -v python3 >/dev/null 2>&1 && ! python3 -c "import pyparrot.Bebop" 2>
     python3 -m pip install --quiet --user --break-system-packages pyparrot==1.5.20 untangle zeroconf
 fi
 
+# A second third-party client (tests/bebop_node.rs): node-bebop from npm, kept
+# outside the repository (the test sets NODE_PATH there).
+NODE_PREFIX="$HOME/.cache/skyframe/node"
+if [[ ! -d "$NODE_PREFIX/node_modules/node-bebop" ]]; then
+  if command -v npm >/dev/null 2>&1; then
+    echo "setup: installing node-bebop 0.6.0 into $NODE_PREFIX" >&2
+    mkdir -p "$NODE_PREFIX"
+    npm install --prefix "$NODE_PREFIX" --no-audit --no-fund --silent node-bebop@0.6.0
+  else
+    echo "setup: npm not found: tests/bebop_node.rs needs node and npm (node-bebop)" >&2
+  fi
+fi
+
 if ! command -v cargo >/dev/null 2>&1; then
   echo "setup: cargo not found; install Rust with rustup (https://rustup.rs) first" >&2
   exit 1
