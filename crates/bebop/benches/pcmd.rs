@@ -2,12 +2,15 @@
 //!
 //! Measures the controller's per-tick work: build the PCMD frame datagram from
 //! a loop command, then split a datagram and decode the command back, as the
-//! emulator would.
+//! emulator would. `session_pcmd_tick` times one 25 ms tick of the whole
+//! controller session (a datagram in, the due frames out).
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use skyframe_bebop::{Command, frames};
+use skyframe_bebop::session::{Session, SessionConfig, Startup};
+use skyframe_bebop::{Command, Event, frames};
 use skyframe_msgs::link::PilotCommand;
 use std::hint::black_box;
+use std::time::Duration;
 
 fn pcmd(c: &mut Criterion) {
     let pilot = PilotCommand {
@@ -32,5 +35,37 @@ fn pcmd(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, pcmd);
+/// One 25 ms tick of the controller session: a navdata datagram in, then
+/// everything due out (PCMD, and a ping every fourth tick).
+fn session_tick(c: &mut Criterion) {
+    let startup = Startup {
+        date: "2026-12-13".into(),
+        time: "T200000+0000".into(),
+    };
+    let mut session =
+        Session::new(&SessionConfig::default(), &startup, Duration::ZERO).expect("valid config");
+    let pilot = PilotCommand {
+        pitch_pct: 30,
+        flag: 1,
+        ..PilotCommand::HOVER
+    };
+    let mut now = Duration::ZERO;
+    let mut seq = 0u8;
+    c.bench_function("session_pcmd_tick", |b| {
+        b.iter(|| {
+            now += Duration::from_millis(25);
+            seq = seq.wrapping_add(1);
+            let navdata = Event::BatteryStateChanged { percent: 80 }
+                .to_frame(seq)
+                .expect("a battery event encodes")
+                .encode()
+                .expect("a 12-byte frame fits");
+            session.on_datagram(now, black_box(&navdata));
+            session.set_pilot(now, pilot);
+            black_box(session.poll(now))
+        })
+    });
+}
+
+criterion_group!(benches, pcmd, session_tick);
 criterion_main!(benches);
