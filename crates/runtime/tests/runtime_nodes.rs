@@ -6,8 +6,8 @@
 //! The sim renderer's people are shaded cylinders, and OpenCV's HOG people
 //! detector finds none of them (0 of 3 on each of three views checked while
 //! writing this test); the Haar full-body cascade finds all three, so the
-//! perception test uses it. HOG on real people is measured in
-//! docs/perception.md.
+//! sim-frame tests use it. The default HOG node is tested on real people
+//! (opencv-doc photographs) against HOG run directly on the same frames.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender};
@@ -597,5 +597,91 @@ fn slam_frames_are_answered_or_counted_as_dropped_newest_first() {
             .iter()
             .all(|p| p.tracking() == Some(TrackingState::Tracking))
     );
+    node.stop().expect("stop");
+}
+
+/// The labelled people of one opencv-doc image (tests/data/perception).
+fn labelled(file: &str) -> (std::path::PathBuf, Vec<Detection>) {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/data/perception/people_ground_truth.json"
+    );
+    let text = std::fs::read_to_string(path).expect("ground truth");
+    let json: serde_json::Value = serde_json::from_str(&text).expect("json");
+    let root = json["root"].as_str().expect("root");
+    let item = json["items"]
+        .as_array()
+        .expect("items")
+        .iter()
+        .find(|item| item["file"] == file)
+        .expect("labelled file");
+    let people = item["people"]
+        .as_array()
+        .expect("people")
+        .iter()
+        .map(|b| {
+            let v: Vec<f64> = b
+                .as_array()
+                .expect("box")
+                .iter()
+                .map(|x| x.as_f64().expect("number"))
+                .collect();
+            Detection {
+                u0_px: v[0],
+                v0_px: v[1],
+                u1_px: v[2],
+                v1_px: v[3],
+                confidence: 1.0,
+            }
+        })
+        .collect();
+    (std::path::Path::new(root).join(file), people)
+}
+
+#[test]
+fn the_default_hog_node_finds_real_people_exactly_as_hog_does() {
+    let instance = unique_instance("hog");
+    let mut section = skyframe_runtime::nodes::PerceptionSection::default();
+    section.enabled = true;
+    let node = PerceptionNode::spawn_from_config(&instance, &section).expect("node");
+    let bus = Bus::new(&instance, "test").expect("bus");
+    let frames = bus.frame_publisher().expect("frames");
+    let mut detections: Latest<Detections> = bus.subscriber(topics::DETECTIONS).expect("sub");
+    let mut hog = skyframe_perception::HogDetector::new(skyframe_perception::HogConfig::default())
+        .expect("hog");
+    let mut found_total = 0;
+    for (k, file) in ["basketball1.png", "basketball2.png"]
+        .into_iter()
+        .enumerate()
+    {
+        let (path, people) = labelled(file);
+        let frame = Frame::read_image(&path).expect("opencv-doc image");
+        let (w, h) = (frame.width_px(), frame.height_px());
+        let t_ns = k as u64 + 1;
+        publish(&frames, t_ns, w, h, frame.bgr_bytes().expect("bytes"));
+        let published = wait_for("detections", || {
+            detections
+                .newest()
+                .expect("receive")
+                .filter(|d| d.t_ns == t_ns)
+        });
+        // The same boxes as HOG on the frame itself (through f32).
+        let direct = hog.detect(&frame).expect("detect");
+        let direct_f32: Vec<[f32; 5]> = direct
+            .iter()
+            .map(|d| [d.u0_px, d.v0_px, d.u1_px, d.v1_px, d.confidence].map(|x| x as f32))
+            .collect();
+        let sent: Vec<[f32; 5]> = published
+            .boxes()
+            .iter()
+            .map(|b| [b.u0_px, b.v0_px, b.u1_px, b.v1_px, b.confidence])
+            .collect();
+        assert_eq!(sent, direct_f32, "{file}");
+        let counts = match_frame(&people, &boxes(&published));
+        eprintln!("{file}: {counts:?}");
+        found_total += counts.found;
+    }
+    // docs/perception.md: the default HOG finds 1 of 2 in each of these.
+    assert!(found_total >= 2, "found {found_total} of 4");
     node.stop().expect("stop");
 }
