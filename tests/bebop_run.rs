@@ -125,6 +125,10 @@ fn assert_ended_safely(status: &EmulatorStatus, stdout: &str) {
     );
     assert_eq!(drone.emergencies, 0);
     assert!(status.video_frames_sent > 0, "the nodes had video");
+    assert!(
+        stdout.contains("final phase Done"),
+        "the mission saw the landing: {stdout}"
+    );
 }
 
 #[test]
@@ -158,4 +162,15 @@ fn skyframe_run_ends_safely_across_a_link_cut() {
         status.drone.airborne_hover_holds >= 1,
         "the drone hovered on its own during the cut: {status:?}"
     );
+    // A cut while the mission lands: the drone's Landed event is given up
+    // during the outage; the driver asks AllStates again when it is back.
+    let (status, stdout) = fly(
+        "cut-landing",
+        Faults {
+            cut_at_s: Some(4.5),
+            cut_for_s: Some(6.0),
+            ..Faults::default()
+        },
+    );
+    assert_ended_safely(&status, &stdout);
 }
