@@ -24,7 +24,8 @@
 //! controller leaves `Idle`; once it searches, fly to the entry point (the
 //! take-off spot clamped into the box, at mid height), where the search clock
 //! starts; then the planner's targets: when the controller reports `settled`
-//! in `Search`, collect `frames_per_observation` frames of D^c and the mean
+//! in `Search` and the newest frame's horizontal framing error is within
+//! [`OBSERVE_FRAMING_PX`] (the yaw servo has stopped turning), collect `frames_per_observation` frames of D^c and the mean
 //! estimated position and observe (re-settle if the mean drifted past
 //! 0.9 × the arrival radius, or if the controller left `Search`); when the
 //! planner is done, `SearchConverged` with its recommendation as the target
@@ -129,6 +130,9 @@ pub fn control_config(
 pub const YAW_DEADBAND_PX: f64 = 3.0;
 /// The mission's "framed" tolerance for the photo, px (the default is 20).
 pub const FRAMED_TOLERANCE_PX: f64 = 6.0;
+/// An observation starts only once the newest frame's horizontal framing
+/// error is within this, px (≈ 1° of yaw).
+pub const OBSERVE_FRAMING_PX: f64 = 10.0;
 
 /// Exactly what one tick of the loop sees.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -558,7 +562,12 @@ impl MissionStep {
                 }
             }
             SearchPhase::Fly { target_m } => {
-                if in_search && out.settled {
+                // Settled in position, and the yaw servo done turning: an
+                // observation's D^c is the view of a position, not of a turn.
+                let turned = self.framing.is_none_or(|f| {
+                    (f.measured_center_px[0] - f.desired_center_px[0]).abs() <= OBSERVE_FRAMING_PX
+                });
+                if in_search && out.settled && turned {
                     self.search = SearchPhase::Collect {
                         target_m: *target_m,
                         dc_frames: Vec::with_capacity(self.frames_needed),
