@@ -1,8 +1,9 @@
-//! `skyframe node perception` as a separate process: it joins the test's
-//! bus instance (given by `--instance`, overriding the config), detects the
-//! people in rendered sim frames the test publishes, publishes its status,
-//! and exits cleanly on SIGTERM with a summary. Bad invocations fail before
-//! joining any bus, naming what is wrong.
+//! `skyframe node perception` and `skyframe node slam` as separate
+//! processes: each joins the test's bus instance (given by `--instance`,
+//! overriding the config), answers the frames the test publishes (people in
+//! rendered sim frames; the marker in a slam-lite floor render), publishes
+//! its status, and exits cleanly on SIGTERM with a summary. Bad invocations
+//! fail before joining any bus, naming what is wrong.
 //!
 //! The detector is the Haar full-body cascade: OpenCV's HOG finds none of
 //! the sim renderer's cylinder people (see crates/runtime/tests/runtime_nodes.rs).
@@ -25,9 +26,12 @@ fn skyframe() -> Command {
 }
 
 fn write_config(dir: &Path, perception: &str) -> std::path::PathBuf {
+    write_table(dir, "perception", perception)
+}
+
+fn write_table(dir: &Path, name: &str, table: &str) -> std::path::PathBuf {
     let path = dir.join("skyframe.toml");
-    let text =
-        format!("[runtime]\ninstance = \"not-the-test-instance\"\n[perception]\n{perception}\n");
+    let text = format!("[runtime]\ninstance = \"not-the-test-instance\"\n[{name}]\n{table}\n");
     std::fs::write(&path, text).expect("write config");
     path
 }
@@ -129,19 +133,7 @@ fn a_perception_process_serves_the_test_instance_and_stops_on_sigterm() {
     assert!(node_status.results_published >= 1, "{node_status:?}");
     assert_eq!(node_status.frame_errors, 0);
 
-    let killed = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .expect("kill");
-    assert!(killed.success());
-    let output = child.wait_with_output().expect("wait");
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(
-        output.status.success(),
-        "exit {}: {}",
-        output.status,
-        String::from_utf8_lossy(&output.stderr)
-    );
+    let stdout = stop_and_summary(child);
     assert!(
         stdout.contains(&format!("perception on instance {instance}:"))
             && stdout.contains("results published"),
@@ -178,4 +170,99 @@ fn a_node_the_config_does_not_hand_to_a_process_is_refused() {
         .output()
         .expect("run");
     assert_eq!(output.status.code(), Some(2), "clap rejects unknown names");
+}
+
+fn stop_and_summary(child: Child) -> String {
+    let killed = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(killed.success());
+    let output = child.wait_with_output().expect("wait");
+    assert!(
+        output.status.success(),
+        "exit {}: {}",
+        output.status,
+        String::from_utf8_lossy(&output.stderr)
+    );
+    String::from_utf8_lossy(&output.stdout).into_owned()
+}
+
+#[test]
+fn a_slam_process_reports_the_marker_pose_on_the_test_instance() {
+    use rand::SeedableRng;
+    use skyframe_msgs::{Pose, TrackingState};
+    use skyframe_slam_lite::nalgebra::Point3;
+    use skyframe_slam_lite::synthetic::{FloorScene, look_at, write_image};
+    use skyframe_slam_lite::{CameraModel, MarkerConfig};
+
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = write_table(dir.path(), "slam", "enabled = true\nrun_as = \"process\"");
+    let instance = format!("test-node-slam-{}", std::process::id());
+    let mut child = skyframe()
+        .args(["node", "slam", "--config"])
+        .arg(&config)
+        .args(["--instance", &instance])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start skyframe node");
+
+    // A view of the marker from 2 m, as a BGR frame (through a PNG, which
+    // reads back as BGR).
+    let camera = CameraModel::BEBOP2_STREAM;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let marker = MarkerConfig::default();
+    let scene = FloorScene::new(&marker, 4.0, 1.0 / 600.0, &mut rng).expect("scene");
+    let world_from_camera = look_at(Point3::new(0.3, -1.3, 1.5), Point3::new(0.0, 0.0, 0.0), 0.0);
+    let gray = scene
+        .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
+        .expect("render");
+    let png = dir.path().join("view.png");
+    write_image(&png, &gray).expect("png");
+    let frame = skyframe_perception::Frame::read_image(&png).expect("read");
+    let bgr = frame.bgr_bytes().expect("bytes").to_vec();
+    let expected = world_from_camera * camera.body_from_camera().inverse();
+
+    let bus = Bus::new(&instance, "test").expect("bus");
+    let frames = bus.frame_publisher().expect("frames");
+    let mut poses: Latest<Pose> = bus.subscriber(topics::POSE).expect("sub");
+    let mut found = None;
+    // The camera holds still; each frame gets a new capture time, 33 ms on.
+    for k in 1..=1200_u64 {
+        if let Some(exit) = child.try_wait().expect("poll child") {
+            panic!(
+                "skyframe node exited early ({exit}): {}",
+                stderr_of(&mut child)
+            );
+        }
+        frames
+            .publish(
+                CameraFrameHeader {
+                    t_ns: k * 33_333_333,
+                    width_px: 856,
+                    height_px: 480,
+                },
+                &bgr,
+            )
+            .expect("publish");
+        std::thread::sleep(Duration::from_millis(50));
+        if let Some(pose) = poses.newest().expect("receive") {
+            found = Some(pose);
+            break;
+        }
+    }
+    let pose = found.expect("no pose from the node process");
+    assert_eq!(pose.tracking(), Some(TrackingState::Tracking), "{pose:?}");
+    let t = expected.translation.vector;
+    let error_m = (0..3)
+        .map(|i| (pose.world_from_body_translation_m[i] - t[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(error_m < 0.03, "position off by {error_m} m: {pose:?}");
+    let stdout = stop_and_summary(child);
+    assert!(
+        stdout.contains(&format!("slam on instance {instance}:")),
+        "{stdout}"
+    );
 }
