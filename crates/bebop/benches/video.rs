@@ -15,7 +15,12 @@ const GOP: u32 = 30;
 
 /// One 30-frame GOP (IDR + 29 P) of moving test pictures, as NAL units.
 fn encoded_gop() -> Vec<Vec<Vec<u8>>> {
-    let mut encoder = H264Encoder::new(EncoderSettings::default()).expect("encoder");
+    let mut encoder = H264Encoder::new(EncoderSettings {
+        // One slice per picture, as the documented figures were taken.
+        max_slice_bytes: None,
+        ..EncoderSettings::default()
+    })
+    .expect("encoder");
     (0..GOP)
         .map(|i| {
             let picture = encoder
@@ -80,7 +85,12 @@ fn video(c: &mut Criterion) {
     });
     group.finish();
 
-    let mut encoder = H264Encoder::new(EncoderSettings::default()).expect("encoder");
+    let mut encoder = H264Encoder::new(EncoderSettings {
+        // One slice per picture, as the documented figures were taken.
+        max_slice_bytes: None,
+        ..EncoderSettings::default()
+    })
+    .expect("encoder");
     let pictures: Vec<_> = (0..GOP).map(|i| test_pattern(856, 480, i, 0)).collect();
     let mut i = 0;
     let mut group = c.benchmark_group("h264_encode_856x480");

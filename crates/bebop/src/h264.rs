@@ -9,15 +9,23 @@
 //!   still larger than the configured size (856×480 for the Bebop 2, whose
 //!   coded picture is 864 wide, protocol doc §4.1) is cut to its top-left
 //!   part, which is where SPS cropping keeps the picture. An access unit
-//!   with no picture (parameter sets only) returns `Ok(None)`. Corrupt input
-//!   yields [`CodecError::Decode`], never a panic; the caller should then
-//!   wait for the next IDR.
+//!   with no picture (parameter sets only) returns `Ok(None)`.
+//! - Error concealment is on (OpenH264's slice copy across IDRs). A picture
+//!   that lost slices is held back (`Ok(None)`), but the pictures after it
+//!   still come out, what their damaged reference lacks filled from earlier
+//!   pictures, and count in [`H264Decoder::concealed_frames`] until the next
+//!   IDR; without concealment they would all be refused. Input that yields no picture at all
+//!   is [`CodecError::Decode`], never a panic. (The `openh264` crate's own
+//!   `decode` turns every non-zero decoding state into an error and so drops
+//!   concealed pictures; this module makes the same call itself and keeps
+//!   them.)
 //! - [`H264Encoder::encode`] (the emulator's side) turns a BGR
 //!   [`CameraFrame`] into one access unit's NAL units, without start codes,
 //!   ready for [`crate::rtp::Packetizer`]: constrained baseline, bit-rate
 //!   controlled, an IDR with SPS and PPS every `idr_interval_frames`, never
-//!   a skipped frame. Frames of a bad shape are refused with an error naming
-//!   the field.
+//!   a skipped frame, and slices of at most `max_slice_bytes` so that a lost
+//!   datagram costs one slice, not the picture. Frames of a bad shape are
+//!   refused with an error naming the field.
 
 use openh264::OpenH264API;
 use openh264::decoder::{Decoder, DecoderConfig};
@@ -26,6 +34,9 @@ use openh264::encoder::{
     UsageType,
 };
 use openh264::formats::{BgrSliceU8, YUVBuffer, YUVSource};
+use openh264_sys2::{
+    DECODER_OPTION_ERROR_CON_IDC, ERROR_CON_IDC, ERROR_CON_SLICE_COPY_CROSS_IDR, SBufferInfo,
+};
 use skyframe_msgs::link::CameraFrame;
 use thiserror::Error;
 
@@ -76,7 +87,7 @@ pub struct H264Decoder {
     decoder: Decoder,
     max_width_px: u32,
     max_height_px: u32,
-    rgb: Vec<u8>,
+    concealed_frames: u64,
 }
 
 impl std::fmt::Debug for H264Decoder {
@@ -97,15 +108,31 @@ impl H264Decoder {
                 max_height_px,
             });
         }
-        let decoder = Decoder::with_api_config(OpenH264API::from_source(), DecoderConfig::new())
-            .map_err(|e| CodecError::Init {
-                reason: e.to_string(),
-            })?;
+        let mut decoder =
+            Decoder::with_api_config(OpenH264API::from_source(), DecoderConfig::new()).map_err(
+                |e| CodecError::Init {
+                    reason: e.to_string(),
+                },
+            )?;
+        let mut idc: ERROR_CON_IDC = ERROR_CON_SLICE_COPY_CROSS_IDR;
+        // SAFETY: SetOption(ERROR_CON_IDC) reads one int through the
+        // pointer, which points at `idc` for the whole call; error
+        // concealment is a documented option, not one the crate relies on.
+        let status = unsafe {
+            decoder
+                .raw_api()
+                .set_option(DECODER_OPTION_ERROR_CON_IDC, (&raw mut idc).cast())
+        };
+        if status != 0 {
+            return Err(CodecError::Init {
+                reason: format!("enabling error concealment returned {status}"),
+            });
+        }
         Ok(Self {
             decoder,
             max_width_px,
             max_height_px,
-            rgb: Vec::new(),
+            concealed_frames: 0,
         })
     }
 
@@ -114,36 +141,88 @@ impl H264Decoder {
         Self::new(BEBOP_WIDTH_PX, BEBOP_HEIGHT_PX)
     }
 
+    /// Pictures that came out with errors concealed (a lost slice in them or
+    /// in a picture they reference).
+    pub fn concealed_frames(&self) -> u64 {
+        self.concealed_frames
+    }
+
     /// Decodes one access unit; the frame gets `capture_ns` as its time.
     pub fn decode(
         &mut self,
         annex_b: &[u8],
         capture_ns: u64,
     ) -> Result<Option<CameraFrame>, CodecError> {
-        let decoded = self
-            .decoder
-            .decode(annex_b)
-            .map_err(|e| CodecError::Decode {
-                reason: e.to_string(),
-            })?;
-        let Some(yuv) = decoded else {
-            return Ok(None);
+        let len = i32::try_from(annex_b.len()).map_err(|_| CodecError::Decode {
+            reason: format!("access unit of {} bytes is over 2 GiB", annex_b.len()),
+        })?;
+        let mut planes = [std::ptr::null_mut::<u8>(); 3];
+        let mut info = SBufferInfo::default();
+        // SAFETY: the source pointer and length describe `annex_b`, which
+        // outlives the call; `planes` and `info` are the out-parameters
+        // DecodeFrameNoDelay fills. This is the call the crate's own
+        // `decode` makes.
+        let state = unsafe {
+            self.decoder.raw_api().decode_frame_no_delay(
+                annex_b.as_ptr(),
+                len,
+                planes.as_mut_ptr(),
+                &raw mut info,
+            )
         };
-        let (width, height) = yuv.dimensions();
-        if width == 0 || height == 0 {
-            return Ok(None);
+        if info.iBufferStatus != 1 || planes.iter().any(|p| p.is_null()) {
+            return if state == 0 {
+                Ok(None)
+            } else {
+                Err(CodecError::Decode {
+                    reason: format!("decoding state {state:#x}, no picture"),
+                })
+            };
         }
-        // write_rgb8 asserts that the buffer is exactly width × height × 3
-        // (sized here) and that the picture is I420, the only format
-        // OpenH264's decoder produces.
-        self.rgb.resize(width * height * 3, 0);
-        yuv.write_rgb8(&mut self.rgb);
+        // SAFETY: with iBufferStatus 1 the union holds the system-memory
+        // buffer description (the only output mode this decoder has).
+        let picture = unsafe { info.UsrData.sSystemBuffer };
+        let (Ok(width), Ok(height), Ok(stride_y), Ok(stride_uv)) = (
+            usize::try_from(picture.iWidth),
+            usize::try_from(picture.iHeight),
+            usize::try_from(picture.iStride[0]),
+            usize::try_from(picture.iStride[1]),
+        ) else {
+            return Err(CodecError::Decode {
+                reason: format!(
+                    "picture {} × {} with strides {:?}",
+                    picture.iWidth, picture.iHeight, picture.iStride
+                ),
+            });
+        };
+        if width == 0 || height == 0 || stride_y < width || stride_uv < width.div_ceil(2) {
+            return Err(CodecError::Decode {
+                reason: format!("picture {width} × {height} with strides {stride_y}, {stride_uv}"),
+            });
+        }
+        // SAFETY: OpenH264 hands out I420 planes of height × stride (Y) and
+        // ⌈height/2⌉ × stride (U, V) bytes that stay valid until the next
+        // decode call; they are copied out before this function returns.
+        let (y, u, v) = unsafe {
+            let chroma_len = height.div_ceil(2) * stride_uv;
+            (
+                std::slice::from_raw_parts(planes[0], height * stride_y),
+                std::slice::from_raw_parts(planes[1], chroma_len),
+                std::slice::from_raw_parts(planes[2], chroma_len),
+            )
+        };
+        if state != 0 {
+            self.concealed_frames += 1;
+        }
         let out_width = width.min(self.max_width_px as usize);
         let out_height = height.min(self.max_height_px as usize);
-        let mut bgr = Vec::with_capacity(out_width * out_height * 3);
-        for row in self.rgb.chunks_exact(width * 3).take(out_height) {
-            for rgb in row[..out_width * 3].chunks_exact(3) {
-                bgr.extend_from_slice(&[rgb[2], rgb[1], rgb[0]]);
+        let mut bgr = vec![0u8; out_width * out_height * 3];
+        for (row, out) in bgr.chunks_exact_mut(out_width * 3).enumerate() {
+            let y_row = &y[row * stride_y..][..out_width];
+            let u_row = &u[row / 2 * stride_uv..];
+            let v_row = &v[row / 2 * stride_uv..];
+            for (x, px) in out.chunks_exact_mut(3).enumerate() {
+                px.copy_from_slice(&bgr_from_yuv(y_row[x], u_row[x / 2], v_row[x / 2]));
             }
         }
         // Both sides are ≤ the u32 maxima they were clamped to.
@@ -156,6 +235,22 @@ impl H264Decoder {
     }
 }
 
+/// Limited-range BT.601 YCbCr to BGR, in 8.8 fixed point: the matrix
+/// OpenH264's encoder and the `openh264` crate's converters use (1.164,
+/// 1.596, −0.392, −0.813, 2.017).
+fn bgr_from_yuv(y: u8, u: u8, v: u8) -> [u8; 3] {
+    let c = 298 * (i32::from(y) - 16) + 128;
+    let d = i32::from(u) - 128;
+    let e = i32::from(v) - 128;
+    // clamp keeps each value in 0..=255, so the casts are lossless.
+    let channel = |value: i32| (value >> 8).clamp(0, 255) as u8;
+    [
+        channel(c + 516 * d),
+        channel(c - 100 * d - 208 * e),
+        channel(c + 409 * e),
+    ]
+}
+
 /// Encoder settings for the emulator's stream.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EncoderSettings {
@@ -163,9 +258,13 @@ pub struct EncoderSettings {
     pub bitrate_bps: u32,
     /// Frame rate the rate control plans for, Hz.
     pub frame_rate_hz: f32,
-    /// An IDR (with SPS and PPS) every this many frames; a receiver that
-    /// lost a packet waits for the next one.
+    /// An IDR (with SPS and PPS) every this many frames; it ends whatever
+    /// a loss broke.
     pub idr_interval_frames: u32,
+    /// Cut each picture into slices (NAL units) of at most about this many
+    /// bytes; `None` for one slice per picture. Below the RTP payload size,
+    /// a lost datagram costs one slice.
+    pub max_slice_bytes: Option<u32>,
 }
 
 impl Default for EncoderSettings {
@@ -174,9 +273,14 @@ impl Default for EncoderSettings {
             bitrate_bps: 2_500_000,
             frame_rate_hz: 30.0,
             idr_interval_frames: 30,
+            max_slice_bytes: Some(DEFAULT_MAX_SLICE_BYTES),
         }
     }
 }
+
+/// The default slice size limit: with the NAL header and OpenH264's margin
+/// it stays under the 1400-byte RTP payload.
+pub const DEFAULT_MAX_SLICE_BYTES: u32 = 1200;
 
 impl EncoderSettings {
     fn validate(&self) -> Result<(), CodecError> {
@@ -199,6 +303,17 @@ impl EncoderSettings {
                 field: "idr_interval_frames",
                 value: 0.0,
                 expected: ">= 1",
+            });
+        }
+        // OpenH264 refuses to encode with limits of 400 bytes and below
+        // (measured at 256×192 and 856×480); 500 works.
+        if let Some(bytes) = self.max_slice_bytes
+            && !(500..=65_000).contains(&bytes)
+        {
+            return Err(CodecError::Setting {
+                field: "max_slice_bytes",
+                value: f64::from(bytes),
+                expected: "500..=65000",
             });
         }
         Ok(())
@@ -229,7 +344,7 @@ impl std::fmt::Debug for H264Encoder {
 impl H264Encoder {
     pub fn new(settings: EncoderSettings) -> Result<Self, CodecError> {
         settings.validate()?;
-        let config = EncoderConfig::new()
+        let mut config = EncoderConfig::new()
             .usage_type(UsageType::CameraVideoRealTime)
             .rate_control_mode(RateControlMode::Bitrate)
             .bitrate(BitRate::from_bps(settings.bitrate_bps))
@@ -239,6 +354,9 @@ impl H264Encoder {
             ))
             // A skipped frame would leave a gap in the stream for nothing.
             .skip_frames(false);
+        if let Some(bytes) = settings.max_slice_bytes {
+            config = config.max_slice_len(bytes);
+        }
         let encoder =
             Encoder::with_api_config(OpenH264API::from_source(), config).map_err(|e| {
                 CodecError::Init {

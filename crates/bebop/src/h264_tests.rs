@@ -33,9 +33,23 @@ fn encode_then_decode_856x480_matches_the_source() {
         let source = test_pattern(856, 480, index, u64::from(index) * 33_333_333);
         let picture = encoder.encode(&source).unwrap();
         assert_eq!(picture.is_idr, index == 0, "frame {index}");
+        let types: Vec<u8> = picture.nal_units.iter().map(|n| n[0] & 0x1f).collect();
         if index == 0 {
-            let types: Vec<u8> = picture.nal_units.iter().map(|n| n[0] & 0x1f).collect();
-            assert_eq!(types, [7, 8, 5], "SPS, PPS, IDR slice");
+            assert_eq!(types[..2], [7, 8], "SPS, PPS first");
+            assert!(
+                types[2..].iter().all(|&t| t == 5),
+                "then IDR slices: {types:?}"
+            );
+            assert!(types.len() > 3, "856×480 takes several 1200-byte slices");
+        } else {
+            assert!(types.iter().all(|&t| t == 1), "P slices: {types:?}");
+        }
+        for nal in &picture.nal_units {
+            assert!(
+                nal.len() <= crate::rtp::DEFAULT_MAX_PAYLOAD_LEN,
+                "slice of {} B",
+                nal.len()
+            );
         }
         let frame = decoder
             .decode(&annex_b(&picture), 1234 + u64::from(index))
@@ -192,4 +206,38 @@ mod corrupt {
             }
         }
     }
+}
+
+#[test]
+fn after_a_picture_lost_a_slice_decoding_goes_on_with_concealment() {
+    let settings = EncoderSettings {
+        max_slice_bytes: Some(500),
+        ..EncoderSettings::default()
+    };
+    let mut encoder = H264Encoder::new(settings).unwrap();
+    let mut decoder = H264Decoder::bebop().unwrap();
+    let mut psnrs = Vec::new();
+    for i in 0..6u32 {
+        let source = test_pattern(256, 192, i, 0);
+        let mut picture = encoder.encode(&source).unwrap();
+        if i == 2 {
+            assert!(picture.nal_units.len() > 2, "P frame of several slices");
+            picture.nal_units.remove(1);
+        }
+        let decoded = decoder.decode(&annex_b(&picture), u64::from(i)).unwrap();
+        psnrs.push(decoded.map(|frame| psnr_db(&frame.bgr, &source.bgr)));
+    }
+    // OpenH264 keeps the incomplete picture back, then decodes every later
+    // one, concealing what the damaged reference lacks, instead of refusing
+    // them all until the next IDR.
+    assert!(
+        psnrs[..2].iter().all(|p| p.is_some_and(|p| p > 30.0)),
+        "{psnrs:?}"
+    );
+    assert_eq!(psnrs[2], None);
+    assert!(
+        psnrs[3..].iter().all(|p| p.is_some_and(|p| p > 15.0)),
+        "{psnrs:?}"
+    );
+    assert_eq!(decoder.concealed_frames(), 3);
 }

@@ -8,8 +8,11 @@
 //!   caller's clock ([`NowNs`], the loop clock), depacketizes it
 //!   ([`crate::rtp::Depacketizer`]) and maps the access unit's RTP timestamp
 //!   to a capture time ([`crate::rtp::CaptureClock`]). The decoder thread
-//!   decodes it ([`crate::h264::H264Decoder`], BGR, cropped to 856×480) and
-//!   puts it in a one-frame slot. Open the receiver before sending
+//!   decodes it ([`crate::h264::H264Decoder`], BGR, cropped to 856×480,
+//!   lost slices concealed) and puts it in a one-frame slot. The default
+//!   loss policy is [`GapPolicy::KeepIntactSlices`]: a lost datagram costs
+//!   the slices it carried, which the decoder fills from the previous
+//!   picture, instead of the rest of the GOP. Open the receiver before sending
 //!   `VideoEnable(1)`, so the first SPS/PPS are not missed.
 //! - **Newest frame wins.** [`VideoReceiver::latest`] takes the newest
 //!   decoded frame not yet taken (`None`: nothing new). A frame replaced
@@ -128,7 +131,7 @@ impl Default for VideoReceiverConfig {
             port: DEFAULT_VIDEO_PORT,
             max_width_px: BEBOP_WIDTH_PX,
             max_height_px: BEBOP_HEIGHT_PX,
-            gap_policy: GapPolicy::WaitForIdr,
+            gap_policy: GapPolicy::KeepIntactSlices,
             payload_type: PAYLOAD_TYPE_H264,
         }
     }
@@ -170,6 +173,8 @@ pub struct VideoStats {
     pub dropped_decoder_busy: u64,
     pub decode_errors: u64,
     pub frames_decoded: u64,
+    /// Decoded frames with concealed parts (lost slices or references).
+    pub frames_concealed: u64,
     /// Frames replaced in the slot before `latest` took them.
     pub dropped_stale: u64,
     pub frames_taken: u64,
@@ -415,6 +420,7 @@ fn decode_loop(
         );
         let mut state = lock(&shared.stats);
         state.stats.frames_decoded += 1;
+        state.stats.frames_concealed = decoder.concealed_frames();
         state.stats.dropped_stale += u64::from(replaced);
         push_window(&mut state.latency_ns, latency_ns);
         push_window(&mut state.age_ns, age_ns);

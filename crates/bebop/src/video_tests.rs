@@ -90,10 +90,15 @@ fn an_untaken_frame_is_replaced_and_counted_stale() {
 
 #[test]
 fn a_lost_datagram_skips_pictures_until_the_next_idr() {
-    let receiver = VideoReceiver::spawn(loopback_config(), clock()).unwrap();
+    let wait_for_idr = VideoReceiverConfig {
+        gap_policy: GapPolicy::WaitForIdr,
+        ..loopback_config()
+    };
+    let receiver = VideoReceiver::spawn(wait_for_idr, clock()).unwrap();
     let config = VideoSenderConfig {
         encoder: EncoderSettings {
             idr_interval_frames: 4,
+            max_slice_bytes: None,
             ..EncoderSettings::default()
         },
         // Small payloads: every picture spans several datagrams.
@@ -137,4 +142,46 @@ fn binding_a_port_in_use_is_an_error_naming_the_address() {
         Err(VideoError::Bind { addr, .. }) => assert_eq!(addr, first.local_addr()),
         other => panic!("expected a bind error, got {other:?}"),
     }
+}
+
+#[test]
+fn with_intact_slices_pictures_keep_coming_after_a_lost_datagram() {
+    let receiver = VideoReceiver::spawn(loopback_config(), clock()).unwrap();
+    let config = VideoSenderConfig {
+        encoder: EncoderSettings {
+            max_slice_bytes: Some(500),
+            ..EncoderSettings::default()
+        },
+        ..VideoSenderConfig::default()
+    };
+    let mut sender = VideoSender::new(receiver.local_addr(), config).unwrap();
+    let sources: Vec<CameraFrame> = (0..6)
+        .map(|i| test_pattern(856, 480, i, u64::from(i) * 33_333_333))
+        .collect();
+    for (i, source) in sources.iter().enumerate() {
+        let frame = sender.packetize_frame(source).unwrap();
+        assert!(
+            frame.datagrams.len() > 1,
+            "frame {i}: slices in several datagrams"
+        );
+        for (k, datagram) in frame.datagrams.iter().enumerate() {
+            // Frame 2 loses its second datagram: some of its slices.
+            if !(i == 2 && k == 1) {
+                sender.send_datagram(datagram).unwrap();
+            }
+        }
+        // Let the receiver drain each burst (default socket buffer).
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Under WaitForIdr only frames 0 and 1 would decode (the next IDR is
+    // frame 30); here frame 2 is held back and 3–5 come out concealed.
+    let stats = wait_for(&receiver, |s| s.frames_decoded >= 5);
+    assert_eq!(stats.frames_decoded, 5);
+    assert_eq!(stats.frames_concealed, 3);
+    assert_eq!(stats.depacketizer.lost_packets, 1);
+    assert_eq!(stats.depacketizer.partial_access_units, 1);
+    assert_eq!(stats.decode_errors, 0);
+    let newest = receiver.latest().unwrap();
+    let psnr = psnr_db(&newest.bgr, &sources[5].bgr);
+    assert!(psnr > 15.0, "PSNR {psnr:.1} dB");
 }

@@ -33,7 +33,12 @@ const LIVE_FRAMES: u32 = 300;
 
 /// The encoded stream: one Annex-B access unit per picture.
 fn encoded_stream(frames: u32) -> Vec<Vec<u8>> {
-    let mut encoder = H264Encoder::new(EncoderSettings::default()).expect("encoder");
+    let mut encoder = H264Encoder::new(EncoderSettings {
+        // One slice per picture, as the documented figures were taken.
+        max_slice_bytes: None,
+        ..EncoderSettings::default()
+    })
+    .expect("encoder");
     (0..frames)
         .map(|i| {
             let picture = encoder
