@@ -127,6 +127,9 @@ pub struct MarkerLocator {
     config: MarkerConfig,
     camera: CameraModel,
     dictionary: core::Ptr<aruco::Dictionary>,
+    /// Corner refinement off: finds the marker in the whole frame.
+    coarse: core::Ptr<aruco::DetectorParameters>,
+    /// AprilTag corner refinement, run only on a crop around the marker.
     detector: core::Ptr<aruco::DetectorParameters>,
     camera_matrix: Mat,
     distortion: Mat,
@@ -154,6 +157,13 @@ impl MarkerLocator {
         // snaps to inner-bit corners and flips one pose), CONTOUR 5.9 cm,
         // APRILTAG 1.7 cm. See docs/slam-lite.md.
         detector.set_corner_refinement_method(aruco::CORNER_REFINE_APRILTAG);
+        // AprilTag refinement costs tens of ms on a whole 856×480 frame; a
+        // detection without refinement finds the marker first, and the
+        // refinement then runs on a crop around it (same corners, see
+        // `refined_corners`).
+        let mut coarse =
+            aruco::DetectorParameters::create().call("aruco::DetectorParameters::create")?;
+        coarse.set_corner_refinement_method(aruco::CORNER_REFINE_NONE);
         let k = camera.camera_matrix();
         let rows: [[f64; 3]; 3] = [
             [k[(0, 0)], k[(0, 1)], k[(0, 2)]],
@@ -167,6 +177,7 @@ impl MarkerLocator {
             config,
             camera,
             dictionary,
+            coarse,
             detector,
             camera_matrix,
             distortion,
@@ -205,22 +216,12 @@ impl MarkerLocator {
             }
             other => return Err(SlamError::UnsupportedImageType(other)),
         };
-        let mut corners = Vector::<Vector<Point2f>>::new();
-        let mut ids = Vector::<i32>::new();
-        let mut rejected = Vector::<Vector<Point2f>>::new();
-        aruco::detect_markers(
-            &gray,
-            &self.dictionary,
-            &mut corners,
-            &mut ids,
-            &self.detector,
-            &mut rejected,
-        )
-        .call("aruco::detectMarkers")?;
-        let Some(index) = ids.iter().position(|id| id == self.config.id) else {
+        let Some(marker_corners) = self.find(&gray, &self.coarse)? else {
             return Ok(None);
         };
-        let marker_corners = corners.get(index).call("corners.get")?;
+        let Some(marker_corners) = self.refined_corners(&gray, &marker_corners)? else {
+            return Ok(None);
+        };
         let mut ours = Vector::<Vector<Point2f>>::new();
         ours.push(marker_corners.clone());
         // solvePnP on our own corner model (the same CCW-centre pattern that
@@ -273,6 +274,68 @@ impl MarkerLocator {
             corners_px,
             reprojection_rms_px,
         }))
+    }
+
+    /// The configured marker's corners in `gray` with `parameters`, if detected.
+    fn find(
+        &self,
+        gray: &Mat,
+        parameters: &core::Ptr<aruco::DetectorParameters>,
+    ) -> Result<Option<Vector<Point2f>>, SlamError> {
+        let mut corners = Vector::<Vector<Point2f>>::new();
+        let mut ids = Vector::<i32>::new();
+        let mut rejected = Vector::<Vector<Point2f>>::new();
+        aruco::detect_markers(
+            gray,
+            &self.dictionary,
+            &mut corners,
+            &mut ids,
+            parameters,
+            &mut rejected,
+        )
+        .call("aruco::detectMarkers")?;
+        let Some(index) = ids.iter().position(|id| id == self.config.id) else {
+            return Ok(None);
+        };
+        corners.get(index).call("corners.get").map(Some)
+    }
+
+    /// AprilTag-refined corners, detected again in a crop around the coarse
+    /// ones (half a marker side of margin, at least 24 px); on the whole
+    /// frame if the crop loses the marker.
+    fn refined_corners(
+        &self,
+        gray: &Mat,
+        coarse: &Vector<Point2f>,
+    ) -> Result<Option<Vector<Point2f>>, SlamError> {
+        let (mut min_x, mut min_y, mut max_x, mut max_y) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
+        for corner in coarse {
+            min_x = min_x.min(corner.x);
+            min_y = min_y.min(corner.y);
+            max_x = max_x.max(corner.x);
+            max_y = max_y.max(corner.y);
+        }
+        let margin = (0.5 * (max_x - min_x).max(max_y - min_y)).max(24.0);
+        let x0 = ((min_x - margin).floor() as i32).max(0);
+        let y0 = ((min_y - margin).floor() as i32).max(0);
+        let x1 = ((max_x + margin).ceil() as i32).min(gray.cols());
+        let y1 = ((max_y + margin).ceil() as i32).min(gray.rows());
+        if x1 - x0 >= 16 && y1 - y0 >= 16 {
+            let crop = Mat::roi(gray, core::Rect::new(x0, y0, x1 - x0, y1 - y0))
+                .call("Mat::roi")?
+                .try_clone()
+                .call("Mat::try_clone")?;
+            if let Some(corners) = self.find(&crop, &self.detector)? {
+                let (dx, dy) = (x0 as f32, y0 as f32);
+                return Ok(Some(
+                    corners
+                        .iter()
+                        .map(|c| Point2f::new(c.x + dx, c.y + dy))
+                        .collect(),
+                ));
+            }
+        }
+        self.find(gray, &self.detector)
     }
 
     fn reprojection_rms_px(
