@@ -3,8 +3,9 @@
 //! latency (arrival of a picture's last datagram → BGR frame in the slot).
 //!
 //! `cargo run -p skyframe-bebop --example video_latency [-- FRAMES [LOSS_PCT
-//! [IDR_INTERVAL [wait-idr|drop-au]]]]` (defaults: 300 frames = 10 s, no
-//! loss, an IDR every 30 frames, `WaitForIdr`). With a loss, each datagram is
+//! [IDR_INTERVAL [keep-slices|wait-idr|drop-au]]]]` (defaults: 300 frames =
+//! 10 s, no loss, an IDR every 30 frames, `KeepIntactSlices`; the two other
+//! policies send one slice per picture, as they drop whole pictures). With a loss, each datagram is
 //! dropped with that probability (seeded, so runs repeat) to show how many
 //! pictures survive under each gap policy. Prints the receiver's summaries
 //! over the last 256 frames and the sender's encode time.
@@ -38,9 +39,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         None => 30,
     };
     let gap_policy = match args.get(3).map(String::as_str) {
-        None | Some("wait-idr") => GapPolicy::WaitForIdr,
+        None | Some("keep-slices") => GapPolicy::KeepIntactSlices,
+        Some("wait-idr") => GapPolicy::WaitForIdr,
         Some("drop-au") => GapPolicy::DropAccessUnit,
-        Some(other) => return Err(format!("policy {other:?}: wait-idr or drop-au").into()),
+        Some(other) => {
+            return Err(format!("policy {other:?}: keep-slices, wait-idr or drop-au").into());
+        }
+    };
+    let max_slice_bytes = match gap_policy {
+        GapPolicy::KeepIntactSlices => EncoderSettings::default().max_slice_bytes,
+        GapPolicy::WaitForIdr | GapPolicy::DropAccessUnit => None,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let start = Instant::now();
@@ -60,6 +68,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             bind: "127.0.0.1:0".parse()?,
             encoder: EncoderSettings {
                 idr_interval_frames,
+                max_slice_bytes,
                 ..EncoderSettings::default()
             },
             ..VideoSenderConfig::default()
@@ -102,9 +111,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         bytes as f64 * 8.0 / (f64::from(frames) / 30.0) / 1e3
     );
     println!(
-        "receiver: datagrams {}, frames decoded {}, taken {}, dropped stale {}, dropped decoder-busy {}, decode errors {}, lost packets {}",
+        "receiver: datagrams {}, frames decoded {} (concealed {}), taken {}, dropped stale {}, dropped decoder-busy {}, decode errors {}, lost packets {}",
         stats.datagrams,
         stats.frames_decoded,
+        stats.frames_concealed,
         stats.frames_taken,
         stats.dropped_stale,
         stats.dropped_decoder_busy,
