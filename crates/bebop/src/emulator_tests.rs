@@ -101,6 +101,24 @@ fn acks_of_acks_and_unknown_commands_are_harmless() {
 }
 
 #[test]
+fn pyparrots_low_latency_emergency_is_obeyed_without_an_ack() {
+    let mut c = core();
+    // Doc §2.10: pyparrot sends Emergency as type 3 on buffer 12.
+    c.on_datagram(
+        MS,
+        &[0x03, 0x0c, 0x01, 0x0b, 0, 0, 0, 0x01, 0x00, 0x04, 0x00],
+    )
+    .unwrap();
+    let out = c.step(2 * MS).unwrap();
+    assert!(out.iter().all(|d| d[0] != 0x01), "type 3 asks for no ACK");
+    assert_eq!(
+        c.world().commands,
+        vec![(1_000_000, DroneCommand::Emergency)]
+    );
+    assert_eq!(c.status().emergencies, 1);
+}
+
+#[test]
 fn all_settings_and_all_states_end_with_their_changed_event() {
     let mut c = core();
     c.on_datagram(MS, &command(&Command::AllSettings, 1))
