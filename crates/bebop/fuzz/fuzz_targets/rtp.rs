@@ -3,7 +3,7 @@
 //! The input is a sequence of datagrams, each behind a big-endian u16
 //! length (a short last one takes what is left). Contract checked: no
 //! datagram makes the depacketizer, the Annex-B splitter or the capture
-//! clock panic, under both gap policies; every emitted access unit is
+//! clock panic, under every gap policy; every emitted access unit is
 //! Annex-B (starts with a start code), its arrival times are ordered, its
 //! capture time is not after its first datagram, and emitted plus dropped
 //! access units never exceed the datagrams pushed.
@@ -22,7 +22,11 @@ fuzz_target!(|data: &[u8]| {
         datagrams.push(&tail[..len]);
         rest = &tail[len..];
     }
-    for policy in [GapPolicy::WaitForIdr, GapPolicy::DropAccessUnit] {
+    for policy in [
+        GapPolicy::WaitForIdr,
+        GapPolicy::DropAccessUnit,
+        GapPolicy::KeepIntactSlices,
+    ] {
         let mut depacketizer = Depacketizer::new(policy, PAYLOAD_TYPE_H264);
         let mut clock = CaptureClock::new();
         let mut emitted = 0u64;
