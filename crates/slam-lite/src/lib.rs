@@ -25,4 +25,4 @@ pub use marker::{ArucoDictionary, MarkerConfig, MarkerFix, MarkerLocator, read_i
 pub use nalgebra;
 pub use skyframe_msgs::TrackingState;
 pub use tracker::{MAX_QUEUED_TELEMETRY, PoseSource, PoseTracker, PoseTrackerConfig, TrackedPose};
-pub use vo::{VisualOdometry, VoConfig, VoOutput, VoQuality};
+pub use vo::{DetectedFrame, VisualOdometry, VoConfig, VoOutput, VoQuality};

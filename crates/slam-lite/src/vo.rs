@@ -233,6 +233,9 @@ struct ScaleAnchor {
     baseline_m: f64,
 }
 
+/// One frame's ORB features, ready for [`VisualOdometry::process_frame`].
+pub struct DetectedFrame(Features);
+
 /// One frame's features (ideal pixels) and descriptors.
 struct Features {
     points_px: Vec<Point2d>,
@@ -344,6 +347,13 @@ impl VisualOdometry {
         marker_world_from_camera: Option<Isometry3<f64>>,
         prior_world_from_camera: Option<Isometry3<f64>>,
     ) -> Result<VoOutput, SlamError> {
+        let frame = self.detect_frame(gray)?;
+        self.process_frame(frame, marker_world_from_camera, prior_world_from_camera)
+    }
+
+    /// The first half of [`Self::process`]: ORB on the frame. Split out so
+    /// that the tracker runs it beside the marker search, on the other core.
+    pub fn detect_frame(&mut self, gray: &Mat) -> Result<DetectedFrame, SlamError> {
         let size = gray.size().call("Mat::size")?;
         if size.width != self.camera.width_px as i32 || size.height != self.camera.height_px as i32
         {
@@ -357,7 +367,17 @@ impl VisualOdometry {
         if gray.typ() != core::CV_8UC1 {
             return Err(SlamError::UnsupportedImageType(gray.typ()));
         }
-        let features = self.detect(gray)?;
+        self.detect(gray).map(DetectedFrame)
+    }
+
+    /// The second half of [`Self::process`], on a frame from [`Self::detect_frame`].
+    pub fn process_frame(
+        &mut self,
+        frame: DetectedFrame,
+        marker_world_from_camera: Option<Isometry3<f64>>,
+        prior_world_from_camera: Option<Isometry3<f64>>,
+    ) -> Result<VoOutput, SlamError> {
+        let DetectedFrame(features) = frame;
         let anchor = marker_world_from_camera.or(prior_world_from_camera);
         let state = std::mem::replace(&mut self.state, VoState::Empty);
         let (state, output) = match state {
