@@ -16,7 +16,7 @@ use std::ops::ControlFlow;
 
 use skyframe_composition::{CompositionError, Gmm2};
 use skyframe_control::{FlightState, Subject, min_subject_distance};
-use skyframe_msgs::link::{CameraFrame, DroneCommand, DroneLink};
+use skyframe_msgs::link::{CameraFrame, DroneCommand, DroneLink, PilotCommand};
 use skyframe_msgs::{
     Detections, DroneCommandMsg, Pose, TelemetryMsg, Tick, TrackingState, UnknownCommandKind,
 };
@@ -85,6 +85,11 @@ impl Faults {
         }
     }
 }
+
+/// A Bebop without a new PCMD for this long hovers (the firmware's "very
+/// short period"; the value the Bebop emulator model in
+/// `shared/bebop2-protocol.md` §6 picks).
+pub const PCMD_HOLD_NS: u64 = 500_000_000;
 
 /// After `max_mission_s` the mission lands; the driver gives up this much later.
 pub const LANDING_GRACE_S: f64 = 30.0;
@@ -245,6 +250,8 @@ pub fn run_mission_with(
             radius_m: 0.5 * p.width_m,
         })
         .collect();
+    let mut last_pcmd_ns: u64 = 0;
+    let mut firmware_hover = false;
     let mut fence_reached = false;
     let mut max_geofence_excursion_m: f64 = 0.0;
     let mut min_subject_distance_m = f64::INFINITY;
@@ -265,11 +272,23 @@ pub fn run_mission_with(
             let sent_at = Tick::at_index(index - 1);
             if faults.at(sent_at.t_s()).packet_loss {
                 previous.clear();
+                // The Bebop's own link-loss behaviour (docs/sim.md, Faults):
+                // without a PCMD for a short hold time it hovers.
+                if !firmware_hover && sent_at.t_ns.saturating_sub(last_pcmd_ns) >= PCMD_HOLD_NS {
+                    drone.send(sent_at, DroneCommand::Pilot(PilotCommand::HOVER))?;
+                    firmware_hover = true;
+                }
             }
             for message in previous.drain(..) {
                 match message.command()? {
                     Some(DroneCommand::TakePhoto) if !config.render_photo => {}
-                    Some(command) => drone.send(sent_at, command)?,
+                    Some(command) => {
+                        if matches!(command, DroneCommand::Pilot(_)) {
+                            last_pcmd_ns = sent_at.t_ns;
+                            firmware_hover = false;
+                        }
+                        drone.send(sent_at, command)?;
+                    }
                     None => {}
                 }
             }
