@@ -1,14 +1,19 @@
-//! skyframe-slam-lite: the marker-anchored camera pose of the paper's §III.
+//! skyframe-slam-lite: the drone's world pose for the paper's §III — an
+//! ArUco marker anchoring the world frame and the metric scale, ORB visual
+//! odometry between marker sightings, and an EKF with the Bebop 2 telemetry.
 //!
-//! Contract: given a grayscale or BGR frame and a [`CameraModel`], a
-//! [`MarkerLocator`] finds the ArUco marker of the configured dictionary and id
-//! and returns `world_from_camera` (and `world_from_body` through the
-//! camera-to-body extrinsics) from the marker's known world pose, or `None`
-//! when the marker is not in view. Frames: world = origin at the marker on the
-//! floor, z up; camera = OpenCV's (x right, y down, z forward); body = x
-//! forward, y left, z up. The crate reads no clock; the only randomness is
-//! the caller's seeded RNG in [`synthetic`]. ORB visual odometry and the
-//! telemetry fusion filter of issue 7 are not implemented (docs/slam-lite.md).
+//! Contract: [`PoseTracker::track`] takes one camera frame (8-bit BGR or
+//! gray, the [`CameraModel`]'s size) and its capture time, and returns the
+//! body's `world_from_body` with a covariance diagonal and a
+//! [`TrackingState`] ([`TrackedPose::to_msg`] gives the `skyframe_msgs::Pose`);
+//! [`PoseTracker::push_telemetry`] queues telemetry. [`MarkerLocator`] alone
+//! gives `world_from_camera` from the marker, [`VisualOdometry`] the VO
+//! pose, [`fusion::FusionFilter`] the filter. Frames: world = origin at the
+//! marker on the floor, z up; camera = OpenCV's (x right, y down, z
+//! forward); body = x forward, y left, z up. The crate reads no clock and
+//! owns no RNG (only [`synthetic`] takes the caller's seeded RNG): the same
+//! inputs give bit-identical outputs. docs/slam-lite.md has the details and
+//! the measured accuracy.
 
 mod camera;
 mod error;
