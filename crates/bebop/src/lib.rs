@@ -40,6 +40,8 @@ mod wire;
 
 #[cfg(test)]
 mod golden_tests;
+#[cfg(test)]
+mod loopback_tests;
 
 pub use command::{Command, Pcmd, VideoStreamMode};
 pub use event::{
