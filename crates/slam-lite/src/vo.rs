@@ -23,11 +23,15 @@
 //! - Keyframes: when the camera is `keyframe_distance_m` from the keyframe
 //!   or fewer than `keyframe_min_inliers` landmarks are tracked, matches
 //!   between the keyframe and this frame that are not landmarks yet are
-//!   triangulated (checked for depth, reprojection and ray angle); the map
-//!   becomes this frame's tracked landmarks plus the new ones.
-//! - Re-anchoring: whenever the marker is in view while tracking, the map,
-//!   the keyframe and the pose are moved rigidly so that the pose equals the
-//!   marker's, which removes the drift accumulated without it.
+//!   triangulated (checked for depth, reprojection and ray angle), and each
+//!   tracked landmark is re-triangulated (DLT) from all its keyframe
+//!   observations (the first and the newest, up to 8); the map becomes this
+//!   frame's tracked landmarks plus the new ones.
+//! - Metric scale and re-anchoring: whenever the marker is in view while
+//!   tracking, the map is rescaled about the initial keyframe if the marker
+//!   baseline from it has grown (the longest one sets the scale), then moved
+//!   rigidly so that the pose equals the marker's, which removes the drift
+//!   accumulated without it.
 //! - Failure: a frame with fewer than `min_inliers` PnP inliers (counted
 //!   again under the refined pose), or whose pose jumps more than
 //!   `max_step_m`, gives no pose; after `reinit_after_failures` failed
@@ -47,6 +51,8 @@ use crate::{CameraModel, SlamError};
 
 /// ORB descriptors are 256 bits.
 const DESCRIPTOR_BYTES: usize = 32;
+/// Keyframe observations kept per landmark for its re-triangulation.
+const MAX_OBSERVATIONS: usize = 8;
 /// ORB's pyramid: each level 1.2× smaller.
 const ORB_SCALE_FACTOR: f64 = 1.2;
 /// Landmarks nearer than this to a camera are triangulation noise, m.
@@ -217,7 +223,7 @@ fn transform_map(
     for p in &mut map.points_world_m {
         *p = point(*p);
     }
-    for seen in &mut map.first_seen {
+    for seen in map.seen.iter_mut().flatten() {
         seen.camera_from_world = pose(seen.camera_from_world.inverse()).inverse();
     }
     keyframe.world_from_camera = pose(keyframe.world_from_camera);
@@ -253,9 +259,10 @@ struct Keyframe {
 struct LandmarkMap {
     points_world_m: Vec<Point3<f64>>,
     descriptors: Vec<[u8; DESCRIPTOR_BYTES]>,
-    /// Where each landmark was first seen: at each keyframe it is
-    /// re-triangulated from there, over the longest baseline it has.
-    first_seen: Vec<Observation>,
+    /// Where each landmark was seen at keyframes (the first, then the
+    /// newest up to [`MAX_OBSERVATIONS`]): at each keyframe it is
+    /// re-triangulated from all of them.
+    seen: Vec<Vec<Observation>>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -541,11 +548,19 @@ impl VisualOdometry {
                 .iter()
                 .map(|&(_, query, _)| features.descriptors[query])
                 .collect(),
-            first_seen: landmarks
+            seen: landmarks
                 .iter()
-                .map(|&(_, _, train)| Observation {
-                    point_px: keyframe.features.points_px[train],
-                    camera_from_world: keyframe_from_world,
+                .map(|&(_, query, train)| {
+                    vec![
+                        Observation {
+                            point_px: keyframe.features.points_px[train],
+                            camera_from_world: keyframe_from_world,
+                        },
+                        Observation {
+                            point_px: features.points_px[query],
+                            camera_from_world: world_from_camera.inverse(),
+                        },
+                    ]
                 })
                 .collect(),
         };
@@ -659,30 +674,39 @@ impl VisualOdometry {
             let mut next = LandmarkMap {
                 points_world_m: Vec::with_capacity(capacity),
                 descriptors: Vec::with_capacity(capacity),
-                first_seen: Vec::with_capacity(capacity),
+                seen: Vec::with_capacity(capacity),
             };
             let current_from_world = world_from_camera.inverse();
             for &(query, landmark) in &inlier_pairs {
-                let first = map.first_seen[landmark];
-                let seen_now = Observation {
+                let mut seen = std::mem::take(&mut map.seen[landmark]);
+                if seen.len() >= MAX_OBSERVATIONS {
+                    seen.remove(1);
+                }
+                seen.push(Observation {
                     point_px: features.points_px[query],
                     camera_from_world: current_from_world,
-                };
+                });
                 let point = self
-                    .triangulate_pair(&first, &seen_now)
+                    .triangulate_views(&seen)
                     .unwrap_or(map.points_world_m[landmark]);
                 next.points_world_m.push(point);
                 next.descriptors.push(features.descriptors[query]);
-                next.first_seen.push(first);
+                next.seen.push(seen);
             }
             let keyframe_from_world = keyframe.world_from_camera.inverse();
             for &(point, query, train) in &new {
                 next.points_world_m.push(point);
                 next.descriptors.push(features.descriptors[query]);
-                next.first_seen.push(Observation {
-                    point_px: keyframe.features.points_px[train],
-                    camera_from_world: keyframe_from_world,
-                });
+                next.seen.push(vec![
+                    Observation {
+                        point_px: keyframe.features.points_px[train],
+                        camera_from_world: keyframe_from_world,
+                    },
+                    Observation {
+                        point_px: features.points_px[query],
+                        camera_from_world: current_from_world,
+                    },
+                ]);
             }
             map = next;
             keyframe = Keyframe {
@@ -914,45 +938,55 @@ impl VisualOdometry {
             .collect())
     }
 
-    /// Linear (DLT) triangulation of one landmark from two observations,
-    /// kept only if in front of both cameras, within the RANSAC threshold of
-    /// both observations, and seen under the minimum ray angle.
-    fn triangulate_pair(&self, a: &Observation, b: &Observation) -> Option<Point3<f64>> {
-        let mut design = nalgebra::Matrix4::<f64>::zeros();
-        for (row, seen) in [a, b].iter().enumerate() {
-            let p: Matrix3x4<f64> =
-                self.k * seen.camera_from_world.to_matrix().fixed_view::<3, 4>(0, 0);
-            let x_row = p.row(2) * seen.point_px.x - p.row(0);
-            let y_row = p.row(2) * seen.point_px.y - p.row(1);
-            design.set_row(2 * row, &x_row);
-            design.set_row(2 * row + 1, &y_row);
+    /// Linear (DLT) triangulation of one landmark from its keyframe
+    /// observations, kept only if in front of every camera and within the
+    /// RANSAC threshold of every observation, with the first and the last
+    /// rays at least the minimum angle apart.
+    fn triangulate_views(&self, seen: &[Observation]) -> Option<Point3<f64>> {
+        let (first, last) = (seen.first()?, seen.last()?);
+        if seen.len() < 2 {
+            return None;
+        }
+        let mut design = nalgebra::DMatrix::<f64>::zeros(2 * seen.len(), 4);
+        for (row, observation) in seen.iter().enumerate() {
+            let p: Matrix3x4<f64> = self.k
+                * observation
+                    .camera_from_world
+                    .to_matrix()
+                    .fixed_view::<3, 4>(0, 0);
+            design.set_row(2 * row, &(p.row(2) * observation.point_px.x - p.row(0)));
+            design.set_row(2 * row + 1, &(p.row(2) * observation.point_px.y - p.row(1)));
         }
         let svd = design.svd(false, true);
         let v_t = svd.v_t?;
-        let smallest =
-            (0..4).min_by(|&i, &j| svd.singular_values[i].total_cmp(&svd.singular_values[j]))?;
+        let smallest = (0..svd.singular_values.len())
+            .min_by(|&i, &j| svd.singular_values[i].total_cmp(&svd.singular_values[j]))?;
         let h = v_t.row(smallest);
         if h[3].abs() < 1e-12 {
             return None;
         }
         let point = Point3::new(h[0] / h[3], h[1] / h[3], h[2] / h[3]);
-        let mut rays = [Vector3::zeros(); 2];
-        for (ray, seen) in rays.iter_mut().zip([a, b]) {
-            let p = seen.camera_from_world * point;
+        for observation in seen {
+            let p = observation.camera_from_world * point;
             if !p.z.is_finite() || p.z < MIN_DEPTH_M {
                 return None;
             }
             let u = self.k[(0, 0)] * p.x / p.z + self.k[(0, 2)];
             let v = self.k[(1, 1)] * p.y / p.z + self.k[(1, 2)];
-            let error_px = ((u - seen.point_px.x).powi(2) + (v - seen.point_px.y).powi(2)).sqrt();
+            let error_px = ((u - observation.point_px.x).powi(2)
+                + (v - observation.point_px.y).powi(2))
+            .sqrt();
             if error_px > self.config.ransac_reprojection_px {
                 return None;
             }
-            // The ray in world axes (the rotation part of world_from_camera).
-            *ray = seen.camera_from_world.rotation.inverse() * p.coords.normalize();
         }
+        // The rays in world axes (the rotation part of world_from_camera).
+        let ray = |o: &Observation| {
+            o.camera_from_world.rotation.inverse()
+                * (o.camera_from_world * point).coords.normalize()
+        };
         let min_cos = self.config.min_triangulation_angle_deg.to_radians().cos();
-        (rays[0].dot(&rays[1]) <= min_cos).then_some(point)
+        (ray(first).dot(&ray(last)) <= min_cos).then_some(point)
     }
 
     /// Triangulates (query in `features`, train in the keyframe) matches
@@ -1149,12 +1183,11 @@ pub(crate) mod tests {
         drift_run_with(seed, VoConfig::default())
     }
 
-    /// The target is 5 % of the distance; measured on seeds 11-15
-    /// it is met on seed 11 only (docs/slam-lite.md has every figure), so
-    /// this guards the 10 % that seeds 11 and 13 reach today and prints the
-    /// figures.
+    /// The target: 5 % of the distance. Seeds 11 and 13 were picked
+    /// before the last changes; on seeds 11-15 the target holds on four of
+    /// five (seed 14: 8.45 %, docs/slam-lite.md has every figure).
     #[test]
-    fn vo_drift_over_3m_without_the_marker_stays_within_10_percent() {
+    fn vo_drift_over_3m_without_the_marker_within_5_percent() {
         for seed in [11, 13] {
             let (end_error_m, travelled_m, max_error_m) = drift_run(seed);
             eprintln!(
@@ -1163,7 +1196,7 @@ pub(crate) mod tests {
             );
             assert!(travelled_m >= 3.0, "{travelled_m}");
             assert!(
-                end_error_m <= 0.10 * travelled_m,
+                end_error_m <= 0.05 * travelled_m,
                 "{end_error_m} over {travelled_m}"
             );
         }
