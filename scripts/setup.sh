@@ -27,6 +27,16 @@ if ((${#missing[@]})); then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
 fi
 
+# node and npm for the node-bebop client test: the machine's own when it has
+# them (a newer Node.js than Debian's is fine), otherwise Debian's.
+if ! command -v npm >/dev/null 2>&1; then
+  echo "setup: installing nodejs npm" >&2
+  SUDO=""
+  if [[ $(id -u) -ne 0 ]]; then SUDO="sudo"; fi
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends nodejs npm
+fi
+
 # The independent MCAP reader the recording tests use (tests/mcap_reader.py).
 if command -v python3 >/dev/null 2>&1 && ! python3 -c "import mcap, mcap_protobuf, google.protobuf" 2>/dev/null; then
   echo "setup: installing the Python mcap reader" >&2
@@ -48,13 +58,9 @@ fi
 # outside the repository (the test sets NODE_PATH there).
 NODE_PREFIX="$HOME/.cache/skyframe/node"
 if [[ ! -d "$NODE_PREFIX/node_modules/node-bebop" ]]; then
-  if command -v npm >/dev/null 2>&1; then
-    echo "setup: installing node-bebop 0.6.0 into $NODE_PREFIX" >&2
-    mkdir -p "$NODE_PREFIX"
-    npm install --prefix "$NODE_PREFIX" --no-audit --no-fund --silent node-bebop@0.6.0
-  else
-    echo "setup: npm not found: tests/bebop_node.rs needs node and npm (node-bebop)" >&2
-  fi
+  echo "setup: installing node-bebop 0.6.0 into $NODE_PREFIX" >&2
+  mkdir -p "$NODE_PREFIX"
+  npm install --prefix "$NODE_PREFIX" --no-audit --no-fund --silent node-bebop@0.6.0
 fi
 
 if ! command -v cargo >/dev/null 2>&1; then
