@@ -426,7 +426,7 @@ mod tests {
 
     const FRAME_NS: u64 = 33_333_333;
 
-    fn blank(camera: &CameraModel) -> Mat {
+    pub(super) fn blank(camera: &CameraModel) -> Mat {
         Mat::new_rows_cols_with_default(
             camera.height_px as i32,
             camera.width_px as i32,
@@ -436,7 +436,7 @@ mod tests {
         .unwrap()
     }
 
-    fn bgr(gray: &Mat) -> Mat {
+    pub(super) fn bgr(gray: &Mat) -> Mat {
         let mut out = Mat::default();
         imgproc::cvt_color(gray, &mut out, imgproc::COLOR_GRAY2BGR, 0).unwrap();
         out
@@ -662,9 +662,11 @@ mod tests {
 
 #[cfg(test)]
 mod path_tests {
+    use super::tests::{bgr, blank};
     use super::*;
-    use crate::synthetic::RoomScene;
+    use crate::synthetic::{RoomScene, look_at};
     use crate::vo::tests::path_pose;
+    use nalgebra::Point3;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -777,5 +779,59 @@ mod path_tests {
                 .any(|pose| pose.tracking() == Some(TrackingState::Tracking))
         );
         assert_eq!(first, run());
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(12))]
+
+        /// Random frames (noise, uniform, or the room from a random pose),
+        /// random finite telemetry and random times never panic, and every
+        /// pose is finite with non-negative variances.
+        #[test]
+        fn random_frames_and_telemetry_give_finite_poses(
+            seed in 0u64..1000,
+            steps in proptest::collection::vec((0u8..3, 0u64..200_000_000, -3.0f32..3.0, -2.0f32..2.0), 1..6),
+        ) {
+            let camera = CameraModel::BEBOP2_STREAM;
+            let marker = MarkerConfig::default();
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let scene = RoomScene::new(&marker, 6.0, 2.5, 0.006, &mut rng).unwrap();
+            let mut tracker = PoseTracker::new(PoseTrackerConfig::default(), camera, marker).unwrap();
+            let mut t_ns = 0;
+            for (kind, dt, angle, speed) in steps {
+                t_ns += dt;
+                let telemetry = TelemetryMsg {
+                    t_ns,
+                    roll_rad: angle / 10.0,
+                    pitch_rad: -angle / 10.0,
+                    yaw_rad: angle,
+                    velocity_world_m_s: [speed, -speed, speed / 4.0],
+                    altitude_m: speed.abs(),
+                    ..Default::default()
+                };
+                tracker.push_telemetry(&telemetry).unwrap();
+                let image = match kind {
+                    0 => blank(&camera),
+                    1 => {
+                        let eye = Point3::new(f64::from(speed), f64::from(angle) / 2.0, 1.0 + f64::from(speed.abs()) / 2.0);
+                        let target = Point3::new(f64::from(angle).sin(), f64::from(angle).cos(), 0.0);
+                        bgr(&scene.render(&camera, &look_at(eye, target, 0.0), 0.8, 3.0, &mut rng).unwrap())
+                    }
+                    _ => {
+                        let mut noise = Mat::new_rows_cols_with_default(480, 856, core::CV_8UC1, core::Scalar::all(0.0)).unwrap();
+                        for byte in noise.data_bytes_mut().unwrap() {
+                            *byte = rand::RngExt::random(&mut rng);
+                        }
+                        noise
+                    }
+                };
+                let pose = tracker.track(t_ns, &image).unwrap();
+                let msg = pose.to_msg();
+                proptest::prop_assert!(msg.world_from_body_translation_m.iter().all(|v| v.is_finite()));
+                proptest::prop_assert!(msg.world_from_body_rotation_xyzw.iter().all(|v| v.is_finite()));
+                proptest::prop_assert!(msg.covariance_diag.iter().all(|v| v.is_finite() && *v >= 0.0));
+                proptest::prop_assert!(msg.tracking().is_some());
+            }
+        }
     }
 }
