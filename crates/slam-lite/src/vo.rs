@@ -239,6 +239,9 @@ struct ScaleAnchor {
     baseline_m: f64,
 }
 
+/// A PnP pose and its (query keypoint, landmark) inlier pairs.
+type PnpFix = (Isometry3<f64>, Vec<(usize, usize)>);
+
 /// One frame's ORB features, ready for [`VisualOdometry::process_frame`].
 pub struct DetectedFrame(Features);
 
@@ -742,13 +745,12 @@ impl VisualOdometry {
 
     /// PnP of the frame against the map: the pose and the (query keypoint,
     /// landmark) inlier pairs, or `None` below `min_inliers`.
-    #[allow(clippy::type_complexity)]
     fn locate_in_map(
         &mut self,
         map: &LandmarkMap,
         features: &Features,
         previous_world_from_camera: &Isometry3<f64>,
-    ) -> Result<Option<(Isometry3<f64>, Vec<(usize, usize)>)>, SlamError> {
+    ) -> Result<Option<PnpFix>, SlamError> {
         let min_inliers = self.config.min_inliers as usize;
         if map.descriptors.len() < min_inliers || features.descriptors.len() < min_inliers {
             return Ok(None);
