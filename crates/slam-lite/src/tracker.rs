@@ -286,20 +286,10 @@ impl PoseTracker {
     /// camera's size). Errors: wrong image size or type, an OpenCV failure.
     pub fn track(&mut self, t_ns: u64, image: &Mat) -> Result<TrackedPose, SlamError> {
         let gray = to_gray(image)?;
-        // The marker search and ORB are independent: one per core. Both
-        // are pure, so the join keeps the result deterministic.
-        let (locator, vo) = (&self.locator, &mut self.vo);
-        let (marker, frame) = std::thread::scope(|scope| {
-            let orb = scope.spawn(|| vo.detect_frame(&gray));
-            let marker = locator.locate(&gray);
-            // A panic inside the ORB thread is a bug; carry it on.
-            let frame = orb
-                .join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-            (marker, frame)
-        });
-        let frame = frame?;
-        let marker = marker?.filter(|fix| {
+        // OpenCV already spreads ORB and the marker search over both cores
+        // (parallel_for_); running the two side by side measured no faster
+        // (docs/slam-lite.md, bench).
+        let marker = self.locator.locate(&gray)?.filter(|fix| {
             fix.reprojection_rms_px <= self.config.marker_max_reprojection_px
                 && fix.camera_from_marker.translation.vector.norm()
                     <= self.config.marker_max_distance_m
@@ -320,8 +310,8 @@ impl PoseTracker {
         let prior_world_from_camera = (self.filter.has_position()
             && self.state_at(t_ns) != TrackingState::Lost)
             .then(|| self.filter_world_from_body() * body_from_camera);
-        let vo = self.vo.process_frame(
-            frame,
+        let vo = self.vo.process(
+            &gray,
             marker.as_ref().map(|fix| fix.world_from_camera),
             prior_world_from_camera,
         )?;

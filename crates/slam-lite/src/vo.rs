@@ -361,8 +361,7 @@ impl VisualOdometry {
         self.process_frame(frame, marker_world_from_camera, prior_world_from_camera)
     }
 
-    /// The first half of [`Self::process`]: ORB on the frame. Split out so
-    /// that the tracker runs it beside the marker search, on the other core.
+    /// The first half of [`Self::process`]: ORB on the frame.
     pub fn detect_frame(&mut self, gray: &Mat) -> Result<DetectedFrame, SlamError> {
         let size = gray.size().call("Mat::size")?;
         if size.width != self.camera.width_px as i32 || size.height != self.camera.height_px as i32
