@@ -1,7 +1,9 @@
 //! The camera renderer: a simple but recognisable 856×480 frame.
 //!
 //! Contract: ray-casts, per pixel centre, a checkered floor (0.5 m tiles) with
-//! the marker on it (black border, a fixed 4×4 bit pattern, white margin), a
+//! the scene's ArUco marker on it (OpenCV DICT_4X4_50: a one-cell black
+//! border around the id's 4×4 bits, a one-cell white quiet zone; the
+//! printed marker's top towards the marker's +y, as OpenCV draws it), a
 //! back wall behind the people, and each person as a shaded figure (a
 //! cylinder body of the person's width with darker legs and a coloured shirt,
 //! a head sphere at the top of the person's height), lit by one fixed light.
@@ -25,8 +27,18 @@ const SHIRTS: [[f64; 3]; 6] = [
 ];
 const TROUSERS: [f64; 3] = [45.0, 50.0, 70.0];
 const SKIN: [f64; 3] = [225.0, 180.0, 150.0];
-/// The marker's inner 4×4 bits, row-major (1 = white).
-const MARKER_BITS: u16 = 0b1011_0010_0110_1101;
+/// OpenCV's DICT_4X4_50 by id: each marker's inner 4×4 bits, row-major from
+/// the printed marker's top-left cell in the most significant bit (1 =
+/// white) — `bytesList` rotation 0 of `getPredefinedDictionary(DICT_4X4_50)`,
+/// checked cell by cell against OpenCV's `drawMarker` in
+/// crates/runtime/tests/sim_marker.rs.
+pub const ARUCO_4X4_50_BITS: [u16; 50] = [
+    0xb532, 0x0f9a, 0x332d, 0x9946, 0x549e, 0x79cd, 0x9e2e, 0xc4f2, 0xfeda, 0xcf56, 0xf991, 0x11a7,
+    0x0eb7, 0x2a0f, 0x24b1, 0x263e, 0x4665, 0x6600, 0x6c5e, 0x76af, 0x868b, 0xb02b, 0xccd5, 0xdd82,
+    0xfe47, 0x9471, 0xace4, 0xa554, 0x2123, 0x346f, 0x4415, 0x57b2, 0x9ecf, 0xf0cb, 0x08ae, 0x0929,
+    0x1875, 0x04ff, 0x0df6, 0x1c5a, 0x1718, 0x2a28, 0x328c, 0x38b2, 0x24e8, 0x2eeb, 0x2d3f, 0x4b64,
+    0x502e, 0x5013,
+];
 
 /// Renders what the camera at `pose` sees of `scene`.
 pub fn render(scene: &Scene, pose: &CameraPose, intrinsics: &Intrinsics, t_ns: u64) -> CameraFrame {
@@ -169,7 +181,10 @@ fn floor_colour(scene: &Scene, x: f64, y: f64) -> [f64; 3] {
         let row = ((half - my) / cell).floor().clamp(0.0, 5.0) as u32;
         let white = if (1..=4).contains(&col) && (1..=4).contains(&row) {
             let bit = (row - 1) * 4 + (col - 1);
-            MARKER_BITS >> (15 - bit) & 1 == 1
+            // `Scene` validation keeps the id inside the table.
+            ARUCO_4X4_50_BITS
+                .get(m.id as usize)
+                .is_some_and(|bits| bits >> (15 - bit) & 1 == 1)
         } else {
             false
         };

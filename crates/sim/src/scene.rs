@@ -64,18 +64,24 @@ pub struct Person {
     pub width_m: f64,
 }
 
-/// The marker square, flat on the floor (it defines the world frame).
+/// The ArUco marker (OpenCV DICT_4X4_50), flat on the floor, face up.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Marker {
+    /// Id in DICT_4X4_50 (`render::ARUCO_4X4_50_BITS`).
+    pub id: u32,
+    /// Floor position (x, y) of the marker's centre, world frame, m.
     pub position_m: [f64; 2],
+    /// Heading of the marker's x axis, + from world x towards world y.
     pub yaw_deg: f64,
+    /// Side of the black square (border included), m.
     pub size_m: f64,
 }
 
 impl Default for Marker {
     fn default() -> Self {
         Self {
+            id: 0,
             position_m: [0.0, 0.0],
             yaw_deg: 0.0,
             size_m: 0.3,
@@ -328,6 +334,13 @@ impl Scene {
                 });
             }
         }
+        if file.marker.id as usize >= crate::render::ARUCO_4X4_50_BITS.len() {
+            return out_of_range(
+                "marker.id",
+                f64::from(file.marker.id),
+                "DICT_4X4_50 has ids 0..49",
+            );
+        }
         for (d, &v) in file.marker.position_m.iter().enumerate() {
             finite(&format!("marker.position_m[{d}]"), v)?;
         }
@@ -511,6 +524,15 @@ width_m = 0.45
             (scene.yaw_towards_subjects_rad([0.0, 0.0, 1.0]) - std::f64::consts::FRAC_PI_2).abs()
                 < 1e-12
         );
+    }
+
+    #[test]
+    fn marker_ids_outside_dict_4x4_50_are_rejected() {
+        let ok = format!("{MINIMAL}[marker]\nid = 49\n");
+        assert_eq!(Scene::from_toml_str(&ok).unwrap().marker.id, 49);
+        let bad = format!("{MINIMAL}[marker]\nid = 50\n");
+        let err = Scene::from_toml_str(&bad).unwrap_err();
+        assert!(err.to_string().contains("marker.id"), "{err}");
     }
 
     #[test]
