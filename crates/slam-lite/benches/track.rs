@@ -2,7 +2,9 @@
 //! the marker alone (`MarkerLocator::locate`), VO alone
 //! (`VisualOdometry::process` against an initialised map, marker not
 //! passed), and the whole `PoseTracker::track` (marker + VO + filter) on a
-//! BGR frame with the marker in view. Run:
+//! BGR frame with the marker in view: before VO has initialised (marker
+//! searched every frame), and with VO good and the marker searched every
+//! third frame. Run:
 //! `cargo bench -p skyframe-slam-lite --bench track -- --warm-up-time 1 --measurement-time 3`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -70,5 +72,35 @@ fn bench_track(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench_track);
+/// The tracker once VO is good, searching the marker on every third frame
+/// (`marker_search_interval_frames = 3`).
+fn bench_track_vo_good(c: &mut Criterion) {
+    let camera = CameraModel::BEBOP2_STREAM;
+    let marker = MarkerConfig::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let scene = RoomScene::new(&marker, 10.0, 3.0, 0.004, &mut rng).expect("scene");
+    let config = PoseTrackerConfig {
+        marker_search_interval_frames: 3,
+        ..PoseTrackerConfig::default()
+    };
+    let mut tracker = PoseTracker::new(config, camera, marker).expect("tracker");
+    let mut t_ns = 0u64;
+    let mut last = Mat::default();
+    for i in 0..=20 {
+        let gray = scene
+            .render(&camera, &path_pose(f64::from(i) * 0.04), 0.8, 3.0, &mut rng)
+            .expect("render");
+        imgproc::cvt_color(&gray, &mut last, imgproc::COLOR_GRAY2BGR, 0).expect("bgr");
+        t_ns += 33_333_333;
+        tracker.track(t_ns, &last).expect("track");
+    }
+    c.bench_function("tracker_track_bgr_856x480_vo_good_marker_every_3rd", |b| {
+        b.iter(|| {
+            t_ns += 33_333_333;
+            tracker.track(t_ns, &last).expect("track")
+        })
+    });
+}
+
+criterion_group!(benches, bench_track, bench_track_vo_good);
 criterion_main!(benches);

@@ -68,6 +68,9 @@ pub struct PoseTrackerConfig {
     /// Marker fixes from farther than this are ignored (their noise would
     /// move the VO map at every re-anchoring), m.
     pub marker_max_distance_m: f64,
+    /// While VO is good, search the marker on every n-th frame only (1 =
+    /// every frame). The search is about half of a frame's cost.
+    pub marker_search_interval_frames: u32,
     /// A good VO pose's position noise, m (weak poses count 4× this).
     pub vo_position_sigma_m: f64,
     pub vo_yaw_sigma_rad: f64,
@@ -90,6 +93,7 @@ impl Default for PoseTrackerConfig {
             marker_yaw_sigma_rad: 0.01,
             marker_max_reprojection_px: 2.0,
             marker_max_distance_m: 2.5,
+            marker_search_interval_frames: 3,
             vo_position_sigma_m: 0.03,
             vo_yaw_sigma_rad: 0.01,
             degraded_after_ms: 300,
@@ -133,6 +137,13 @@ impl PoseTrackerConfig {
                     value,
                 });
             }
+        }
+        if !(1..=1000).contains(&self.marker_search_interval_frames) {
+            return Err(SlamError::InvalidTrackerField {
+                field: "marker_search_interval_frames",
+                expected: "in 1..=1000",
+                value: f64::from(self.marker_search_interval_frames),
+            });
         }
         if self.lost_after_ms < self.degraded_after_ms {
             return Err(SlamError::InvalidTrackerField {
@@ -204,6 +215,10 @@ pub struct PoseTracker {
     filter: FusionFilter,
     queued_telemetry: VecDeque<TelemetrySample>,
     last_good_fix_ns: Option<u64>,
+    /// Frames since the last marker search, and whether the last frame's
+    /// VO pose was good (only then may a search be skipped).
+    frames_since_marker_search: u32,
+    last_vo_good: bool,
 }
 
 impl PoseTracker {
@@ -230,6 +245,8 @@ impl PoseTracker {
             filter,
             queued_telemetry: VecDeque::new(),
             last_good_fix_ns: None,
+            frames_since_marker_search: 0,
+            last_vo_good: false,
         })
     }
 
@@ -289,11 +306,19 @@ impl PoseTracker {
         // OpenCV already spreads ORB and the marker search over both cores
         // (parallel_for_); running the two side by side measured no faster
         // (docs/slam-lite.md, bench).
-        let marker = self.locator.locate(&gray)?.filter(|fix| {
-            fix.reprojection_rms_px <= self.config.marker_max_reprojection_px
-                && fix.camera_from_marker.translation.vector.norm()
-                    <= self.config.marker_max_distance_m
-        });
+        self.frames_since_marker_search = self.frames_since_marker_search.saturating_add(1);
+        let search = !self.last_vo_good
+            || self.frames_since_marker_search >= self.config.marker_search_interval_frames;
+        let marker = if search {
+            self.frames_since_marker_search = 0;
+            self.locator.locate(&gray)?.filter(|fix| {
+                fix.reprojection_rms_px <= self.config.marker_max_reprojection_px
+                    && fix.camera_from_marker.translation.vector.norm()
+                        <= self.config.marker_max_distance_m
+            })
+        } else {
+            None
+        };
         while let Some(sample) = self
             .queued_telemetry
             .front()
@@ -315,6 +340,7 @@ impl PoseTracker {
             marker.as_ref().map(|fix| fix.world_from_camera),
             prior_world_from_camera,
         )?;
+        self.last_vo_good = vo.quality == VoQuality::Good;
         let mut source = PoseSource::Prediction;
         let mut weak = false;
         if let Some(fix) = &marker {
@@ -739,6 +765,47 @@ mod path_tests {
         assert!(worst_vo_error_m < 0.15, "{worst_vo_error_m}");
         assert!(error_m < 0.03, "{error_m}");
         assert_eq!(pose.state, TrackingState::Tracking);
+    }
+
+    /// With `marker_search_interval_frames = 3` and VO good, the marker
+    /// is searched on every third frame only; VO carries the others.
+    #[test]
+    fn marker_search_interval_skips_searches_while_vo_is_good() {
+        let camera = CameraModel::BEBOP2_STREAM;
+        let marker = MarkerConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let scene = RoomScene::new(&marker, 10.0, 3.0, 0.004, &mut rng).unwrap();
+        let config = PoseTrackerConfig {
+            marker_search_interval_frames: 3,
+            ..PoseTrackerConfig::default()
+        };
+        let mut tracker = PoseTracker::new(config, camera, marker).unwrap();
+        let body_from_camera = camera.body_from_camera();
+        let mut sources = Vec::new();
+        for i in 0..24u32 {
+            let world_from_camera = path_pose(f64::from(i) * 0.04);
+            let image = scene
+                .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
+                .unwrap();
+            let pose = tracker.track(u64::from(i) * FRAME_NS, &image).unwrap();
+            let truth = world_from_camera * body_from_camera.inverse();
+            let error_m =
+                (pose.world_from_body.translation.vector - truth.translation.vector).norm();
+            assert!(error_m < 0.03, "frame {i}: {error_m}");
+            assert_ne!(pose.state, TrackingState::Lost, "frame {i}");
+            sources.push(pose.source);
+        }
+        let first_vo = sources
+            .iter()
+            .position(|s| *s == PoseSource::VisualOdometry)
+            .expect("VO takes over between searches");
+        // From then on: never more than two VO frames between marker frames.
+        let longest_vo_run = sources[first_vo..]
+            .split(|s| *s == PoseSource::Marker)
+            .map(<[PoseSource]>::len)
+            .max()
+            .unwrap_or(0);
+        assert_eq!(longest_vo_run, 2, "{sources:?}");
     }
 
     #[test]
