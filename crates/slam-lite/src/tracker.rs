@@ -17,7 +17,9 @@
 //! older than the filter's time is applied at the filter's time. At most
 //! [`MAX_QUEUED_TELEMETRY`] samples wait; older ones are dropped first.
 //!
-//! Each frame: the marker is searched; visual odometry (ORB, [`crate::vo`])
+//! Each frame: the marker is searched (while the previous frame's VO pose
+//! was good, only every `marker_search_interval_frames`-th frame); visual
+//! odometry (ORB, [`crate::vo`])
 //! tracks its map, re-anchored to the marker whenever the marker is in view;
 //! the fusion filter ([`crate::fusion`]) takes the marker pose if there is
 //! one, else the VO pose, after the queued telemetry. State:
