@@ -95,7 +95,7 @@ impl Default for PoseTrackerConfig {
             marker_yaw_sigma_rad: 0.01,
             marker_max_reprojection_px: 2.0,
             marker_max_distance_m: 2.5,
-            marker_search_interval_frames: 3,
+            marker_search_interval_frames: 1,
             vo_position_sigma_m: 0.03,
             vo_yaw_sigma_rad: 0.01,
             degraded_after_ms: 300,
