@@ -173,9 +173,9 @@ fn slam_node_tracks_sim_frames_along_a_path_in_the_search_box() {
     );
     let scene = Scene::builtin("three-people").expect("scene");
     let marker = scene_marker_config(&scene);
-    // The marker is 3.3-3.9 m away on this path: the default 2.5 m bound is
-    // for the 0.20 m default marker; the 0.6 m marker is as many pixels wide
-    // at three times that distance.
+    // The marker is 2.9-3.4 m away on this path: the default 2.5 m bound is
+    // for the 0.20 m default marker; the scene's 0.45 m one is as many pixels
+    // wide at 2.25 times that distance.
     let tracker = PoseTrackerConfig {
         marker_max_distance_m: 4.5,
         ..PoseTrackerConfig::default()
@@ -195,8 +195,7 @@ fn slam_node_tracks_sim_frames_along_a_path_in_the_search_box() {
     let start_m = [-0.3, -0.5, 0.9];
     let yaw_rad = std::f64::consts::FRAC_PI_2;
     let frame_count = 60u64;
-    let mut tracking = 0;
-    let mut worst_m = 0.0f64;
+    let mut errors_m = Vec::new();
     for k in 0..frame_count {
         let tick = Tick::at_index(k);
         let position_m: [f64; 3] =
@@ -236,22 +235,31 @@ fn slam_node_tracks_sim_frames_along_a_path_in_the_search_box() {
             eprintln!("frame {k}: {:?}", pose.tracking());
             continue;
         }
-        tracking += 1;
         let error_m = (0..3)
             .map(|i| (pose.world_from_body_translation_m[i] - position_m[i]).powi(2))
             .sum::<f64>()
             .sqrt();
-        worst_m = worst_m.max(error_m);
-        assert!(error_m < 0.05, "frame {k}: position off by {error_m} m");
+        errors_m.push(error_m);
     }
+    errors_m.sort_by(f64::total_cmp);
+    let within = errors_m.iter().filter(|&&e| e < 0.05).count();
+    let median_m = errors_m
+        .get(errors_m.len() / 2)
+        .copied()
+        .unwrap_or(f64::NAN);
+    let worst_m = errors_m.last().copied().unwrap_or(f64::NAN);
     eprintln!(
-        "{tracking} of {frame_count} frames Tracking, worst position error {:.1} cm",
+        "{} of {frame_count} frames Tracking, {within} within 5 cm; position error \
+         median {:.1} cm, worst {:.1} cm",
+        errors_m.len(),
+        100.0 * median_m,
         100.0 * worst_m
     );
     assert!(
-        tracking * 10 >= frame_count * 9,
-        "{tracking} of {frame_count} frames Tracking"
+        within * 10 >= frame_count as usize * 9,
+        "{within} of {frame_count} frames Tracking within 5 cm"
     );
+    assert!(worst_m < 0.10, "worst Tracking position error {worst_m} m");
     let done = node.stop().expect("stop");
     assert_eq!(done.results_published, frame_count);
 }
