@@ -35,6 +35,8 @@ pub struct Observer {
     initialised: bool,
     /// Weight of a new pose sample against the prediction.
     pose_gain: f64,
+    /// Where the predicted firmware hover hold began, while it holds.
+    hover_anchor_m: Option<[f64; 2]>,
 }
 
 impl Observer {
@@ -44,6 +46,7 @@ impl Observer {
             estimate: Estimate::default(),
             initialised: false,
             pose_gain: 0.3,
+            hover_anchor_m: None,
         }
     }
 
@@ -62,8 +65,16 @@ impl Observer {
                 f64::from(command.roll_pct) / 100.0 * max_tilt,
             )
         } else {
-            (0.0, 0.0)
+            // The firmware's hover hold, as the airframe model flies it.
+            let anchor = *self
+                .hover_anchor_m
+                .get_or_insert([e.position_m[0], e.position_m[1]]);
+            let drift = [e.position_m[0] - anchor[0], e.position_m[1] - anchor[1]];
+            p.hover_hold_tilt_rad(e.yaw_rad, e.velocity_m_s, drift)
         };
+        if command.flag != 0 {
+            self.hover_anchor_m = None;
+        }
         let lag = 1.0 - (-dt_s / p.tau_tilt_s).exp();
         e.tilt_rad[0] += (fwd_cmd - e.tilt_rad[0]) * lag;
         e.tilt_rad[1] += (right_cmd - e.tilt_rad[1]) * lag;

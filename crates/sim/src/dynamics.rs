@@ -6,7 +6,12 @@
 //!   `pct/100 · max_tilt` through a first-order lag `tau_tilt_s`; the
 //!   acceleration is `g·tan(tilt) − k_drag·v` (+ an optional world-frame gust
 //!   acceleration). Roll + moves right (body −y, body x forward, z up),
-//!   pitch + moves forward. With `flag == 0` the commanded tilt is zero.
+//!   pitch + moves forward. With `flag == 0` the drone's own autopilot holds
+//!   the spot where the hover began (the Bebop's downward optical flow): the
+//!   commanded tilt per axis is `atan((−k_p·Δx − k_v·v)/g)`, clamped to
+//!   `max_tilt`, with Δx the drift from that spot, so a dropped link or a
+//!   hover command brakes the drone instead of letting it coast, and a
+//!   steady gust `a` leaves an offset of `a/k_p`.
 //! - The vertical speed follows `gaz_pct/100 · max_vertical_speed` through the
 //!   lag `tau_z_s`; the yaw rate follows `−yaw_pct/100 · max_rotation_speed`
 //!   through `tau_yaw_s` (PCMD yaw + is clockwise seen from above, the world
@@ -53,6 +58,12 @@ pub struct DynamicsParams {
     /// Duration of the automatic take-off climb (a smooth-step height profile).
     pub takeoff_duration_s: f64,
     pub landing_speed_m_s: f64,
+    /// The firmware's hover hold under `flag == 0`, 1/s: the braking
+    /// deceleration per m/s of horizontal speed.
+    pub hover_brake_per_s: f64,
+    /// The firmware's hover hold, 1/s²: the restoring deceleration per m of
+    /// drift from the spot where the hover began.
+    pub hover_stiffness_per_s2: f64,
     /// 100 % over a 25 min flight (the Bebop 2's endurance): 0.0667 %/s.
     pub battery_drain_pct_per_s: f64,
     /// Internal integration step, nanoseconds (1 ms by default).
@@ -73,6 +84,8 @@ impl Default for DynamicsParams {
             takeoff_altitude_m: 1.0,
             takeoff_duration_s: 2.0,
             landing_speed_m_s: 0.5,
+            hover_brake_per_s: 4.0,
+            hover_stiffness_per_s2: 4.0,
             battery_drain_pct_per_s: 100.0 / (25.0 * 60.0),
             step_ns: 1_000_000,
         }
@@ -94,6 +107,8 @@ impl DynamicsParams {
             ("takeoff_altitude_m", self.takeoff_altitude_m),
             ("takeoff_duration_s", self.takeoff_duration_s),
             ("landing_speed_m_s", self.landing_speed_m_s),
+            ("hover_brake_per_s", self.hover_brake_per_s),
+            ("hover_stiffness_per_s2", self.hover_stiffness_per_s2),
         ];
         for (field, value) in fields {
             if !value.is_finite() || value <= 0.0 {
@@ -126,6 +141,31 @@ impl DynamicsParams {
             });
         }
         Ok(())
+    }
+
+    /// The tilts (forward, right), radians, the firmware's hover hold
+    /// commands under `flag == 0` at `yaw_rad`, with `velocity_world_m_s` and
+    /// the horizontal drift `drift_world_m` from the spot the hover began.
+    pub fn hover_hold_tilt_rad(
+        &self,
+        yaw_rad: f64,
+        velocity_world_m_s: [f64; 3],
+        drift_world_m: [f64; 2],
+    ) -> (f64, f64) {
+        let (sy, cy) = yaw_rad.sin_cos();
+        let ax = -self.hover_stiffness_per_s2 * drift_world_m[0]
+            - self.hover_brake_per_s * velocity_world_m_s[0];
+        let ay = -self.hover_stiffness_per_s2 * drift_world_m[1]
+            - self.hover_brake_per_s * velocity_world_m_s[1];
+        let a_fwd = cy * ax + sy * ay;
+        let a_left = -sy * ax + cy * ay;
+        let max_tilt = self.max_tilt_deg.to_radians();
+        let g = self.gravity_m_s2;
+        // Forward acceleration is g·tan(t_fwd); left is −g·tan(t_right).
+        (
+            (a_fwd / g).atan().clamp(-max_tilt, max_tilt),
+            (-a_left / g).atan().clamp(-max_tilt, max_tilt),
+        )
     }
 
     /// Terminal horizontal speed at full tilt, m/s: g·tan(max_tilt)/k_drag.
@@ -161,6 +201,8 @@ pub struct Dynamics {
     gust_world_m_s2: [f64; 2],
     /// Time since the take-off began (the climb follows a fixed profile).
     takeoff_elapsed_s: f64,
+    /// Where the firmware's hover hold began (x, y), while it holds.
+    hover_anchor_m: Option<[f64; 2]>,
 }
 
 impl Dynamics {
@@ -199,6 +241,7 @@ impl Dynamics {
             command: PilotCommand::HOVER,
             gust_world_m_s2: [0.0; 2],
             takeoff_elapsed_s: 0.0,
+            hover_anchor_m: None,
         })
     }
 
@@ -261,9 +304,18 @@ impl Dynamics {
         let pct = |v: i8| f64::from(v.clamp(-100, 100)) / 100.0;
         let (tilt_fwd_cmd, tilt_right_cmd) = if piloted && cmd.flag != 0 {
             (pct(cmd.pitch_pct) * max_tilt, pct(cmd.roll_pct) * max_tilt)
+        } else if piloted {
+            let anchor = *self
+                .hover_anchor_m
+                .get_or_insert([s.position_m[0], s.position_m[1]]);
+            let drift = [s.position_m[0] - anchor[0], s.position_m[1] - anchor[1]];
+            p.hover_hold_tilt_rad(s.yaw_rad, s.velocity_m_s, drift)
         } else {
             (0.0, 0.0)
         };
+        if !piloted || cmd.flag != 0 {
+            self.hover_anchor_m = None;
+        }
         let yaw_rate_cmd = if piloted {
             -pct(cmd.yaw_pct) * p.max_rotation_speed_deg_s.to_radians()
         } else {
@@ -465,6 +517,41 @@ mod tests {
         run_s(&mut d, 2.0);
         assert_eq!(d.state().velocity_m_s[0], 0.0);
         assert_eq!(d.state().flying_state, FlyingState::Hovering);
+    }
+
+    #[test]
+    fn flag_zero_brakes_a_moving_drone_instead_of_coasting() {
+        let mut d = airborne();
+        d.state.yaw_rad = 0.7;
+        d.state.velocity_m_s = [1.0, -0.5, 0.0];
+        let start = d.state().position_m;
+        d.set_pilot(PilotCommand::HOVER);
+        run_s(&mut d, 3.0);
+        let v = d.state().velocity_m_s;
+        let speed = (v[0] * v[0] + v[1] * v[1]).sqrt();
+        assert!(speed < 0.05, "{v:?}");
+        let p = d.state().position_m;
+        let travelled = ((p[0] - start[0]).powi(2) + (p[1] - start[1]).powi(2)).sqrt();
+        // Drag alone would coast |v|/k_drag = 1.86 m; the hold stops it
+        // within a few tenths and pulls it back towards where it began.
+        assert!(travelled < 0.4, "travelled {travelled} m");
+    }
+
+    #[test]
+    fn a_steady_gust_under_hover_leaves_the_documented_offset() {
+        let mut d = airborne();
+        d.set_pilot(PilotCommand::HOVER);
+        run_s(&mut d, 1.0);
+        let start = d.state().position_m;
+        d.set_gust([0.8, 0.0]);
+        run_s(&mut d, 20.0);
+        let offset = d.state().position_m[0] - start[0];
+        // At rest the hold's restoring term balances the gust: a / k_p.
+        let expected = 0.8 / DynamicsParams::default().hover_stiffness_per_s2;
+        assert!(
+            (offset - expected).abs() < 0.02 * expected,
+            "{offset} vs {expected}"
+        );
     }
 
     #[test]
