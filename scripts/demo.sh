@@ -14,3 +14,4 @@ echo "  photo.png       the final photo with detections, subject mixture and ref
 echo "  map.png         the composition map with the observations and the chosen viewpoint"
 echo "  trajectory.png  the flown path in plan and elevation"
 echo "  summary.json    the mission's numbers (docs/sim.md)"
+echo "  flight.mcap     the flight log (Foxglove; skyframe replay $OUT/flight.mcap --check)"
