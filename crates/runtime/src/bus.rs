@@ -157,17 +157,26 @@ impl Bus {
         })
     }
 
-    /// A subscriber of `T` on `topic`, keeping the newest sample.
-    pub fn subscriber<T: Debug + ZeroCopySend + Copy + 'static>(
+    /// The subscriber port of `T` on `topic`, with its full service name.
+    fn subscriber_port<T: Debug + ZeroCopySend + Copy + 'static>(
         &self,
         topic: &str,
-    ) -> Result<Latest<T>, BusError> {
+    ) -> Result<(String, Subscriber<ipc::Service, T, ()>), BusError> {
         let (full, service) = self.typed_service::<T>(topic)?;
         let subscriber = service
             .subscriber_builder()
             .buffer_size(SUBSCRIBER_BUFFER)
             .create()
             .map_err(|e| service_error(&full, "subscribe to", e))?;
+        Ok((full, subscriber))
+    }
+
+    /// A subscriber of `T` on `topic`, keeping the newest sample.
+    pub fn subscriber<T: Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        topic: &str,
+    ) -> Result<Latest<T>, BusError> {
+        let (full, subscriber) = self.subscriber_port::<T>(topic)?;
         Ok(Latest {
             service: full,
             subscriber,
@@ -181,12 +190,7 @@ impl Bus {
         &self,
         topic: &str,
     ) -> Result<Queue<T>, BusError> {
-        let (full, service) = self.typed_service::<T>(topic)?;
-        let subscriber = service
-            .subscriber_builder()
-            .buffer_size(SUBSCRIBER_BUFFER)
-            .create()
-            .map_err(|e| service_error(&full, "subscribe to", e))?;
+        let (full, subscriber) = self.subscriber_port::<T>(topic)?;
         Ok(Queue {
             service: full,
             subscriber,
