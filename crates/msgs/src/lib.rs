@@ -421,6 +421,32 @@ pub struct LoopStatus {
     pub _reserved: [u8; 7],
 }
 
+/// What a node beside the loop (perception, slam-lite) has done since it
+/// started (topics [`topics::PERCEPTION_STATUS`] and
+/// [`topics::SLAM_STATUS`]). The counters only grow, so the newest sample
+/// says everything the older ones did.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("skyframe::NodeStatus")
+)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct NodeStatus {
+    /// Capture time of the newest frame the node took (0: none yet).
+    pub t_ns: u64,
+    /// Frames taken from the camera topic.
+    pub frames_received: u64,
+    /// Results published (one per processed frame).
+    pub results_published: u64,
+    /// Frames dropped unprocessed because a newer one arrived while the
+    /// node was busy (the newest wins).
+    pub frames_dropped: u64,
+    /// Frames that failed (bad size, OpenCV error); each is logged.
+    pub frame_errors: u64,
+}
+
 /// The Bebop 2 stream's frame size; a camera frame never holds more bytes.
 pub const CAMERA_WIDTH_PX: u32 = 856;
 pub const CAMERA_HEIGHT_PX: u32 = 480;
@@ -474,15 +500,21 @@ pub mod topics {
     pub const LOOP_STATUS: &str = "loop_status";
     /// [`crate::CameraFrameHeader`] + BGR bytes from the drone link.
     pub const CAMERA_FRAME: &str = "camera/frame";
+    /// [`crate::NodeStatus`] from the perception node, whenever it changes.
+    pub const PERCEPTION_STATUS: &str = "perception/status";
+    /// [`crate::NodeStatus`] from the slam-lite node, whenever it changes.
+    pub const SLAM_STATUS: &str = "slam/status";
 
     /// Every topic, for tools that list or record them all.
-    pub const ALL: [&str; 6] = [
+    pub const ALL: [&str; 8] = [
         DETECTIONS,
         POSE,
         TELEMETRY,
         COMMAND,
         LOOP_STATUS,
         CAMERA_FRAME,
+        PERCEPTION_STATUS,
+        SLAM_STATUS,
     ];
 
     /// The full service name of `topic` for the daemon `instance`:
@@ -625,6 +657,23 @@ mod tests {
     }
 
     #[test]
+    fn topic_names_are_distinct_and_valid_in_service_names() {
+        let mut names = topics::ALL.to_vec();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), topics::ALL.len());
+        for topic in topics::ALL {
+            assert!(!topic.is_empty() && !topic.starts_with('/') && !topic.ends_with('/'));
+            assert!(
+                topic
+                    .bytes()
+                    .all(|b| b.is_ascii_lowercase() || b == b'_' || b == b'/'),
+                "{topic}"
+            );
+        }
+    }
+
+    #[test]
     fn service_names_are_namespaced() {
         assert_eq!(
             topics::service_name("test-7", topics::POSE),
@@ -644,6 +693,7 @@ mod tests {
             assert_eq!(TelemetryMsg::type_name(), "skyframe::TelemetryMsg");
             assert_eq!(DroneCommandMsg::type_name(), "skyframe::DroneCommandMsg");
             assert_eq!(LoopStatus::type_name(), "skyframe::LoopStatus");
+            assert_eq!(NodeStatus::type_name(), "skyframe::NodeStatus");
             assert_eq!(
                 CameraFrameHeader::type_name(),
                 "skyframe::CameraFrameHeader"

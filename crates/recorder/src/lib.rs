@@ -10,16 +10,18 @@
 //!   stays bounded and a writer killed mid-flight leaves a file that is readable
 //!   up to its last complete chunk.
 //! - For people, the same file carries Foxglove's well-known schemas
-//!   ([`channels`] lists the topics) and the resolved config as MCAP metadata.
+//!   ([`channels`] lists the topics), the nodes' status as self-describing
+//!   JSON ([`json`]) and the resolved config as MCAP metadata.
 //! - Reading never panics on a truncated or corrupt file: it returns a
 //!   [`ReadError`] that says at which byte, in which record, reading broke.
 
+pub mod json;
 pub mod reader;
 pub mod view;
 pub mod writer;
 
 pub use reader::{ReadError, RecordedMessage, RecordingReader};
-pub use writer::{Compression, Recorder, RecorderOptions, WriteError};
+pub use writer::{Compression, NodeKind, Recorder, RecorderOptions, WriteError};
 
 /// The format version of the exact loop channels; a reader refuses others.
 pub const LOOP_FORMAT_VERSION: &str = "1";
@@ -40,6 +42,10 @@ pub mod channels {
     pub const SCENE: &str = "/search/scene";
     /// Log lines as `foxglove.Log`.
     pub const LOG: &str = "/log";
+    /// The perception node's `NodeStatus` as JSON (`skyframe.NodeStatus`).
+    pub const PERCEPTION_STATUS: &str = "/perception/status";
+    /// The slam-lite node's `NodeStatus` as JSON (`skyframe.NodeStatus`).
+    pub const SLAM_STATUS: &str = "/slam/status";
 
     /// The message encoding of the exact loop channels.
     pub const LOOP_ENCODING: &str = "skyframe-postcard";

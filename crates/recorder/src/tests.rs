@@ -342,3 +342,103 @@ proptest! {
         prop_assert!(messages <= 2 * full.len());
     }
 }
+
+#[test]
+fn node_status_channels_are_named_after_their_topics() {
+    use skyframe_msgs::topics;
+    assert_eq!(
+        crate::NodeKind::Perception.status_channel(),
+        format!("/{}", topics::PERCEPTION_STATUS)
+    );
+    assert_eq!(
+        crate::NodeKind::Slam.status_channel(),
+        format!("/{}", topics::SLAM_STATUS)
+    );
+}
+
+#[test]
+fn node_status_channels_are_self_describing_json() {
+    use skyframe_msgs::NodeStatus;
+
+    use crate::NodeKind;
+
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("flight.mcap");
+    let mut recorder = write_ticks(&path, 3, Compression::Zstd);
+    let status = |k: u64| NodeStatus {
+        t_ns: k * 100_000_000,
+        frames_received: 3 * k,
+        results_published: 2 * k,
+        frames_dropped: k,
+        frame_errors: u64::MAX - k,
+    };
+    let written: Vec<(NodeKind, u64, NodeStatus)> = (0..5)
+        .map(|k| (NodeKind::Perception, k * 33_333_333, status(k)))
+        .chain([(NodeKind::Slam, 66_666_666, status(9))])
+        .collect();
+    for (node, t_ns, value) in &written {
+        recorder
+            .write_node_status(*node, *t_ns, value)
+            .expect("status");
+    }
+    recorder.finish().expect("finish");
+
+    // Through the mcap crate directly: the schema itself is in the file.
+    let bytes = std::fs::read(&path).expect("read");
+    let mut read = Vec::new();
+    for message in mcap::MessageStream::new(&bytes).expect("stream") {
+        let message = message.expect("message");
+        let topic = message.channel.topic.as_str();
+        if topic != channels::PERCEPTION_STATUS && topic != channels::SLAM_STATUS {
+            continue;
+        }
+        assert_eq!(message.channel.message_encoding, "json");
+        let schema = message.channel.schema.as_ref().expect("a schema");
+        assert_eq!(schema.name, "skyframe.NodeStatus");
+        assert_eq!(schema.encoding, "jsonschema");
+        let schema: serde_json::Value = serde_json::from_slice(&schema.data).expect("schema json");
+        let object: serde_json::Map<String, serde_json::Value> =
+            serde_json::from_slice(&message.data).expect("message json");
+        for name in schema["required"].as_array().expect("required") {
+            let name = name.as_str().expect("name");
+            assert!(object[name].is_u64(), "{name} in {object:?}");
+        }
+        assert_eq!(
+            object.len(),
+            schema["properties"].as_object().expect("properties").len()
+        );
+        let field = |name: &str| object[name].as_u64().expect("u64");
+        read.push((
+            topic.to_string(),
+            message.log_time,
+            NodeStatus {
+                t_ns: field("t_ns"),
+                frames_received: field("frames_received"),
+                results_published: field("results_published"),
+                frames_dropped: field("frames_dropped"),
+                frame_errors: field("frame_errors"),
+            },
+        ));
+    }
+    let expected: Vec<(String, u64, NodeStatus)> = written
+        .iter()
+        .map(|(node, t_ns, value)| (node.status_channel().to_string(), *t_ns, *value))
+        .collect();
+    assert_eq!(read, expected);
+
+    // skyframe's own reader sees the schema name and passes them through.
+    let mut names = std::collections::BTreeMap::new();
+    for message in RecordingReader::open(&path).expect("open") {
+        let message = message.expect("message");
+        names.insert(
+            message.channel.topic.to_string(),
+            message.channel.schema_name.clone(),
+        );
+    }
+    for topic in [channels::PERCEPTION_STATUS, channels::SLAM_STATUS] {
+        assert_eq!(
+            names.get(topic).cloned().flatten().as_deref(),
+            Some("skyframe.NodeStatus")
+        );
+    }
+}

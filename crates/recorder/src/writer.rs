@@ -16,7 +16,9 @@ use std::path::Path;
 use foxglove::Encode;
 use serde::Serialize;
 
-use crate::{LOOP_FORMAT_VERSION, channels, metadata, view};
+use skyframe_msgs::NodeStatus;
+
+use crate::{LOOP_FORMAT_VERSION, channels, json, metadata, view};
 
 /// Chunk compression.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
@@ -81,6 +83,23 @@ pub enum WriteError {
     },
 }
 
+/// A node beside the loop whose status the recording holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NodeKind {
+    Perception,
+    Slam,
+}
+
+impl NodeKind {
+    /// Its status channel in the recording.
+    pub fn status_channel(self) -> &'static str {
+        match self {
+            Self::Perception => channels::PERCEPTION_STATUS,
+            Self::Slam => channels::SLAM_STATUS,
+        }
+    }
+}
+
 /// One channel: its id and the next sequence number.
 struct ChannelSlot {
     id: u16,
@@ -98,6 +117,8 @@ pub struct Recorder {
     transforms: ChannelSlot,
     scene: ChannelSlot,
     log: ChannelSlot,
+    perception_status: ChannelSlot,
+    slam_status: ChannelSlot,
     /// Reused encode buffer (bounded by the largest message).
     buffer: Vec<u8>,
 }
@@ -181,6 +202,27 @@ impl Recorder {
         let scene =
             foxglove_channel::<foxglove::messages::SceneUpdate>(&mut writer, channels::SCENE)?;
         let log = foxglove_channel::<foxglove::messages::Log>(&mut writer, channels::LOG)?;
+        let status_schema = json::node_status_schema().to_string();
+        let status_schema_id = writer
+            .add_schema(
+                json::NODE_STATUS_SCHEMA_NAME,
+                json::SCHEMA_ENCODING,
+                status_schema.as_bytes(),
+            )
+            .map_err(mcap_err("schema"))?;
+        let mut status_channel = |topic: &'static str| -> Result<ChannelSlot, WriteError> {
+            let id = writer
+                .add_channel(
+                    status_schema_id,
+                    topic,
+                    json::MESSAGE_ENCODING,
+                    &BTreeMap::new(),
+                )
+                .map_err(mcap_err(topic))?;
+            Ok(ChannelSlot { id, sequence: 0 })
+        };
+        let perception_status = status_channel(channels::PERCEPTION_STATUS)?;
+        let slam_status = status_channel(channels::SLAM_STATUS)?;
 
         Ok(Self {
             writer,
@@ -192,6 +234,8 @@ impl Recorder {
             transforms,
             scene,
             log,
+            perception_status,
+            slam_status,
             buffer: Vec::new(),
         })
     }
@@ -301,6 +345,25 @@ impl Recorder {
             line: 0,
         };
         self.write_foxglove(Slot::Log, channels::LOG, t_ns, &message)
+    }
+
+    /// Records a node's status as JSON at `t_ns` (the tick it was read at).
+    pub fn write_node_status(
+        &mut self,
+        node: NodeKind,
+        t_ns: u64,
+        status: &NodeStatus,
+    ) -> Result<(), WriteError> {
+        let channel = node.status_channel();
+        let data = json::node_status_message(status).map_err(|error| WriteError::Encode {
+            channel,
+            reason: error.to_string(),
+        })?;
+        let slot = match node {
+            NodeKind::Perception => &mut self.perception_status,
+            NodeKind::Slam => &mut self.slam_status,
+        };
+        write_message(&mut self.writer, slot, channel, t_ns, &data)
     }
 
     /// Writes the last chunk, the summary and the footer.
