@@ -13,11 +13,10 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use skyframe_msgs::{CameraFrameHeader, Detections, topics};
+use skyframe_msgs::{CameraFrameHeader, Detections, NodeStatus, topics};
 use skyframe_perception::Detection;
 use skyframe_perception::eval::match_frame;
 use skyframe_runtime::bus::{Bus, Latest};
-use skyframe_runtime::nodes::{NodeStatus, PERCEPTION_STATUS_TOPIC};
 use skyframe_sim::Scene;
 use skyframe_sim::camera::{CameraPose, Intrinsics};
 
@@ -81,7 +80,7 @@ fn a_perception_process_serves_the_test_instance_and_stops_on_sigterm() {
     let bus = Bus::new(&instance, "test").expect("bus");
     let frames = bus.frame_publisher().expect("frames");
     let mut detections: Latest<Detections> = bus.subscriber(topics::DETECTIONS).expect("sub");
-    let mut status: Latest<NodeStatus> = bus.subscriber(PERCEPTION_STATUS_TOPIC).expect("sub");
+    let mut status: Latest<NodeStatus> = bus.subscriber(topics::PERCEPTION_STATUS).expect("sub");
     let scene = Scene::builtin("three-people").expect("scene");
     let pose = CameraPose {
         position_world_m: [0.0, 0.0, 1.2],

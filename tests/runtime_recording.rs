@@ -1,12 +1,15 @@
 //! Recordings as other tools and crashes see them: Python's `mcap` package
 //! (an independent implementation, installed by scripts/setup.sh) reads a
-//! `skyframe run` recording and decodes its Foxglove channels; a daemon
-//! killed with SIGKILL mid-flight leaves a file readable up to its last
-//! complete chunk; bad configs are rejected listing every error.
+//! `skyframe run` recording and decodes its Foxglove channels, and, for a
+//! run with the perception and slam nodes as threads, their status channels
+//! (JSON checked against the schema in the file); a daemon killed with
+//! SIGKILL mid-flight leaves a file readable up to its last complete chunk;
+//! bad configs are rejected listing every error.
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use skyframe_msgs::{NodeStatus, Tick};
 use skyframe_recorder::{ReadError, RecordingReader, channels};
 
 fn skyframe() -> Command {
@@ -29,6 +32,40 @@ fn write_config(dir: &std::path::Path, instance: &str, extra: &str) -> std::path
     path
 }
 
+/// Runs tests/mcap_reader.py on `recording`; its JSON report.
+fn python_report(recording: &std::path::Path) -> serde_json::Value {
+    let output = Command::new("python3")
+        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/mcap_reader.py"))
+        .arg(recording)
+        .output()
+        .expect("python3 (scripts/setup.sh installs the mcap package)");
+    assert!(
+        output.status.success(),
+        "python reader failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).expect("json")
+}
+
+/// `skyframe replay --check` on `recording` passes all `ticks`.
+fn assert_replays(recording: &std::path::Path, ticks: u64) {
+    let replay = skyframe()
+        .args(["replay", "--check"])
+        .arg(recording)
+        .output()
+        .expect("replay");
+    assert!(
+        replay.status.success(),
+        "{}",
+        String::from_utf8_lossy(&replay.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&replay.stdout);
+    assert!(
+        stdout.contains(&format!("replayed {ticks} ticks")),
+        "{stdout}"
+    );
+}
+
 #[test]
 fn python_mcap_reads_the_foxglove_channels() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -43,17 +80,7 @@ fn python_mcap_reads_the_foxglove_channels() {
         .expect("run skyframe");
     assert!(status.success());
 
-    let output = Command::new("python3")
-        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/mcap_reader.py"))
-        .arg(&recording)
-        .output()
-        .expect("python3 (scripts/setup.sh installs the mcap package)");
-    assert!(
-        output.status.success(),
-        "python reader failed: {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&output.stdout).expect("json");
+    let report = python_report(&recording);
     let channel = |topic: &str| report["channels"][topic].clone();
     for (topic, schema) in [
         (channels::CAMERA_IMAGE, "foxglove.CompressedImage"),
@@ -80,19 +107,120 @@ fn python_mcap_reads_the_foxglove_channels() {
         report["metadata"],
         serde_json::json!(["skyframe.config", "skyframe.recording"])
     );
+    // No node ran in lockstep: their status channels are declared, empty.
+    for topic in [channels::PERCEPTION_STATUS, channels::SLAM_STATUS] {
+        assert_eq!(channel(topic)["schema"], "skyframe.NodeStatus", "{report}");
+        assert_eq!(channel(topic)["count"], 0, "{report}");
+    }
 
     // And skyframe's own replay agrees with the file.
-    let replay = skyframe()
-        .args(["replay", "--check"])
+    assert_replays(&recording, 300);
+}
+
+#[test]
+fn a_run_with_node_threads_records_their_status() {
+    const TICKS: u64 = 120;
+    const FRAME_EVERY_TICKS: u64 = 10;
+    let dir = tempfile::tempdir().expect("tempdir");
+    // The Haar cascade finds the sim's people (HOG does not); the slam node
+    // runs on its defaults (it need not find the marker to count frames).
+    let config = write_config(
+        dir.path(),
+        &unique_instance("status"),
+        "[perception]\nenabled = true\ndetector = \"cascade\"\npath = \"/usr/share/opencv4/haarcascades/haarcascade_fullbody.xml\"\n[slam]\nenabled = true\n",
+    );
+    let recording = dir.path().join("flight.mcap");
+    let output = skyframe()
+        .args(["run", "--max-ticks", &TICKS.to_string(), "--config"])
+        .arg(&config)
+        .arg("--record")
         .arg(&recording)
         .output()
-        .expect("replay");
+        .expect("run skyframe");
     assert!(
-        replay.status.success(),
+        output.status.success(),
         "{}",
-        String::from_utf8_lossy(&replay.stderr)
+        String::from_utf8_lossy(&output.stderr)
     );
-    assert!(String::from_utf8_lossy(&replay.stdout).contains("replayed 300 ticks"));
+    // The sim renders a frame on ticks 0, 10, 20, ...
+    let frames_rendered = TICKS.div_ceil(FRAME_EVERY_TICKS);
+    let last_tick_ns = Tick::at_index(TICKS - 1).t_ns;
+
+    let report = python_report(&recording);
+    for topic in [channels::PERCEPTION_STATUS, channels::SLAM_STATUS] {
+        let channel = &report["channels"][topic];
+        assert_eq!(
+            channel["schema"], "skyframe.NodeStatus",
+            "{topic}: {report}"
+        );
+        assert_eq!(channel["schema_encoding"], "jsonschema", "{topic}");
+        assert_eq!(channel["encoding"], "json", "{topic}");
+        assert!(
+            channel["count"].as_u64().unwrap_or(0) > 0,
+            "{topic}: {report}"
+        );
+        assert_eq!(channel["fields"]["counters_nondecreasing"], true, "{topic}");
+        assert_eq!(channel["fields"]["log_times_increasing"], true, "{topic}");
+        let last = &channel["fields"]["last"];
+        let count = |name: &str| last[name].as_u64().expect(name);
+        let received = count("frames_received");
+        assert!(
+            (1..=frames_rendered).contains(&received),
+            "{topic}: {received} of {frames_rendered} frames: {last}"
+        );
+        // Every result or drop was a frame received (some may be in flight).
+        assert!(
+            count("results_published") + count("frames_dropped") <= received,
+            "{topic}: {last}"
+        );
+        assert_eq!(count("frame_errors"), 0, "{topic}: {last}");
+        assert!(
+            (1..=last_tick_ns).contains(&count("t_ns")),
+            "{topic}: {last}"
+        );
+    }
+
+    // skyframe's own reader: each status sits at a tick's time, at most one
+    // per tick and node, and differs from the one before.
+    let mut tick_times = std::collections::BTreeSet::new();
+    let mut statuses: std::collections::BTreeMap<String, Vec<(u64, NodeStatus)>> =
+        Default::default();
+    for message in RecordingReader::open(&recording).expect("open") {
+        let message = message.expect("message");
+        match &*message.channel.topic {
+            channels::LOOP_INPUTS => {
+                tick_times.insert(message.log_time_ns);
+            }
+            topic @ (channels::PERCEPTION_STATUS | channels::SLAM_STATUS) => {
+                let status: NodeStatus = serde_json::from_slice(&message.data).expect("status");
+                statuses
+                    .entry(topic.to_string())
+                    .or_default()
+                    .push((message.log_time_ns, status));
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(tick_times.len() as u64, TICKS);
+    assert_eq!(statuses.len(), 2, "{statuses:?}");
+    for (topic, recorded) in &statuses {
+        for pair in recorded.windows(2) {
+            let ((t0, s0), (t1, s1)) = (pair[0], pair[1]);
+            assert!(t0 < t1, "{topic}: two statuses at {t0}, {t1}");
+            assert_ne!(s0, s1, "{topic}: an unchanged status written twice");
+            assert!(s1.frames_received >= s0.frames_received, "{topic}");
+        }
+        for (t_ns, _) in recorded {
+            assert!(
+                tick_times.contains(t_ns),
+                "{topic}: {t_ns} is no tick's time"
+            );
+        }
+    }
+
+    // The status channels are not part of the loop's snapshot: the
+    // recording replays bit for bit.
+    assert_replays(&recording, TICKS);
 }
 
 #[test]

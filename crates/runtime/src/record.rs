@@ -4,17 +4,25 @@
 //! Contract: the loop never waits for the disk unless `QUEUE_TICKS` ticks are
 //! already queued (then it blocks: a loop snapshot is never dropped, and
 //! memory stays bounded). Camera frames are taken from the bus by the recorder
-//! thread itself, at most one per tick, and dropped rather than queued.
+//! thread itself, at most one per tick, and dropped rather than queued. So
+//! are the nodes' status topics: each tick the thread takes the newest
+//! `NodeStatus` of perception and of slam-lite and writes it, at the tick's
+//! time, when it differs from the last one written for that node (the
+//! counters only grow, so a status skipped in between loses nothing): at most
+//! one message per node per tick, none while nothing changes. They are not
+//! part of the loop's snapshot (the loop does not read them), so replay
+//! ignores them.
 
 use std::path::Path;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
 use serde::Serialize;
+use skyframe_msgs::{NodeStatus, topics};
 use skyframe_recorder::view::{Frames, LogLevel, Overlay, Rigid, SearchScene};
-use skyframe_recorder::{Recorder, RecorderOptions, WriteError};
+use skyframe_recorder::{NodeKind, Recorder, RecorderOptions, WriteError};
 
-use crate::bus::{Bus, BusError};
+use crate::bus::{Bus, BusError, Latest};
 use crate::logic::{LoopInputs, TickView};
 
 /// Ticks queued for the recorder thread before the loop waits for it.
@@ -53,7 +61,8 @@ enum Item<O> {
 /// What the recorder thread records besides the loop channels.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RecordSettings {
-    /// Record the camera frames published on this instance's bus.
+    /// Record the camera frames published on this instance's bus, and the
+    /// status of the nodes beside the loop (which need frames to run).
     pub frames_instance: Option<String>,
 }
 
@@ -153,6 +162,13 @@ fn record_thread<O: Serialize>(
         Some(bus) => Some(bus.frame_subscriber()?),
         None => None,
     };
+    let mut statuses = match &bus {
+        Some(bus) => vec![
+            NodeStatusFeed::new(bus, NodeKind::Perception, topics::PERCEPTION_STATUS)?,
+            NodeStatusFeed::new(bus, NodeKind::Slam, topics::SLAM_STATUS)?,
+        ],
+        None => Vec::new(),
+    };
     let mut last_pose_ns = None;
     let mut last_detections_ns = None;
     while let Ok(item) = receiver.recv() {
@@ -210,9 +226,101 @@ fn record_thread<O: Serialize>(
                         &bgr,
                     )?;
                 }
+                for feed in &mut statuses {
+                    feed.record_change(&mut recorder, t_ns)?;
+                }
             }
         }
     }
     recorder.finish()?;
     Ok(())
+}
+
+/// One node's status topic and the last status written for it.
+struct NodeStatusFeed {
+    node: NodeKind,
+    subscriber: Latest<NodeStatus>,
+    written: Option<NodeStatus>,
+}
+
+impl NodeStatusFeed {
+    fn new(bus: &Bus, node: NodeKind, topic: &str) -> Result<Self, BusError> {
+        Ok(Self {
+            node,
+            subscriber: bus.subscriber(topic)?,
+            written: None,
+        })
+    }
+
+    /// Writes the newest status at `t_ns` if it changed since the last one.
+    fn record_change(&mut self, recorder: &mut Recorder, t_ns: u64) -> Result<(), RecordError> {
+        if let Some(status) = self.subscriber.newest()?
+            && self.written != Some(status)
+        {
+            recorder.write_node_status(self.node, t_ns, &status)?;
+            self.written = Some(status);
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use skyframe_msgs::Tick;
+    use skyframe_recorder::{RecordingReader, channels};
+
+    use super::*;
+
+    fn status(frames_received: u64) -> NodeStatus {
+        NodeStatus {
+            t_ns: frames_received * 100_000_000,
+            frames_received,
+            results_published: frames_received / 2,
+            frames_dropped: frames_received / 3,
+            frame_errors: 0,
+        }
+    }
+
+    #[test]
+    fn the_newest_status_is_written_once_per_change() {
+        let instance = format!("test-record-status-{}", std::process::id());
+        let bus = Bus::new(&instance, "test").expect("bus");
+        let publisher = bus
+            .publisher::<NodeStatus>(topics::PERCEPTION_STATUS)
+            .expect("publisher");
+        let mut feed = NodeStatusFeed::new(&bus, NodeKind::Perception, topics::PERCEPTION_STATUS)
+            .expect("feed");
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("status.mcap");
+        let mut recorder =
+            Recorder::create(&path, &RecorderOptions::default(), "").expect("create");
+
+        // Per tick: the statuses published before it.
+        let published: [&[u64]; 6] = [&[], &[1, 2], &[], &[2], &[3], &[4, 5, 6]];
+        for (index, frames) in published.iter().enumerate() {
+            for &frames_received in *frames {
+                publisher.publish(status(frames_received)).expect("publish");
+            }
+            let t_ns = Tick::at_index(index as u64).t_ns;
+            feed.record_change(&mut recorder, t_ns).expect("record");
+        }
+        recorder.finish().expect("finish");
+
+        let mut recorded = Vec::new();
+        for message in RecordingReader::open(&path).expect("open") {
+            let message = message.expect("message");
+            if &*message.channel.topic == channels::PERCEPTION_STATUS {
+                let value: NodeStatus = serde_json::from_slice(&message.data).expect("json");
+                recorded.push((message.log_time_ns, value));
+            }
+        }
+        // Tick 1 writes the newer of two, ticks 2 and 3 see nothing new (3
+        // republishes the same status), tick 5 the newest of three.
+        let expected = vec![
+            (Tick::at_index(1).t_ns, status(2)),
+            (Tick::at_index(4).t_ns, status(3)),
+            (Tick::at_index(5).t_ns, status(6)),
+        ];
+        assert_eq!(recorded, expected);
+    }
 }

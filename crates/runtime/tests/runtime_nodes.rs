@@ -20,8 +20,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use skyframe_msgs::{
-    CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick,
-    TrackingState, topics,
+    CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, NodeStatus, Pose, TelemetryMsg,
+    Tick, TrackingState, topics,
 };
 use skyframe_perception::{
     CascadeConfig, Detection, Detector, Frame, PerceptionError, eval::match_frame,
@@ -30,9 +30,7 @@ use skyframe_runtime::bus::{Bus, FramePublisher, Latest};
 use skyframe_runtime::clock::SimClock;
 use skyframe_runtime::logic::{LoopInputs, LoopLogic, LoopOutput};
 use skyframe_runtime::node::{Node, NodeError};
-use skyframe_runtime::nodes::{
-    NodeStatus, NodeThread, PERCEPTION_STATUS_TOPIC, PerceptionNode, SLAM_STATUS_TOPIC, SlamNode,
-};
+use skyframe_runtime::nodes::{NodeThread, PerceptionNode, SlamNode};
 use skyframe_runtime::notify::Systemd;
 use skyframe_runtime::runner::{LoopRunner, RunOptions};
 use skyframe_sim::Scene;
@@ -122,7 +120,7 @@ fn perception_thread_finds_the_people_in_a_rendered_sim_frame() {
     let bus = Bus::new(&instance, "test").expect("bus");
     let frames = bus.frame_publisher().expect("frames");
     let mut detections: Latest<Detections> = bus.subscriber(topics::DETECTIONS).expect("sub");
-    let mut status: Latest<NodeStatus> = bus.subscriber(PERCEPTION_STATUS_TOPIC).expect("sub");
+    let mut status: Latest<NodeStatus> = bus.subscriber(topics::PERCEPTION_STATUS).expect("sub");
     let t_ns = 5 * Tick::PERIOD_NS;
     let (frame, truth) = sim_view(t_ns);
     publish(&frames, t_ns, frame.width_px, frame.height_px, &frame.bgr);
@@ -270,7 +268,7 @@ fn slam_thread_tracks_a_flight_past_the_marker_then_degrades_and_is_lost_on_blan
     publish(&frames, small_t_ns, 4, 2, &[0u8; 24]);
     let lost = wait_pose(&mut poses, small_t_ns);
     assert_eq!(lost.tracking(), Some(TrackingState::Lost));
-    let mut status: Latest<NodeStatus> = bus.subscriber(SLAM_STATUS_TOPIC).expect("sub");
+    let mut status: Latest<NodeStatus> = bus.subscriber(topics::SLAM_STATUS).expect("sub");
     let done = node.stop().expect("stop");
     let frames_sent = last + 1 + 3;
     assert_eq!(
@@ -433,7 +431,7 @@ fn the_loop_ticks_on_while_perception_is_stuck_and_stale_frames_are_counted() {
     // detector is still stuck on the first.
     let bus = Bus::new(&instance, "test").expect("bus");
     let frames = bus.frame_publisher().expect("frames");
-    let mut status: Latest<NodeStatus> = bus.subscriber(PERCEPTION_STATUS_TOPIC).expect("sub");
+    let mut status: Latest<NodeStatus> = bus.subscriber(topics::PERCEPTION_STATUS).expect("sub");
     for (k, tag) in [250u8, 251, 252].into_iter().enumerate() {
         publish(&frames, last_tick_ns + 1 + k as u64, 4, 4, &[tag; 48]);
         let want = stuck.frames_received + k as u64 + 1;

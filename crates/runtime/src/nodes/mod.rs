@@ -8,8 +8,9 @@
 //! waits for one (a slow node makes its results older, never the loop late).
 //! Every result carries the capture time (`t_ns`) of the frame it came from;
 //! nothing here reads a clock (the poll pause is a sleep, not a time read).
-//! Each node counts what it did in [`NodeStatus`] and publishes it on its
-//! status topic whenever it changes. [`NodeThread`] starts a node on a new
+//! Each node counts what it did in a `skyframe_msgs::NodeStatus` and
+//! publishes it on its status topic (`topics::PERCEPTION_STATUS`,
+//! `topics::SLAM_STATUS`) whenever it changes. [`NodeThread`] starts a node on a new
 //! thread, waits until its ports exist (or returns why it could not start),
 //! and stops it through a flag; [`run_until_stopped`] runs one on the calling
 //! thread, for the separate process. The `[perception]` and `[slam]` config
@@ -25,7 +26,7 @@ use std::sync::mpsc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use iceoryx2::prelude::ZeroCopySend;
+use skyframe_msgs::NodeStatus;
 
 pub use perception::{PerceptionNode, detections_message};
 pub use section::{PerceptionSection, RunAs, SlamSection};
@@ -33,34 +34,10 @@ pub use slam::{SlamNode, lost_pose};
 
 use crate::bus::{Bus, BusError, TopicPublisher};
 
-/// Topic of the perception node's [`NodeStatus`].
-pub const PERCEPTION_STATUS_TOPIC: &str = "perception/status";
-/// Topic of the slam-lite node's [`NodeStatus`].
-pub const SLAM_STATUS_TOPIC: &str = "slam/status";
-
 /// How long an idle node sleeps before it looks for a new frame again. Frames
 /// come at most at 30 Hz (33 ms apart), so 2 ms adds little latency and
 /// keeps an idle node's CPU use negligible.
 const POLL_INTERVAL: Duration = Duration::from_millis(2);
-
-/// What a node has done since it started (topic
-/// [`PERCEPTION_STATUS_TOPIC`] or [`SLAM_STATUS_TOPIC`]).
-#[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("skyframe::NodeStatus")]
-pub struct NodeStatus {
-    /// Capture time of the newest frame the node took (0: none yet).
-    pub t_ns: u64,
-    /// Frames taken from the camera topic.
-    pub frames_received: u64,
-    /// Results published (one per processed frame).
-    pub results_published: u64,
-    /// Frames dropped unprocessed because a newer one arrived while the
-    /// node was busy (the newest wins).
-    pub frames_dropped: u64,
-    /// Frames that failed (bad size, OpenCV error); each is logged.
-    pub frame_errors: u64,
-}
 
 /// Why a node could not start or had to stop.
 #[derive(Debug, thiserror::Error)]

@@ -9,15 +9,14 @@
 //! [`MAX_DETECTIONS`] boxes, the surest first. Confidences are the
 //! detector's own scale (docs/perception.md).
 
-use skyframe_msgs::{CameraFrameHeader, DetectionBox, Detections, MAX_DETECTIONS, topics};
+use skyframe_msgs::{
+    CameraFrameHeader, DetectionBox, Detections, MAX_DETECTIONS, NodeStatus, topics,
+};
 use skyframe_perception::{
     DetectionWorker, Detector, Frame, IouTracker, Submitted, Track, TrackerConfig,
 };
 
-use super::{
-    BesideLoop, NodeCounters, NodeRunError, NodeStatus, NodeThread, PERCEPTION_STATUS_TOPIC,
-    PerceptionSection,
-};
+use super::{BesideLoop, NodeCounters, NodeRunError, NodeThread, PerceptionSection};
 use crate::bus::{Bus, FrameSubscriber, TopicPublisher};
 
 /// The `Detections` message of one frame's tracks.
@@ -72,7 +71,7 @@ impl PerceptionNode {
             in_flight: Vec::new(),
             bus,
         };
-        let status = node.bus.publisher(PERCEPTION_STATUS_TOPIC)?;
+        let status = node.bus.publisher(topics::PERCEPTION_STATUS)?;
         Ok((node, status))
     }
 

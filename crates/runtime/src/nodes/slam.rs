@@ -19,13 +19,11 @@ use std::sync::mpsc::{self, Receiver, Sender};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 
-use skyframe_msgs::{Pose, TelemetryMsg, TrackingState, topics};
+use skyframe_msgs::{NodeStatus, Pose, TelemetryMsg, TrackingState, topics};
 use skyframe_perception::Frame;
 use skyframe_slam_lite::{CameraModel, MarkerConfig, PoseTracker, PoseTrackerConfig};
 
-use super::{
-    BesideLoop, NodeCounters, NodeRunError, NodeStatus, NodeThread, SLAM_STATUS_TOPIC, SlamSection,
-};
+use super::{BesideLoop, NodeCounters, NodeRunError, NodeThread, SlamSection};
 use crate::bus::{Bus, FrameSubscriber, Queue, TopicPublisher};
 
 /// The answer for a frame that could not be tracked at all.
@@ -120,7 +118,7 @@ impl SlamNode {
         let frames = bus.frame_subscriber()?;
         let telemetry = bus.queue(topics::TELEMETRY)?;
         let pose = bus.publisher(topics::POSE)?;
-        let status = bus.publisher(SLAM_STATUS_TOPIC)?;
+        let status = bus.publisher(topics::SLAM_STATUS)?;
         let shared: Shared = Arc::new((Mutex::new(Slot::default()), Condvar::new()));
         let (results_tx, results) = mpsc::channel();
         let (ready_tx, ready_rx) = mpsc::sync_channel(1);
