@@ -1,5 +1,5 @@
 //! The MCAP writer: one file, chunked and indexed, exact loop channels plus
-//! Foxglove's well-known schemas.
+//! Foxglove's well-known schemas and the nodes' status as JSON.
 //!
 //! Contract: `Recorder::create` writes the header and the metadata first, so
 //! even a file cut after its first chunk carries the config. Chunks are built
