@@ -1,13 +1,16 @@
 //! Position MPC solve time at the default 20-step horizon (the issue's target:
 //! p99 ≤ 3 ms). Criterion reports the mean/median; a plain measuring loop
-//! below prints the median and p99 over a closed-loop sequence of problems.
+//! below prints the median and p99 over a closed-loop sequence of problems,
+//! for clarabel alone (the reference) and for the default path (condensed
+//! active set, clarabel only when it cannot certify), with the fraction of
+//! problems the fast path solved.
 
 use std::hint::black_box;
 use std::time::Instant;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use skyframe_control::ControlConfig;
-use skyframe_control::mpc::{Mpc, MpcRequest, MpcState, Subject};
+use skyframe_control::mpc::{Mpc, MpcRequest, MpcSolver, MpcState, SolverPolicy, Subject};
 
 const SUBJECTS: [Subject; 3] = [
     Subject {
@@ -100,6 +103,7 @@ fn bench(c: &mut Criterion) {
     // the same work; the best of the three filters out preemption by other
     // processes on a shared machine, the raw samples include it.
     let mut mpc = Mpc::new(&cfg);
+    mpc.set_solver_policy(SolverPolicy::ClarabelOnly);
     let reps = 3;
     let mut times_us: Vec<f64> = Vec::new();
     let mut best_us = vec![f64::INFINITY; problems.len()];
@@ -111,7 +115,7 @@ fn bench(c: &mut Criterion) {
             let us = t0.elapsed().as_secs_f64() * 1e6;
             times_us.push(us);
             best_us[k] = best_us[k].min(us);
-            iterations.push(plan.iterations);
+            iterations.push(plan.solver.iterations());
         }
     }
     times_us.sort_by(f64::total_cmp);
@@ -119,7 +123,7 @@ fn bench(c: &mut Criterion) {
     iterations.sort_unstable();
     let q = |v: &[f64], f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
     println!(
-        "mpc 20-step solve (reused solver, update_q/A/b, 3 subjects): n={} median {:.0} us, p99 {:.0} us, max {:.0} us; \
+        "mpc 20-step solve, clarabel only (reused solver, update_q/A/b, 3 subjects): n={} median {:.0} us, p99 {:.0} us, max {:.0} us; \
          per-problem best of {reps}: median {:.0} us, p99 {:.0} us; IPM iterations median {} max {}",
         times_us.len(),
         q(&times_us, 0.5),
@@ -130,18 +134,59 @@ fn bench(c: &mut Criterion) {
         iterations[iterations.len() / 2],
         iterations[iterations.len() - 1]
     );
+    let mut fast = Mpc::new(&cfg);
+    let mut fast_times_us: Vec<f64> = Vec::new();
+    let mut fast_best_us = vec![f64::INFINITY; problems.len()];
+    let mut steps: Vec<u32> = Vec::new();
+    let mut fast_solved = 0usize;
+    for _ in 0..reps {
+        for (k, p) in problems.iter().enumerate() {
+            let t0 = Instant::now();
+            let plan = fast.solve(&request(&cfg, p)).expect("solves");
+            let us = t0.elapsed().as_secs_f64() * 1e6;
+            fast_times_us.push(us);
+            fast_best_us[k] = fast_best_us[k].min(us);
+            if let MpcSolver::ActiveSet { iterations } = plan.solver {
+                fast_solved += 1;
+                steps.push(iterations);
+            }
+        }
+    }
+    fast_times_us.sort_by(f64::total_cmp);
+    fast_best_us.sort_by(f64::total_cmp);
+    steps.sort_unstable();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    println!(
+        "mpc 20-step solve, default path (condensed active set, clarabel fallback): n={} mean {:.1} us, \
+         median {:.1} us, p99 {:.1} us, max {:.0} us; per-problem best of {reps}: median {:.1} us, p99 {:.1} us; \
+         fast path solved {}/{} ({:.1} %), active-set steps median {} max {}; clarabel mean {:.0} us",
+        fast_times_us.len(),
+        mean(&fast_times_us),
+        q(&fast_times_us, 0.5),
+        q(&fast_times_us, 0.99),
+        fast_times_us[fast_times_us.len() - 1],
+        q(&fast_best_us, 0.5),
+        q(&fast_best_us, 0.99),
+        fast_solved,
+        fast_times_us.len(),
+        100.0 * fast_solved as f64 / fast_times_us.len() as f64,
+        steps.get(steps.len() / 2).copied().unwrap_or(0),
+        steps.last().copied().unwrap_or(0),
+        mean(&times_us)
+    );
     let mut rebuild_us: Vec<f64> = problems
         .iter()
         .map(|p| {
             let t0 = Instant::now();
             let mut fresh = Mpc::new(&cfg);
+            fresh.set_solver_policy(SolverPolicy::ClarabelOnly);
             black_box(fresh.solve(&request(&cfg, p)).expect("solves"));
             t0.elapsed().as_secs_f64() * 1e6
         })
         .collect();
     rebuild_us.sort_by(f64::total_cmp);
     println!(
-        "mpc 20-step build + solve (new solver every tick): n={} median {:.0} us, p99 {:.0} us",
+        "mpc 20-step build + solve, clarabel only (new solver every tick): n={} median {:.0} us, p99 {:.0} us",
         rebuild_us.len(),
         q(&rebuild_us, 0.5),
         q(&rebuild_us, 0.99)
@@ -156,10 +201,17 @@ fn bench(c: &mut Criterion) {
             black_box(mpc.solve(&request(&cfg, &problems[i])).expect("solves"))
         })
     });
+    g.bench_function("mpc_solve_20_steps_default_path", |b| {
+        b.iter(|| {
+            i = (i + 1) % problems.len();
+            black_box(fast.solve(&request(&cfg, &problems[i])).expect("solves"))
+        })
+    });
     g.bench_function("mpc_build_and_solve_20_steps", |b| {
         b.iter(|| {
             i = (i + 1) % problems.len();
             let mut fresh = Mpc::new(&cfg);
+            fresh.set_solver_policy(SolverPolicy::ClarabelOnly);
             black_box(fresh.solve(&request(&cfg, &problems[i])).expect("solves"))
         })
     });

@@ -99,6 +99,7 @@ struct RunResult {
     /// Smallest (distance to a subject's cylinder − keep-out) seen.
     min_keep_out_margin_m: f64,
     fallbacks: usize,
+    /// Most interior-point iterations of a tick clarabel solved.
     max_iterations: u32,
 }
 
@@ -200,8 +201,9 @@ fn fly(
         if out.diagnostics.fallback.is_some() {
             res.fallbacks += 1;
         }
-        if let Some(it) = out.diagnostics.mpc_iterations {
-            res.max_iterations = res.max_iterations.max(it);
+        // Interior-point iterations only: the active-set path has its own cap.
+        if let Some(crate::MpcSolver::Clarabel { iterations, .. }) = out.diagnostics.mpc_solver {
+            res.max_iterations = res.max_iterations.max(iterations);
         }
         if out.settled && res.settle_time_s.is_none() {
             res.settle_time_s = Some(tick.t_s());

@@ -10,6 +10,7 @@
 //! only iteration counts. `docs/control.md` describes the controller,
 //! `docs/failsafe.md` the timing contract.
 
+pub mod active_set;
 pub mod config;
 pub mod failsafe;
 pub mod model;
@@ -27,7 +28,7 @@ use skyframe_msgs::link::{DroneCommand, FlyingState, PilotCommand, Telemetry};
 
 pub use config::{Aabb, ConfigError, ControlConfig};
 pub use failsafe::{Action, FlightState, MissionEvent, Reason, Trigger};
-pub use mpc::{MpcError, Subject};
+pub use mpc::{FastPathMiss, MpcError, MpcSolver, Subject};
 pub use servo::FramingMeasurement;
 
 use failsafe::{Failsafe, FailsafeInputs};
@@ -92,8 +93,11 @@ pub enum Fallback {
 /// Numbers for logs and tests.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Diagnostics {
-    /// Interior-point iterations of this tick's solve.
+    /// Iterations of this tick's solve: active-set steps or interior-point
+    /// iterations, whichever path `mpc_solver` names.
     pub mpc_iterations: Option<u32>,
+    /// The path that solved this tick's QP.
+    pub mpc_solver: Option<MpcSolver>,
     /// Largest soft-constraint slack of the plan (0 when every constraint is met).
     pub mpc_max_slack: Option<f64>,
     pub fallback: Option<Fallback>,
@@ -327,7 +331,8 @@ impl Controller {
                 };
                 match self.mpc.solve(&req) {
                     Ok(plan) => {
-                        diagnostics.mpc_iterations = Some(plan.iterations);
+                        diagnostics.mpc_iterations = Some(plan.solver.iterations());
+                        diagnostics.mpc_solver = Some(plan.solver);
                         diagnostics.mpc_max_slack = Some(plan.max_slack);
                         plan.command
                     }

@@ -1,4 +1,5 @@
-//! Position MPC: one quadratic program per tick, solved by clarabel.
+//! Position MPC: one quadratic program per tick, solved exactly by a fast
+//! dense active-set path when it can be certified, else by clarabel.
 //!
 //! Contract (`docs/control.md` §2 writes the maths out):
 //! - Decision vector `z = [u₀ … u_{N−1} | x₁ … x_N | σ₁ … σ_N | τ₁ … τ_N]`: per stage the
@@ -16,6 +17,15 @@
 //! - One clarabel solver is kept per problem structure (number of subjects)
 //!   and re-used through `update_q` / `update_A` / `update_b`; the structure
 //!   changes only when the subject count does, which rebuilds it.
+//! - Fast path (§2.6): the states are affine in the inputs, so with every
+//!   slack at zero the problem condenses to a dense strictly convex QP in the
+//!   3N inputs with a constant Hessian (factored once in [`Mpc::new`]). It is
+//!   solved by the Goldfarb–Idnani dual method ([`crate::active_set`]) and its
+//!   optimum is accepted only if it is provably the optimum of this tick's soft
+//!   QP too: per stage the multipliers of the horizontal rows, and those of the
+//!   vertical fence rows, each sum to at most `slack_linear`. Otherwise (hard
+//!   QP infeasible, step cap, certificate failed) clarabel solves the soft QP
+//!   as before. [`MpcPlan::solver`] says which path answered.
 //! - No clock: the report carries iteration counts, never times.
 
 use clarabel::algebra::CscMatrix;
@@ -24,6 +34,7 @@ use clarabel::solver::{
 };
 use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 
+use crate::active_set::{ActiveSetError, Constraints, Factor, Workspace};
 use crate::config::{Aabb, ControlConfig, MpcConfig};
 use crate::model::{DiscreteModel, lqr_terminal_xy, lqr_terminal_z};
 
@@ -64,12 +75,61 @@ pub struct MpcRequest<'a> {
 pub struct MpcPlan {
     /// World tilt x, world tilt y (rad), vertical speed (m/s).
     pub command: [f64; 3],
-    pub iterations: u32,
+    /// Which path solved this tick's QP, with its iteration count.
+    pub solver: MpcSolver,
     /// Largest soft-constraint slack in the plan; > 0 means the plan predicts
     /// a constraint cannot be met (m or m/s).
     pub max_slack: f64,
     /// Predicted positions of stages 1..=N.
     pub predicted_positions_m: Vec<[f64; 3]>,
+}
+
+/// The path that produced a plan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MpcSolver {
+    /// The condensed hard QP by the dual active-set method, certified optimal
+    /// for the soft QP; `iterations` counts its add/drop steps.
+    ActiveSet { iterations: u32 },
+    /// clarabel on the full soft QP; `iterations` are interior-point
+    /// iterations, `why` says why the fast path did not answer.
+    Clarabel { iterations: u32, why: FastPathMiss },
+}
+
+impl MpcSolver {
+    /// The iterations of whichever path answered.
+    pub fn iterations(&self) -> u32 {
+        match *self {
+            Self::ActiveSet { iterations } | Self::Clarabel { iterations, .. } => iterations,
+        }
+    }
+}
+
+/// Why the active-set path handed the tick to clarabel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FastPathMiss {
+    /// [`SolverPolicy::ClarabelOnly`].
+    Forced,
+    /// The Hessian did not factor (cannot happen for a validated config).
+    NoFactor,
+    /// The constraints cannot all hold with zero slack.
+    HardInfeasible,
+    /// The active-set step cap was reached.
+    StepLimit,
+    /// The iterate stopped being finite (absurdly large inputs).
+    NonFinite,
+    /// The hard optimum is not the soft optimum: some stage's multipliers sum
+    /// above `slack_linear`, so a slack pays off.
+    SlackPaysOff,
+}
+
+/// Which paths [`Mpc::solve`] may use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SolverPolicy {
+    /// The active-set path first, clarabel when it cannot certify.
+    #[default]
+    Auto,
+    /// clarabel only (the reference the fast path is tested and benched against).
+    ClarabelOnly,
 }
 
 /// Why no plan came out.
@@ -102,6 +162,13 @@ pub struct Mpc {
     last_plan_xy: Vec<[f64; 2]>,
     /// Solver rebuilds so far (structure changes), for diagnostics and tests.
     pub rebuilds: u64,
+    policy: SolverPolicy,
+    /// clarabel's gap and feasibility tolerance (1e-6; tests tighten it to
+    /// compare the two paths well below the flight tolerance).
+    clarabel_tol: f64,
+    /// The condensed problem's constant parts; `None` if the Hessian did not factor.
+    condensed: Option<Condensed>,
+    fast_buffers: FastBuffers,
 }
 
 impl Mpc {
@@ -135,9 +202,19 @@ impl Mpc {
             solver: None,
             last_plan_xy: Vec::new(),
             rebuilds: 0,
+            policy: SolverPolicy::Auto,
+            clarabel_tol: 1e-6,
+            condensed: None,
+            fast_buffers: FastBuffers::default(),
         };
         mpc.p = mpc.build_p();
+        mpc.condensed = Condensed::new(&mpc.model, mpc.n(), &mpc.p);
         mpc
+    }
+
+    /// Choose which paths [`Mpc::solve`] may use (default [`SolverPolicy::Auto`]).
+    pub fn set_solver_policy(&mut self, policy: SolverPolicy) {
+        self.policy = policy;
     }
 
     /// The prediction model (one tick).
@@ -436,10 +513,10 @@ impl Mpc {
             .input_sparse_dropzeros(false)
             .max_iter(self.cfg.max_iterations)
             // Centimetre-level plans need far less than the 1e-8 defaults.
-            .tol_gap_abs(1e-6)
-            .tol_gap_rel(1e-6)
-            .tol_feas(1e-6)
-            .tol_ktratio(1e-5)
+            .tol_gap_abs(self.clarabel_tol)
+            .tol_gap_rel(self.clarabel_tol)
+            .tol_feas(self.clarabel_tol)
+            .tol_ktratio(10.0 * self.clarabel_tol)
             .iterative_refinement_reltol(1e-10)
             .iterative_refinement_abstol(1e-10)
             .iterative_refinement_max_iter(3)
@@ -452,9 +529,33 @@ impl Mpc {
     pub fn solve(&mut self, req: &MpcRequest) -> Result<MpcPlan, MpcError> {
         check_request(req)?;
         let normals = self.keep_out_normals(req);
-        let q = self.build_q(req.target_m, req.previous_command);
-        let (a, b, cones) = self.build_constraints(req, &normals);
+        let fast = match self.policy {
+            SolverPolicy::Auto => self.solve_active_set(req, &normals),
+            SolverPolicy::ClarabelOnly => Err(FastPathMiss::Forced),
+        };
+        let plan = match fast {
+            Ok(plan) => plan,
+            Err(miss) => self.solve_clarabel(req, &normals, miss)?,
+        };
+        self.last_plan_xy = plan
+            .predicted_positions_m
+            .iter()
+            .map(|p| [p[0], p[1]])
+            .collect();
+        Ok(plan)
+    }
+
+    /// The soft QP by clarabel (the reference path); `miss` is why the fast
+    /// path did not answer.
+    fn solve_clarabel(
+        &mut self,
+        req: &MpcRequest,
+        normals: &[[f64; 2]],
+        miss: FastPathMiss,
+    ) -> Result<MpcPlan, MpcError> {
         let ns = req.subjects.len();
+        let q = self.build_q(req.target_m, req.previous_command);
+        let (a, b, cones) = self.build_constraints(req, normals);
         let reuse = matches!(&self.solver, Some((count, _)) if *count == ns);
         if reuse {
             if let Some((_, solver)) = self.solver.as_mut() {
@@ -505,14 +606,395 @@ impl Mpc {
         let max_slack = (1..=n)
             .flat_map(|k| [x[self.is(k)], x[self.iz_slack(k)]])
             .fold(0.0, f64::max);
-        self.last_plan_xy = predicted_positions_m.iter().map(|p| [p[0], p[1]]).collect();
         Ok(MpcPlan {
             command,
-            iterations,
+            solver: MpcSolver::Clarabel {
+                iterations,
+                why: miss,
+            },
             max_slack,
             predicted_positions_m,
         })
     }
+
+    /// The fast path (`docs/control.md` §2.6): the condensed hard QP by the
+    /// dual active-set method, accepted only with the soft-optimality
+    /// certificate.
+    fn solve_active_set(
+        &mut self,
+        req: &MpcRequest,
+        normals: &[[f64; 2]],
+    ) -> Result<MpcPlan, FastPathMiss> {
+        let mut buffers = std::mem::take(&mut self.fast_buffers);
+        let result = self.active_set_with(req, normals, &mut buffers);
+        self.fast_buffers = buffers;
+        result
+    }
+
+    fn active_set_with(
+        &self,
+        req: &MpcRequest,
+        normals: &[[f64; 2]],
+        buf: &mut FastBuffers,
+    ) -> Result<MpcPlan, FastPathMiss> {
+        let Some(cond) = &self.condensed else {
+            return Err(FastPathMiss::NoFactor);
+        };
+        let n = self.n();
+        let nu = NU * n;
+        self.free_response(req, &mut buf.x_bar);
+        // g = Mᵀ(P m + q) with z = M u + m, m = (0, x̄, 0, 0): the soft QP's
+        // objective at zero slack, up to a constant.
+        let q = self.build_q(req.target_m, req.previous_command);
+        buf.offset.clear();
+        buf.offset.resize(self.n_vars(), 0.0);
+        buf.offset[nu..nu + NX * n].copy_from_slice(&buf.x_bar);
+        buf.gradient_full.clear();
+        buf.gradient_full.extend_from_slice(&q);
+        sym_upper_mul_add(&self.p, &buf.offset, &mut buf.gradient_full);
+        buf.gradient.clear();
+        buf.gradient.extend_from_slice(&buf.gradient_full[..nu]);
+        cond.add_gamma_t(&buf.gradient_full[nu..nu + NX * n], &mut buf.gradient);
+        self.hard_rows(req, normals, &mut buf.rows);
+        let mut problem = HardProblem {
+            cond,
+            rows: &buf.rows,
+            x_bar: &buf.x_bar,
+            trajectory: &mut buf.trajectory,
+        };
+        let outcome = buf
+            .workspace
+            .solve(&cond.factor, &buf.gradient, &mut problem, cond.max_steps)
+            .map_err(|e| match e {
+                ActiveSetError::Infeasible { .. } => FastPathMiss::HardInfeasible,
+                ActiveSetError::StepLimit { .. } => FastPathMiss::StepLimit,
+                ActiveSetError::NonFinite | ActiveSetError::Dimension { .. } => {
+                    FastPathMiss::NonFinite
+                }
+            })?;
+        // Certificate: with σ = τ = 0 the soft QP's KKT conditions hold iff
+        // each stage's slack multiplier ν = slack_linear − Σλ is ≥ 0.
+        buf.stage_sums.clear();
+        buf.stage_sums.resize(2 * n, 0.0);
+        let ws = &buf.workspace;
+        for (&row, &lambda) in ws.active.iter().zip(&ws.multipliers) {
+            if let Some(slot) = buf.rows[row].kind.slack_slot() {
+                buf.stage_sums[slot] += lambda;
+            }
+        }
+        if buf
+            .stage_sums
+            .iter()
+            .any(|&sum| sum > self.cfg.slack_linear)
+        {
+            return Err(FastPathMiss::SlackPaysOff);
+        }
+        cond.trajectory(&buf.x_bar, &ws.u, &mut buf.trajectory);
+        let x = &buf.trajectory;
+        if x.iter().any(|v| !v.is_finite()) {
+            return Err(FastPathMiss::NonFinite);
+        }
+        let u_max = [self.max_tilt_rad, self.max_tilt_rad, self.max_vz_m_s];
+        // Bounds hold to FEASIBILITY_TOL; clamp the rest off.
+        let command = [0, 1, 2].map(|i| ws.u[i].clamp(-u_max[i], u_max[i]));
+        let predicted_positions_m = (0..n)
+            .map(|k| [x[NX * k], x[NX * k + 3], x[NX * k + 6]])
+            .collect();
+        Ok(MpcPlan {
+            command,
+            solver: MpcSolver::ActiveSet {
+                iterations: outcome.steps,
+            },
+            max_slack: 0.0,
+            predicted_positions_m,
+        })
+    }
+
+    /// The states with every input zero, `x̄` (stage k's state j at `8(k−1)+j`).
+    fn free_response(&self, req: &MpcRequest, out: &mut Vec<f64>) {
+        let s = &req.state;
+        let d = req.disturbance_m_s2;
+        let mut axes = [0, 1].map(|a| [s.position_m[a], s.velocity_m_s[a], s.tilt_world_rad[a]]);
+        let mut vertical = [s.position_m[2], s.velocity_m_s[2]];
+        out.clear();
+        for _ in 0..self.n() {
+            for (a, x) in axes.iter_mut().enumerate() {
+                *x = self.model.step_xy(*x, 0.0, d[a]);
+                out.extend_from_slice(x);
+            }
+            vertical = self.model.step_z(vertical, 0.0, d[2]);
+            out.extend_from_slice(&vertical);
+        }
+    }
+
+    /// The hard QP's rows, in the order of [`Mpc::build_constraints`]'s
+    /// inequality rows without the slack signs, each `a(z) ≤ rhs` with
+    /// `rhs` its `b` entry.
+    fn hard_rows(&self, req: &MpcRequest, normals: &[[f64; 2]], rows: &mut Vec<HardRow>) {
+        let n = self.n();
+        let ns = req.subjects.len();
+        rows.clear();
+        let u_max = [self.max_tilt_rad, self.max_tilt_rad, self.max_vz_m_s];
+        for k in 0..n {
+            for (i, &lim) in u_max.iter().enumerate() {
+                for sign in [1.0, -1.0] {
+                    rows.push(HardRow {
+                        kind: RowKind::Input { k, i, sign },
+                        rhs: lim,
+                    });
+                }
+            }
+        }
+        let t = self.cfg.tightening_m;
+        let lo = req.fence.min_m.map(|v| v + t);
+        let hi = req.fence.max_m.map(|v| v - t);
+        let pos_col = [0, 3, 6];
+        for k in 1..=n {
+            for i in 0..3 {
+                let j = pos_col[i];
+                rows.push(HardRow {
+                    kind: RowKind::State { k, j, sign: 1.0 },
+                    rhs: hi[i],
+                });
+                rows.push(HardRow {
+                    kind: RowKind::State { k, j, sign: -1.0 },
+                    rhs: -lo[i],
+                });
+            }
+            for j in [1, 4] {
+                for sign in [1.0, -1.0] {
+                    rows.push(HardRow {
+                        kind: RowKind::State { k, j, sign },
+                        rhs: self.cfg.max_speed_m_s,
+                    });
+                }
+            }
+            for (jx, s) in req.subjects.iter().enumerate() {
+                let normal = normals[(k - 1) * ns + jx];
+                let c = s.floor_position_m;
+                let r = s.radius_m + self.cfg.keep_out_m + t;
+                rows.push(HardRow {
+                    kind: RowKind::KeepOut { k, normal },
+                    rhs: -(r + normal[0] * c[0] + normal[1] * c[1]),
+                });
+            }
+        }
+    }
+}
+
+/// `y += P x` for a symmetric matrix stored as its upper triangle.
+fn sym_upper_mul_add(p: &CscMatrix<f64>, x: &[f64], y: &mut [f64]) {
+    for col in 0..p.n {
+        for idx in p.colptr[col]..p.colptr[col + 1] {
+            let (row, v) = (p.rowval[idx], p.nzval[idx]);
+            y[row] += v * x[col];
+            if row != col {
+                y[col] += v * x[row];
+            }
+        }
+    }
+}
+
+/// The condensed problem's constant parts (`docs/control.md` §2.6): the
+/// Markov parameters `A^m B` (the model is time-invariant, so `Γ` is block
+/// Toeplitz and these define it) and the factored Hessian `H = MᵀPM`.
+struct Condensed {
+    markov_xy: Vec<Vector3<f64>>,
+    markov_z: Vec<Vector2<f64>>,
+    factor: Factor,
+    /// Active-set step cap before clarabel takes over.
+    max_steps: u32,
+}
+
+impl Condensed {
+    fn new(model: &DiscreteModel, n: usize, p: &CscMatrix<f64>) -> Option<Self> {
+        let mut markov_xy = Vec::with_capacity(n);
+        let mut markov_z = Vec::with_capacity(n);
+        let (mut gxy, mut gz) = (model.b_xy, model.b_z);
+        for _ in 0..n {
+            markov_xy.push(gxy);
+            markov_z.push(gz);
+            gxy = model.a_xy * gxy;
+            gz = model.a_z * gz;
+        }
+        let nu = NU * n;
+        let nv = p.n;
+        // M maps u onto the decision vector at zero slack: [I; Γ; 0; 0].
+        let mut m = nalgebra::DMatrix::<f64>::zeros(nv, nu);
+        for c in 0..nu {
+            m[(c, c)] = 1.0;
+        }
+        let mut cond = Self {
+            markov_xy,
+            markov_z,
+            factor: Factor::new(1, &[1.0])?,
+            // Every step adds or drops one of at most nu independent normals;
+            // a few drops per addition is generous.
+            max_steps: u32::try_from(4 * nu).unwrap_or(u32::MAX),
+        };
+        let mut column = vec![0.0; NX * n];
+        let zeros = vec![0.0; NX * n];
+        let mut unit = vec![0.0; nu];
+        for c in 0..nu {
+            unit[c] = 1.0;
+            cond.trajectory(&zeros, &unit, &mut column);
+            unit[c] = 0.0;
+            for (r, v) in column.iter().enumerate() {
+                m[(nu + r, c)] = *v;
+            }
+        }
+        let mut p_dense = nalgebra::DMatrix::<f64>::zeros(nv, nv);
+        for col in 0..p.n {
+            for idx in p.colptr[col]..p.colptr[col + 1] {
+                let (row, v) = (p.rowval[idx], p.nzval[idx]);
+                p_dense[(row, col)] += v;
+                if row != col {
+                    p_dense[(col, row)] += v;
+                }
+            }
+        }
+        let h = m.transpose() * p_dense * &m;
+        let h = (&h + h.transpose()) * 0.5;
+        cond.factor = Factor::new(nu, h.as_slice())?;
+        Some(cond)
+    }
+
+    /// `out = x̄ + Γu`: stage k's state j at `8(k−1)+j`.
+    fn trajectory(&self, x_bar: &[f64], u: &[f64], out: &mut Vec<f64>) {
+        out.clear();
+        out.extend_from_slice(x_bar);
+        let n = self.markov_xy.len();
+        for k in 1..=n {
+            let base = NX * (k - 1);
+            for j in 0..k {
+                let (gxy, gz) = (&self.markov_xy[k - 1 - j], &self.markov_z[k - 1 - j]);
+                for axis in 0..2 {
+                    let uj = u[NU * j + axis];
+                    for c in 0..3 {
+                        out[base + 3 * axis + c] += gxy[c] * uj;
+                    }
+                }
+                let w = u[NU * j + 2];
+                out[base + 6] += gz[0] * w;
+                out[base + 7] += gz[1] * w;
+            }
+        }
+    }
+
+    /// `out += Γᵀ v` for `v` over the states.
+    fn add_gamma_t(&self, v: &[f64], out: &mut [f64]) {
+        let n = self.markov_xy.len();
+        for j in 0..n {
+            for k in j + 1..=n {
+                let base = NX * (k - 1);
+                let (gxy, gz) = (&self.markov_xy[k - 1 - j], &self.markov_z[k - 1 - j]);
+                for axis in 0..2 {
+                    out[NU * j + axis] +=
+                        (0..3).map(|c| gxy[c] * v[base + 3 * axis + c]).sum::<f64>();
+                }
+                out[NU * j + 2] += gz[0] * v[base + 6] + gz[1] * v[base + 7];
+            }
+        }
+    }
+
+    /// `out += coef · ∂(state j of stage k)/∂u`, one row of Γ.
+    fn add_state_row(&self, k: usize, j: usize, coef: f64, out: &mut [f64]) {
+        for (i, slot) in (0..k).map(|i| (i, k - 1 - i)) {
+            let (axis, g) = if j < 6 {
+                (j / 3, self.markov_xy[slot][j % 3])
+            } else {
+                (2, self.markov_z[slot][j - 6])
+            };
+            out[NU * i + axis] += coef * g;
+        }
+    }
+}
+
+/// A row `a(z) ≤ rhs` of the hard QP; `a` reads the inputs and the
+/// trajectory `x̄ + Γu`.
+#[derive(Debug, Clone, Copy)]
+struct HardRow {
+    kind: RowKind,
+    rhs: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum RowKind {
+    /// `sign · u` of input `i` at stage `k` (0-based): a hard bound.
+    Input { k: usize, i: usize, sign: f64 },
+    /// `sign · x` of state `j` at stage `k` (1-based): fence or speed, soft.
+    State { k: usize, j: usize, sign: f64 },
+    /// `−normal · (p_x, p_y)` at stage `k` (1-based): keep-out, soft.
+    KeepOut { k: usize, normal: [f64; 2] },
+}
+
+impl RowKind {
+    /// The slack this row shares in the soft QP: `2(k−1)` for σ_k, `2(k−1)+1`
+    /// for τ_k (the vertical fence rows), `None` for hard rows.
+    fn slack_slot(&self) -> Option<usize> {
+        match *self {
+            Self::Input { .. } => None,
+            Self::State { k, j, .. } => Some(2 * (k - 1) + usize::from(j == 6)),
+            Self::KeepOut { k, .. } => Some(2 * (k - 1)),
+        }
+    }
+
+    fn value(&self, u: &[f64], x: &[f64]) -> f64 {
+        match *self {
+            Self::Input { k, i, sign } => sign * u[NU * k + i],
+            Self::State { k, j, sign } => sign * x[NX * (k - 1) + j],
+            Self::KeepOut { k, normal } => {
+                -normal[0] * x[NX * (k - 1)] - normal[1] * x[NX * (k - 1) + 3]
+            }
+        }
+    }
+}
+
+/// The hard QP in the active-set solver's form `n_iᵀu ≥ b_i`:
+/// `s_i = rhs_i − a_i(z)`, `n_i = −∂a_i/∂u`.
+struct HardProblem<'a> {
+    cond: &'a Condensed,
+    rows: &'a [HardRow],
+    x_bar: &'a [f64],
+    trajectory: &'a mut Vec<f64>,
+}
+
+impl Constraints for HardProblem<'_> {
+    fn count(&self) -> usize {
+        self.rows.len()
+    }
+
+    fn slacks(&mut self, u: &[f64], s: &mut [f64]) {
+        self.cond.trajectory(self.x_bar, u, self.trajectory);
+        for (row, si) in self.rows.iter().zip(s.iter_mut()) {
+            *si = row.rhs - row.kind.value(u, self.trajectory);
+        }
+    }
+
+    fn normal(&self, i: usize, normal: &mut [f64]) {
+        normal.fill(0.0);
+        match self.rows[i].kind {
+            RowKind::Input { k, i, sign } => normal[NU * k + i] = -sign,
+            RowKind::State { k, j, sign } => self.cond.add_state_row(k, j, -sign, normal),
+            RowKind::KeepOut { k, normal: nrm } => {
+                self.cond.add_state_row(k, 0, nrm[0], normal);
+                self.cond.add_state_row(k, 3, nrm[1], normal);
+            }
+        }
+    }
+}
+
+/// Per-tick buffers of the fast path, kept to avoid re-allocation.
+#[derive(Default)]
+struct FastBuffers {
+    workspace: Workspace,
+    rows: Vec<HardRow>,
+    x_bar: Vec<f64>,
+    trajectory: Vec<f64>,
+    offset: Vec<f64>,
+    gradient_full: Vec<f64>,
+    gradient: Vec<f64>,
+    stage_sums: Vec<f64>,
 }
 
 fn check_request(req: &MpcRequest) -> Result<(), MpcError> {
@@ -538,6 +1020,10 @@ fn check_request(req: &MpcRequest) -> Result<(), MpcError> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+#[path = "mpc_fast_tests.rs"]
+mod fast_tests;
 
 #[cfg(test)]
 mod tests {
@@ -613,6 +1099,7 @@ mod tests {
     fn solver_is_reused_per_structure() {
         let cfg = ControlConfig::default();
         let mut mpc = Mpc::new(&cfg);
+        mpc.set_solver_policy(SolverPolicy::ClarabelOnly);
         let one = [Subject {
             floor_position_m: [2.5, 0.0],
             radius_m: 0.2,
