@@ -1,6 +1,6 @@
-//! Flight control for skyframe: position MPC (clarabel) with geofence and
-//! keep-out around people, yaw visual servo, PCMD mapping, and the mission /
-//! failsafe state machine.
+//! Flight control for skyframe: position MPC (condensed active set, clarabel
+//! fallback) with geofence and keep-out around people, yaw visual servo, PCMD
+//! mapping, and the mission / failsafe state machine.
 //!
 //! Contract: pure and deterministic. [`Controller::step`] takes the tick (its
 //! injected time) and plain inputs and returns the pilot command, the flight
