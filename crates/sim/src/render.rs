@@ -1,12 +1,18 @@
 //! The camera renderer: a simple but recognisable 856×480 frame.
 //!
-//! Contract: ray-casts, per pixel centre, a checkered floor (0.5 m tiles) with
-//! the scene's ArUco marker on it (OpenCV DICT_4X4_50: a one-cell black
-//! border around the id's 4×4 bits, a one-cell white quiet zone; the
-//! printed marker's top towards the marker's +y, as OpenCV draws it), a
-//! back wall behind the people, and each person as a shaded figure (a
-//! cylinder body of the person's width with darker legs and a coloured shirt,
-//! a head sphere at the top of the person's height), lit by one fixed light.
+//! Contract: ray-casts, per pixel centre, a floor with the scene's ArUco
+//! marker on it (OpenCV DICT_4X4_50: a one-cell black border around the id's
+//! 4×4 bits, a one-cell white quiet zone; the printed marker's top towards
+//! the marker's +y, as OpenCV draws it), a back wall behind the people, and
+//! each person as a shaded figure (a cylinder body of the person's width with
+//! darker legs and a coloured shirt, a head sphere at the top of the person's
+//! height), lit by one fixed light. Floor and wall carry a fixed,
+//! non-repeating texture (hashed value noise in three octaves, 0.8 m, 0.27 m
+//! and 0.09 m cells, sharpened into blobs), so that visual odometry finds
+//! distinct corners wherever the camera looks; an octave whose cells would
+//! be under a few pixels where the ray hits fades to its mean, so far and
+//! grazing surfaces do not alias. The texture depends only on the surface
+//! point, never on the camera, so every view of a spot agrees.
 //! Output: 8-bit BGR, row-major, top-left origin. Deterministic and pure; it
 //! costs a few tens of milliseconds, so callers render only when they need a
 //! picture (photos, logs, perception tests), never for the detector model.
@@ -14,7 +20,7 @@
 use skyframe_msgs::link::CameraFrame;
 
 use crate::camera::{CameraPose, Intrinsics, dot};
-use crate::scene::Scene;
+use crate::scene::{Person, Scene};
 
 /// Shirt colours (RGB) by person index.
 const SHIRTS: [[f64; 3]; 6] = [
@@ -42,6 +48,18 @@ pub const ARUCO_4X4_50_BITS: [u16; 50] = [
 
 /// Renders what the camera at `pose` sees of `scene`.
 pub fn render(scene: &Scene, pose: &CameraPose, intrinsics: &Intrinsics, t_ns: u64) -> CameraFrame {
+    render_with(scene, pose, intrinsics, t_ns, true)
+}
+
+/// [`render`], optionally without skipping the people whose pixel box a
+/// pixel is outside of (the tests check that the skip changes nothing).
+fn render_with(
+    scene: &Scene,
+    pose: &CameraPose,
+    intrinsics: &Intrinsics,
+    t_ns: u64,
+    cull_people: bool,
+) -> CameraFrame {
     let (w, h) = (intrinsics.width_px, intrinsics.height_px);
     let mut bgr = Vec::with_capacity(w as usize * h as usize * 3);
     let wall_y_m = scene
@@ -50,13 +68,45 @@ pub fn render(scene: &Scene, pose: &CameraPose, intrinsics: &Intrinsics, t_ns: u
         .map(|p| p.position_m[1])
         .fold(f64::NEG_INFINITY, f64::max)
         + 2.0;
+    let wall_texture_from_z_m =
+        scene.people.iter().map(|p| p.height_m).fold(0.0, f64::max) + WALL_TEXTURE_ABOVE_HEADS_M;
     let light = normalize([-0.4, -0.7, 0.6]);
     let o = pose.position_world_m;
+    let people_px: Vec<Option<[f64; 4]>> = scene
+        .people
+        .iter()
+        .map(|person| {
+            if cull_people {
+                person_bounds_px(person, pose, intrinsics)
+            } else {
+                None
+            }
+        })
+        .collect();
     for v in 0..h {
         for u in 0..w {
-            let d_cam = intrinsics.ray_camera(f64::from(u) + 0.5, f64::from(v) + 0.5);
+            let (u_px, v_px) = (f64::from(u) + 0.5, f64::from(v) + 0.5);
+            // Bit i: person i may cover this pixel.
+            let candidates = people_px
+                .iter()
+                .enumerate()
+                .filter(|(_, b)| {
+                    b.is_none_or(|b| u_px >= b[0] && u_px <= b[2] && v_px >= b[1] && v_px <= b[3])
+                })
+                .fold(0u64, |bits, (i, _)| {
+                    bits | 1u64.checked_shl(i as u32).unwrap_or(0)
+                });
+            let d_cam = intrinsics.ray_camera(u_px, v_px);
             let d = pose.world_from_camera_dir(d_cam);
-            let rgb = shade_ray(scene, o, d, wall_y_m, light);
+            let rgb = shade_ray(
+                scene,
+                o,
+                d,
+                [wall_y_m, wall_texture_from_z_m],
+                light,
+                intrinsics.fx_px,
+                candidates,
+            );
             bgr.extend([rgb[2], rgb[1], rgb[0]].map(|c| c.clamp(0.0, 255.0) as u8));
         }
     }
@@ -68,6 +118,54 @@ pub fn render(scene: &Scene, pose: &CameraPose, intrinsics: &Intrinsics, t_ns: u
     }
 }
 
+/// A conservative pixel box [u0, v0, u1, v1] around `person` (the
+/// projection of its bounding box's corners, 2 px wider), or `None` when a
+/// corner is behind the near plane and the box cannot be trusted.
+fn person_bounds_px(
+    person: &Person,
+    pose: &CameraPose,
+    intrinsics: &Intrinsics,
+) -> Option<[f64; 4]> {
+    let axes =
+        [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]].map(|e| pose.world_from_camera_dir(e));
+    let r = 0.5 * person.width_m;
+    let mut bounds = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for corner in 0..8 {
+        let p = [
+            person.position_m[0] + if corner & 1 == 0 { -r } else { r },
+            person.position_m[1] + if corner & 2 == 0 { -r } else { r },
+            if corner & 4 == 0 {
+                0.0
+            } else {
+                person.height_m
+            },
+        ];
+        let rel = [
+            p[0] - pose.position_world_m[0],
+            p[1] - pose.position_world_m[1],
+            p[2] - pose.position_world_m[2],
+        ];
+        let [u, v] = intrinsics.project(axes.map(|axis| dot(rel, axis)))?;
+        bounds = [
+            bounds[0].min(u),
+            bounds[1].min(v),
+            bounds[2].max(u),
+            bounds[3].max(v),
+        ];
+    }
+    Some([
+        bounds[0] - 2.0,
+        bounds[1] - 2.0,
+        bounds[2] + 2.0,
+        bounds[3] + 2.0,
+    ])
+}
+
 fn normalize(a: [f64; 3]) -> [f64; 3] {
     let n = dot(a, a).sqrt();
     a.map(|x| x / n)
@@ -77,7 +175,102 @@ fn scale(c: [f64; 3], k: f64) -> [f64; 3] {
     c.map(|x| x * k)
 }
 
-fn shade_ray(scene: &Scene, o: [f64; 3], d: [f64; 3], wall_y_m: f64, light: [f64; 3]) -> [f64; 3] {
+/// Noise octaves: (cell side in m, weight, lattice offset).
+const OCTAVES: [(f64, f64, usize); 3] = [(0.32, 0.4, 11), (0.1, 0.35, 53), (0.03, 0.25, 97)];
+/// An octave fades out below this many pixels per cell ...
+const OCTAVE_FADE_START_PX: f64 = 4.0;
+/// ... and is gone (its mean, 0) at this many.
+const OCTAVE_FADE_END_PX: f64 = 2.0;
+/// Surfaces of the noise field (each has its own lattice).
+const FLOOR_SURFACE: usize = 0;
+const WALL_SURFACE: usize = 131;
+
+/// Side of the lattice value table; the noise repeats after this many
+/// cells (7.7 m for the finest octave, 82 m for the coarsest), and the
+/// octaves' sum does not repeat inside any room the scenes describe.
+const LATTICE_SIDE: usize = 256;
+
+/// SplitMix64's finaliser: a well-mixed 64-bit hash of `z`.
+const fn splitmix64(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The lattice's values in [−1, 1], fixed at compile time (a table lookup
+/// is several times cheaper per pixel than hashing).
+static LATTICE: [f32; LATTICE_SIDE * LATTICE_SIDE] = {
+    let mut table = [0.0f32; LATTICE_SIDE * LATTICE_SIDE];
+    let mut i = 0;
+    while i < table.len() {
+        // The top 24 bits as a uniform value in [−1, 1).
+        table[i] = (splitmix64(i as u64) >> 40) as f32 / (1u32 << 23) as f32 - 1.0;
+        i += 1;
+    }
+    table
+};
+
+/// `x.floor()` as an integer without a libm call (baseline x86-64 has no
+/// rounding instruction); saturates far outside any scene.
+fn floor_i64(x: f64) -> i64 {
+    let i = x as i64;
+    i - i64::from((i as f64) > x)
+}
+
+/// Value noise in [−1, 1] on a unit lattice, smoothstep-interpolated;
+/// `offset` shifts the lattice so surfaces and octaves differ.
+fn value_noise(x: f64, y: f64, offset: usize) -> f64 {
+    let (ix, iy) = (floor_i64(x), floor_i64(y));
+    let (fx, fy) = (ix as f64, iy as f64);
+    // Wrapping into the table is the intended repetition.
+    let (ix, iy) = (
+        (ix as usize).wrapping_add(offset),
+        (iy as usize).wrapping_add(offset.wrapping_mul(7)),
+    );
+    let (tx, ty) = (x - fx, y - fy);
+    let (sx, sy) = (tx * tx * (3.0 - 2.0 * tx), ty * ty * (3.0 - 2.0 * ty));
+    let mask = LATTICE_SIDE - 1;
+    let value = |i: usize, j: usize| f64::from(LATTICE[(j & mask) * LATTICE_SIDE + (i & mask)]);
+    let (i1, j1) = (ix.wrapping_add(1), iy.wrapping_add(1));
+    let top = value(ix, iy) + sx * (value(i1, iy) - value(ix, iy));
+    let bottom = value(ix, j1) + sx * (value(i1, j1) - value(ix, j1));
+    top + sy * (bottom - top)
+}
+
+/// The surface texture at plane coordinates (a, b) m, in [−1, 1]: the
+/// octaves' weighted sum, each octave faded by how many pixels its cell
+/// covers (`footprint_m` is one pixel's size on the surface), then
+/// sharpened so blobs have edges a corner detector can use.
+fn surface_texture(a_m: f64, b_m: f64, footprint_m: f64, surface: usize) -> f64 {
+    let mut sum = 0.0;
+    for (cell_m, weight, offset) in OCTAVES {
+        let cell_px = cell_m / footprint_m;
+        let fade = ((cell_px - OCTAVE_FADE_END_PX) / (OCTAVE_FADE_START_PX - OCTAVE_FADE_END_PX))
+            .clamp(0.0, 1.0);
+        if fade > 0.0 {
+            sum += fade * weight * value_noise(a_m / cell_m, b_m / cell_m, surface + offset);
+        }
+    }
+    (2.0 * sum).clamp(-1.0, 1.0)
+}
+
+/// One pixel's size, m, where a ray of direction `d` (camera z = 1) hits a
+/// plane at depth `t` with `cos_incidence` between the ray and the normal:
+/// the geometric mean of the across and the along (stretched) size.
+fn footprint_m(t: f64, d: [f64; 3], cos_incidence: f64, fx_px: f64) -> f64 {
+    t * dot(d, d).sqrt() / fx_px / cos_incidence.abs().max(1e-3).sqrt()
+}
+
+fn shade_ray(
+    scene: &Scene,
+    o: [f64; 3],
+    d: [f64; 3],
+    [wall_y_m, wall_texture_from_z_m]: [f64; 2],
+    light: [f64; 3],
+    fx_px: f64,
+    people_bits: u64,
+) -> [f64; 3] {
     let mut best_t = f64::INFINITY;
     let mut colour = [200.0, 205.0, 215.0];
     // Floor.
@@ -85,7 +278,9 @@ fn shade_ray(scene: &Scene, o: [f64; 3], d: [f64; 3], wall_y_m: f64, light: [f64
         let t = -o[2] / d[2];
         if t > 0.0 && t < best_t {
             best_t = t;
-            colour = floor_colour(scene, o[0] + t * d[0], o[1] + t * d[1]);
+            let cos_incidence = d[2] / dot(d, d).sqrt();
+            let footprint = footprint_m(t, d, cos_incidence, fx_px);
+            colour = floor_colour(scene, o[0] + t * d[0], o[1] + t * d[1], footprint);
             // Fade with distance so the horizon reads as depth.
             let fade = (1.0 / (1.0 + 0.04 * t)).clamp(0.5, 1.0);
             colour = scale(colour, fade);
@@ -97,16 +292,32 @@ fn shade_ray(scene: &Scene, o: [f64; 3], d: [f64; 3], wall_y_m: f64, light: [f64
         let z = o[2] + t * d[2];
         if t > 0.0 && t < best_t && z >= 0.0 {
             best_t = t;
-            colour = if z < 0.12 {
+            let base = if z < 0.12 {
                 [120.0, 110.0, 100.0]
-            } else if z > 2.8 {
-                [235.0, 235.0, 230.0]
             } else {
                 [205.0, 200.0, 190.0]
+            };
+            let cos_incidence = d[1] / dot(d, d).sqrt();
+            let footprint = footprint_m(t, d, cos_incidence, fx_px);
+            // Plain behind the people, textured above their heads.
+            let weight = ramp(
+                z,
+                wall_texture_from_z_m,
+                wall_texture_from_z_m + TEXTURE_RAMP_M,
+            );
+            colour = if weight > 0.0 {
+                let texture = surface_texture(o[0] + t * d[0], z, footprint, WALL_SURFACE);
+                scale(base, 1.0 + weight * WALL_CONTRAST * texture)
+            } else {
+                base
             };
         }
     }
     for (index, person) in scene.people.iter().enumerate() {
+        // Persons past the 64th are always tested.
+        if index < 64 && people_bits & (1 << index) == 0 {
+            continue;
+        }
         let r = 0.5 * person.width_m;
         let head_r = 0.115 * person.height_m / 1.7;
         let head_c = [
@@ -166,7 +377,28 @@ fn shade_ray(scene: &Scene, o: [f64; 3], d: [f64; 3], wall_y_m: f64, light: [f64
     colour
 }
 
-fn floor_colour(scene: &Scene, x: f64, y: f64) -> [f64; 3] {
+/// 0 below `from`, 1 above `to`, smoothstep between.
+fn ramp(x: f64, from: f64, to: f64) -> f64 {
+    let s = ((x - from) / (to - from)).clamp(0.0, 1.0);
+    s * s * (3.0 - 2.0 * s)
+}
+
+/// The texture stays off the surfaces right around the people: OpenCV's
+/// Haar full-body cascade (the detector the sim flights use) finds none of
+/// three-people's people in front of a textured wall or on a textured floor
+/// (measured, docs/sim.md). The wall is textured from this far above the
+/// tallest head ...
+const WALL_TEXTURE_ABOVE_HEADS_M: f64 = 0.5;
+/// ... the floor from this far outside each person's cylinder ...
+const FLOOR_TEXTURE_CLEARANCE_M: f64 = 0.6;
+/// ... both reaching full contrast over this distance.
+const TEXTURE_RAMP_M: f64 = 0.4;
+/// Relative brightness swing of the wall and the floor texture.
+const WALL_CONTRAST: f64 = 0.45;
+const FLOOR_CONTRAST: f64 = 0.6;
+const FLOOR_BASE: [f64; 3] = [160.0, 140.0, 110.0];
+
+fn floor_colour(scene: &Scene, x: f64, y: f64, footprint_m: f64) -> [f64; 3] {
     let m = &scene.marker;
     let (s, c) = m.yaw_deg.to_radians().sin_cos();
     let dx = x - m.position_m[0];
@@ -193,11 +425,25 @@ fn floor_colour(scene: &Scene, x: f64, y: f64) -> [f64; 3] {
     if mx.abs() <= half + cell && my.abs() <= half + cell {
         return [245.0; 3];
     }
-    let tile = ((x / 0.5).floor() + (y / 0.5).floor()) as i64;
-    if tile.rem_euclid(2) == 0 {
-        [170.0, 150.0, 120.0]
+    let clearance_m = scene
+        .people
+        .iter()
+        .map(|p| {
+            ((x - p.position_m[0]).powi(2) + (y - p.position_m[1]).powi(2)).sqrt() - 0.5 * p.width_m
+        })
+        .fold(f64::INFINITY, f64::min);
+    let weight = ramp(
+        clearance_m,
+        FLOOR_TEXTURE_CLEARANCE_M,
+        FLOOR_TEXTURE_CLEARANCE_M + TEXTURE_RAMP_M,
+    );
+    if weight > 0.0 {
+        scale(
+            FLOOR_BASE,
+            1.0 + weight * FLOOR_CONTRAST * surface_texture(x, y, footprint_m, FLOOR_SURFACE),
+        )
     } else {
-        [150.0, 130.0, 100.0]
+        FLOOR_BASE
     }
 }
 
@@ -241,5 +487,62 @@ mod tests {
             let outside = pixel((b[2] + 3.0) as u32, v);
             assert_ne!(outside, pixel(u, v));
         }
+    }
+
+    #[test]
+    fn skipping_people_outside_their_pixel_boxes_changes_no_pixel() {
+        let scene = Scene::builtin("three-people").unwrap();
+        let k = Intrinsics::BEBOP2;
+        let person = scene.people[1].position_m;
+        for (position_world_m, yaw_rad) in [
+            ([0.0, 0.0, 1.2], std::f64::consts::FRAC_PI_2),
+            ([-1.5, 0.75, 1.8], 1.2),
+            // Beside a person: some of its box corners are behind the camera.
+            ([person[0] + 0.3, person[1], 1.0], 0.0),
+        ] {
+            let pose = CameraPose {
+                position_world_m,
+                yaw_rad,
+                tilt_rad: 0.0,
+            };
+            let culled = render_with(&scene, &pose, &k, 0, true);
+            let full = render_with(&scene, &pose, &k, 0, false);
+            assert!(culled.bgr == full.bgr, "view from {position_world_m:?}");
+        }
+    }
+
+    #[test]
+    fn the_texture_is_deterministic_does_not_repeat_and_fades_when_too_fine() {
+        let fine_m = 0.002;
+        let samples: Vec<(f64, f64)> = (0..400)
+            .map(|i| (-3.0 + 0.0137 * f64::from(i), 1.0 + 0.0071 * f64::from(i)))
+            .collect();
+        let at = |x: f64, y: f64| surface_texture(x, y, fine_m, FLOOR_SURFACE);
+        for &(x, y) in &samples {
+            let value = at(x, y);
+            assert_eq!(value.to_bits(), at(x, y).to_bits());
+            assert!((-1.0..=1.0).contains(&value), "{value} at ({x}, {y})");
+        }
+        // The old floor repeated every 0.5 m (1 m for a colour); the
+        // texture at a shift of 0.5, 1 or 2 m is unrelated: mean absolute
+        // difference near that of independent values, not near 0.
+        let spread = samples.iter().map(|&(x, y)| at(x, y).abs()).sum::<f64>() / 400.0;
+        for shift_m in [0.5, 1.0, 2.0] {
+            let diff = samples
+                .iter()
+                .map(|&(x, y)| (at(x, y) - at(x + shift_m, y)).abs())
+                .sum::<f64>()
+                / 400.0;
+            assert!(diff > 0.5 * spread, "shift {shift_m} m: {diff} vs {spread}");
+        }
+        // The wall's lattice differs from the floor's.
+        let wall_diff = samples
+            .iter()
+            .map(|&(x, y)| (at(x, y) - surface_texture(x, y, fine_m, WALL_SURFACE)).abs())
+            .sum::<f64>()
+            / 400.0;
+        assert!(wall_diff > 0.5 * spread);
+        // A pixel larger than every octave's cells sees their mean: flat.
+        assert_eq!(surface_texture(0.3, 0.7, 1.0, FLOOR_SURFACE), 0.0);
     }
 }
