@@ -654,10 +654,11 @@ impl Mpc {
         sym_upper_mul_add(&self.p, &buf.offset, &mut buf.gradient_full);
         buf.gradient.clear();
         buf.gradient.extend_from_slice(&buf.gradient_full[..nu]);
-        cond.add_gamma_t(&buf.gradient_full[nu..nu + NX * n], &mut buf.gradient);
+        cond.markov
+            .add_gamma_t(&buf.gradient_full[nu..nu + NX * n], &mut buf.gradient);
         self.hard_rows(req, normals, &mut buf.rows);
         let mut problem = HardProblem {
-            cond,
+            markov: &cond.markov,
             rows: &buf.rows,
             x_bar: &buf.x_bar,
             trajectory: &mut buf.trajectory,
@@ -689,7 +690,8 @@ impl Mpc {
         {
             return Err(FastPathMiss::SlackPaysOff);
         }
-        cond.trajectory(&buf.x_bar, &ws.u, &mut buf.trajectory);
+        cond.markov
+            .trajectory(&buf.x_bar, &ws.u, &mut buf.trajectory);
         let x = &buf.trajectory;
         if x.iter().any(|v| !v.is_finite()) {
             return Err(FastPathMiss::NonFinite);
@@ -795,12 +797,10 @@ fn sym_upper_mul_add(p: &CscMatrix<f64>, x: &[f64], y: &mut [f64]) {
     }
 }
 
-/// The condensed problem's constant parts (`docs/control.md` §2.6): the
-/// Markov parameters `A^m B` (the model is time-invariant, so `Γ` is block
-/// Toeplitz and these define it) and the factored Hessian `H = MᵀPM`.
+/// The condensed problem's constant parts (`docs/control.md` §2.6): Γ (by
+/// its Markov parameters) and the factored Hessian `H = MᵀPM`.
 struct Condensed {
-    markov_xy: Vec<Vector3<f64>>,
-    markov_z: Vec<Vector2<f64>>,
+    markov: Markov,
     factor: Factor,
     /// Active-set step cap before clarabel takes over.
     max_steps: u32,
@@ -808,36 +808,18 @@ struct Condensed {
 
 impl Condensed {
     fn new(model: &DiscreteModel, n: usize, p: &CscMatrix<f64>) -> Option<Self> {
-        let mut markov_xy = Vec::with_capacity(n);
-        let mut markov_z = Vec::with_capacity(n);
-        let (mut gxy, mut gz) = (model.b_xy, model.b_z);
-        for _ in 0..n {
-            markov_xy.push(gxy);
-            markov_z.push(gz);
-            gxy = model.a_xy * gxy;
-            gz = model.a_z * gz;
-        }
+        let markov = Markov::new(model, n);
         let nu = NU * n;
         let nv = p.n;
         // M maps u onto the decision vector at zero slack: [I; Γ; 0; 0].
         let mut m = nalgebra::DMatrix::<f64>::zeros(nv, nu);
-        for c in 0..nu {
-            m[(c, c)] = 1.0;
-        }
-        let mut cond = Self {
-            markov_xy,
-            markov_z,
-            factor: Factor::new(1, &[1.0])?,
-            // Every step adds or drops one of at most nu independent normals;
-            // a few drops per addition is generous.
-            max_steps: u32::try_from(4 * nu).unwrap_or(u32::MAX),
-        };
-        let mut column = vec![0.0; NX * n];
+        let mut column = Vec::new();
         let zeros = vec![0.0; NX * n];
         let mut unit = vec![0.0; nu];
         for c in 0..nu {
+            m[(c, c)] = 1.0;
             unit[c] = 1.0;
-            cond.trajectory(&zeros, &unit, &mut column);
+            markov.trajectory(&zeros, &unit, &mut column);
             unit[c] = 0.0;
             for (r, v) in column.iter().enumerate() {
                 m[(nu + r, c)] = *v;
@@ -855,19 +837,46 @@ impl Condensed {
         }
         let h = m.transpose() * p_dense * &m;
         let h = (&h + h.transpose()) * 0.5;
-        cond.factor = Factor::new(nu, h.as_slice())?;
-        Some(cond)
+        Some(Self {
+            markov,
+            factor: Factor::new(nu, h.as_slice())?,
+            // Every step adds or drops one of at most nu independent normals;
+            // a few drops per addition is generous.
+            max_steps: u32::try_from(4 * nu).unwrap_or(u32::MAX),
+        })
+    }
+}
+
+/// The Markov parameters `A^m B`, m = 0..N−1, per horizontal axis and
+/// vertically: the model is time-invariant, so Γ is block Toeplitz and these
+/// define it.
+struct Markov {
+    xy: Vec<Vector3<f64>>,
+    z: Vec<Vector2<f64>>,
+}
+
+impl Markov {
+    fn new(model: &DiscreteModel, n: usize) -> Self {
+        let (mut xy, mut z) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let (mut gxy, mut gz) = (model.b_xy, model.b_z);
+        for _ in 0..n {
+            xy.push(gxy);
+            z.push(gz);
+            gxy = model.a_xy * gxy;
+            gz = model.a_z * gz;
+        }
+        Self { xy, z }
     }
 
     /// `out = x̄ + Γu`: stage k's state j at `8(k−1)+j`.
     fn trajectory(&self, x_bar: &[f64], u: &[f64], out: &mut Vec<f64>) {
         out.clear();
         out.extend_from_slice(x_bar);
-        let n = self.markov_xy.len();
+        let n = self.xy.len();
         for k in 1..=n {
             let base = NX * (k - 1);
             for j in 0..k {
-                let (gxy, gz) = (&self.markov_xy[k - 1 - j], &self.markov_z[k - 1 - j]);
+                let (gxy, gz) = (&self.xy[k - 1 - j], &self.z[k - 1 - j]);
                 for axis in 0..2 {
                     let uj = u[NU * j + axis];
                     for c in 0..3 {
@@ -883,11 +892,11 @@ impl Condensed {
 
     /// `out += Γᵀ v` for `v` over the states.
     fn add_gamma_t(&self, v: &[f64], out: &mut [f64]) {
-        let n = self.markov_xy.len();
+        let n = self.xy.len();
         for j in 0..n {
             for k in j + 1..=n {
                 let base = NX * (k - 1);
-                let (gxy, gz) = (&self.markov_xy[k - 1 - j], &self.markov_z[k - 1 - j]);
+                let (gxy, gz) = (&self.xy[k - 1 - j], &self.z[k - 1 - j]);
                 for axis in 0..2 {
                     out[NU * j + axis] +=
                         (0..3).map(|c| gxy[c] * v[base + 3 * axis + c]).sum::<f64>();
@@ -901,9 +910,9 @@ impl Condensed {
     fn add_state_row(&self, k: usize, j: usize, coef: f64, out: &mut [f64]) {
         for (i, slot) in (0..k).map(|i| (i, k - 1 - i)) {
             let (axis, g) = if j < 6 {
-                (j / 3, self.markov_xy[slot][j % 3])
+                (j / 3, self.xy[slot][j % 3])
             } else {
-                (2, self.markov_z[slot][j - 6])
+                (2, self.z[slot][j - 6])
             };
             out[NU * i + axis] += coef * g;
         }
@@ -953,7 +962,7 @@ impl RowKind {
 /// The hard QP in the active-set solver's form `n_iᵀu ≥ b_i`:
 /// `s_i = rhs_i − a_i(z)`, `n_i = −∂a_i/∂u`.
 struct HardProblem<'a> {
-    cond: &'a Condensed,
+    markov: &'a Markov,
     rows: &'a [HardRow],
     x_bar: &'a [f64],
     trajectory: &'a mut Vec<f64>,
@@ -965,7 +974,7 @@ impl Constraints for HardProblem<'_> {
     }
 
     fn slacks(&mut self, u: &[f64], s: &mut [f64]) {
-        self.cond.trajectory(self.x_bar, u, self.trajectory);
+        self.markov.trajectory(self.x_bar, u, self.trajectory);
         for (row, si) in self.rows.iter().zip(s.iter_mut()) {
             *si = row.rhs - row.kind.value(u, self.trajectory);
         }
@@ -975,10 +984,10 @@ impl Constraints for HardProblem<'_> {
         normal.fill(0.0);
         match self.rows[i].kind {
             RowKind::Input { k, i, sign } => normal[NU * k + i] = -sign,
-            RowKind::State { k, j, sign } => self.cond.add_state_row(k, j, -sign, normal),
+            RowKind::State { k, j, sign } => self.markov.add_state_row(k, j, -sign, normal),
             RowKind::KeepOut { k, normal: nrm } => {
-                self.cond.add_state_row(k, 0, nrm[0], normal);
-                self.cond.add_state_row(k, 3, nrm[1], normal);
+                self.markov.add_state_row(k, 0, nrm[0], normal);
+                self.markov.add_state_row(k, 3, nrm[1], normal);
             }
         }
     }

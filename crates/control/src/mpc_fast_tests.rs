@@ -91,6 +91,56 @@ fn request<'a>(case: &'a Case, fence: Aabb) -> MpcRequest<'a> {
     }
 }
 
+/// The KKT conditions of the last fast solve, checked on the full QP's data
+/// (P, q) rather than the factored Hessian: stationarity
+/// `Mᵀ(P z + q) = Σ λ_i n_i` at `z = (u, x̄ + Γu, 0, 0)`, λ ≥ 0, active rows
+/// met with equality, every row met.
+fn assert_fast_kkt(mpc: &Mpc, req: &MpcRequest) {
+    let buf = &mpc.fast_buffers;
+    let markov = &mpc.condensed.as_ref().unwrap().markov;
+    let n = mpc.n();
+    let nu = NU * n;
+    let ws = &buf.workspace;
+    let mut x = Vec::new();
+    markov.trajectory(&buf.x_bar, &ws.u, &mut x);
+    let mut z = vec![0.0; mpc.n_vars()];
+    z[..nu].copy_from_slice(&ws.u);
+    z[nu..nu + NX * n].copy_from_slice(&x);
+    let mut v = mpc.build_q(req.target_m, req.previous_command);
+    sym_upper_mul_add(&mpc.p, &z, &mut v);
+    let mut residual = v[..nu].to_vec();
+    markov.add_gamma_t(&v[nu..nu + NX * n], &mut residual);
+    let scale = residual.iter().fold(1.0f64, |m, r| m.max(r.abs()));
+    let mut problem = HardProblem {
+        markov,
+        rows: &buf.rows,
+        x_bar: &buf.x_bar,
+        trajectory: &mut Vec::new(),
+    };
+    let mut normal = vec![0.0; nu];
+    for (&i, &lambda) in ws.active.iter().zip(&ws.multipliers) {
+        assert!(lambda >= -1e-9, "multiplier {lambda}");
+        problem.normal(i, &mut normal);
+        for (r, nv) in residual.iter_mut().zip(&normal) {
+            *r -= lambda * nv;
+        }
+    }
+    for r in &residual {
+        assert!(
+            r.abs() < 1e-9 * scale,
+            "stationarity residual {r} (scale {scale})"
+        );
+    }
+    let mut s = vec![0.0; buf.rows.len()];
+    problem.slacks(&ws.u, &mut s);
+    for (i, si) in s.iter().enumerate() {
+        assert!(*si >= -1e-9, "row {i} violated by {si}");
+    }
+    for &i in &ws.active {
+        assert!(s[i].abs() < 1e-9, "active row {i} has slack {}", s[i]);
+    }
+}
+
 /// Both paths on the same problem (same linearisation), without touching the
 /// kept plan.
 fn both(mpc: &mut Mpc, req: &MpcRequest) -> (Result<MpcPlan, FastPathMiss>, MpcPlan) {
@@ -121,7 +171,7 @@ fn condensed_rows_and_trajectory_match_the_full_qp() {
             .map(|_| rng.random_range(-max_tilt..max_tilt))
             .collect();
         let mut x = Vec::new();
-        cond.trajectory(&x_bar, &u, &mut x);
+        cond.markov.trajectory(&x_bar, &u, &mut x);
         let mut z = vec![0.0; mpc.n_vars()];
         z[..NU * n].copy_from_slice(&u);
         z[NU * n..(NU + NX) * n].copy_from_slice(&x);
@@ -148,7 +198,7 @@ fn condensed_rows_and_trajectory_match_the_full_qp() {
         }
         // Each normal is −∂a/∂u: check it by finite differences of the slack.
         let mut problem = HardProblem {
-            cond,
+            markov: &cond.markov,
             rows: &rows,
             x_bar: &x_bar,
             trajectory: &mut Vec::new(),
@@ -170,10 +220,32 @@ fn condensed_rows_and_trajectory_match_the_full_qp() {
 
 #[test]
 fn fast_path_equals_clarabel_on_random_problems() {
-    let cfg = ControlConfig::default();
+    let (fast, _, _) = compare_on_random_problems(&ControlConfig::default(), 42);
+    assert!(fast >= 100, "only {fast} of 200 fast");
+}
+
+#[test]
+fn certificate_rejects_exactly_when_slack_pays_off() {
+    // A cheap slack (ρ_lin = 20 instead of 10⁴) makes the soft optimum leave
+    // the hard one on many ticks: every accepted plan must still be
+    // clarabel's optimum, and the rejected ones must carry slack.
+    let mut cfg = ControlConfig::default();
+    cfg.mpc.slack_linear = 20.0;
+    cfg.validate().unwrap();
+    let (fast, _, slack_pays) = compare_on_random_problems(&cfg, 43);
+    assert!(
+        fast >= 40 && slack_pays >= 20,
+        "{fast} fast, {slack_pays} slack"
+    );
+}
+
+/// Both paths on 200 random problems; returns how many the fast path solved,
+/// how many were hard-infeasible and how many failed the certificate.
+fn compare_on_random_problems(cfg: &ControlConfig, seed: u64) -> (usize, usize, usize) {
+    let cfg = *cfg;
     let mut mpc = Mpc::new(&cfg);
     mpc.clarabel_tol = 1e-10;
-    let mut rng = ChaCha8Rng::seed_from_u64(42);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (mut fast_count, mut worst) = (0, 0.0f64);
     let (mut infeasible, mut slack_pays) = (0, 0);
     let total = 200;
@@ -185,6 +257,7 @@ fn fast_path_equals_clarabel_on_random_problems() {
         match fast {
             Ok(plan) => {
                 fast_count += 1;
+                assert_fast_kkt(&mpc, &req);
                 assert!(matches!(plan.solver, MpcSolver::ActiveSet { .. }));
                 assert_eq!(plan.max_slack, 0.0);
                 let mut diff = (0..3)
@@ -198,7 +271,6 @@ fn fast_path_equals_clarabel_on_random_problems() {
                     diff = (0..3).map(|j| (p[j] - q[j]).abs()).fold(diff, f64::max);
                 }
                 worst = worst.max(diff);
-
                 assert!(diff < 1e-6, "case {i}: paths differ by {diff}");
             }
             // The soft optimum needs slack: clarabel's plan shows it.
@@ -206,7 +278,10 @@ fn fast_path_equals_clarabel_on_random_problems() {
                 infeasible += 1;
                 assert!(reference.max_slack > 1e-6, "case {i}");
             }
-            Err(FastPathMiss::SlackPaysOff) => slack_pays += 1,
+            Err(FastPathMiss::SlackPaysOff) => {
+                slack_pays += 1;
+                assert!(reference.max_slack > 1e-9, "case {i}");
+            }
             Err(e) => panic!("case {i}: unexpected miss {e:?}"),
         }
     }
@@ -214,7 +289,7 @@ fn fast_path_equals_clarabel_on_random_problems() {
         "fast path {fast_count}/{total} (hard infeasible {infeasible}, slack pays off {slack_pays}), \
          worst difference {worst:.2e}"
     );
-    assert!(fast_count >= total / 2, "only {fast_count} of {total} fast");
+    (fast_count, infeasible, slack_pays)
 }
 
 #[test]
