@@ -810,36 +810,38 @@ impl Condensed {
     fn new(model: &DiscreteModel, n: usize, p: &CscMatrix<f64>) -> Option<Self> {
         let markov = Markov::new(model, n);
         let nu = NU * n;
-        let nv = p.n;
-        // M maps u onto the decision vector at zero slack: [I; Γ; 0; 0].
-        let mut m = nalgebra::DMatrix::<f64>::zeros(nv, nu);
-        let mut column = Vec::new();
+        // Column c of H = MᵀPM, M = [I; Γ; 0; 0] (u onto the decision vector
+        // at zero slack), with the same sparse products as the per-tick gradient.
+        let mut h = vec![0.0; nu * nu];
         let zeros = vec![0.0; NX * n];
         let mut unit = vec![0.0; nu];
+        let mut column = Vec::new();
+        let mut z = vec![0.0; p.n];
+        let mut pz = vec![0.0; p.n];
         for c in 0..nu {
-            m[(c, c)] = 1.0;
             unit[c] = 1.0;
             markov.trajectory(&zeros, &unit, &mut column);
             unit[c] = 0.0;
-            for (r, v) in column.iter().enumerate() {
-                m[(nu + r, c)] = *v;
+            z.fill(0.0);
+            z[c] = 1.0;
+            z[nu..nu + NX * n].copy_from_slice(&column);
+            pz.fill(0.0);
+            sym_upper_mul_add(p, &z, &mut pz);
+            let h_col = &mut h[c * nu..(c + 1) * nu];
+            h_col.copy_from_slice(&pz[..nu]);
+            markov.add_gamma_t(&pz[nu..nu + NX * n], h_col);
+        }
+        // Symmetric up to rounding; use the exact mean.
+        for r in 0..nu {
+            for c in r + 1..nu {
+                let mean = 0.5 * (h[c * nu + r] + h[r * nu + c]);
+                h[c * nu + r] = mean;
+                h[r * nu + c] = mean;
             }
         }
-        let mut p_dense = nalgebra::DMatrix::<f64>::zeros(nv, nv);
-        for col in 0..p.n {
-            for idx in p.colptr[col]..p.colptr[col + 1] {
-                let (row, v) = (p.rowval[idx], p.nzval[idx]);
-                p_dense[(row, col)] += v;
-                if row != col {
-                    p_dense[(col, row)] += v;
-                }
-            }
-        }
-        let h = m.transpose() * p_dense * &m;
-        let h = (&h + h.transpose()) * 0.5;
         Some(Self {
             markov,
-            factor: Factor::new(nu, h.as_slice())?,
+            factor: Factor::new(nu, &h)?,
             // Every step adds or drops one of at most nu independent normals;
             // a few drops per addition is generous.
             max_steps: u32::try_from(4 * nu).unwrap_or(u32::MAX),

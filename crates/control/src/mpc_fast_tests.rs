@@ -141,6 +141,31 @@ fn assert_fast_kkt(mpc: &Mpc, req: &MpcRequest) {
     }
 }
 
+/// The soft QP's objective `½zᵀPz + qᵀz` at the last fast solve (zero slack)
+/// and at clarabel's solution of the same problem.
+fn objectives(mpc: &mut Mpc, req: &MpcRequest) -> (f64, f64) {
+    let n = mpc.n();
+    let nu = NU * n;
+    let mut fast = vec![0.0; mpc.n_vars()];
+    fast[..nu].copy_from_slice(&mpc.fast_buffers.workspace.u);
+    fast[nu..nu + NX * n].copy_from_slice(&mpc.fast_buffers.trajectory);
+    let normals = mpc.keep_out_normals(req);
+    mpc.solve_clarabel(req, &normals, FastPathMiss::Forced)
+        .unwrap();
+    let reference = mpc.solver.as_ref().unwrap().1.solution.x.clone();
+    let q = mpc.build_q(req.target_m, req.previous_command);
+    let objective = |z: &[f64]| {
+        let mut pz = vec![0.0; z.len()];
+        sym_upper_mul_add(&mpc.p, z, &mut pz);
+        z.iter()
+            .zip(&pz)
+            .zip(&q)
+            .map(|((zi, pzi), qi)| 0.5 * zi * pzi + qi * zi)
+            .sum::<f64>()
+    };
+    (objective(&fast), objective(&reference))
+}
+
 /// Both paths on the same problem (same linearisation), without touching the
 /// kept plan.
 fn both(mpc: &mut Mpc, req: &MpcRequest) -> (Result<MpcPlan, FastPathMiss>, MpcPlan) {
@@ -220,7 +245,7 @@ fn condensed_rows_and_trajectory_match_the_full_qp() {
 
 #[test]
 fn fast_path_equals_clarabel_on_random_problems() {
-    let (fast, _, _) = compare_on_random_problems(&ControlConfig::default(), 42);
+    let (fast, _, _) = compare_on_random_problems(&ControlConfig::default(), 42, 200, 1e-6);
     assert!(fast >= 100, "only {fast} of 200 fast");
 }
 
@@ -232,23 +257,44 @@ fn certificate_rejects_exactly_when_slack_pays_off() {
     let mut cfg = ControlConfig::default();
     cfg.mpc.slack_linear = 20.0;
     cfg.validate().unwrap();
-    let (fast, _, slack_pays) = compare_on_random_problems(&cfg, 43);
+    let (fast, _, slack_pays) = compare_on_random_problems(&cfg, 43, 200, 1e-6);
     assert!(
         fast >= 40 && slack_pays >= 20,
         "{fast} fast, {slack_pays} slack"
     );
 }
 
-/// Both paths on 200 random problems; returns how many the fast path solved,
-/// how many were hard-infeasible and how many failed the certificate.
-fn compare_on_random_problems(cfg: &ControlConfig, seed: u64) -> (usize, usize, usize) {
+#[test]
+fn other_horizons_agree() {
+    // The longer horizon's objective is flatter: clarabel (at 10⁻¹⁰) stops up
+    // to 6·10⁻⁶ away in the inputs there, with a higher objective than the
+    // fast path's (checked in the comparison).
+    for (steps, problems, tol) in [(2, 100, 1e-6), (7, 100, 1e-6), (35, 30, 2e-5)] {
+        let mut cfg = ControlConfig::default();
+        cfg.mpc.horizon_steps = steps;
+        cfg.validate().unwrap();
+        let (fast, _, _) = compare_on_random_problems(&cfg, 44, problems, tol);
+        assert!(
+            fast >= problems / 4,
+            "N = {steps}: {fast} of {problems} fast"
+        );
+    }
+}
+
+/// Both paths on `total` random problems; returns how many the fast path
+/// solved, how many were hard-infeasible and how many failed the certificate.
+fn compare_on_random_problems(
+    cfg: &ControlConfig,
+    seed: u64,
+    total: usize,
+    tol: f64,
+) -> (usize, usize, usize) {
     let cfg = *cfg;
     let mut mpc = Mpc::new(&cfg);
     mpc.clarabel_tol = 1e-10;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (mut fast_count, mut worst) = (0, 0.0f64);
     let (mut infeasible, mut slack_pays) = (0, 0);
-    let total = 200;
     for i in 0..total {
         let case = random_case(&mut rng, &cfg);
         mpc.last_plan_xy = case.last_plan_xy.clone();
@@ -271,7 +317,13 @@ fn compare_on_random_problems(cfg: &ControlConfig, seed: u64) -> (usize, usize, 
                     diff = (0..3).map(|j| (p[j] - q[j]).abs()).fold(diff, f64::max);
                 }
                 worst = worst.max(diff);
-                assert!(diff < 1e-6, "case {i}: paths differ by {diff}");
+                // Where they differ at all, the fast optimum is no worse.
+                let (fast_obj, ref_obj) = objectives(&mut mpc, &req);
+                assert!(
+                    fast_obj <= ref_obj + 1e-10 * (1.0 + ref_obj.abs()),
+                    "case {i}: objective {fast_obj} vs clarabel's {ref_obj}"
+                );
+                assert!(diff < tol, "case {i}: paths differ by {diff}");
             }
             // The soft optimum needs slack: clarabel's plan shows it.
             Err(FastPathMiss::HardInfeasible) => {
