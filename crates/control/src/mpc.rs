@@ -669,6 +669,8 @@ impl Mpc {
             .map_err(|e| match e {
                 ActiveSetError::Infeasible { .. } => FastPathMiss::HardInfeasible,
                 ActiveSetError::StepLimit { .. } => FastPathMiss::StepLimit,
+                // Dimension cannot occur (g is built at the factor's size);
+                // it is mapped, not unwrapped.
                 ActiveSetError::NonFinite | ActiveSetError::Dimension { .. } => {
                     FastPathMiss::NonFinite
                 }
