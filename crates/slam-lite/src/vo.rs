@@ -38,7 +38,7 @@
 //!   frames in a row the map is dropped and initialisation restarts at the
 //!   anchor.
 
-use std::collections::HashSet;
+use std::collections::{BTreeMap, HashSet};
 
 use nalgebra::{Isometry3, Matrix3, Matrix3x4, Point3, Translation3, UnitQuaternion, Vector3};
 use opencv::core::{self, DMatch, KeyPoint, Mat, Point2d, Point3d, Vector};
@@ -46,6 +46,7 @@ use opencv::prelude::*;
 use opencv::{calib3d, features2d};
 use serde::Deserialize;
 
+use crate::ba;
 use crate::error::OpenCvContext;
 use crate::{CameraModel, SlamError};
 
@@ -55,6 +56,8 @@ const DESCRIPTOR_BYTES: usize = 32;
 const MAX_OBSERVATIONS: usize = 8;
 /// ORB's pyramid: each level 1.2× smaller.
 const ORB_SCALE_FACTOR: f64 = 1.2;
+/// Keyframes before the newest that new landmarks are triangulated against.
+const OLDER_KEYFRAMES: usize = 3;
 /// Landmarks nearer than this to a camera are triangulation noise, m.
 const MIN_DEPTH_M: f64 = 0.05;
 
@@ -91,6 +94,13 @@ pub struct VoConfig {
     /// Triangulated rays must meet at this angle or more, degrees.
     pub min_triangulation_angle_deg: f64,
     pub reinit_after_failures: u32,
+    /// Local bundle adjustment at each keyframe over the newest this many
+    /// keyframes (older ones held fixed); 0 = off.
+    pub ba_window_keyframes: u32,
+    /// Levenberg–Marquardt iterations of one adjustment.
+    pub ba_max_iterations: u32,
+    /// Reprojection residuals beyond this count linearly (Huber), px.
+    pub ba_huber_px: f64,
 }
 
 impl Default for VoConfig {
@@ -111,6 +121,9 @@ impl Default for VoConfig {
             init_min_baseline_m: 0.3,
             min_triangulation_angle_deg: 3.0,
             reinit_after_failures: 15,
+            ba_window_keyframes: 5,
+            ba_max_iterations: 10,
+            ba_huber_px: 1.5,
         }
     }
 }
@@ -129,6 +142,20 @@ impl VoConfig {
             ("vo.good_inliers", self.good_inliers),
             ("vo.keyframe_min_inliers", self.keyframe_min_inliers),
         ];
+        if self.ba_window_keyframes > 64 {
+            return Err(invalid(
+                "vo.ba_window_keyframes",
+                "in 0..=64",
+                f64::from(self.ba_window_keyframes),
+            ));
+        }
+        if self.ba_max_iterations > 1000 {
+            return Err(invalid(
+                "vo.ba_max_iterations",
+                "in 0..=1000",
+                f64::from(self.ba_max_iterations),
+            ));
+        }
         for (field, value) in counts {
             if value == 0 || value > 100_000 {
                 return Err(invalid(field, "in 1..=100000", f64::from(value)));
@@ -168,6 +195,7 @@ impl VoConfig {
                 "vo.min_triangulation_angle_deg",
                 self.min_triangulation_angle_deg,
             ),
+            ("vo.ba_huber_px", self.ba_huber_px),
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -227,6 +255,9 @@ fn transform_map(
         seen.camera_from_world = pose(seen.camera_from_world.inverse()).inverse();
     }
     keyframe.world_from_camera = pose(keyframe.world_from_camera);
+    for older in &mut map.older_keyframes {
+        older.world_from_camera = pose(older.world_from_camera);
+    }
 }
 
 /// The initial keyframe's marker position, in the world and in the map
@@ -252,6 +283,7 @@ struct Features {
 }
 
 struct Keyframe {
+    id: u64,
     features: Features,
     world_from_camera: Isometry3<f64>,
     /// Whether `world_from_camera` came from the marker (else from the filter or PnP).
@@ -266,12 +298,19 @@ struct LandmarkMap {
     /// newest up to [`MAX_OBSERVATIONS`]): at each keyframe it is
     /// re-triangulated from all of them.
     seen: Vec<Vec<Observation>>,
+    /// The keyframes before the newest, oldest first, at most
+    /// [`OLDER_KEYFRAMES`]: new landmarks are triangulated against them too,
+    /// for wider baselines than the newest keyframe's alone.
+    older_keyframes: Vec<Keyframe>,
 }
 
 #[derive(Debug, Clone, Copy)]
 struct Observation {
     point_px: Point2d,
+    /// The keyframe's pose; every observation of one keyframe holds the
+    /// same copy (map moves and bundle adjustment update them all).
     camera_from_world: Isometry3<f64>,
+    keyframe: u64,
 }
 
 enum VoState {
@@ -297,6 +336,7 @@ pub struct VisualOdometry {
     state: VoState,
     failures: u32,
     scale_anchor: Option<ScaleAnchor>,
+    next_keyframe_id: u64,
 }
 
 impl VisualOdometry {
@@ -339,6 +379,7 @@ impl VisualOdometry {
             state: VoState::Empty,
             failures: 0,
             scale_anchor: None,
+            next_keyframe_id: 0,
         })
     }
 
@@ -391,7 +432,7 @@ impl VisualOdometry {
         let state = std::mem::replace(&mut self.state, VoState::Empty);
         let (state, output) = match state {
             VoState::Empty => (
-                Self::start(features, anchor, marker_world_from_camera.is_some()),
+                self.start(features, anchor, marker_world_from_camera.is_some()),
                 VoOutput::FAILED,
             ),
             VoState::Initialising(keyframe) => {
@@ -414,10 +455,22 @@ impl VisualOdometry {
         Ok(output)
     }
 
-    fn start(features: Features, anchor: Option<Isometry3<f64>>, from_marker: bool) -> VoState {
+    fn keyframe_id(&mut self) -> u64 {
+        let id = self.next_keyframe_id;
+        self.next_keyframe_id = self.next_keyframe_id.wrapping_add(1);
+        id
+    }
+
+    fn start(
+        &mut self,
+        features: Features,
+        anchor: Option<Isometry3<f64>>,
+        from_marker: bool,
+    ) -> VoState {
         match anchor {
             Some(world_from_camera) if !features.points_px.is_empty() => {
                 VoState::Initialising(Keyframe {
+                    id: self.keyframe_id(),
                     features,
                     world_from_camera,
                     from_marker,
@@ -440,7 +493,7 @@ impl VisualOdometry {
         if matches.len() < min_matches {
             // The keyframe is out of sight: start again from this frame.
             return Ok((
-                Self::start(features, anchor, marker_world_from_camera.is_some()),
+                self.start(features, anchor, marker_world_from_camera.is_some()),
                 VoOutput::FAILED,
             ));
         }
@@ -544,6 +597,8 @@ impl VisualOdometry {
             return Ok((VoState::Initialising(keyframe), VoOutput::FAILED));
         }
         let keyframe_from_world = keyframe.world_from_camera.inverse();
+        let current_id = self.keyframe_id();
+        let current_from_marker = marker_world_from_camera.is_some();
         let map = LandmarkMap {
             points_world_m: landmarks.iter().map(|&(p, _, _)| p).collect(),
             descriptors: landmarks
@@ -557,14 +612,17 @@ impl VisualOdometry {
                         Observation {
                             point_px: keyframe.features.points_px[train],
                             camera_from_world: keyframe_from_world,
+                            keyframe: keyframe.id,
                         },
                         Observation {
                             point_px: features.points_px[query],
                             camera_from_world: world_from_camera.inverse(),
+                            keyframe: current_id,
                         },
                     ]
                 })
                 .collect(),
+            older_keyframes: Vec::new(),
         };
         let inliers = landmarks.len() as u32;
         self.failures = 0;
@@ -586,9 +644,10 @@ impl VisualOdometry {
             VoState::Tracking {
                 map,
                 keyframe: Keyframe {
+                    id: current_id,
                     features,
                     world_from_camera,
-                    from_marker: marker_world_from_camera.is_some(),
+                    from_marker: current_from_marker,
                 },
                 world_from_camera,
             },
@@ -613,7 +672,7 @@ impl VisualOdometry {
             // the pose meanwhile); a run of them means it is gone.
             let state = if self.failures >= self.config.reinit_after_failures {
                 self.failures = 0;
-                Self::start(features, anchor, marker_world_from_camera.is_some())
+                self.start(features, anchor, marker_world_from_camera.is_some())
             } else {
                 VoState::Tracking {
                     map,
@@ -667,18 +726,29 @@ impl VisualOdometry {
             || (inliers < self.config.keyframe_min_inliers
                 && moved_m >= self.config.keyframe_min_baseline_m)
         {
-            let tracked: HashSet<usize> = inlier_pairs.iter().map(|&(query, _)| query).collect();
-            let matches =
-                self.match_descriptors(&features.descriptors, &keyframe.features.descriptors)?;
-            let new =
-                self.triangulate(&keyframe, &features, &world_from_camera, &matches, &tracked)?;
+            let mut skip: HashSet<usize> = inlier_pairs.iter().map(|&(query, _)| query).collect();
+            // Oldest first: the widest baselines get the features first.
+            let mut new: Vec<(Point3<f64>, usize, usize, &Keyframe)> = Vec::new();
+            for earlier in map.older_keyframes.iter().chain(std::iter::once(&keyframe)) {
+                let matches =
+                    self.match_descriptors(&features.descriptors, &earlier.features.descriptors)?;
+                let found =
+                    self.triangulate(earlier, &features, &world_from_camera, &matches, &skip)?;
+                for (point, query, train) in found {
+                    skip.insert(query);
+                    new.push((point, query, train, earlier));
+                }
+            }
             let capacity = inlier_pairs.len() + new.len();
             let mut next = LandmarkMap {
                 points_world_m: Vec::with_capacity(capacity),
                 descriptors: Vec::with_capacity(capacity),
                 seen: Vec::with_capacity(capacity),
+                older_keyframes: Vec::new(),
             };
             let current_from_world = world_from_camera.inverse();
+            let current_id = self.keyframe_id();
+            let current_from_marker = marker_world_from_camera.is_some();
             for &(query, landmark) in &inlier_pairs {
                 let mut seen = std::mem::take(&mut map.seen[landmark]);
                 if seen.len() >= MAX_OBSERVATIONS {
@@ -687,6 +757,7 @@ impl VisualOdometry {
                 seen.push(Observation {
                     point_px: features.points_px[query],
                     camera_from_world: current_from_world,
+                    keyframe: current_id,
                 });
                 let point = self
                     .triangulate_views(&seen)
@@ -695,26 +766,37 @@ impl VisualOdometry {
                 next.descriptors.push(features.descriptors[query]);
                 next.seen.push(seen);
             }
-            let keyframe_from_world = keyframe.world_from_camera.inverse();
-            for &(point, query, train) in &new {
+            for &(point, query, train, earlier) in &new {
                 next.points_world_m.push(point);
                 next.descriptors.push(features.descriptors[query]);
                 next.seen.push(vec![
                     Observation {
-                        point_px: keyframe.features.points_px[train],
-                        camera_from_world: keyframe_from_world,
+                        point_px: earlier.features.points_px[train],
+                        camera_from_world: earlier.world_from_camera.inverse(),
+                        keyframe: earlier.id,
                     },
                     Observation {
                         point_px: features.points_px[query],
                         camera_from_world: current_from_world,
+                        keyframe: current_id,
                     },
                 ]);
             }
+            drop(new);
+            next.older_keyframes = std::mem::take(&mut map.older_keyframes);
+            next.older_keyframes.push(keyframe);
+            if next.older_keyframes.len() > OLDER_KEYFRAMES {
+                next.older_keyframes.remove(0);
+            }
             map = next;
+            if let Some(refined) = self.local_bundle_adjustment(&mut map, current_id) {
+                world_from_camera = refined;
+            }
             keyframe = Keyframe {
+                id: current_id,
                 features,
                 world_from_camera,
-                from_marker: marker_world_from_camera.is_some(),
+                from_marker: current_from_marker,
             };
         }
         let output = VoOutput {
@@ -730,6 +812,157 @@ impl VisualOdometry {
             },
             output,
         ))
+    }
+
+    /// Local bundle adjustment of the map after a new keyframe: the newest
+    /// `ba_window_keyframes` keyframes seen by the map's landmarks are free,
+    /// older keyframes' observations take part with their poses fixed. If
+    /// fewer than two keyframes would be fixed, the oldest free ones are
+    /// fixed too: a monocular map is free in rotation, translation and
+    /// scale, and two fixed poses pin all seven. Keyframes whose pose came
+    /// from the marker are free too: the marker's rotation error (0.2–0.35°
+    /// at 2 m) is several times the ~0.1° of a pixel of noise, and fixing
+    /// them bent the map (drift 8.4 % instead of 2.3 % on the worst
+    /// texture). Two rounds, as in ORB-SLAM: observations the first leaves
+    /// beyond `ransac_reprojection_px` sit out the second and then leave the
+    /// map, with landmarks left with fewer than two observations. Returns
+    /// the newest keyframe's refined `world_from_camera`.
+    fn local_bundle_adjustment(
+        &self,
+        map: &mut LandmarkMap,
+        newest_keyframe: u64,
+    ) -> Option<Isometry3<f64>> {
+        if self.config.ba_window_keyframes == 0 || self.config.ba_max_iterations == 0 {
+            return None;
+        }
+        // Keyframe id → camera_from_world, in id order.
+        let mut keyframes: BTreeMap<u64, Isometry3<f64>> = BTreeMap::new();
+        for o in map.seen.iter().flatten() {
+            keyframes.entry(o.keyframe).or_insert(o.camera_from_world);
+        }
+        let window = self.config.ba_window_keyframes as usize;
+        let count = keyframes.len();
+        let mut poses: Vec<ba::BaPose> = keyframes
+            .values()
+            .enumerate()
+            .map(|(index, &camera_from_world)| ba::BaPose {
+                camera_from_world,
+                fixed: index + window < count,
+            })
+            .collect();
+        let mut fixed = poses.iter().filter(|p| p.fixed).count();
+        for pose in &mut poses {
+            if fixed >= 2 {
+                break;
+            }
+            if !pose.fixed {
+                pose.fixed = true;
+                fixed += 1;
+            }
+        }
+        let index_of: BTreeMap<u64, usize> = keyframes
+            .keys()
+            .enumerate()
+            .map(|(index, &id)| (id, index))
+            .collect();
+        let intrinsics = ba::Intrinsics {
+            fx_px: self.k[(0, 0)],
+            fy_px: self.k[(1, 1)],
+            cx_px: self.k[(0, 2)],
+            cy_px: self.k[(1, 2)],
+        };
+        let max_error_px = self.config.ransac_reprojection_px;
+        let is_inlier = |poses: &[ba::BaPose], points: &[Point3<f64>], o: &ba::BaObservation| {
+            ba::reprojection_error_px(
+                &intrinsics,
+                &poses[o.pose].camera_from_world,
+                &points[o.point],
+                &o.observed_px,
+                MIN_DEPTH_M,
+            )
+            .is_some_and(|error_px| error_px <= max_error_px)
+        };
+        // (observation, index in its landmark's `seen`)
+        let mut observations: Vec<(ba::BaObservation, usize)> = Vec::new();
+        for (point, seen) in map.seen.iter().enumerate() {
+            for (slot, o) in seen.iter().enumerate() {
+                if let Some(&pose) = index_of.get(&o.keyframe) {
+                    let observed_px = nalgebra::Vector2::new(o.point_px.x, o.point_px.y);
+                    observations.push((
+                        ba::BaObservation {
+                            pose,
+                            point,
+                            observed_px,
+                        },
+                        slot,
+                    ));
+                }
+            }
+        }
+        // The observations the first round leaves beyond the RANSAC
+        // threshold are wrong matches and sit out the second.
+        let first_iterations = self.config.ba_max_iterations.div_ceil(2);
+        for (round, iterations) in [
+            first_iterations,
+            self.config.ba_max_iterations - first_iterations,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            if round > 0 {
+                observations.retain(|(o, _)| is_inlier(&poses, &map.points_world_m, o));
+            }
+            let settings = ba::BaSettings {
+                max_iterations: iterations,
+                huber_px: self.config.ba_huber_px,
+                min_depth_m: MIN_DEPTH_M,
+            };
+            let used: Vec<ba::BaObservation> = observations.iter().map(|&(o, _)| o).collect();
+            ba::bundle_adjust(
+                &intrinsics,
+                &mut poses,
+                &mut map.points_world_m,
+                &used,
+                &settings,
+            );
+        }
+        for o in map.seen.iter_mut().flatten() {
+            if let Some(&index) = index_of.get(&o.keyframe) {
+                o.camera_from_world = poses[index].camera_from_world;
+            }
+        }
+        for older in &mut map.older_keyframes {
+            if let Some(&index) = index_of.get(&older.id) {
+                older.world_from_camera = poses[index].camera_from_world.inverse();
+            }
+        }
+        // Outlier observations leave the map, and landmarks left with fewer
+        // than two observations with them.
+        let mut outliers: Vec<Vec<usize>> = vec![Vec::new(); map.seen.len()];
+        for (o, slot) in &observations {
+            if !is_inlier(&poses, &map.points_world_m, o) {
+                outliers[o.point].push(*slot);
+            }
+        }
+        let seen = std::mem::take(&mut map.seen);
+        let points = std::mem::take(&mut map.points_world_m);
+        let descriptors = std::mem::take(&mut map.descriptors);
+        for (((mut seen, point), descriptor), bad) in
+            seen.into_iter().zip(points).zip(descriptors).zip(&outliers)
+        {
+            let mut slot = 0;
+            seen.retain(|_| {
+                slot += 1;
+                !bad.contains(&(slot - 1))
+            });
+            if seen.len() >= 2 {
+                map.seen.push(seen);
+                map.points_world_m.push(point);
+                map.descriptors.push(descriptor);
+            }
+        }
+        let newest = *index_of.get(&newest_keyframe)?;
+        Some(poses[newest].camera_from_world.inverse())
     }
 
     fn quality(&self, inliers: u32) -> VoQuality {
@@ -1184,21 +1417,26 @@ pub(crate) mod tests {
         drift_run_with(seed, VoConfig::default())
     }
 
-    /// The target: 5 % of the distance. Seeds 11 and 13 were picked
-    /// before the last changes; on seeds 11-15 the target holds on four of
-    /// five (seed 14: 8.45 %, docs/slam-lite.md has every figure).
+    /// The target: 5 % of the distance, on every one of the five
+    /// room textures (seeds 11-15; docs/slam-lite.md has the figures).
     #[test]
     fn vo_drift_over_3m_without_the_marker_within_5_percent() {
-        for seed in [11, 13] {
-            let (end_error_m, travelled_m, max_error_m) = drift_run(seed);
-            eprintln!(
-                "seed {seed}: VO without the marker: {travelled_m:.2} m travelled, end error {end_error_m:.4} m = {:.2} %, max {max_error_m:.4} m",
-                100.0 * end_error_m / travelled_m
-            );
-            assert!(travelled_m >= 3.0, "{travelled_m}");
+        let runs: Vec<(u64, f64, f64, f64)> = [11, 12, 13, 14, 15]
+            .into_iter()
+            .map(|seed| {
+                let (end_error_m, travelled_m, max_error_m) = drift_run(seed);
+                eprintln!(
+                    "seed {seed}: VO without the marker: {travelled_m:.2} m travelled, end error {end_error_m:.4} m = {:.2} %, max {max_error_m:.4} m",
+                    100.0 * end_error_m / travelled_m
+                );
+                (seed, end_error_m, travelled_m, max_error_m)
+            })
+            .collect();
+        for (seed, end_error_m, travelled_m, _) in runs {
+            assert!(travelled_m >= 3.0, "seed {seed}: {travelled_m}");
             assert!(
                 end_error_m <= 0.05 * travelled_m,
-                "{end_error_m} over {travelled_m}"
+                "seed {seed}: {end_error_m} over {travelled_m}"
             );
         }
     }
