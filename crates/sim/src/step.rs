@@ -158,7 +158,9 @@ pub struct MissionOutputs {
     pub setpoint_m: Option<[f64; 3]>,
     /// The yaw servo's rate command, rad/s (+ counter-clockwise).
     pub yaw_rate_rad_s: f64,
-    /// Interior-point iterations of this tick's MPC solve.
+    /// Solver iterations of this tick's MPC solve: active-set steps on the
+    /// fast path, interior-point iterations when clarabel solved it
+    /// (`control::MpcSolver`).
     pub mpc_iterations: Option<u32>,
     /// The observer's estimate after this tick's inputs.
     pub estimate_position_m: [f64; 3],
