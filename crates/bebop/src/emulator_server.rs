@@ -383,6 +383,9 @@ struct Radio<W> {
 
 /// Longest wait between two world steps.
 const MAX_WAIT: Duration = Duration::from_millis(10);
+/// Datagrams read between two world steps at most (the world keeps
+/// stepping under a flood).
+const MAX_DATAGRAMS_PER_STEP: usize = 256;
 
 impl<W: DroneLink> Radio<W> {
     fn run(mut self) -> Result<(), EmulatorError> {
@@ -434,22 +437,44 @@ impl<W: DroneLink> Radio<W> {
             self.socket
                 .set_read_timeout(Some(wait))
                 .map_err(io("UDP read timeout"))?;
-            match self.socket.recv_from(&mut buf) {
-                Ok((n, from)) => {
-                    if self.controller.is_some_and(|c| c.ip() == from.ip()) {
-                        let now = self.now();
-                        self.enqueue(now, DirectionKey::ToDrone, buf[..n].to_vec());
+            // Wait for the first datagram, then take every one already
+            // queued: a step can take tens of milliseconds (the world
+            // renders its camera frame in it), and reading one datagram
+            // per step let the controller's 50 datagrams a second pile up
+            // in the socket buffer — measured: PCMDs obeyed 4 s late.
+            let mut received = 0;
+            while received < MAX_DATAGRAMS_PER_STEP {
+                match self.socket.recv_from(&mut buf) {
+                    Ok((n, from)) => {
+                        received += 1;
+                        if self.controller.is_some_and(|c| c.ip() == from.ip()) {
+                            let now = self.now();
+                            self.enqueue(now, DirectionKey::ToDrone, buf[..n].to_vec());
+                        }
                     }
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            std::io::ErrorKind::WouldBlock
+                                | std::io::ErrorKind::TimedOut
+                                | std::io::ErrorKind::Interrupted
+                                | std::io::ErrorKind::ConnectionRefused
+                        ) =>
+                    {
+                        break;
+                    }
+                    Err(e) => return Err(io("UDP receive")(e)),
                 }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock
-                            | std::io::ErrorKind::TimedOut
-                            | std::io::ErrorKind::Interrupted
-                            | std::io::ErrorKind::ConnectionRefused
-                    ) => {}
-                Err(e) => return Err(io("UDP receive")(e)),
+                if received == 1 {
+                    self.socket
+                        .set_nonblocking(true)
+                        .map_err(io("UDP non-blocking"))?;
+                }
+            }
+            if received > 0 {
+                self.socket
+                    .set_nonblocking(false)
+                    .map_err(io("UDP blocking"))?;
             }
             let now = self.now();
             self.deliver(now, DirectionKey::ToDrone)?;

@@ -11,6 +11,10 @@
 //! published here. Telemetry stops while the link is down, so the loop's
 //! failsafe sees the silence; the driver's own failsafe (hover while the
 //! link is not healthy, land on a critical battery) is in docs/bebop.md.
+//! When the backend is dropped (the daemon ends) it logs the video and link
+//! counters once, at `info` (frames decoded of the datagrams received, lost
+//! packets, concealed frames, sessions), so a flight's video health is on
+//! record.
 
 use skyframe_bebop::driver::{Bebop2, Bebop2Config, DriverError};
 use skyframe_msgs::link::DroneLink;
@@ -85,6 +89,29 @@ impl BebopBackend {
             )?;
         }
         Ok(())
+    }
+}
+
+impl Drop for BebopBackend {
+    fn drop(&mut self) {
+        let link = self.link.stats();
+        let sessions = self.link.sessions();
+        match self.link.video_stats() {
+            Some(video) => tracing::info!(
+                frames_decoded = video.frames_decoded,
+                frames_concealed = video.frames_concealed,
+                frames_taken = video.frames_taken,
+                decode_errors = video.decode_errors,
+                dropped_decoder_busy = video.dropped_decoder_busy,
+                video_datagrams = video.datagrams,
+                lost_packets = video.depacketizer.lost_packets,
+                access_units = video.depacketizer.access_units,
+                sessions,
+                ?link,
+                "bebop link closed"
+            ),
+            None => tracing::info!(sessions, ?link, "bebop link closed (no video)"),
+        }
     }
 }
 
