@@ -4,7 +4,11 @@
 //! passed), and the whole `PoseTracker::track` (marker + VO + filter) on a
 //! BGR frame with the marker in view: before VO has initialised (marker
 //! searched every frame), and with VO good and the marker searched every
-//! third frame. Run:
+//! third frame. The local bundle adjustment a keyframe runs: `ba::bundle_adjust`
+//! alone on a problem of the size the VO test path gives (9 keyframes, 5
+//! free, 1800 observations), and a whole 41-frame VO pass with and without
+//! it (marker fixes located beforehand), whose difference over the pass's
+//! keyframes is the adjustment's share. Run:
 //! `cargo bench -p skyframe-slam-lite --bench track -- --warm-up-time 1 --measurement-time 3`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -12,7 +16,10 @@ use opencv::core::Mat;
 use opencv::imgproc;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use skyframe_slam_lite::nalgebra::{Isometry3, Point3, Vector3};
+use skyframe_slam_lite::ba::{self, BaObservation, BaPose, BaSettings, Intrinsics};
+use skyframe_slam_lite::nalgebra::{
+    Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3,
+};
 use skyframe_slam_lite::synthetic::{RoomScene, look_at};
 use skyframe_slam_lite::{
     CameraModel, MarkerConfig, MarkerLocator, PoseTracker, PoseTrackerConfig, VisualOdometry,
@@ -102,5 +109,124 @@ fn bench_track_vo_good(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench_track, bench_track_vo_good);
+/// 9 keyframes 0.24 m apart along x looking along +z (the 4 oldest fixed),
+/// 450 points 2–5 m ahead each seen by 4 consecutive keyframes with
+/// ±0.8 px of deterministic noise, the free poses nudged by 1 cm / 0.3°.
+fn bench_bundle_adjustment(c: &mut Criterion) {
+    let k = Intrinsics {
+        fx_px: 537.29,
+        fy_px: 527.0,
+        cx_px: 427.33,
+        cy_px: 240.23,
+    };
+    let truth: Vec<Isometry3<f64>> = (0..9)
+        .map(|i| {
+            Isometry3::from_parts(
+                Translation3::new(0.24 * f64::from(i), 0.0, 0.0),
+                UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.02 * f64::from(i), 0.0)),
+            )
+            .inverse()
+        })
+        .collect();
+    let mut points = Vec::new();
+    let mut observations = Vec::new();
+    for j in 0..450usize {
+        let f = j as f64;
+        let first = j % 6;
+        let point = Point3::new(
+            0.24 * first as f64 - 1.2 + (f * 0.37) % 2.4,
+            -0.9 + (f * 0.53) % 1.8,
+            2.0 + (f * 0.71) % 3.0,
+        );
+        for (n, pose) in truth.iter().enumerate().skip(first).take(4) {
+            let p = pose * point;
+            let noise = 0.8 * ((f * 12.9898 + n as f64 * 78.233).sin() * 43_758.545).fract();
+            observations.push(BaObservation {
+                pose: n,
+                point: j,
+                observed_px: Vector2::new(
+                    k.fx_px * p.x / p.z + k.cx_px + noise,
+                    k.fy_px * p.y / p.z + k.cy_px - noise,
+                ),
+            });
+        }
+        points.push(point);
+    }
+    let nudge = Isometry3::from_parts(
+        Translation3::new(0.01, -0.005, 0.008),
+        UnitQuaternion::from_scaled_axis(Vector3::new(0.003, -0.004, 0.002)),
+    );
+    let poses: Vec<BaPose> = truth
+        .iter()
+        .enumerate()
+        .map(|(i, pose)| BaPose {
+            camera_from_world: if i < 4 { *pose } else { nudge * pose },
+            fixed: i < 4,
+        })
+        .collect();
+    let settings = BaSettings {
+        max_iterations: VoConfig::default().ba_max_iterations,
+        huber_px: VoConfig::default().ba_huber_px,
+        min_depth_m: 0.05,
+    };
+    c.bench_function("ba_bundle_adjust_9_keyframes_1800_observations", |b| {
+        b.iter(|| {
+            let mut poses = poses.clone();
+            let mut points = points.clone();
+            ba::bundle_adjust(&k, &mut poses, &mut points, &observations, &settings)
+        })
+    });
+
+    // A whole VO pass, marker for the first 1.2 m, with and without BA.
+    let camera = CameraModel::BEBOP2_STREAM;
+    let marker = MarkerConfig::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let scene = RoomScene::new(&marker, 10.0, 3.0, 0.004, &mut rng).expect("scene");
+    let locator = MarkerLocator::new(marker, camera).expect("locator");
+    let frames: Vec<(Mat, Option<Isometry3<f64>>)> = (0..=40)
+        .map(|i| {
+            let s_m = f64::from(i) * 0.04;
+            let frame = scene
+                .render(&camera, &path_pose(s_m), 0.8, 3.0, &mut rng)
+                .expect("render");
+            let fix = if s_m <= 1.2 {
+                locator
+                    .locate(&frame)
+                    .expect("locate")
+                    .map(|f| f.world_from_camera)
+            } else {
+                None
+            };
+            (frame, fix)
+        })
+        .collect();
+    let mut group = c.benchmark_group("vo_pass_41_frames");
+    group.sample_size(10);
+    for (name, window) in [
+        ("ba_on", VoConfig::default().ba_window_keyframes),
+        ("ba_off", 0),
+    ] {
+        let config = VoConfig {
+            ba_window_keyframes: window,
+            ..VoConfig::default()
+        };
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                let mut vo = VisualOdometry::new(config, camera).expect("vo");
+                for (frame, fix) in &frames {
+                    vo.process(frame, *fix, None).expect("vo");
+                }
+                vo.is_tracking()
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(
+    benches,
+    bench_track,
+    bench_track_vo_good,
+    bench_bundle_adjustment
+);
 criterion_main!(benches);

@@ -27,7 +27,7 @@ use nalgebra::{
 
 /// Pinhole intrinsics in pixels.
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct Intrinsics {
+pub struct Intrinsics {
     pub fx_px: f64,
     pub fy_px: f64,
     pub cx_px: f64,
@@ -35,20 +35,20 @@ pub(crate) struct Intrinsics {
 }
 
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct BaPose {
+pub struct BaPose {
     pub camera_from_world: Isometry3<f64>,
     pub fixed: bool,
 }
 
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct BaObservation {
+pub struct BaObservation {
     pub pose: usize,
     pub point: usize,
     pub observed_px: Vector2<f64>,
 }
 
 #[derive(Debug, Clone, Copy)]
-pub(crate) struct BaSettings {
+pub struct BaSettings {
     pub max_iterations: u32,
     /// Residuals beyond this norm count linearly (Huber), px.
     pub huber_px: f64,
@@ -57,7 +57,7 @@ pub(crate) struct BaSettings {
 
 /// What one adjustment did.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct BaReport {
+pub struct BaReport {
     pub initial_cost: f64,
     pub final_cost: f64,
     pub iterations: u32,
@@ -106,7 +106,7 @@ fn residual(
 
 /// The reprojection error of one observation, px, or `None` if the point
 /// is not safely in front of the camera.
-pub(crate) fn reprojection_error_px(
+pub fn reprojection_error_px(
     k: &Intrinsics,
     camera_from_world: &Isometry3<f64>,
     point: &Point3<f64>,
@@ -140,7 +140,7 @@ fn total_cost(
 }
 
 /// Refines the free poses and the points in place; see the module doc.
-pub(crate) fn bundle_adjust(
+pub fn bundle_adjust(
     k: &Intrinsics,
     poses: &mut [BaPose],
     points: &mut [Point3<f64>],

@@ -15,7 +15,7 @@
 //! inputs give bit-identical outputs. docs/slam-lite.md has the details and
 //! the measured accuracy.
 
-mod ba;
+pub mod ba;
 mod camera;
 mod error;
 pub mod fusion;
