@@ -21,12 +21,16 @@
 //! - Tracking: `solvePnPRansac` of the frame's keypoints matched to the
 //!   landmarks, then `solvePnPRefineLM` on the inliers.
 //! - Keyframes: when the camera is `keyframe_distance_m` from the keyframe
-//!   or fewer than `keyframe_min_inliers` landmarks are tracked, matches
-//!   between the keyframe and this frame that are not landmarks yet are
-//!   triangulated (checked for depth, reprojection and ray angle), and each
-//!   tracked landmark is re-triangulated (DLT) from all its keyframe
+//!   or fewer than `keyframe_min_inliers` landmarks are tracked, this
+//!   frame's features that are not landmarks yet are matched against the
+//!   last four keyframes (oldest first: widest baseline)
+//!   and triangulated (checked for depth, reprojection and ray angle), and
+//!   each tracked landmark is re-triangulated (DLT) from all its keyframe
 //!   observations (the first and the newest, up to 8); the map becomes this
-//!   frame's tracked landmarks plus the new ones.
+//!   frame's tracked landmarks plus the new ones. Then a local bundle
+//!   adjustment ([`crate::ba`]) refines the newest `ba_window_keyframes`
+//!   keyframe poses and the map's landmarks, and drops the observations
+//!   (and landmarks) it finds to be outliers.
 //! - Metric scale and re-anchoring: whenever the marker is in view while
 //!   tracking, the map is rescaled about the initial keyframe if the marker
 //!   baseline from it has grown (the longest one sets the scale), then moved
