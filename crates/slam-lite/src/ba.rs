@@ -460,7 +460,7 @@ mod tests {
     }
 
     #[test]
-    fn degenerate_problems_are_returned_untouched() {
+    fn degenerate_and_all_outlier_problems_are_safe() {
         let (world_from_cameras, truth_points) = scene();
         let pose = BaPose {
             camera_from_world: world_from_cameras[0].inverse(),
@@ -496,6 +496,46 @@ mod tests {
         assert_eq!(report.observations_used, 0);
         assert_eq!(poses[0].camera_from_world, before);
         assert_eq!(points[0], Point3::new(0.0, 0.0, -2.0));
+        // Every observation an outlier (tens of px off, one NaN pixel): no
+        // panic, the NaN one left out, the cost does not rise, all finite.
+        let (world_from_cameras, truth_points) = scene();
+        let mut poses: Vec<BaPose> = world_from_cameras
+            .iter()
+            .enumerate()
+            .map(|(i, p)| BaPose {
+                camera_from_world: p.inverse(),
+                fixed: i == 0,
+            })
+            .collect();
+        let mut observations = Vec::new();
+        for (i, pose) in world_from_cameras.iter().enumerate() {
+            for (j, point) in truth_points.iter().enumerate() {
+                let k = (i * 31 + j * 17) as f64;
+                observations.push(BaObservation {
+                    pose: i,
+                    point: j,
+                    observed_px: project(&pose.inverse(), point)
+                        + Vector2::new(60.0 * (k * 0.7).sin(), 45.0 * (k * 1.3).cos()),
+                });
+            }
+        }
+        observations[3].observed_px.x = f64::NAN;
+        let mut points = truth_points.clone();
+        let report = bundle_adjust(&K, &mut poses, &mut points, &observations, &SETTINGS);
+        assert_eq!(report.observations_used, observations.len() - 1);
+        assert!(report.final_cost <= report.initial_cost, "{report:?}");
+        assert!(
+            points
+                .iter()
+                .all(|p| p.coords.iter().all(|v| v.is_finite()))
+        );
+        assert!(poses.iter().all(|p| {
+            p.camera_from_world
+                .translation
+                .vector
+                .iter()
+                .all(|v| v.is_finite())
+        }));
     }
 
     proptest! {

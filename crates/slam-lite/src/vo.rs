@@ -1421,6 +1421,50 @@ pub(crate) mod tests {
         drift_run_with(seed, VoConfig::default())
     }
 
+    /// VO alone over 1.2 m (the marker for the first 0.6 m): two runs give
+    /// bit-identical poses, and they differ from a run without the bundle
+    /// adjustment (so it ran and moved them).
+    #[test]
+    fn vo_poses_with_bundle_adjustment_are_bit_identical_across_runs() {
+        let camera = CameraModel::BEBOP2_STREAM;
+        let marker = MarkerConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let scene = RoomScene::new(&marker, 10.0, 3.0, 0.004, &mut rng).unwrap();
+        let locator = MarkerLocator::new(marker, camera).unwrap();
+        let frames: Vec<(Mat, Option<Isometry3<f64>>)> = (0..30u32)
+            .map(|i| {
+                let s_m = f64::from(i) * 0.04;
+                let image = scene
+                    .render(&camera, &path_pose(s_m), 0.8, 3.0, &mut rng)
+                    .unwrap();
+                let fix = (s_m <= 0.6)
+                    .then(|| locator.locate(&image).unwrap().map(|f| f.world_from_camera))
+                    .flatten();
+                (image, fix)
+            })
+            .collect();
+        let run = |config: VoConfig| {
+            let mut vo = VisualOdometry::new(config, camera).unwrap();
+            frames
+                .iter()
+                .map(|(image, fix)| vo.process(image, *fix, None).unwrap())
+                .collect::<Vec<_>>()
+        };
+        let first = run(VoConfig::default());
+        assert!(
+            first[20..]
+                .iter()
+                .all(|out| out.world_from_camera.is_some()),
+            "{first:?}"
+        );
+        assert_eq!(first, run(VoConfig::default()));
+        let without = run(VoConfig {
+            ba_window_keyframes: 0,
+            ..VoConfig::default()
+        });
+        assert_ne!(first, without);
+    }
+
     /// The target: 5 % of the distance, on every one of the five
     /// room textures (seeds 11-15; docs/slam-lite.md has the figures).
     #[test]
