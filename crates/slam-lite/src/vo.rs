@@ -786,6 +786,7 @@ impl VisualOdometry {
                     },
                 ]);
             }
+            // `new` borrows the keyframes it pairs with; they move next.
             drop(new);
             next.older_keyframes = std::mem::take(&mut map.older_keyframes);
             next.older_keyframes.push(keyframe);
