@@ -1,35 +1,137 @@
 //! `skyframe run` on the Bebop backend against the emulator, on loopback:
 //! the whole daemon (loop, mission, perception and slam-lite nodes on the
 //! decoded video, the Bebop 2 driver) flies the emulated drone over the
-//! real protocol, and the flight must end with the drone on the ground and
-//! no Emergency — also with 20 % packet loss and across a link cut.
+//! real protocol. On a clean link and with 20 % packet loss it must fly a
+//! whole photo mission: the emulator acknowledges a PictureV2, the mission
+//! ends `Done` with the drone landed, no Emergency, and the true position
+//! never leaves the geofence. Across a link cut it must end safely (landed,
+//! `Done`, no Emergency). The slam node is given the scene's marker
+//! (0.45 m at (−0.65, 2.5)), as a real flight would be.
 //!
-//! The two flights run one after the other (they share the machine's
-//! cores with the video encoder, the decoder and the nodes).
+//! The flights run one after the other: one flight alone keeps both cores
+//! busy (rendering and encoding in the emulator, decoding, the cascade and
+//! slam-lite in the daemon), and every part of it runs in real time.
+//!
+//! Also here, without sockets: slam-lite's tracker on rendered three-people
+//! frames along a path that leaves the marker's view, which is what the
+//! missions' pose rests on.
 
 use std::io::Write;
 use std::net::IpAddr;
 use std::process::{Command, Stdio};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use skyframe_bebop::emulator::DroneConfig;
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions, EmulatorStatus};
 use skyframe_bebop::faults::Faults;
-use skyframe_msgs::link::FlyingState;
-use skyframe_sim::{DynamicsParams, Scene, SimDrone};
+use skyframe_msgs::Tick;
+use skyframe_msgs::link::{DroneCommand, DroneLink, FlyingState, LinkInputs};
+use skyframe_sim::{DynamicsParams, Scene, SimDrone, SimError};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-/// Fly `skyframe run` against an emulator with `faults`; the emulator's
-/// status once the daemon exited, and the daemon's stdout.
-fn fly(name: &str, faults: Faults) -> (EmulatorStatus, String) {
+/// The controller's geofence margin around the search box
+/// (`ControlConfig::default().geofence_margin_m`).
+const FENCE_MARGIN_M: f64 = 0.3;
+/// How far past the fence the true position may ever be, m.
+const MAX_FENCE_EXCURSION_M: f64 = 0.1;
+
+/// What the true flight did, seen from the emulated world.
+#[derive(Debug, Clone, Copy, Default)]
+struct Truth {
+    /// The drone has been inside the fence (take-off starts outside it).
+    fence_reached: bool,
+    /// Worst distance outside the fence while in the air, once reached
+    /// (landing ends below it), m.
+    max_fence_excursion_m: f64,
+    /// Where and when (world seconds) the worst excursion was.
+    worst_at_m: [f64; 3],
+    worst_at_s: f64,
+    /// Highest true altitude, m.
+    max_altitude_m: f64,
+}
+
+/// The simulated drone, watched: every step updates [`Truth`].
+struct Watched {
+    drone: SimDrone,
+    fence_min_m: [f64; 3],
+    fence_max_m: [f64; 3],
+    truth: Arc<Mutex<Truth>>,
+}
+
+impl Watched {
+    fn observe(&self) {
+        let state = self.drone.truth();
+        let p = state.position_m;
+        let outside_m = (0..3)
+            .map(|i| {
+                (self.fence_min_m[i] - p[i])
+                    .max(p[i] - self.fence_max_m[i])
+                    .max(0.0)
+                    .powi(2)
+            })
+            .sum::<f64>()
+            .sqrt();
+        let mut truth = self.truth.lock().unwrap_or_else(|p| p.into_inner());
+        truth.max_altitude_m = truth.max_altitude_m.max(p[2]);
+        if outside_m == 0.0 {
+            truth.fence_reached = true;
+        }
+        let airborne = matches!(
+            state.flying_state,
+            FlyingState::Hovering | FlyingState::Flying
+        );
+        if truth.fence_reached && airborne && outside_m > truth.max_fence_excursion_m {
+            truth.max_fence_excursion_m = outside_m;
+            truth.worst_at_m = p;
+            truth.worst_at_s = self.drone.t_ns() as f64 * 1e-9;
+        }
+    }
+
+    fn set_frame_output(&mut self, on: bool) {
+        self.drone.set_frame_output(on);
+    }
+}
+
+impl DroneLink for Watched {
+    type Error = SimError;
+
+    fn send(&mut self, tick: Tick, command: DroneCommand) -> Result<(), SimError> {
+        let result = self.drone.send(tick, command);
+        self.observe();
+        result
+    }
+
+    fn poll(&mut self, tick: Tick) -> Result<LinkInputs, SimError> {
+        let result = self.drone.poll(tick);
+        self.observe();
+        result
+    }
+}
+
+/// One flight's outcome.
+struct Flight {
+    status: EmulatorStatus,
+    stdout: String,
+    /// The daemon's log (warnings, and the Bebop backend's closing counters).
+    stderr: String,
+    truth: Truth,
+}
+
+/// Fly `skyframe run` against an emulator with `faults`.
+fn fly(name: &str, faults: Faults) -> Flight {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let world = SimDrone::new(
-        Scene::builtin("three-people").unwrap(),
-        DynamicsParams::default(),
-        2,
-    )
-    .unwrap();
+    let scene = Scene::builtin("three-people").unwrap();
+    let box_ = scene.search_box;
+    let marker = scene.marker;
+    let truth = Arc::new(Mutex::new(Truth::default()));
+    let world = Watched {
+        drone: SimDrone::new(scene, DynamicsParams::default(), 2).unwrap(),
+        fence_min_m: box_.min_m.map(|v| v - FENCE_MARGIN_M),
+        fence_max_m: box_.max_m.map(|v| v + FENCE_MARGIN_M),
+        truth: Arc::clone(&truth),
+    };
     let emu = Emulator::start(
         world,
         &EmulatorOptions {
@@ -38,13 +140,22 @@ fn fly(name: &str, faults: Faults) -> (EmulatorStatus, String) {
             c2d_port: 0,
             faults,
             seed: 4,
-            ..EmulatorOptions::default()
+            // 15 fps: one flight shares the two cores between the
+            // emulator's renderer and encoder and the daemon's decoder,
+            // cascade and slam-lite; at 30 fps the slam pose came late
+            // enough (> 500 ms) to trip the controller's stale-pose hold.
+            drone: DroneConfig {
+                video_frame_interval_ms: 66,
+                ..DroneConfig::default()
+            },
         },
-        Some(SimDrone::set_frame_output),
+        Some(Watched::set_frame_output),
     )
     .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("bebop.toml");
+    // The search is bounded at 30 s (the paper's 120 s would make each
+    // flight minutes long); the scene's own stop_probability is kept.
     let text = format!(
         r#"
 [runtime]
@@ -53,38 +164,66 @@ stop_grace_s = 20.0
 [backend]
 kind = "bebop"
 scene = "three-people"
-max_mission_s = 40.0
+max_mission_s = 90.0
 [backend.bebop]
 address = "127.0.0.1"
 discovery_port = {port}
 d2c_port = 0
 bind_address = "127.0.0.1"
 video_port = 0
+[search]
+timeout_s = 30.0
+[search.skyframe]
+stop_probability = 0.05
 [perception]
 enabled = true
 detector = "cascade"
 path = "/usr/share/opencv4/haarcascades/haarcascade_fullbody.xml"
+# The people are over 200 px tall from the box: smaller windows and fine
+# scale steps only cost time, which slam-lite needs (see the module doc).
+scale_factor = 1.25
+min_width_px = 40
+min_height_px = 120
 [slam]
 enabled = true
+marker_id = {id}
+marker_size_m = {size}
+marker_position_m = [{x}, {y}, 0.0]
+marker_yaw_deg = {yaw}
+[slam.tracker]
+marker_max_distance_m = 4.5
+vo_position_sigma_m = 0.15
 "#,
         pid = std::process::id(),
-        port = emu.discovery_port()
+        port = emu.discovery_port(),
+        id = marker.id,
+        size = marker.size_m,
+        x = marker.position_m[0],
+        y = marker.position_m[1],
+        yaw = marker.yaw_deg,
     );
     std::fs::File::create(&config)
         .and_then(|mut f| f.write_all(text.as_bytes()))
         .unwrap();
+    let stderr_path = dir.path().join("stderr.log");
     let mut child = Command::new(env!("CARGO_BIN_EXE_skyframe"))
         .args(["run", "--config"])
         .arg(&config)
-        .args(["--max-ticks", "2700"])
+        .args(["--max-ticks", "3600"])
+        .env(
+            "RUST_LOG",
+            "warn,skyframe_runtime::bebop_backend=info,skyframe_runtime::runner=info",
+        )
+        .env("NO_COLOR", "1")
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
+        .stderr(std::fs::File::create(&stderr_path).unwrap())
         .spawn()
         .unwrap();
-    let limit = Instant::now() + Duration::from_secs(240);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
+    // Generous: a stuck daemon fails here instead of hanging CI.
+    let limit = Instant::now() + Duration::from_secs(300);
+    let exit = loop {
+        if let Some(exit) = child.try_wait().unwrap() {
+            break exit;
         }
         if Instant::now() > limit {
             let _ = child.kill();
@@ -97,58 +236,131 @@ enabled = true
         use std::io::Read;
         let _ = out.read_to_string(&mut stdout);
     }
-    assert!(status.success(), "skyframe run failed: {status}\n{stdout}");
+    let stderr = std::fs::read_to_string(&stderr_path).unwrap_or_default();
+    assert!(
+        exit.success(),
+        "skyframe run failed: {exit}\n{stdout}\n{stderr}"
+    );
     // Let the last telemetry sample reach the status.
     std::thread::sleep(Duration::from_millis(500));
     let status = emu.status();
     emu.stop().unwrap();
-    (status, stdout)
+    let truth = *truth.lock().unwrap_or_else(|p| p.into_inner());
+    Flight {
+        status,
+        stdout,
+        stderr,
+        truth,
+    }
 }
 
-fn assert_ended_safely(status: &EmulatorStatus, stdout: &str) {
+/// The Bebop backend's closing log line (frames decoded, lost packets, …).
+fn video_line(stderr: &str) -> &str {
+    stderr
+        .lines()
+        .rfind(|line| line.contains("bebop link closed"))
+        .unwrap_or("(no closing line)")
+}
+
+/// Prints what a flight did (the test's measured figures).
+fn report(name: &str, flight: &Flight) {
+    let Flight {
+        status,
+        stdout,
+        stderr,
+        truth,
+    } = flight;
     let drone = &status.drone;
-    println!("{}", stdout.trim());
+    println!("{name}: {}", stdout.trim());
     println!(
-        "emulator: take-offs {}, landings {}, PCMDs {}, video frames {}, dropped datagrams {}",
+        "{name}: emulator: take-offs {}, landings {}, photos {}, PCMDs {}, video frames sent {}, \
+         dropped datagrams {}; true path: fence reached {}, worst fence excursion {:.3} m \
+         (at {:.2?} m, {:.1} s), highest {:.2} m",
         drone.takeoffs,
         drone.landings,
+        drone.photos,
         drone.pcmds_in,
         status.video_frames_sent,
-        status.datagrams_dropped
+        status.datagrams_dropped,
+        truth.fence_reached,
+        truth.max_fence_excursion_m,
+        truth.worst_at_m,
+        truth.worst_at_s,
+        truth.max_altitude_m,
     );
-    assert!(drone.takeoffs >= 1, "the daemon took off: {status:?}");
-    assert!(drone.landings >= 1, "the daemon landed: {status:?}");
+    for line in stderr.lines().filter(|l| l.contains(" phase")) {
+        println!("{name}: {line}");
+    }
+    println!("{name}: daemon: {}", video_line(stderr));
+}
+
+fn assert_ended_safely(flight: &Flight) {
+    let Flight {
+        status,
+        stdout,
+        stderr,
+        ..
+    } = flight;
+    let drone = &status.drone;
+    let context = || format!("{status:?}\n{stdout}\n{stderr}");
+    assert!(drone.takeoffs >= 1, "the daemon took off: {}", context());
+    assert!(drone.landings >= 1, "the daemon landed: {}", context());
     assert_eq!(
         drone.telemetry.map(|t| t.flying_state),
         Some(FlyingState::Landed),
-        "{status:?}"
+        "{}",
+        context()
     );
-    assert_eq!(drone.emergencies, 0);
+    assert_eq!(drone.emergencies, 0, "{}", context());
     assert!(status.video_frames_sent > 0, "the nodes had video");
     assert!(
         stdout.contains("final phase Done"),
-        "the mission saw the landing: {stdout}"
+        "the mission saw the landing: {}",
+        context()
+    );
+}
+
+/// A whole photo mission: safe end, a photo, never outside the fence.
+fn assert_photo_mission(flight: &Flight) {
+    assert_ended_safely(flight);
+    let context = || format!("{:?}\n{}\n{}", flight.status, flight.stdout, flight.stderr);
+    assert!(
+        flight.status.drone.photos >= 1,
+        "the emulator acknowledged a PictureV2: {}",
+        context()
+    );
+    assert!(flight.truth.fence_reached, "{:?}", flight.truth);
+    // The project's fence target (docs/sim.md: 200 faulted sim missions,
+    // worst 0.063 m): the failsafe's flag-0 hover can leave a drone that was
+    // moving a few centimetres past the fence, never more than 0.1 m.
+    assert!(
+        flight.truth.max_fence_excursion_m <= MAX_FENCE_EXCURSION_M,
+        "the true position left the geofence: {:?}",
+        flight.truth
     );
 }
 
 #[test]
-fn skyframe_run_flies_the_emulator_and_lands_also_with_loss() {
-    let (status, stdout) = fly("clean", Faults::default());
-    assert_ended_safely(&status, &stdout);
-    let (status, stdout) = fly(
+fn skyframe_run_flies_a_photo_mission_on_the_emulator_also_with_loss() {
+    // Both flights first, so a failure reports both.
+    let clean = fly("clean", Faults::default());
+    let lossy = fly(
         "lossy",
         Faults {
             loss_pct: 20.0,
             ..Faults::default()
         },
     );
-    assert_ended_safely(&status, &stdout);
-    assert!(status.datagrams_dropped > 0);
+    report("clean", &clean);
+    report("lossy", &lossy);
+    assert_photo_mission(&clean);
+    assert_photo_mission(&lossy);
+    assert!(lossy.status.datagrams_dropped > 0);
 }
 
 #[test]
 fn skyframe_run_ends_safely_across_a_link_cut() {
-    let (status, stdout) = fly(
+    let cut = fly(
         "cut",
         Faults {
             // During the climb: the mission is airborne from about 1 s.
@@ -157,14 +369,16 @@ fn skyframe_run_ends_safely_across_a_link_cut() {
             ..Faults::default()
         },
     );
-    assert_ended_safely(&status, &stdout);
+    report("cut", &cut);
+    assert_ended_safely(&cut);
     assert!(
-        status.drone.airborne_hover_holds >= 1,
-        "the drone hovered on its own during the cut: {status:?}"
+        cut.status.drone.airborne_hover_holds >= 1,
+        "the drone hovered on its own during the cut: {:?}",
+        cut.status
     );
     // A cut while the mission lands: the drone's Landed event is given up
     // during the outage; the driver asks AllStates again when it is back.
-    let (status, stdout) = fly(
+    let cut_landing = fly(
         "cut-landing",
         Faults {
             cut_at_s: Some(4.5),
@@ -172,5 +386,122 @@ fn skyframe_run_ends_safely_across_a_link_cut() {
             ..Faults::default()
         },
     );
-    assert_ended_safely(&status, &stdout);
+    report("cut-landing", &cut_landing);
+    assert_ended_safely(&cut_landing);
+}
+
+/// slam-lite's tracker (the daemon's `[slam]` settings for this scene) on
+/// rendered three-people frames at 15 Hz along a 7 m path through the
+/// search box at 0.4 m/s, with 5 Hz telemetry: low and rear (marker in
+/// view), up and across the box (out of view for 11 s), back down. The
+/// pose must hold on visual odometry while the marker is out of view.
+#[test]
+fn slam_pose_holds_out_of_marker_view_on_rendered_frames() {
+    use skyframe_msgs::{TelemetryMsg, TrackingState};
+    use skyframe_perception::Frame;
+    use skyframe_sim::camera::{CameraPose, Intrinsics};
+    use skyframe_sim::render::render;
+    use skyframe_slam_lite::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+    use skyframe_slam_lite::{
+        CameraModel, MarkerConfig, PoseSource, PoseTracker, PoseTrackerConfig,
+    };
+
+    let scene = Scene::builtin("three-people").unwrap();
+    let m = &scene.marker;
+    let marker = MarkerConfig {
+        id: m.id as i32,
+        size_m: m.size_m,
+        world_from_marker: Isometry3::from_parts(
+            Translation3::new(m.position_m[0], m.position_m[1], 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), m.yaw_deg.to_radians()),
+        ),
+        ..MarkerConfig::default()
+    };
+    let config = PoseTrackerConfig {
+        marker_max_distance_m: 4.5,
+        ..PoseTrackerConfig::default()
+    };
+    let mut tracker = PoseTracker::new(config, CameraModel::BEBOP2_STREAM, marker).unwrap();
+    let waypoints_m: [[f64; 3]; 6] = [
+        [0.0, -1.2, 0.8],
+        [0.0, -0.75, 1.0],
+        [-1.2, -0.5, 1.4],
+        [1.2, 0.5, 1.7],
+        [1.2, -0.6, 0.9],
+        [0.0, -0.3, 1.0],
+    ];
+    let (speed_m_s, rate_hz, telemetry_every) = (0.4, 15.0, 3);
+    let mut k = 0u64;
+    let mut first_fix = None;
+    let (mut after_fix, mut tracking) = (0u32, 0u32);
+    let (mut out_of_view, mut on_vo) = (0u32, 0u32);
+    let mut worst_m: f64 = 0.0;
+    for leg in waypoints_m.windows(2) {
+        let (a, b) = (leg[0], leg[1]);
+        let length_m = (0..3).map(|i| (b[i] - a[i]).powi(2)).sum::<f64>().sqrt();
+        let velocity_m_s: [f64; 3] = std::array::from_fn(|i| (b[i] - a[i]) / length_m * speed_m_s);
+        for j in 0..(length_m / speed_m_s * rate_hz).ceil() as u64 {
+            let t_s = k as f64 / rate_hz;
+            let position_m: [f64; 3] =
+                std::array::from_fn(|i| a[i] + velocity_m_s[i] * j as f64 / rate_hz);
+            // Facing the people, swaying as the yaw servo does.
+            let yaw_rad = std::f64::consts::FRAC_PI_2 + 0.08 * (0.7 * t_s).sin();
+            let t_ns = (t_s * 1e9) as u64;
+            if k.is_multiple_of(telemetry_every) {
+                tracker
+                    .push_telemetry(&TelemetryMsg {
+                        t_ns,
+                        yaw_rad: yaw_rad as f32,
+                        velocity_world_m_s: velocity_m_s.map(|v| v as f32),
+                        altitude_m: position_m[2] as f32,
+                        flying_state: FlyingState::Flying as u8,
+                        battery_pct: 80,
+                        ..TelemetryMsg::default()
+                    })
+                    .unwrap();
+            }
+            let pose = CameraPose {
+                position_world_m: position_m,
+                yaw_rad,
+                tilt_rad: 0.0,
+            };
+            let frame = render(&scene, &pose, &Intrinsics::BEBOP2, t_ns);
+            let image = Frame::from_bgr(frame.width_px, frame.height_px, &frame.bgr).unwrap();
+            let tracked = tracker.track(t_ns, image.mat()).unwrap();
+            if tracked.source == PoseSource::Marker {
+                first_fix.get_or_insert(k);
+            } else if first_fix.is_some() {
+                out_of_view += 1;
+                on_vo += u32::from(tracked.source == PoseSource::VisualOdometry);
+            }
+            if first_fix.is_some() {
+                after_fix += 1;
+                tracking += u32::from(tracked.state == TrackingState::Tracking);
+                let estimate_m = tracked.translation_m();
+                let error_m = (0..3)
+                    .map(|i| (estimate_m[i] - position_m[i]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                worst_m = worst_m.max(error_m);
+            }
+            k += 1;
+        }
+    }
+    println!(
+        "{k} frames, first marker fix at frame {first_fix:?}; Tracking on {tracking} of \
+         {after_fix} frames from it; marker out of view on {out_of_view}, VO pose on {on_vo} \
+         of them; worst position error {:.2} m",
+        worst_m
+    );
+    assert!(first_fix.is_some_and(|k| k < 10), "{first_fix:?}");
+    assert!(out_of_view >= 100, "the path leaves the marker's view");
+    assert!(
+        on_vo * 10 >= out_of_view * 8,
+        "VO carried {on_vo} of {out_of_view} out-of-view frames"
+    );
+    assert!(
+        tracking * 10 >= after_fix * 9,
+        "Tracking on {tracking} of {after_fix}"
+    );
+    assert!(worst_m < 0.6, "worst position error {worst_m} m");
 }

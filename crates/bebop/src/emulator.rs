@@ -62,6 +62,11 @@ pub struct DroneConfig {
     pub critical_battery_pct: u8,
     /// The drone lands by itself at or below this.
     pub auto_land_battery_pct: u8,
+    /// With a camera: stream at most one frame per this interval, ms (0 =
+    /// every camera frame, the real drone's 30 fps). Rendering a frame
+    /// costs tens of milliseconds of CPU; tests that fly the whole daemon
+    /// on one machine stream 15 fps so its nodes keep up.
+    pub video_frame_interval_ms: u64,
 }
 
 impl Default for DroneConfig {
@@ -75,6 +80,7 @@ impl Default for DroneConfig {
             low_battery_pct: 20,
             critical_battery_pct: 10,
             auto_land_battery_pct: 5,
+            video_frame_interval_ms: 0,
         }
     }
 }
@@ -126,6 +132,8 @@ pub struct DroneCore<W> {
     outbox: Vec<Frame>,
     last_rx: Option<Duration>,
     last_pcmd: Option<Duration>,
+    /// When the newest camera frame was taken from the world.
+    last_frame_at: Option<Duration>,
     next_ping: Duration,
     flying_state: Option<FlyingState>,
     battery_pct: Option<u8>,
@@ -178,6 +186,7 @@ impl<W: DroneLink> DroneCore<W> {
             outbox: Vec::new(),
             last_rx: None,
             last_pcmd: None,
+            last_frame_at: None,
             next_ping: Duration::ZERO,
             flying_state: None,
             battery_pct: None,
@@ -501,6 +510,17 @@ impl<W: DroneLink> DroneCore<W> {
             }
             self.world_send(now, DroneCommand::Pilot(PilotCommand::HOVER))?;
         }
+        if let Some(switch) = self.camera
+            && self.status.video_enabled
+        {
+            // Camera frames come every 33.3 ms: switch the camera on within
+            // half a frame of the next one due, off otherwise (a frame that
+            // passes while it is off is never rendered).
+            let due = self.last_frame_at.is_none_or(|at| {
+                now + Duration::from_micros(16_667) >= at + ms(self.config.video_frame_interval_ms)
+            });
+            switch(&mut self.world, due);
+        }
         let inputs = self
             .world
             .poll(tick(now))
@@ -510,6 +530,7 @@ impl<W: DroneLink> DroneCore<W> {
         }
         if self.status.video_enabled && inputs.frame.is_some() {
             self.frame = inputs.frame;
+            self.last_frame_at = Some(now);
         }
         self.status.t = now;
         let mut out = std::mem::take(&mut self.outbox);

@@ -259,3 +259,76 @@ proptest! {
         }
     }
 }
+
+/// A camera that yields a frame at every 30 Hz frame time, when switched on.
+#[derive(Default)]
+struct Camera {
+    on: bool,
+    next_frame: u64,
+    rendered: Vec<u64>,
+}
+
+impl DroneLink for Camera {
+    type Error = Infallible;
+
+    fn send(&mut self, _tick: Tick, _command: DroneCommand) -> Result<(), Infallible> {
+        Ok(())
+    }
+
+    fn poll(&mut self, tick: Tick) -> Result<LinkInputs, Infallible> {
+        let mut newest = None;
+        while self.next_frame * 1_000_000_000 / 30 <= tick.t_ns {
+            newest = Some(self.next_frame);
+            self.next_frame += 1;
+        }
+        let frame = newest.filter(|_| self.on).map(|k| {
+            self.rendered.push(k);
+            skyframe_msgs::link::CameraFrame {
+                t_ns: k * 1_000_000_000 / 30,
+                width_px: 2,
+                height_px: 2,
+                bgr: vec![0; 12],
+            }
+        });
+        Ok(LinkInputs {
+            frame,
+            ..LinkInputs::default()
+        })
+    }
+}
+
+#[test]
+fn the_video_frame_interval_renders_every_other_frame_at_66_ms() {
+    for (interval_ms, expected) in [(0, 61), (66, 31)] {
+        let config = DroneConfig {
+            video_frame_interval_ms: interval_ms,
+            ..DroneConfig::default()
+        };
+        let mut c = DroneCore::new(
+            Camera::default(),
+            config,
+            Some(|w: &mut Camera, on| w.on = on),
+        );
+        c.new_session(Duration::ZERO);
+        let enable = Command::VideoEnable { enable: true };
+        c.on_datagram(Duration::ZERO, &command(&enable, 1)).unwrap();
+        // The radio thread steps every few milliseconds.
+        let mut taken = 0;
+        for step in 1..=(2000 / 4) {
+            c.step(4 * step * MS).unwrap();
+            taken += usize::from(c.take_frame().is_some());
+        }
+        let rendered = &c.world().rendered;
+        assert_eq!(rendered.len(), taken);
+        assert!(
+            (expected - 1..=expected).contains(&taken),
+            "interval {interval_ms} ms: {taken} frames in 2 s: {rendered:?}"
+        );
+        if interval_ms > 0 {
+            assert!(
+                rendered.windows(2).all(|w| w[1] - w[0] == 2),
+                "{rendered:?}"
+            );
+        }
+    }
+}
