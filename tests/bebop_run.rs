@@ -146,6 +146,9 @@ fn fly(name: &str, faults: Faults) -> Flight {
             // enough (> 500 ms) to trip the controller's stale-pose hold.
             drone: DroneConfig {
                 video_frame_interval_ms: 66,
+                // Three IDRs a second: each lost slice damages the
+                // pictures after it until the next IDR.
+                video_idr_interval_frames: 5,
                 ..DroneConfig::default()
             },
         },
@@ -406,6 +409,8 @@ fn slam_pose_holds_out_of_marker_view_on_rendered_frames() {
         CameraModel, MarkerConfig, PoseSource, PoseTracker, PoseTrackerConfig,
     };
 
+    // Not beside a real-time flight: both would be slower.
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
     let m = &scene.marker;
     let marker = MarkerConfig {

@@ -67,6 +67,10 @@ pub struct DroneConfig {
     /// costs tens of milliseconds of CPU; tests that fly the whole daemon
     /// on one machine stream 15 fps so its nodes keep up.
     pub video_frame_interval_ms: u64,
+    /// An IDR (with SPS and PPS) every this many streamed frames. Each
+    /// lost slice damages the pictures after it until the next IDR, so a
+    /// lossy link decodes more with a shorter interval (docs/bebop.md).
+    pub video_idr_interval_frames: u32,
 }
 
 impl Default for DroneConfig {
@@ -81,6 +85,7 @@ impl Default for DroneConfig {
             critical_battery_pct: 10,
             auto_land_battery_pct: 5,
             video_frame_interval_ms: 0,
+            video_idr_interval_frames: 30,
         }
     }
 }

@@ -162,6 +162,7 @@ impl Emulator {
             let streamer = Streamer {
                 queue,
                 bind: SocketAddr::new(options.bind, 0),
+                idr_interval_frames: options.drone.video_idr_interval_frames,
                 // Its own draws, so video never shifts the control link's.
                 injector: FaultInjector::new(options.faults, options.seed ^ 0x5649_4445_4f00)?,
                 started,
@@ -533,6 +534,7 @@ impl<W: DroneLink> Radio<W> {
 struct Streamer {
     queue: Receiver<(skyframe_msgs::link::CameraFrame, SocketAddr)>,
     bind: SocketAddr,
+    idr_interval_frames: u32,
     injector: FaultInjector,
     started: Instant,
     status: Arc<Mutex<EmulatorStatus>>,
@@ -555,6 +557,10 @@ impl Streamer {
                         dest,
                         VideoSenderConfig {
                             bind: self.bind,
+                            encoder: crate::h264::EncoderSettings {
+                                idr_interval_frames: self.idr_interval_frames,
+                                ..crate::h264::EncoderSettings::default()
+                            },
                             ..VideoSenderConfig::default()
                         },
                     )

@@ -39,6 +39,9 @@ use crate::frame::{Frame, FrameType, MAX_PAYLOAD_LEN, ack_for, buffer, frames};
 use crate::transport::{AckChannel, AckOutcome, DuplicateFilter, SeqCounters};
 use crate::wire::EncodeError;
 
+/// How often one session asks AllStates again for a missing state.
+const MAX_ALL_STATES_REASKS: u32 = 5;
+
 /// The session's timing and failsafe thresholds (`[backend.bebop]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -195,6 +198,8 @@ pub struct Session {
     battery_critical: bool,
     settings_done: bool,
     states_done: bool,
+    /// AllStates asked again because its answer lacked a state.
+    all_states_reasked: u32,
     events: Vec<(Duration, Event)>,
     stats: SessionStats,
 }
@@ -264,6 +269,7 @@ impl Session {
             battery_critical: false,
             settings_done: false,
             states_done: false,
+            all_states_reasked: 0,
             events: Vec::new(),
             stats: SessionStats::default(),
         };
@@ -422,7 +428,21 @@ impl Session {
                 state: AlertState::CriticalBattery,
             } => self.battery_critical = true,
             Event::AllSettingsChanged => self.settings_done = true,
-            Event::AllStatesChanged => self.states_done = true,
+            Event::AllStatesChanged => {
+                self.states_done = true;
+                // The drone gives a state event up after its retries, while
+                // AllStatesChanged is resent until acked: under loss it can
+                // arrive without the battery before it (measured: 1 of 3
+                // sessions at 20 % loss), and an unknown battery keeps the
+                // loop on the ground. Ask again, a bounded number of times.
+                if (self.battery_pct.is_none() || self.flying_state.is_none())
+                    && self.all_states_reasked < MAX_ALL_STATES_REASKS
+                {
+                    self.all_states_reasked += 1;
+                    // AllStates has a fixed 4-byte payload: queueing cannot fail.
+                    let _ = self.queue(Command::AllStates);
+                }
+            }
             _ => {}
         }
         self.events.push((now, event));

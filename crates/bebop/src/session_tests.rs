@@ -108,6 +108,57 @@ fn startup_sends_date_time_settings_states_in_order_one_at_a_time() {
     assert!(s.startup_complete());
 }
 
+/// Polls for 200 ms (the link stays `Connected`), acking every command
+/// frame; the commands sent.
+fn run_acking(s: &mut Session, from: Duration) -> Vec<Command> {
+    let mut sent_commands = Vec::new();
+    let mut t = from;
+    while t < from + 200 * MS {
+        for frame in sent(&s.poll(t)) {
+            if frame.buffer_id == buffer::C2D_ACK && frame.frame_type == FrameType::DataWithAck {
+                sent_commands.push(Command::decode(&frame.payload).unwrap());
+                s.on_datagram(t + MS, &ack(buffer::C2D_ACK, frame.seq));
+            }
+        }
+        t += 5 * MS;
+    }
+    sent_commands
+}
+
+#[test]
+fn all_states_is_asked_again_when_its_answer_lacked_the_battery() {
+    let all_states = |commands: &[Command]| {
+        commands
+            .iter()
+            .filter(|c| **c == Command::AllStates)
+            .count()
+    };
+    // The battery and the flying state came: AllStates once (start-up).
+    let mut s = session();
+    let before = run_acking(&mut s, Duration::ZERO);
+    s.on_datagram(
+        1000 * MS,
+        &event(&Event::BatteryStateChanged { percent: 90 }, 1),
+    );
+    let landed = Event::FlyingStateChanged {
+        state: FlyingState::Landed,
+    };
+    s.on_datagram(200 * MS, &event(&landed, 2));
+    s.on_datagram(200 * MS, &event(&Event::AllStatesChanged, 3));
+    let after = run_acking(&mut s, 201 * MS);
+    assert_eq!((all_states(&before), all_states(&after)), (1, 0));
+    // The drone gave the battery up: AllStates again, at most 5 times.
+    let mut s = session();
+    let mut asked = all_states(&run_acking(&mut s, Duration::ZERO));
+    s.on_datagram(200 * MS, &event(&landed, 1));
+    for k in 0..8u8 {
+        let t = (200 + 200 * u32::from(k)) * MS;
+        s.on_datagram(t, &event(&Event::AllStatesChanged, 2 + k));
+        asked += all_states(&run_acking(&mut s, t + MS));
+    }
+    assert_eq!(asked, 1 + 5);
+}
+
 #[test]
 fn pcmd_goes_out_at_forty_hertz_on_deadlines() {
     let mut s = session();
