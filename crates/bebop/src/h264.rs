@@ -14,8 +14,11 @@
 //!   that lost slices is held back (`Ok(None)`), but the pictures after it
 //!   still come out, what their damaged reference lacks filled from earlier
 //!   pictures, and count in [`H264Decoder::concealed_frames`] until the next
-//!   IDR; without concealment they would all be refused. Input that yields no picture at all
-//!   is [`CodecError::Decode`], never a panic. (The `openh264` crate's own
+//!   IDR; without concealment they would all be refused. A picture that
+//!   lost slices is held back whether OpenH264 reports it with state 0 or
+//!   with `dsDataErrorConcealed` alone (at 856×480 it mostly does the
+//!   latter). Input that yields no picture with any other state is
+//!   [`CodecError::Decode`], never a panic. (The `openh264` crate's own
 //!   `decode` turns every non-zero decoding state into an error and so drops
 //!   concealed pictures; this module makes the same call itself and keeps
 //!   them.)
@@ -36,6 +39,7 @@ use openh264::encoder::{
 use openh264::formats::{BgrSliceU8, YUVBuffer, YUVSource};
 use openh264_sys2::{
     DECODER_OPTION_ERROR_CON_IDC, ERROR_CON_IDC, ERROR_CON_SLICE_COPY_CROSS_IDR, SBufferInfo,
+    dsDataErrorConcealed,
 };
 use skyframe_msgs::link::CameraFrame;
 use thiserror::Error;
@@ -171,7 +175,13 @@ impl H264Decoder {
             )
         };
         if info.iBufferStatus != 1 || planes.iter().any(|p| p.is_null()) {
-            return if state == 0 {
+            // `dsDataErrorConcealed` alone: the decoder took the damaged
+            // picture in and concealed it, and holds it back like a
+            // picture that lost slices; the pictures after it decode.
+            // (Refusing it sent the receiver to wait for an IDR, and under
+            // 20 % loss an IDR of ~20 slices is itself almost never intact:
+            // 123 of 453 frames decoded in tests/bebop_run.rs.)
+            return if state == 0 || state == dsDataErrorConcealed {
                 Ok(None)
             } else {
                 Err(CodecError::Decode {

@@ -241,3 +241,71 @@ fn after_a_picture_lost_a_slice_decoding_goes_on_with_concealment() {
     );
     assert_eq!(decoder.concealed_frames(), 3);
 }
+
+#[test]
+fn under_twenty_percent_slice_loss_no_access_unit_is_refused() {
+    // 856x480 in slices of one datagram each, as the emulator streams it;
+    // every slice (SPS and PPS kept) lost with probability 0.2 from a
+    // fixed sequence (a multiplicative hash of the slice's index).
+    let mut encoder = H264Encoder::new(EncoderSettings {
+        idr_interval_frames: 5,
+        ..EncoderSettings::default()
+    })
+    .unwrap();
+    let mut decoder = H264Decoder::bebop().unwrap();
+    let (mut refused, mut decoded, mut slice) = (0, 0, 0u64);
+    for i in 0..60u32 {
+        let source = test_pattern(856, 480, i, 0);
+        let mut picture = encoder.encode(&source).unwrap();
+        picture.nal_units.retain(|nal| {
+            let kind = nal.first().map_or(0, |b| b & 0x1f);
+            slice += 1;
+            let draw = slice.wrapping_mul(0x9e37_79b9_7f4a_7c15) >> 54;
+            !matches!(kind, 1 | 5) || draw >= 205 // 205 / 1024 = 0.2
+        });
+        match decoder.decode(&annex_b(&picture), u64::from(i)) {
+            Ok(Some(_)) => decoded += 1,
+            Ok(None) => {}
+            Err(_) => refused += 1,
+        }
+    }
+    // Refused pictures sent the receiver to wait for an IDR (58 of 60 were
+    // refused before). Nearly every picture here lost a slice, and
+    // OpenH264 holds such a picture back even when it concealed it.
+    assert_eq!(refused, 0, "{decoded} decoded");
+}
+
+#[test]
+fn after_an_idr_lost_a_slice_the_next_pictures_still_decode() {
+    let settings = EncoderSettings {
+        max_slice_bytes: Some(500),
+        ..EncoderSettings::default()
+    };
+    let mut encoder = H264Encoder::new(settings).unwrap();
+    let mut decoder = H264Decoder::bebop().unwrap();
+    let mut outcomes = Vec::new();
+    for i in 0..8u32 {
+        let source = test_pattern(256, 192, i, 0);
+        let mut picture = encoder.encode(&source).unwrap();
+        if i == 0 {
+            assert!(picture.is_idr);
+            // SPS, PPS, then the IDR's slices: lose one of them.
+            assert!(picture.nal_units.len() > 4, "IDR of several slices");
+            picture.nal_units.remove(3);
+        }
+        outcomes.push(
+            decoder
+                .decode(&annex_b(&picture), u64::from(i))
+                .map(|frame| frame.map(|f| psnr_db(&f.bgr, &source.bgr))),
+        );
+    }
+    assert!(
+        outcomes.iter().all(Result::is_ok),
+        "no access unit refused: {outcomes:?}"
+    );
+    let decoded = outcomes
+        .iter()
+        .filter(|o| matches!(o, Ok(Some(p)) if *p > 15.0))
+        .count();
+    assert!(decoded >= 6, "{outcomes:?}");
+}
