@@ -482,6 +482,12 @@ pub fn write_photo(
                 .map_err(s)?;
             }
         }
+        // A dark band keeps the legend readable on the textured wall.
+        root.draw(&Rectangle::new(
+            [(0, 0), (w as i32, 28)],
+            BLACK.mix(0.6).filled(),
+        ))
+        .map_err(s)?;
         root.draw(&Text::new(
             "green: detections   yellow: subject mixture (2 sigma)   magenta: reference (2 sigma)",
             (8, 8),
