@@ -354,9 +354,10 @@ fn assert_photo_mission(flight: &Flight) {
     );
 }
 
-#[test]
-fn skyframe_run_flies_on_the_emulator_and_ends_safely_also_with_loss() {
-    // Both flights first, so a failure reports both.
+/// A flight on a clean link and one with 20 % packet loss (each
+/// direction, video included), both flown and reported before any
+/// assertion, so a failure reports both.
+fn fly_clean_and_lossy() -> (Flight, Flight) {
     let clean = fly("clean", Faults::default());
     let lossy = fly(
         "lossy",
@@ -367,6 +368,12 @@ fn skyframe_run_flies_on_the_emulator_and_ends_safely_also_with_loss() {
     );
     report("clean", &clean);
     report("lossy", &lossy);
+    (clean, lossy)
+}
+
+#[test]
+fn skyframe_run_flies_on_the_emulator_and_ends_safely_also_with_loss() {
+    let (clean, lossy) = fly_clean_and_lossy();
     assert_ended_safely(&clean);
     assert_ended_safely(&lossy);
     assert!(lossy.status.datagrams_dropped > 0);
@@ -375,16 +382,7 @@ fn skyframe_run_flies_on_the_emulator_and_ends_safely_also_with_loss() {
 #[test]
 #[ignore = "issue #5 open: the live slam pose out of the marker's view is not reliable yet (3 of 8 clean flights pass; docs/bebop.md)"]
 fn whole_photo_mission_on_the_emulator_also_with_loss() {
-    let clean = fly("clean", Faults::default());
-    let lossy = fly(
-        "lossy",
-        Faults {
-            loss_pct: 20.0,
-            ..Faults::default()
-        },
-    );
-    report("clean", &clean);
-    report("lossy", &lossy);
+    let (clean, lossy) = fly_clean_and_lossy();
     assert_photo_mission(&clean);
     assert_photo_mission(&lossy);
 }
