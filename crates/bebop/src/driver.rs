@@ -560,15 +560,7 @@ impl Timer {
                     self.session.on_datagram(now, &buf[..n]);
                 }
                 Ok(_) => {}
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock
-                            | std::io::ErrorKind::TimedOut
-                            | std::io::ErrorKind::Interrupted
-                            // An ICMP port-unreachable from an earlier send.
-                            | std::io::ErrorKind::ConnectionRefused
-                    ) => {}
+                Err(e) if is_quiet_udp_receive(&e) => {}
                 Err(e) => return Err(io("UDP receive")(e)),
             }
             self.exchange();
@@ -712,6 +704,18 @@ impl Timer {
     }
 }
 
+/// A UDP receive error that only means "nothing to read now": a timeout, a
+/// signal, or an ICMP port-unreachable left by an earlier send (the peer
+/// was not up yet). Both ends of the protocol wait on through these.
+pub(crate) fn is_quiet_udp_receive(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::WouldBlock
+            | std::io::ErrorKind::TimedOut
+            | std::io::ErrorKind::Interrupted
+            | std::io::ErrorKind::ConnectionRefused
+    )
+}
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -453,17 +453,7 @@ impl<W: DroneLink> Radio<W> {
                             self.enqueue(now, DirectionKey::ToDrone, buf[..n].to_vec());
                         }
                     }
-                    Err(e)
-                        if matches!(
-                            e.kind(),
-                            std::io::ErrorKind::WouldBlock
-                                | std::io::ErrorKind::TimedOut
-                                | std::io::ErrorKind::Interrupted
-                                | std::io::ErrorKind::ConnectionRefused
-                        ) =>
-                    {
-                        break;
-                    }
+                    Err(e) if crate::driver::is_quiet_udp_receive(&e) => break,
                     Err(e) => return Err(io("UDP receive")(e)),
                 }
                 if received == 1 {
