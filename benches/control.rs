@@ -55,28 +55,7 @@ fn flight(cfg: &ControlConfig) -> Vec<(MpcState, [f64; 3], [f64; 3])> {
                     disturbance_m_s2: [0.0; 3],
                 })
                 .expect("bench flight solves");
-            let m = mpc.model();
-            for axis in 0..2 {
-                let x = m.step_xy(
-                    [
-                        state.position_m[axis],
-                        state.velocity_m_s[axis],
-                        state.tilt_world_rad[axis],
-                    ],
-                    plan.command[axis],
-                    0.0,
-                );
-                state.position_m[axis] = x[0];
-                state.velocity_m_s[axis] = x[1];
-                state.tilt_world_rad[axis] = x[2];
-            }
-            let z = m.step_z(
-                [state.position_m[2], state.velocity_m_s[2]],
-                plan.command[2],
-                0.0,
-            );
-            state.position_m[2] = z[0];
-            state.velocity_m_s[2] = z[1];
+            state = mpc.model().step_state(&state, plan.command, [0.0; 3]);
             prev = plan.command;
         }
     }

@@ -14,6 +14,7 @@
 use nalgebra::{Matrix2, Matrix3, Matrix4, Matrix5, Vector2, Vector3};
 
 use crate::config::AirframeModel;
+use crate::mpc::MpcState;
 
 /// One tick of the linear model, `x⁺ = A x + B u + E d`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,6 +73,34 @@ impl DiscreteModel {
     pub fn step_z(&self, x: [f64; 2], w: f64, d_m_s2: f64) -> [f64; 2] {
         let next = self.a_z * Vector2::from(x) + self.b_z * w + self.e_z * d_m_s2;
         [next[0], next[1]]
+    }
+
+    /// Predict the whole MPC state one tick ahead under `command` (world
+    /// tilt x, y rad; vertical speed m/s) and disturbance `d_m_s2` (world).
+    pub fn step_state(&self, state: &MpcState, command: [f64; 3], d_m_s2: [f64; 3]) -> MpcState {
+        let mut next = *state;
+        for axis in 0..2 {
+            let x = self.step_xy(
+                [
+                    state.position_m[axis],
+                    state.velocity_m_s[axis],
+                    state.tilt_world_rad[axis],
+                ],
+                command[axis],
+                d_m_s2[axis],
+            );
+            next.position_m[axis] = x[0];
+            next.velocity_m_s[axis] = x[1];
+            next.tilt_world_rad[axis] = x[2];
+        }
+        let z = self.step_z(
+            [state.position_m[2], state.velocity_m_s[2]],
+            command[2],
+            d_m_s2[2],
+        );
+        next.position_m[2] = z[0];
+        next.velocity_m_s[2] = z[1];
+        next
     }
 }
 
@@ -137,6 +166,40 @@ mod tests {
             s = [0, 1, 2].map(|i| s[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
         }
         s
+    }
+
+    #[test]
+    fn step_state_steps_each_axis_by_its_own_model() {
+        let m = DiscreteModel::new(&AirframeModel::default(), 1.0 / 30.0);
+        let state = MpcState {
+            position_m: [0.5, -1.0, 1.2],
+            velocity_m_s: [0.3, -0.2, 0.1],
+            tilt_world_rad: [0.05, -0.02],
+        };
+        let (u, d) = ([0.1, -0.08, 0.4], [0.2, -0.1, 0.3]);
+        let next = m.step_state(&state, u, d);
+        for a in 0..2 {
+            let x = m.step_xy(
+                [
+                    state.position_m[a],
+                    state.velocity_m_s[a],
+                    state.tilt_world_rad[a],
+                ],
+                u[a],
+                d[a],
+            );
+            assert_eq!(
+                [
+                    next.position_m[a],
+                    next.velocity_m_s[a],
+                    next.tilt_world_rad[a]
+                ],
+                x
+            );
+        }
+        let z = m.step_z([state.position_m[2], state.velocity_m_s[2]], u[2], d[2]);
+        assert_eq!([next.position_m[2], next.velocity_m_s[2]], z);
+        assert!(next.position_m[0] > state.position_m[0]);
     }
 
     #[test]

@@ -395,29 +395,9 @@ fn closed_loop_sequence_agrees_tick_by_tick() {
         } else {
             assert_eq!(plan.command, reference.command);
         }
-        let m = *mpc.model();
-        for a in 0..2 {
-            let x = m.step_xy(
-                [
-                    state.position_m[a],
-                    state.velocity_m_s[a],
-                    state.tilt_world_rad[a],
-                ],
-                plan.command[a],
-                0.3,
-            );
-            (
-                state.position_m[a],
-                state.velocity_m_s[a],
-                state.tilt_world_rad[a],
-            ) = (x[0], x[1], x[2]);
-        }
-        let z = m.step_z(
-            [state.position_m[2], state.velocity_m_s[2]],
-            plan.command[2],
-            0.1,
-        );
-        (state.position_m[2], state.velocity_m_s[2]) = (z[0], z[1]);
+        state = mpc
+            .model()
+            .step_state(&state, plan.command, [0.3, 0.3, 0.1]);
         prev = plan.command;
     }
     assert!(fast_ticks >= 60, "{fast_ticks} fast ticks of 120");
