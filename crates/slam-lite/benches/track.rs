@@ -113,12 +113,7 @@ fn bench_track_vo_good(c: &mut Criterion) {
 /// 450 points 2–5 m ahead each seen by 4 consecutive keyframes with
 /// ±0.8 px of deterministic noise, the free poses nudged by 1 cm / 0.3°.
 fn bench_bundle_adjustment(c: &mut Criterion) {
-    let k = Intrinsics {
-        fx_px: 537.29,
-        fy_px: 527.0,
-        cx_px: 427.33,
-        cy_px: 240.23,
-    };
+    let k = Intrinsics::of(&CameraModel::BEBOP2_STREAM);
     let truth: Vec<Isometry3<f64>> = (0..9)
         .map(|i| {
             Isometry3::from_parts(

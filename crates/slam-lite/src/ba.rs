@@ -34,6 +34,19 @@ pub struct Intrinsics {
     pub cy_px: f64,
 }
 
+impl Intrinsics {
+    /// The pinhole part of a camera model (its distortion is undone before
+    /// observations reach the adjustment).
+    pub const fn of(camera: &crate::camera::CameraModel) -> Self {
+        Self {
+            fx_px: camera.fx_px,
+            fy_px: camera.fy_px,
+            cx_px: camera.cx_px,
+            cy_px: camera.cy_px,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 pub struct BaPose {
     pub camera_from_world: Isometry3<f64>,
@@ -359,12 +372,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    const K: Intrinsics = Intrinsics {
-        fx_px: 537.29,
-        fy_px: 527.0,
-        cx_px: 427.33,
-        cy_px: 240.23,
-    };
+    const K: Intrinsics = Intrinsics::of(&crate::camera::CameraModel::BEBOP2_STREAM);
     const SETTINGS: BaSettings = BaSettings {
         max_iterations: 20,
         huber_px: 1.5,
