@@ -68,9 +68,10 @@ fn node_bebop_takes_off_flies_and_lands_on_the_emulator() {
     println!("{}", stdout.trim());
     assert!(
         output.status.success(),
-        "node-bebop flight failed ({}):\n{stdout}\n{}",
+        "node-bebop flight failed ({}):\n{stdout}\n{}\nemulator: {:?}",
         output.status,
-        String::from_utf8_lossy(&output.stderr)
+        String::from_utf8_lossy(&output.stderr),
+        emu.status()
     );
     let status = emu.status();
     assert!(

@@ -294,7 +294,7 @@ impl Discovery {
                         false
                     } else {
                         match self.answer(stream, peer) {
-                            Ok(d2c) => self.controllers.send(d2c).is_ok(),
+                            Ok(()) => true,
                             Err(error) => {
                                 tracing::warn!(%peer, %error, "handshake refused");
                                 false
@@ -317,12 +317,11 @@ impl Discovery {
         Ok(())
     }
 
-    /// Read one request, answer it; the controller's UDP addresses.
-    fn answer(
-        &self,
-        mut stream: TcpStream,
-        peer: SocketAddr,
-    ) -> Result<Controller, HandshakeFailure> {
+    /// Read one request, hand the controller's UDP addresses to the radio,
+    /// then answer. The radio learns of the controller before the reply is
+    /// sent: a client may send its first datagrams the moment it reads the
+    /// reply (node-bebop does, and resends none of them).
+    fn answer(&self, mut stream: TcpStream, peer: SocketAddr) -> Result<(), HandshakeFailure> {
         stream.set_nonblocking(false)?;
         stream.set_read_timeout(Some(Duration::from_secs(2)))?;
         let mut request = Vec::new();
@@ -340,11 +339,15 @@ impl Discovery {
                 Err(error) => return Err(error.into()),
             }
         };
-        stream.write_all(&HandshakeReply::accept(self.c2d_port).to_bytes()?)?;
-        Ok(Controller {
-            d2c: SocketAddr::new(peer.ip(), parsed.d2c_port),
-            stream: parsed.stream_port.map(|p| SocketAddr::new(peer.ip(), p)),
-        })
+        let reply = HandshakeReply::accept(self.c2d_port).to_bytes()?;
+        self.controllers
+            .send(Controller {
+                d2c: SocketAddr::new(peer.ip(), parsed.d2c_port),
+                stream: parsed.stream_port.map(|p| SocketAddr::new(peer.ip(), p)),
+            })
+            .map_err(|_| HandshakeFailure::RadioStopped)?;
+        stream.write_all(&reply)?;
+        Ok(())
     }
 }
 
@@ -354,6 +357,8 @@ enum HandshakeFailure {
     Io(#[from] std::io::Error),
     #[error(transparent)]
     Handshake(#[from] HandshakeError),
+    #[error("the emulator's radio thread has stopped")]
+    RadioStopped,
 }
 
 /// A datagram on its way, released at `.0`.
@@ -401,6 +406,18 @@ impl<W: DroneLink> Radio<W> {
         self.started.elapsed()
     }
 
+    /// Take the controllers whose handshake finished; the newest replaces
+    /// the session.
+    fn accept_new_controllers(&mut self, now: Duration) {
+        while let Ok(controller) = self.new_controllers.try_recv() {
+            tracing::info!(controller = %controller.d2c, "controller connected");
+            self.controller = Some(controller.d2c);
+            self.stream_dest = controller.stream;
+            self.in_flight.clear();
+            self.core.new_session(now);
+        }
+    }
+
     fn enqueue(&mut self, now: Duration, direction: DirectionKey, datagram: Vec<u8>) {
         let way = match direction {
             DirectionKey::ToDrone => Direction::ToDrone,
@@ -421,13 +438,7 @@ impl<W: DroneLink> Radio<W> {
         let mut buf = vec![0u8; 65_536];
         while !self.stop.load(Ordering::Relaxed) {
             let now = self.now();
-            while let Ok(controller) = self.new_controllers.try_recv() {
-                tracing::info!(controller = %controller.d2c, "controller connected");
-                self.controller = Some(controller.d2c);
-                self.stream_dest = controller.stream;
-                self.in_flight.clear();
-                self.core.new_session(now);
-            }
+            self.accept_new_controllers(now);
             let mut deadline = self.core.next_deadline();
             if let Some(Reverse((at, ..))) = self.in_flight.peek() {
                 deadline = deadline.min(*at);
@@ -448,6 +459,15 @@ impl<W: DroneLink> Radio<W> {
                 match self.socket.recv_from(&mut buf) {
                     Ok((n, from)) => {
                         received += 1;
+                        // A client that has just finished its handshake sends
+                        // at once (node-bebop: date, time, AllStates, TakeOff,
+                        // none resent): take its registration before judging
+                        // where the datagram came from, or the whole burst is
+                        // dropped.
+                        if self.controller.is_none_or(|c| c.ip() != from.ip()) {
+                            let now = self.now();
+                            self.accept_new_controllers(now);
+                        }
                         if self.controller.is_some_and(|c| c.ip() == from.ip()) {
                             let now = self.now();
                             self.enqueue(now, DirectionKey::ToDrone, buf[..n].to_vec());
