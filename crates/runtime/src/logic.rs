@@ -67,4 +67,11 @@ pub trait LoopLogic {
     fn view(&mut self, _inputs: &LoopInputs, _outputs: &Self::Outputs) -> TickView {
         TickView::default()
     }
+
+    /// What changed in the flight this tick that a person should read in the
+    /// log (a flight-state change and its reason), each event once; none by
+    /// default. Not part of the exact outputs.
+    fn events(&mut self) -> Vec<String> {
+        Vec::new()
+    }
 }

@@ -145,6 +145,8 @@ fn scene_view(step: &MissionStep, outputs: &MissionOutputs) -> SceneView {
 pub struct MissionLogic {
     step: MissionStep,
     view: MissionView,
+    /// How many of the mission's state changes [`LoopLogic::events`] told.
+    state_changes_told: usize,
 }
 
 impl MissionLogic {
@@ -153,6 +155,7 @@ impl MissionLogic {
         Ok(Self {
             step: MissionStep::new(mission_spec(&scene, config))?,
             view: MissionView::default(),
+            state_changes_told: 0,
         })
     }
 
@@ -172,6 +175,20 @@ impl LoopLogic for MissionLogic {
 
     fn view(&mut self, inputs: &LoopInputs, outputs: &MissionOutputs) -> TickView {
         self.view.view(&self.step, inputs.tick, outputs)
+    }
+
+    fn events(&mut self) -> Vec<String> {
+        let changes = self.step.state_changes();
+        let new = changes.get(self.state_changes_told..).unwrap_or_default();
+        self.state_changes_told = changes.len();
+        new.iter()
+            .map(|change| {
+                format!(
+                    "flight state {:?} ({:?}) at {:.2} s",
+                    change.state, change.reason, change.t_s
+                )
+            })
+            .collect()
     }
 }
 

@@ -223,6 +223,12 @@ where
             for command in outputs.commands() {
                 self.command.publish(*command)?;
             }
+            for event in self.logic.events() {
+                tracing::info!(tick = index, "{event}");
+                if let Some(recorder) = &mut self.recorder {
+                    recorder.log(tick.t_ns, skyframe_recorder::view::LogLevel::Info, &event)?;
+                }
+            }
             let phase = outputs.phase();
             let finished = outputs.finished();
             if last_phase != Some(phase) {

@@ -65,6 +65,8 @@ struct Tracked {
 /// The tracking thread: waits for a frame, applies the telemetry handed over
 /// with it, tracks it, sends the pose.
 fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Tracked>) {
+    // What the last tracked frame rested on, so each change is logged once.
+    let mut last_basis = None;
     loop {
         let (frame, telemetry) = {
             let mut slot = lock(shared);
@@ -84,9 +86,26 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
             }
         }
         let (t_ns, frame) = frame;
-        let pose = tracker
-            .track(t_ns, frame.mat())
-            .map(|tracked| tracked.to_msg());
+        let pose = tracker.track(t_ns, frame.mat()).map(|tracked| {
+            let basis = (tracked.state, tracked.source);
+            if last_basis != Some(basis) {
+                let [x, y, z] = tracked.translation_m();
+                let sigma_m = tracked.covariance_diag[0]
+                    .max(tracked.covariance_diag[1])
+                    .sqrt();
+                tracing::info!(
+                    t_ns,
+                    state = ?tracked.state,
+                    source = ?tracked.source,
+                    vo_inliers = tracked.vo_inliers,
+                    "slam: pose now {:?} from {:?} at ({x:.2}, {y:.2}, {z:.2}) m, sigma {sigma_m:.2} m",
+                    tracked.state,
+                    tracked.source,
+                );
+                last_basis = Some(basis);
+            }
+            tracked.to_msg()
+        });
         if results.send(Tracked { t_ns, pose }).is_err() {
             return; // The node is gone.
         }
