@@ -61,6 +61,15 @@ pub struct VisionMeasurement {
     pub yaw_sigma_rad: f64,
 }
 
+/// What [`FusionFilter::update_vision_gated`] did with a vision pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VisionUpdate {
+    /// Normalised innovation squared against the prediction (∞ when the
+    /// innovation covariance could not be inverted).
+    pub nis: f64,
+    pub applied: bool,
+}
+
 /// The filter.
 #[derive(Debug, Clone)]
 pub struct FusionFilter {
@@ -159,9 +168,21 @@ impl FusionFilter {
 
     /// Applies a vision pose of the body at `t_ns`.
     pub fn update_vision(&mut self, t_ns: u64, vision: &VisionMeasurement) {
+        self.update_vision_gated(t_ns, vision, f64::INFINITY);
+    }
+
+    /// Applies a vision pose of the body at `t_ns` unless its normalised
+    /// innovation squared (position, 3 degrees of freedom) against
+    /// the prediction is above `gate_chi2`; returns that NIS and whether the
+    /// pose was applied. A pose before any position is always applied.
+    pub fn update_vision_gated(
+        &mut self,
+        t_ns: u64,
+        vision: &VisionMeasurement,
+        gate_chi2: f64,
+    ) -> VisionUpdate {
         self.predict(t_ns);
         let (roll, pitch, yaw) = vision.rotation.euler_angles();
-        self.vision_roll_pitch_rad = Some((roll, pitch));
         let reference_yaw = self.telemetry.map_or(0.0, |t| t.yaw_rad);
         let mut h = SMatrix::<f64, 4, 7>::zeros();
         for i in 0..3 {
@@ -176,8 +197,47 @@ impl FusionFilter {
             vision.position_m.z - self.x[2],
             wrap_angle(yaw - reference_yaw - self.x[6]),
         );
-        self.update(innovation, &h, &r);
-        self.has_position = true;
+        // The gate looks at position only: without telemetry the filter does
+        // not model yaw rate, so a turning drone's yaw innovation is large
+        // even for a good pose.
+        let s_position = self.p.fixed_view::<3, 3>(0, 0) + r.fixed_view::<3, 3>(0, 0);
+        let position_innovation = innovation.fixed_rows::<3>(0);
+        let nis = s_position.try_inverse().map_or(f64::INFINITY, |s_inv| {
+            (position_innovation.transpose() * s_inv * position_innovation)[0]
+        });
+        let applied = !self.has_position || nis <= gate_chi2;
+        if applied {
+            self.vision_roll_pitch_rad = Some((roll, pitch));
+            self.update(innovation, &h, &r);
+            self.has_position = true;
+        }
+        VisionUpdate { nis, applied }
+    }
+
+    /// Raises the position variances to at least `variance_m2` each (for a
+    /// source whose errors are correlated over time, which repeated updates
+    /// would otherwise average away). Raising a diagonal keeps P positive
+    /// semi-definite.
+    pub fn floor_position_variance(&mut self, variance_m2: f64) {
+        if !(variance_m2.is_finite() && variance_m2 > 0.0) {
+            return;
+        }
+        for i in 0..3 {
+            self.p[(i, i)] = self.p[(i, i)].max(variance_m2);
+        }
+    }
+
+    /// The filter's time, once it has one.
+    pub fn t_ns(&self) -> Option<u64> {
+        self.t_ns
+    }
+
+    /// The largest position standard deviation (x, y or z), m.
+    pub fn position_sigma_m(&self) -> f64 {
+        self.p[(0, 0)]
+            .max(self.p[(1, 1)])
+            .max(self.p[(2, 2)])
+            .sqrt()
     }
 
     fn update<const M: usize>(
@@ -344,6 +404,52 @@ mod tests {
         }
         let (_, _, yaw) = filter.rotation().euler_angles();
         assert!(yaw.abs() > 3.1, "yaw {yaw} should stay near ±π");
+    }
+
+    #[test]
+    fn the_gate_rejects_a_pose_far_from_the_prediction_and_keeps_the_state() {
+        let mut filter = FusionFilter::new(NOISE);
+        // Anchored at (1, 2, 1.2) and hovering: telemetry says still.
+        for step in 0..10u64 {
+            let t_ns = step * 100_000_000;
+            filter.update_telemetry(&telemetry(t_ns, 0.0, [0.0; 3], 1.2));
+            filter.update_vision(t_ns, &vision([1.0, 2.0, 1.2], 0.0));
+        }
+        filter.predict(1_000_000_000);
+        let before = filter.clone();
+        let sigma_m = filter.position_sigma_m();
+        // An independent NIS for a 0.5 m jump in x: 0.5² / (P_xx + R).
+        let p_xx = filter.covariance_diag(0.0)[0];
+        let expected_nis = 0.25 / (p_xx + 0.01f64.powi(2));
+        let far = filter.update_vision_gated(1_000_000_000, &vision([1.5, 2.0, 1.2], 0.0), 14.2);
+        assert!(!far.applied);
+        assert!(
+            (far.nis - expected_nis).abs() < 1e-6 * expected_nis,
+            "{} vs {expected_nis}",
+            far.nis
+        );
+        assert_eq!(filter.position_m(), before.position_m());
+        assert!(filter.position_sigma_m() >= sigma_m);
+        // A pose within its noise passes and moves the estimate towards it.
+        let near = filter.update_vision_gated(1_000_000_000, &vision([1.01, 2.0, 1.2], 0.0), 14.2);
+        assert!(near.applied, "nis {}", near.nis);
+        assert!(filter.position_m().x > 1.0);
+    }
+
+    #[test]
+    fn the_position_variance_floor_only_raises() {
+        let mut filter = FusionFilter::new(NOISE);
+        filter.update_vision(0, &vision([0.0; 3], 0.0));
+        let before = filter.covariance_diag(0.0);
+        filter.floor_position_variance(0.04);
+        let after = filter.covariance_diag(0.0);
+        for i in 0..3 {
+            assert_eq!(after[i], before[i].max(0.04));
+        }
+        assert!((filter.position_sigma_m() - 0.2).abs() < 1e-12);
+        filter.floor_position_variance(f64::NAN);
+        filter.floor_position_variance(0.0001);
+        assert_eq!(filter.covariance_diag(0.0), after);
     }
 
     #[test]

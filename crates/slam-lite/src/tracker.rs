@@ -22,11 +22,21 @@
 //! odometry (ORB, [`crate::vo`])
 //! tracks its map, re-anchored to the marker whenever the marker is in view;
 //! the fusion filter ([`crate::fusion`]) takes the marker pose if there is
-//! one, else the VO pose, after the queued telemetry. State:
-//! `Tracking` while a marker fix or a good VO pose (≥ `vo.good_inliers` PnP
-//! inliers) is at most `degraded_after_ms` old; `Degraded` after that, or
-//! while VO is weak; `Lost` before the first fix and when nothing good came
-//! for `lost_after_ms` (the pose is then dead reckoning and must not be flown on).
+//! one, else the VO pose, after the queued telemetry. A VO pose whose
+//! innovation against the filter is beyond `vision_gate_chi2` is rejected
+//! (after `vo_max_rejections` in a row VO rebuilds its map from the
+//! filter's pose); an accepted one counts its drift, `vo_drift_fraction` of
+//! the path since the marker anchored it, in its noise and as a floor under
+//! the filter's position sigma. Between fixes the filter dead-reckons on the
+//! telemetry velocity and its covariance grows; [`PoseTracker::predict_pose`]
+//! gives that pose when no frame comes. State, the worse of two rules:
+//! `Tracking` while the position sigma is at most `tracking_sigma_m` and a
+//! marker fix or an accepted good VO pose (≥ `vo.good_inliers` PnP inliers)
+//! is at most `degraded_after_ms` old; `Degraded` beyond either, or while VO
+//! is weak; `Lost` before the first fix, when the sigma exceeds
+//! `lost_sigma_m`, or when nothing good came for `lost_after_ms` (the pose
+//! must then not be flown on). A pose's time is its frame's capture time, or
+//! the filter's time if a prediction already went past it.
 
 use std::collections::VecDeque;
 
@@ -76,9 +86,27 @@ pub struct PoseTrackerConfig {
     /// A good VO pose's position noise, m (weak poses count 4× this).
     pub vo_position_sigma_m: f64,
     pub vo_yaw_sigma_rad: f64,
+    /// VO's position error grows by this fraction of the path it flew since
+    /// the marker last anchored it (measured offline 1.1–2.5 %, more when
+    /// the camera turns fast). It adds to a VO pose's noise and is a floor
+    /// under the filter's position sigma while only VO holds the pose: VO's
+    /// drift is correlated, so repeated VO poses must not average it away.
+    pub vo_drift_fraction: f64,
+    /// VO poses whose normalised innovation squared against the filter's
+    /// prediction (position, 3 dof) is above this are rejected
+    /// (14.2 = the 99.7 % point of χ²₃).
+    pub vision_gate_chi2: f64,
+    /// After this many rejected VO poses in a row VO's map is dropped and
+    /// rebuilt from the filter's pose.
+    pub vo_max_rejections: u32,
+    /// Tracking needs the filter's position sigma (largest axis) at most this, m.
+    pub tracking_sigma_m: f64,
+    /// Above this position sigma the pose is Lost, m.
+    pub lost_sigma_m: f64,
     /// Tracking → Degraded after this long without a good fix, ms.
     pub degraded_after_ms: u64,
-    /// → Lost after this long without a good fix, ms.
+    /// → Lost after this long without a good fix however small the sigma,
+    /// ms (a bound on dead reckoning on telemetry alone).
     pub lost_after_ms: u64,
     pub vo: VoConfig,
 }
@@ -98,8 +126,13 @@ impl Default for PoseTrackerConfig {
             marker_search_interval_frames: 1,
             vo_position_sigma_m: 0.03,
             vo_yaw_sigma_rad: 0.01,
+            vo_drift_fraction: 0.03,
+            vision_gate_chi2: 14.2,
+            vo_max_rejections: 3,
+            tracking_sigma_m: 0.15,
+            lost_sigma_m: 0.35,
             degraded_after_ms: 300,
-            lost_after_ms: 2000,
+            lost_after_ms: 20_000,
             vo: VoConfig::default(),
         }
     }
@@ -130,6 +163,9 @@ impl PoseTrackerConfig {
             ),
             ("vo_position_sigma_m", self.vo_position_sigma_m),
             ("vo_yaw_sigma_rad", self.vo_yaw_sigma_rad),
+            ("vision_gate_chi2", self.vision_gate_chi2),
+            ("tracking_sigma_m", self.tracking_sigma_m),
+            ("lost_sigma_m", self.lost_sigma_m),
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -145,6 +181,27 @@ impl PoseTrackerConfig {
                 field: "marker_search_interval_frames",
                 expected: "in 1..=1000",
                 value: f64::from(self.marker_search_interval_frames),
+            });
+        }
+        if !(self.vo_drift_fraction.is_finite() && (0.0..=1.0).contains(&self.vo_drift_fraction)) {
+            return Err(SlamError::InvalidTrackerField {
+                field: "vo_drift_fraction",
+                expected: "in 0..=1",
+                value: self.vo_drift_fraction,
+            });
+        }
+        if self.vo_max_rejections == 0 {
+            return Err(SlamError::InvalidTrackerField {
+                field: "vo_max_rejections",
+                expected: ">= 1",
+                value: 0.0,
+            });
+        }
+        if self.lost_sigma_m < self.tracking_sigma_m {
+            return Err(SlamError::InvalidTrackerField {
+                field: "lost_sigma_m",
+                expected: ">= tracking_sigma_m",
+                value: self.lost_sigma_m,
             });
         }
         if self.lost_after_ms < self.degraded_after_ms {
@@ -182,6 +239,8 @@ pub struct TrackedPose {
     pub source: PoseSource,
     /// PnP inliers of this frame's VO pose (0 when VO gave none).
     pub vo_inliers: u32,
+    /// VO gave a pose that disagreed with the filter and was not used.
+    pub vo_rejected: bool,
 }
 
 impl TrackedPose {
@@ -221,6 +280,11 @@ pub struct PoseTracker {
     /// VO pose was good (only then may a search be skipped).
     frames_since_marker_search: u32,
     last_vo_good: bool,
+    /// Path VO has flown since the marker last anchored it, m, and its
+    /// previous body position (None right after an anchoring or a reset).
+    vo_path_m: f64,
+    last_vo_position_m: Option<Vector3<f64>>,
+    vo_rejections_in_row: u32,
 }
 
 impl PoseTracker {
@@ -249,6 +313,9 @@ impl PoseTracker {
             last_good_fix_ns: None,
             frames_since_marker_search: 0,
             last_vo_good: false,
+            vo_path_m: 0.0,
+            last_vo_position_m: None,
+            vo_rejections_in_row: 0,
         })
     }
 
@@ -321,16 +388,7 @@ impl PoseTracker {
         } else {
             None
         };
-        while let Some(sample) = self
-            .queued_telemetry
-            .front()
-            .filter(|sample| sample.t_ns <= t_ns)
-            .copied()
-        {
-            self.queued_telemetry.pop_front();
-            self.filter.update_telemetry(&sample);
-        }
-        self.filter.predict(t_ns);
+        self.apply_telemetry_until(t_ns);
         let body_from_camera = self.camera.body_from_camera();
         // VO is seeded from the marker, or from the filter while it still
         // knows where it is (a dead-reckoned keyframe), never from a lost pose.
@@ -345,6 +403,7 @@ impl PoseTracker {
         self.last_vo_good = vo.quality == VoQuality::Good;
         let mut source = PoseSource::Prediction;
         let mut weak = false;
+        let mut vo_rejected = false;
         if let Some(fix) = &marker {
             self.filter.update_vision(
                 t_ns,
@@ -357,29 +416,58 @@ impl PoseTracker {
             );
             self.last_good_fix_ns = Some(t_ns);
             source = PoseSource::Marker;
+            // The marker re-anchored VO's map: its drift starts again.
+            self.vo_path_m = 0.0;
+            self.last_vo_position_m = vo
+                .world_from_camera
+                .map(|w| (w * body_from_camera.inverse()).translation.vector);
+            self.vo_rejections_in_row = 0;
         } else if let Some(world_from_camera) = vo.world_from_camera {
             let world_from_body = world_from_camera * body_from_camera.inverse();
+            let position_m = world_from_body.translation.vector;
+            let path_m = self.vo_path_m
+                + self
+                    .last_vo_position_m
+                    .map_or(0.0, |last| (position_m - last).norm());
+            let drift_m = self.config.vo_drift_fraction * path_m;
             // Weak VO still informs the filter, with less weight.
             let scale = if vo.quality == VoQuality::Good {
                 1.0
             } else {
                 4.0
             };
-            self.filter.update_vision(
+            let update = self.filter.update_vision_gated(
                 t_ns,
                 &VisionMeasurement {
-                    position_m: world_from_body.translation.vector,
+                    position_m,
                     rotation: world_from_body.rotation,
-                    position_sigma_m: scale * self.config.vo_position_sigma_m,
+                    position_sigma_m: scale * self.config.vo_position_sigma_m + drift_m,
                     yaw_sigma_rad: scale * self.config.vo_yaw_sigma_rad,
                 },
+                self.config.vision_gate_chi2,
             );
-            if vo.quality == VoQuality::Good {
-                self.last_good_fix_ns = Some(t_ns);
+            if update.applied {
+                self.vo_path_m = path_m;
+                self.last_vo_position_m = Some(position_m);
+                self.vo_rejections_in_row = 0;
+                self.filter.floor_position_variance(drift_m * drift_m);
+                if vo.quality == VoQuality::Good {
+                    self.last_good_fix_ns = Some(t_ns);
+                } else {
+                    weak = true;
+                }
+                source = PoseSource::VisualOdometry;
             } else {
-                weak = true;
+                vo_rejected = true;
+                self.vo_rejections_in_row += 1;
+                if self.vo_rejections_in_row >= self.config.vo_max_rejections {
+                    // The map disagrees with telemetry and the filter: a new
+                    // one is built from the filter's pose.
+                    self.vo.reset();
+                    self.last_vo_position_m = None;
+                    self.vo_rejections_in_row = 0;
+                }
             }
-            source = PoseSource::VisualOdometry;
         }
         let mut state = self.state_at(t_ns);
         if weak && state == TrackingState::Tracking {
@@ -390,13 +478,48 @@ impl PoseTracker {
             _ => self.config.vo_yaw_sigma_rad.powi(2),
         };
         Ok(TrackedPose {
-            t_ns,
+            t_ns: self.filter.t_ns().map_or(t_ns, |f| f.max(t_ns)),
             world_from_body: self.filter_world_from_body(),
             covariance_diag: self.filter.covariance_diag(attitude_var),
             state,
             source,
             vo_inliers: vo.inliers,
+            vo_rejected,
         })
+    }
+
+    /// The dead-reckoned pose at `t_ns` without a frame (the queued
+    /// telemetry up to `t_ns` applied): for when frames are late or lost,
+    /// so the pose stays fresh with its honestly growing covariance.
+    pub fn predict_pose(&mut self, t_ns: u64) -> TrackedPose {
+        self.apply_telemetry_until(t_ns);
+        let t_ns = self.filter.t_ns().map_or(t_ns, |f| f.max(t_ns));
+        TrackedPose {
+            t_ns,
+            world_from_body: self.filter_world_from_body(),
+            covariance_diag: self
+                .filter
+                .covariance_diag(self.config.vo_yaw_sigma_rad.powi(2)),
+            state: self.state_at(t_ns),
+            source: PoseSource::Prediction,
+            vo_inliers: 0,
+            vo_rejected: false,
+        }
+    }
+
+    /// Applies the queued telemetry stamped at or before `t_ns`, then
+    /// predicts the filter to `t_ns`.
+    fn apply_telemetry_until(&mut self, t_ns: u64) {
+        while let Some(sample) = self
+            .queued_telemetry
+            .front()
+            .filter(|sample| sample.t_ns <= t_ns)
+            .copied()
+        {
+            self.queued_telemetry.pop_front();
+            self.filter.update_telemetry(&sample);
+        }
+        self.filter.predict(t_ns);
     }
 
     fn filter_world_from_body(&self) -> Isometry3<f64> {
@@ -404,15 +527,23 @@ impl PoseTracker {
         Isometry3::from_parts(Translation3::new(p.x, p.y, p.z), self.filter.rotation())
     }
 
-    /// The state from the age of the newest good fix.
+    /// The state from the filter's position sigma and the age of the
+    /// newest good fix: the worse of the two rules.
     fn state_at(&self, t_ns: u64) -> TrackingState {
         let Some(last_ns) = self.last_good_fix_ns else {
             return TrackingState::Lost;
         };
         let age_ns = t_ns.saturating_sub(last_ns);
-        if age_ns > self.config.lost_after_ms.saturating_mul(NS_PER_MS) {
+        let sigma_m = self.filter.position_sigma_m();
+        if age_ns > self.config.lost_after_ms.saturating_mul(NS_PER_MS)
+            // A NaN sigma is lost too.
+            || sigma_m.is_nan()
+            || sigma_m > self.config.lost_sigma_m
+        {
             TrackingState::Lost
-        } else if age_ns > self.config.degraded_after_ms.saturating_mul(NS_PER_MS) {
+        } else if age_ns > self.config.degraded_after_ms.saturating_mul(NS_PER_MS)
+            || sigma_m > self.config.tracking_sigma_m
+        {
             TrackingState::Degraded
         } else {
             TrackingState::Tracking
@@ -526,26 +657,45 @@ mod tests {
                 .all(|v| v.is_finite() && *v > 0.0)
         );
 
-        // Blank frames: Tracking up to 300 ms, Degraded to 2 s, then Lost.
+        // Blank frames: the filter dead-reckons on the hover telemetry and its
+        // sigma grows. Tracking up to 300 ms, then Degraded, then Lost once
+        // the sigma passes `lost_sigma_m` (well before `lost_after_ms`).
         let blank = blank(&camera);
         let blank_start_ns = frame.get() * FRAME_NS;
         let mut saw = Vec::new();
-        for _ in 0..75 {
+        let mut lost_at = None;
+        for _ in 0..900 {
             let pose = step(&mut tracker, &blank);
             assert_eq!(pose.source, PoseSource::Prediction);
             let age_ms = (pose.t_ns - (blank_start_ns - FRAME_NS)) / NS_PER_MS;
-            let expected = if age_ms > 2000 {
+            let sigma_m = pose.covariance_diag[..3]
+                .iter()
+                .fold(0.0_f64, |a, &v| a.max(v))
+                .sqrt();
+            let expected = if sigma_m > config.lost_sigma_m || age_ms > config.lost_after_ms {
                 TrackingState::Lost
-            } else if age_ms > 300 {
+            } else if age_ms > config.degraded_after_ms || sigma_m > config.tracking_sigma_m {
                 TrackingState::Degraded
             } else {
                 TrackingState::Tracking
             };
-            assert_eq!(pose.state, expected, "at {age_ms} ms");
+            assert_eq!(pose.state, expected, "at {age_ms} ms, sigma {sigma_m} m");
             if saw.last() != Some(&pose.state) {
                 saw.push(pose.state);
             }
+            if pose.state == TrackingState::Lost {
+                lost_at = Some((age_ms, sigma_m));
+                break;
+            }
         }
+        let (lost_ms, lost_sigma_m) = lost_at.expect("dead reckoning ends Lost");
+        eprintln!(
+            "dead reckoning on hover telemetry: Lost after {lost_ms} ms at sigma {lost_sigma_m:.3} m"
+        );
+        assert!(
+            lost_ms > 2000 && lost_ms < config.lost_after_ms,
+            "{lost_ms}"
+        );
         assert_eq!(
             saw,
             [
@@ -561,6 +711,33 @@ mod tests {
         let error_m =
             (pose.world_from_body.translation.vector - truth_body.translation.vector).norm();
         assert!(error_m < 0.03, "{error_m}");
+
+        // No frames for a while: predictions on the telemetry keep the pose
+        // fresh, their sigma grows, and a late frame after them is stamped
+        // no earlier than the newest prediction.
+        let mut last = pose;
+        for k in 1..=10u64 {
+            let t_ns = last.t_ns + 200 * NS_PER_MS;
+            tracker
+                .push_telemetry(&hover_telemetry(t_ns, truth_body.translation.z as f32))
+                .unwrap();
+            let predicted = tracker.predict_pose(t_ns);
+            assert_eq!(predicted.t_ns, t_ns);
+            assert_eq!(predicted.source, PoseSource::Prediction);
+            assert!(
+                predicted.covariance_diag[0] > last.covariance_diag[0],
+                "prediction {k}"
+            );
+            let error_m = (predicted.world_from_body.translation.vector
+                - truth_body.translation.vector)
+                .norm();
+            assert!(error_m < 0.05, "prediction {k}: {error_m}");
+            last = predicted;
+        }
+        assert_eq!(last.state, TrackingState::Degraded);
+        let late = tracker.track(last.t_ns - 100 * NS_PER_MS, &view).unwrap();
+        assert_eq!(late.t_ns, last.t_ns);
+        assert_eq!(late.source, PoseSource::Marker);
     }
 
     #[test]
@@ -715,6 +892,10 @@ mod path_tests {
         let mut returned = None;
         let mut previous_source = None;
         let mut previous_truth = path_pose(0.0);
+        let mut path_since_marker_m = 0.0;
+        let mut previous_body_m = (previous_truth * body_from_camera.inverse())
+            .translation
+            .vector;
         for (frame, &s_m) in arclength.iter().enumerate() {
             let t_ns = frame as u64 * FRAME_NS;
             let world_from_camera = path_pose(s_m);
@@ -745,10 +926,25 @@ mod path_tests {
             let pose = tracker.track(t_ns, &image).unwrap();
             let error_m =
                 (pose.world_from_body.translation.vector - truth.translation.vector).norm();
+            if pose.source == PoseSource::Marker {
+                path_since_marker_m = 0.0;
+            } else {
+                path_since_marker_m += (truth.translation.vector - previous_body_m).norm();
+            }
+            previous_body_m = truth.translation.vector;
             if pose.source == PoseSource::VisualOdometry {
                 vo_frames += 1;
                 worst_vo_error_m = worst_vo_error_m.max(error_m);
-                assert_eq!(pose.state, TrackingState::Tracking, "frame {frame}");
+                // VO's drift is a floor under the reported sigma (its path
+                // is close to the true one).
+                let sigma_m = pose.covariance_diag[0].max(pose.covariance_diag[1]).sqrt();
+                let floor_m =
+                    0.9 * PoseTrackerConfig::default().vo_drift_fraction * path_since_marker_m;
+                assert!(
+                    sigma_m >= floor_m,
+                    "frame {frame}: sigma {sigma_m} < {floor_m}"
+                );
+                assert_ne!(pose.state, TrackingState::Lost, "frame {frame}");
             }
             if frame > out_steps as usize
                 && pose.source == PoseSource::Marker

@@ -387,6 +387,15 @@ impl VisualOdometry {
         })
     }
 
+    /// Drops the map (and the marker's scale anchor): the next frames
+    /// initialise a new one, anchored by the marker or the caller's prior.
+    /// For a map the caller found inconsistent with its other sensors.
+    pub fn reset(&mut self) {
+        self.state = VoState::Empty;
+        self.failures = 0;
+        self.scale_anchor = None;
+    }
+
     /// Whether a landmark map is being tracked.
     pub fn is_tracking(&self) -> bool {
         matches!(self.state, VoState::Tracking { .. })
