@@ -250,11 +250,39 @@ fn slam_thread_tracks_a_flight_past_the_marker_then_degrades_and_is_lost_on_blan
         );
     }
 
+    // Video stops while telemetry goes on: each sample more than
+    // PREDICTION_AFTER_MS after the last pose gets a dead-reckoned pose of
+    // its own, at the sample's time, on the telemetry's path.
+    let last_ns = Tick::at_index(last).t_ns;
+    let mut predictions = 0;
+    for dt_ms in [200u64, 400] {
+        let t_ns = last_ns + dt_ms * 1_000_000;
+        telemetry
+            .publish(TelemetryMsg {
+                t_ns,
+                yaw_rad: yaw_rad as f32,
+                velocity_world_m_s: [speed_m_s as f32, 0.0, 0.0],
+                altitude_m: 1.5,
+                flying_state: skyframe_msgs::link::FlyingState::Flying as u8,
+                battery_pct: 80,
+                ..TelemetryMsg::default()
+            })
+            .expect("publish telemetry");
+        let pose = wait_pose(&mut poses, t_ns);
+        predictions += 1;
+        let expected_x_m = -0.1 + speed_m_s * (t_ns as f64 * 1e-9);
+        assert!(
+            (pose.world_from_body_translation_m[0] - expected_x_m).abs() < 0.05,
+            "{:?} vs x {expected_x_m}",
+            pose.world_from_body_translation_m
+        );
+        assert_ne!(pose.tracking(), Some(TrackingState::Lost));
+    }
+
     // Blank frames: no marker, nothing for visual odometry. Half a second
     // after the last fix the pose is dead reckoning (Degraded); after the
     // tracker's lost_after_ms it is Lost.
     let blank = vec![128u8; 856 * 480 * 3];
-    let last_ns = Tick::at_index(last).t_ns;
     let degraded_t_ns = last_ns + 500_000_000;
     publish(&frames, degraded_t_ns, 856, 480, &blank);
     let degraded = wait_pose(&mut poses, degraded_t_ns);
@@ -277,7 +305,7 @@ fn slam_thread_tracks_a_flight_past_the_marker_then_degrades_and_is_lost_on_blan
             done.results_published,
             done.frame_errors
         ),
-        (frames_sent, frames_sent, 1)
+        (frames_sent, frames_sent + predictions, 1)
     );
     // Statuses published before this subscriber existed are not kept.
     assert_eq!(status.newest().expect("receive"), None);

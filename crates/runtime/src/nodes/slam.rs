@@ -62,11 +62,20 @@ struct Tracked {
     pose: Result<Pose, skyframe_slam_lite::SlamError>,
 }
 
-/// The tracking thread: waits for a frame, applies the telemetry handed over
-/// with it, tracks it, sends the pose.
+/// Without a tracked frame for this long, a telemetry sample gets a
+/// dead-reckoned pose of its own: frames come every 66–200 ms when the video
+/// is well, and the controller holds on a pose older than its
+/// `pose_timeout_ms` (500 ms by default), which lost or late video would
+/// otherwise cause while telemetry still tells where the drone goes.
+pub const PREDICTION_AFTER_MS: u64 = 150;
+
+/// The tracking thread: waits for a frame or telemetry, applies the
+/// telemetry, tracks the frame (or, when frames are late, publishes the
+/// dead-reckoned pose at the newest telemetry), sends the pose.
 fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Tracked>) {
     // What the last tracked frame rested on, so each change is logged once.
     let mut last_basis = None;
+    let mut last_output_ns: Option<u64> = None;
     loop {
         let (frame, telemetry) = {
             let mut slot = lock(shared);
@@ -74,8 +83,8 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
                 if slot.stop {
                     return;
                 }
-                if let Some(frame) = slot.frame.take() {
-                    break (frame, std::mem::take(&mut slot.telemetry));
+                if slot.frame.is_some() || !slot.telemetry.is_empty() {
+                    break (slot.frame.take(), std::mem::take(&mut slot.telemetry));
                 }
                 slot = shared.1.wait(slot).unwrap_or_else(|p| p.into_inner());
             }
@@ -85,16 +94,36 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
                 tracing::warn!(t_ns = sample.t_ns, %error, "slam: telemetry skipped");
             }
         }
-        let (t_ns, frame) = frame;
-        let pose = tracker.track(t_ns, frame.mat()).map(|tracked| {
+        let frame_t_ns = frame.as_ref().map(|(t_ns, _)| *t_ns);
+        let tracked = match frame {
+            Some((t_ns, frame)) => tracker.track(t_ns, frame.mat()),
+            None => {
+                let newest_ns = telemetry.iter().map(|sample| sample.t_ns).max();
+                // Before the first tracked frame there is nothing to predict.
+                match newest_ns.filter(|&t| {
+                    last_output_ns.is_some_and(|last| {
+                        t > last.saturating_add(PREDICTION_AFTER_MS * 1_000_000)
+                    })
+                }) {
+                    Some(t_ns) => Ok(tracker.predict_pose(t_ns)),
+                    None => continue,
+                }
+            }
+        };
+        let t_ns = match &tracked {
+            Ok(tracked) => tracked.t_ns,
+            Err(_) => frame_t_ns.unwrap_or(0),
+        };
+        let pose = tracked.map(|tracked| {
             let basis = (tracked.state, tracked.source);
             if last_basis != Some(basis) {
                 let [x, y, z] = tracked.translation_m();
-                let sigma_m = tracked.covariance_diag[0]
-                    .max(tracked.covariance_diag[1])
+                let sigma_m = tracked.covariance_diag[..3]
+                    .iter()
+                    .fold(0.0_f64, |a, &v| a.max(v))
                     .sqrt();
                 tracing::info!(
-                    t_ns,
+                    t_ns = tracked.t_ns,
                     state = ?tracked.state,
                     source = ?tracked.source,
                     vo_inliers = tracked.vo_inliers,
@@ -106,6 +135,7 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
             }
             tracked.to_msg()
         });
+        last_output_ns = Some(last_output_ns.map_or(t_ns, |last| last.max(t_ns)));
         if results.send(Tracked { t_ns, pose }).is_err() {
             return; // The node is gone.
         }
