@@ -101,19 +101,33 @@ struct RunResult {
     fallbacks: usize,
     /// Most interior-point iterations of a tick clarabel solved.
     max_iterations: u32,
+    /// Worst distance a plan's predicted position lay beyond the fence the
+    /// MPC should plan against (geofence − k·σ − tightening, computed here
+    /// from the config), over plans without slack.
+    max_plan_violation_m: f64,
+    /// Plans that carried slack (the model predicted a violation).
+    plans_with_slack: usize,
+    /// The pose the controller saw last.
+    final_estimate_m: [f64; 3],
 }
 
-/// White noise on the pose the controller sees (the simulator's marker pose
-/// has 0.02 m; its velocity comes from telemetry and a model).
+/// The error of the pose the controller sees: white noise (the simulator's
+/// marker pose has 0.02 m; its velocity comes from telemetry and a model), a
+/// constant position bias (estimate − truth), and the standard deviation the
+/// pose reports.
 #[derive(Debug, Clone, Copy)]
 struct PoseNoise {
     pos_m: f64,
     vel_m_s: f64,
+    bias_m: [f64; 3],
+    sigma_m: f64,
 }
 
 const NO_NOISE: PoseNoise = PoseNoise {
     pos_m: 0.0,
     vel_m_s: 0.0,
+    bias_m: [0.0; 3],
+    sigma_m: 0.0,
 };
 
 fn normal(rng: &mut ChaCha8Rng) -> f64 {
@@ -142,6 +156,10 @@ fn fly(
     let mut ctl = Controller::new(*cfg).unwrap();
     let subjects = subjects();
     let fence = ctl.geofence();
+    // The box the plans must keep to, written out from the config.
+    let inward_m = cfg.mpc.tightening_m + cfg.geofence_sigma_factor * noise.sigma_m;
+    let plan_lo = [0, 1, 2].map(|i| cfg.search_box.min_m[i] - cfg.geofence_margin_m + inward_m);
+    let plan_hi = [0, 1, 2].map(|i| cfg.search_box.max_m[i] + cfg.geofence_margin_m - inward_m);
     let ticks = (duration_s * Tick::RATE_HZ as f64) as u64;
     let mut gust = match gust_model {
         Gust::Random(_) => [0.0; 2],
@@ -154,6 +172,9 @@ fn fly(
         min_keep_out_margin_m: f64::INFINITY,
         fallbacks: 0,
         max_iterations: 0,
+        max_plan_violation_m: 0.0,
+        plans_with_slack: 0,
+        final_estimate_m: drone.pos,
     };
     for i in 0..ticks {
         let tick = Tick::at_index(i);
@@ -167,14 +188,18 @@ fn fly(
         } else {
             FlyingState::Hovering
         };
+        let pose = PoseEstimate {
+            t_ns: tick.t_ns,
+            position_world_m: [0, 1, 2]
+                .map(|k| drone.pos[k] + noise.bias_m[k] + noise.pos_m * normal(rng)),
+            velocity_world_m_s: [0, 1, 2].map(|k| drone.vel[k] + noise.vel_m_s * normal(rng)),
+            yaw_rad: drone.yaw,
+            tracking: true,
+            position_sigma_m: noise.sigma_m,
+        };
+        res.final_estimate_m = pose.position_world_m;
         let inputs = ControlInputs {
-            pose: Some(PoseEstimate {
-                t_ns: tick.t_ns,
-                position_world_m: [0, 1, 2].map(|k| drone.pos[k] + noise.pos_m * normal(rng)),
-                velocity_world_m_s: [0, 1, 2].map(|k| drone.vel[k] + noise.vel_m_s * normal(rng)),
-                yaw_rad: drone.yaw,
-                tracking: true,
-            }),
+            pose: Some(pose),
             target_world_m: Some(target),
             subjects: &subjects,
             framing: None,
@@ -204,6 +229,18 @@ fn fly(
         // Interior-point iterations only: the active-set path has its own cap.
         if let Some(crate::MpcSolver::Clarabel { iterations, .. }) = out.diagnostics.mpc_solver {
             res.max_iterations = res.max_iterations.max(iterations);
+        }
+        match out.diagnostics.mpc_max_slack {
+            Some(slack) if slack > 0.0 => res.plans_with_slack += 1,
+            Some(_) => {
+                for p in &out.diagnostics.mpc_predicted_positions_m {
+                    for k in 0..3 {
+                        let beyond = (plan_lo[k] - p[k]).max(p[k] - plan_hi[k]);
+                        res.max_plan_violation_m = res.max_plan_violation_m.max(beyond);
+                    }
+                }
+            }
+            None => {}
         }
         if out.settled && res.settle_time_s.is_none() {
             res.settle_time_s = Some(tick.t_s());
@@ -285,6 +322,7 @@ fn gusty_runs(seeds: std::ops::Range<u64>) -> (f64, f64) {
         let noise = PoseNoise {
             pos_m: 0.01,
             vel_m_s: 0.02,
+            ..NO_NOISE
         };
         let r = fly(
             &cfg,
@@ -383,4 +421,149 @@ fn brakes_at_the_fence_against_a_steady_outward_push() {
     );
     println!("without the estimate: final error {:.3} m", r.final_error_m);
     assert!(r.final_error_m > 0.1, "{}", r.final_error_m);
+}
+
+/// The pose's own uncertainty (issue #5): the estimate is biased 0.45 m
+/// inwards on every axis (the true drone is further out than the pose says)
+/// and reports σ = 0.25 m; the target lies far beyond the box corner. With the
+/// fence shrunk by 2σ the true position stays inside the geofence, and the
+/// estimate stops at the shrunk fence's edge (after the tightening); without
+/// the shrink (factor 0) the same flight leaves the fence.
+#[test]
+fn the_true_position_stays_inside_when_the_pose_is_off_by_its_sigma() {
+    let cfg = ControlConfig::default();
+    let sigma_m = 0.25;
+    let outward = [1.0, -1.0, 1.0];
+    let noise = PoseNoise {
+        bias_m: outward.map(|s| -0.45 * s),
+        sigma_m,
+        ..NO_NOISE
+    };
+    let target = [5.0, -5.0, 5.0];
+    let start = Airframe::hovering_at([0.0, -0.2, 1.7], 0.4);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let r = fly(
+        &cfg,
+        start,
+        target,
+        8.0,
+        Gust::Constant([0.0; 2]),
+        noise,
+        &mut rng,
+    );
+    println!(
+        "σ {sigma_m} m, bias 0.45 m: true excursion {:.4} m, estimate at {:?}, \
+         plan violation {:.2e} m, {} plans with slack",
+        r.max_fence_excursion_m, r.final_estimate_m, r.max_plan_violation_m, r.plans_with_slack
+    );
+    assert_eq!(r.max_fence_excursion_m, 0.0);
+    assert_eq!(r.fallbacks, 0);
+    assert_eq!(r.plans_with_slack, 0);
+    assert!(r.max_plan_violation_m <= 1e-6, "{}", r.max_plan_violation_m);
+    // Approached to the edge of the shrunk fence (after the tightening), not beyond.
+    let inward_m = cfg.mpc.tightening_m + cfg.geofence_sigma_factor * sigma_m;
+    let fence = cfg.geofence();
+    let edge = [
+        fence.max_m[0] - inward_m,
+        fence.min_m[1] + inward_m,
+        fence.max_m[2] - inward_m,
+    ];
+    for k in 0..3 {
+        let short_m = (edge[k] - r.final_estimate_m[k]) * outward[k];
+        assert!(
+            (-1e-3..0.02).contains(&short_m),
+            "axis {k}: estimate {} against the edge {}",
+            r.final_estimate_m[k],
+            edge[k]
+        );
+    }
+
+    let mut no_shrink = cfg;
+    no_shrink.geofence_sigma_factor = 0.0;
+    let r = fly(
+        &no_shrink,
+        start,
+        target,
+        8.0,
+        Gust::Constant([0.0; 2]),
+        noise,
+        &mut rng,
+    );
+    println!(
+        "without the shrink: true excursion {:.4} m",
+        r.max_fence_excursion_m
+    );
+    // The estimate stops 0.45 m short of the true position at the box wall
+    // (the target is clamped into the box): 0.15 m beyond the fence per axis.
+    assert!(r.max_fence_excursion_m > 0.2, "{}", r.max_fence_excursion_m);
+}
+
+/// The gusty runs with a pose that reports σ = 0.15 m and is off by up to
+/// 0.3 m (a bias drawn per run, |bias| ≤ 2σ per axis): every plan keeps to
+/// the shrunk fence and the true position to the geofence.
+#[test]
+fn gusty_runs_with_a_biased_uncertain_pose_stay_inside() {
+    let cfg = ControlConfig::default();
+    let sigma_m = 0.15;
+    let box_ = cfg.search_box;
+    let subjects = subjects();
+    let mut worst: f64 = 0.0;
+    let mut worst_plan: f64 = 0.0;
+    for seed in 0..30 {
+        let mut rng = ChaCha8Rng::seed_from_u64(1000 + seed);
+        let bias_m = [0, 1, 2].map(|_| rng.random_range(-2.0 * sigma_m..=2.0 * sigma_m));
+        // Start inside the box shrunk as the MPC sees it, clear of the keep-outs.
+        let start = loop {
+            let p = [0, 1, 2].map(|i| {
+                let inset = (cfg.geofence_sigma_factor * sigma_m - cfg.geofence_margin_m
+                    + cfg.mpc.tightening_m)
+                    .max(0.0)
+                    + 2.0 * sigma_m;
+                rng.random_range(box_.min_m[i] + inset..box_.max_m[i] - inset)
+            });
+            let d = crate::min_subject_distance(p, &subjects).unwrap();
+            if d >= cfg.mpc.keep_out_m + cfg.mpc.tightening_m + 2.0 * sigma_m {
+                break p;
+            }
+        };
+        let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        let target = [
+            start[0] + 2.0 * a.cos(),
+            start[1] + 2.0 * a.sin(),
+            start[2] + 1.0,
+        ];
+        let noise = PoseNoise {
+            pos_m: 0.01,
+            vel_m_s: 0.02,
+            bias_m,
+            sigma_m,
+        };
+        let yaw = rng.random_range(-3.0..3.0);
+        let r = fly(
+            &cfg,
+            Airframe::hovering_at(start, yaw),
+            target,
+            3.0,
+            Gust::Random(1.0),
+            noise,
+            &mut rng,
+        );
+        assert_eq!(r.fallbacks, 0, "seed {seed}");
+        assert!(
+            r.max_plan_violation_m <= 1e-6,
+            "seed {seed}: a plan {} m beyond the shrunk fence",
+            r.max_plan_violation_m
+        );
+        assert!(
+            r.max_fence_excursion_m <= 0.05,
+            "seed {seed}: {} m outside the fence",
+            r.max_fence_excursion_m
+        );
+        worst = worst.max(r.max_fence_excursion_m);
+        worst_plan = worst_plan.max(r.max_plan_violation_m);
+    }
+    println!(
+        "biased σ-pose gusty runs: worst true excursion {worst:.4} m, \
+         worst plan violation {worst_plan:.2e} m"
+    );
 }

@@ -319,6 +319,13 @@ pub struct ControlConfig {
     /// The viewpoint search box; the fence is this plus `geofence_margin_m`.
     pub search_box: Aabb,
     pub geofence_margin_m: f64,
+    /// The MPC plans against the fence shrunk by this many of the pose's
+    /// position standard deviations, so the true position, not only the
+    /// estimate, stays inside (2: ≈ 97.7 % per wall for a Gaussian error).
+    pub geofence_sigma_factor: f64,
+    /// A pose whose position standard deviation is above this is not usable
+    /// (the failsafe's pose-lost rules take over).
+    pub max_position_sigma_m: f64,
     pub mpc: MpcConfig,
     pub settle: SettleConfig,
     pub servo: ServoConfig,
@@ -332,6 +339,10 @@ impl Default for ControlConfig {
             airframe: AirframeModel::default(),
             search_box: Aabb::default(),
             geofence_margin_m: 0.3,
+            geofence_sigma_factor: 2.0,
+            // The paper's fence is 1.6 m tall: 0.15 m tightening plus
+            // 2 × 0.3 m leaves 0.1 m of it to fly in (2 × 0.35 m would leave none).
+            max_position_sigma_m: 0.3,
             mpc: MpcConfig::default(),
             settle: SettleConfig::default(),
             servo: ServoConfig::default(),
@@ -344,6 +355,20 @@ impl ControlConfig {
     /// The geofence: the search box plus the margin.
     pub fn geofence(&self) -> Aabb {
         self.search_box.inflated(self.geofence_margin_m)
+    }
+
+    /// The fence the MPC plans against for a pose whose position standard
+    /// deviation is `position_sigma_m`: the geofence shrunk by
+    /// `geofence_sigma_factor × position_sigma_m` on every side (before the
+    /// MPC's own tightening). Exactly the geofence at σ = 0.
+    pub fn planning_fence(&self, position_sigma_m: f64) -> Aabb {
+        let shrink_m = self.geofence_sigma_factor * position_sigma_m;
+        if shrink_m > 0.0 {
+            self.geofence().inflated(-shrink_m)
+        } else {
+            // No −0.0 arithmetic: a pose without uncertainty flies bit for bit as before.
+            self.geofence()
+        }
     }
 
     /// Reject anything the controller could not fly with.
@@ -404,6 +429,22 @@ impl ControlConfig {
             "must be in [0, 1]",
         )?;
         non_negative("mpc.max_disturbance_m_s2", m.max_disturbance_m_s2)?;
+        non_negative("geofence_sigma_factor", self.geofence_sigma_factor)?;
+        positive("max_position_sigma_m", self.max_position_sigma_m)?;
+        // The MPC's fence at the largest usable sigma, after its tightening,
+        // must keep some room on every axis; a smaller sigma only widens it.
+        let fence = self.planning_fence(self.max_position_sigma_m);
+        for i in 0..3 {
+            let lo = fence.min_m[i] + m.tightening_m;
+            let hi = fence.max_m[i] - m.tightening_m;
+            check(
+                "geofence_sigma_factor",
+                self.geofence_sigma_factor,
+                hi > lo,
+                "geofence_sigma_factor × max_position_sigma_m + mpc.tightening_m, taken off \
+                 each side of the fence (search_box + geofence_margin_m), must leave room on every axis",
+            )?;
+        }
         let s = &self.settle;
         positive("settle.radius_m", s.radius_m)?;
         positive("settle.max_speed_m_s", s.max_speed_m_s)?;
@@ -502,11 +543,75 @@ mod tests {
     }
 
     #[test]
+    fn sigma_keys_are_validated_by_name() {
+        for (factor, max, field) in [
+            (f64::NAN, 0.3, "control.geofence_sigma_factor"),
+            (-0.5, 0.3, "control.geofence_sigma_factor"),
+            (f64::INFINITY, 0.3, "control.geofence_sigma_factor"),
+            (2.0, 0.0, "control.max_position_sigma_m"),
+            (2.0, -0.1, "control.max_position_sigma_m"),
+            (2.0, f64::NAN, "control.max_position_sigma_m"),
+            // 0.15 + 2 × 0.35 = 0.85 m off each side of the 1.6 m tall fence.
+            (2.0, 0.35, "control.geofence_sigma_factor = 2 "),
+        ] {
+            let c = ControlConfig {
+                geofence_sigma_factor: factor,
+                max_position_sigma_m: max,
+                ..Default::default()
+            };
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{factor} × {max}: {e}");
+        }
+        // Room left on every axis, however little: valid; none: not.
+        let mut c = ControlConfig {
+            max_position_sigma_m: 0.324,
+            ..Default::default()
+        };
+        c.validate().unwrap();
+        c.max_position_sigma_m = 0.326;
+        assert!(c.validate().is_err());
+        // A factor of 0 turns the shrink off: any limit fits.
+        c.geofence_sigma_factor = 0.0;
+        c.max_position_sigma_m = 10.0;
+        c.validate().unwrap();
+        assert_eq!(c.planning_fence(5.0), c.geofence());
+        // The check is against this config's box: a flat box leaves no room at the default.
+        let mut c = ControlConfig::default();
+        c.search_box.max_m[2] = c.search_box.min_m[2] + 0.1;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("control.geofence_sigma_factor"), "{e}");
+    }
+
+    #[test]
+    fn planning_fence_shrinks_by_the_factor_times_sigma() {
+        let c = ControlConfig::default();
+        assert_eq!(c.planning_fence(0.0), c.geofence());
+        let f = c.planning_fence(0.25);
+        for i in 0..3 {
+            assert!((f.min_m[i] - (c.geofence().min_m[i] + 0.5)).abs() < 1e-12);
+            assert!((f.max_m[i] - (c.geofence().max_m[i] - 0.5)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
     fn toml_rejects_unknown_keys_and_fills_defaults() {
         let c: ControlConfig = toml::from_str("[mpc]\nmax_speed_m_s = 0.5\n").unwrap();
         assert_eq!(c.mpc.max_speed_m_s, 0.5);
         assert_eq!(c.mpc.horizon_steps, 20);
         assert!(toml::from_str::<ControlConfig>("[mpc]\nmax_sped = 0.5\n").is_err());
+        let c: ControlConfig =
+            toml::from_str("geofence_sigma_factor = 1.5\nmax_position_sigma_m = 0.25\n").unwrap();
+        assert_eq!(
+            (c.geofence_sigma_factor, c.max_position_sigma_m),
+            (1.5, 0.25)
+        );
+        assert_eq!(c.geofence_margin_m, 0.3);
+        assert!(toml::from_str::<ControlConfig>("geofence_sigma = 1.5\n").is_err());
+        let c: ControlConfig = toml::from_str("").unwrap();
+        assert_eq!(
+            (c.geofence_sigma_factor, c.max_position_sigma_m),
+            (2.0, 0.3)
+        );
     }
 
     #[test]

@@ -6,7 +6,11 @@
 //! injected time) and plain inputs and returns the pilot command, the flight
 //! state, the settled flag and diagnostics; it reads no clock, does no I/O and
 //! never panics on untrusted input (non-finite numbers make the input
-//! unusable, which the failsafe handles). Solve times are not measured here,
+//! unusable, which the failsafe handles; so does a pose whose position sigma
+//! is above `max_position_sigma_m`). The MPC plans against the geofence shrunk
+//! by `geofence_sigma_factor` × the pose's sigma, so the true position, not
+//! only the estimate, stays inside; at sigma 0 that is the geofence itself,
+//! bit for bit. Solve times are not measured here,
 //! only iteration counts. `docs/control.md` describes the controller,
 //! `docs/failsafe.md` the timing contract.
 
@@ -22,6 +26,8 @@ pub mod servo;
 mod closed_loop_tests;
 #[cfg(test)]
 mod failsafe_tests;
+#[cfg(test)]
+mod sigma_tests;
 
 use skyframe_msgs::Tick;
 use skyframe_msgs::link::{DroneCommand, FlyingState, PilotCommand, Telemetry};
@@ -47,6 +53,10 @@ pub struct PoseEstimate {
     pub yaw_rad: f64,
     /// The estimator is tracking (false: the numbers are not to be used).
     pub tracking: bool,
+    /// Standard deviation of `position_world_m`, the largest of the x, y and z
+    /// ones, m; 0 = exact. Negative, non-finite, or above
+    /// `ControlConfig::max_position_sigma_m` makes the pose unusable.
+    pub position_sigma_m: f64,
 }
 
 impl PoseEstimate {
@@ -54,7 +64,7 @@ impl PoseEstimate {
         self.position_world_m
             .iter()
             .chain(&self.velocity_world_m_s)
-            .chain(std::iter::once(&self.yaw_rad))
+            .chain([&self.yaw_rad, &self.position_sigma_m])
             .all(|v| v.is_finite())
     }
 }
@@ -107,6 +117,13 @@ pub struct Diagnostics {
     pub position_target_m: Option<[f64; 3]>,
     /// Distance outside the geofence (0 inside), when the pose is usable.
     pub geofence_excursion_m: Option<f64>,
+    /// The fence the MPC planned against this tick, before its tightening:
+    /// the geofence shrunk by `geofence_sigma_factor` × the pose's sigma
+    /// (widened to the pose before the fence is armed).
+    pub mpc_fence: Option<Aabb>,
+    /// The plan's predicted positions of stages 1..=N, world m (empty
+    /// without a plan).
+    pub mpc_predicted_positions_m: Vec<[f64; 3]>,
     /// Horizontal distance from the drone to the nearest subject's cylinder surface.
     pub min_subject_distance_m: Option<f64>,
     /// The command in world terms before PCMD rounding.
@@ -200,7 +217,12 @@ impl Controller {
 
     fn usable_pose(&self, now: u64, pose: Option<PoseEstimate>) -> Option<PoseEstimate> {
         let timeout = self.cfg.failsafe.pose_timeout_ms.saturating_mul(1_000_000);
-        pose.filter(|p| p.tracking && p.is_finite() && now.saturating_sub(p.t_ns) < timeout)
+        pose.filter(|p| {
+            p.tracking
+                && p.is_finite()
+                && (0.0..=self.cfg.max_position_sigma_m).contains(&p.position_sigma_m)
+                && now.saturating_sub(p.t_ns) < timeout
+        })
     }
 
     /// One tick of the loop.
@@ -234,6 +256,13 @@ impl Controller {
             self.fence_armed = true;
         }
         let excursion = pose.map(|p| self.fence.excursion_m(p.position_world_m));
+        // The MPC keeps the estimate k·σ inside the geofence, so the true
+        // position stays inside with that confidence; the breach rules above
+        // compare the estimate with the geofence itself.
+        let planning_fence =
+            pose.map_or(self.fence, |p| self.cfg.planning_fence(p.position_sigma_m));
+        // Where a hold, a return or a brake may aim: the MPC's fence after its tightening.
+        let reachable = planning_fence.inflated(-self.cfg.mpc.tightening_m);
         let framing = inputs.framing.as_ref();
         let telemetry = inputs.telemetry;
         let fs_in = FailsafeInputs {
@@ -269,12 +298,13 @@ impl Controller {
             Action::HoldTarget => self.last_fly_target_m.or(here),
             Action::HoldPosition => {
                 if self.hold_point_m.is_none() {
-                    let inner = self.fence.inflated(-self.cfg.mpc.tightening_m);
-                    self.hold_point_m = here.map(|p| inner.clamp(p));
+                    self.hold_point_m = here.map(|p| reachable.clamp(p));
                 }
                 self.hold_point_m
             }
-            Action::ReturnHome => Some(self.cfg.search_box.clamp(self.cfg.failsafe.home_m)),
+            Action::ReturnHome => {
+                Some(reachable.clamp(self.cfg.search_box.clamp(self.cfg.failsafe.home_m)))
+            }
             Action::Ground | Action::TakeOff | Action::HoverAttitude | Action::Land => None,
         };
         let servo_on = matches!(decision.action, Action::FlyToTarget | Action::HoldTarget);
@@ -304,19 +334,20 @@ impl Controller {
             let tilt_world = pcmd::body_to_world_tilt(p.yaw_rad, self.tilt_body_rad);
             let cmd = if self.fence_armed && excursion.is_some_and(|e| e > 0.0) {
                 diagnostics.fallback = Some(Fallback::OutsideFence);
-                self.brake_command(&p)
+                self.brake_command(&p, &reachable)
             } else {
                 // Before the fence is armed (climbing in after take-off) the
                 // fence is widened to hold the current position, so the QP stays feasible.
                 let t = self.cfg.mpc.tightening_m + 1e-3;
                 let fence = if self.fence_armed {
-                    self.fence
+                    planning_fence
                 } else {
                     let q = p.position_world_m;
-                    self.fence
+                    planning_fence
                         .including([q[0] - t, q[1] - t, q[2] - t])
                         .including([q[0] + t, q[1] + t, q[2] + t])
                 };
+                diagnostics.mpc_fence = Some(fence);
                 let req = MpcRequest {
                     state: MpcState {
                         position_m: p.position_world_m,
@@ -334,11 +365,12 @@ impl Controller {
                         diagnostics.mpc_iterations = Some(plan.solver.iterations());
                         diagnostics.mpc_solver = Some(plan.solver);
                         diagnostics.mpc_max_slack = Some(plan.max_slack);
+                        diagnostics.mpc_predicted_positions_m = plan.predicted_positions_m;
                         plan.command
                     }
                     Err(e) => {
                         diagnostics.fallback = Some(Fallback::Solver(e));
-                        self.brake_command(&p)
+                        self.brake_command(&p, &reachable)
                     }
                 }
             };
@@ -426,13 +458,12 @@ impl Controller {
         }
     }
 
-    /// Brake and head for the nearest point inside the tightened fence: a
-    /// proportional command on the position error and the velocity.
-    fn brake_command(&self, p: &PoseEstimate) -> [f64; 3] {
+    /// Brake and head for the nearest point of `inner` (the MPC's fence after
+    /// its tightening): a proportional command on the position error and the velocity.
+    fn brake_command(&self, p: &PoseEstimate, inner: &Aabb) -> [f64; 3] {
         const KP_RAD_PER_M: f64 = 0.3;
         const KV_RAD_PER_M_S: f64 = 0.3;
         const KZ_PER_S: f64 = 1.0;
-        let inner = self.fence.inflated(-self.cfg.mpc.tightening_m);
         let goal = inner.clamp(p.position_world_m);
         let max_tilt = self.cfg.limits.max_tilt_deg.to_radians();
         let max_vz = self.cfg.limits.max_vertical_speed_m_s;
@@ -496,6 +527,7 @@ mod tests {
                 velocity_world_m_s: [0.0; 3],
                 yaw_rad: 0.0,
                 tracking: true,
+                position_sigma_m: 0.0,
             }),
             target_world_m: Some([0.0, 0.0, 1.2]),
             subjects,

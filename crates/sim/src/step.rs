@@ -209,6 +209,19 @@ fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
 }
 
+/// The pose's position standard deviation for the controller, m: the square
+/// root of the largest of its x, y, z variances (`covariance_diag[0..3]`,
+/// m²). NaN — an unusable pose to the controller — when one of them is
+/// negative or not finite.
+fn position_sigma_m(pose: &Pose) -> f64 {
+    let variances_m2 = &pose.covariance_diag[..3];
+    if variances_m2.iter().all(|v| v.is_finite() && *v >= 0.0) {
+        variances_m2.iter().copied().fold(0.0, f64::max).sqrt()
+    } else {
+        f64::NAN
+    }
+}
+
 /// The sample if it is newer than the last one seen (by its own `t_ns`).
 fn fresh<T: Copy>(
     sample: Option<T>,
@@ -512,6 +525,7 @@ impl MissionStep {
                     velocity_world_m_s: estimate.velocity_m_s,
                     yaw_rad: estimate.yaw_rad,
                     tracking: true,
+                    position_sigma_m: position_sigma_m(&p),
                 }),
                 target_world_m: target,
                 subjects: &subjects,
@@ -654,5 +668,39 @@ impl MissionStep {
             best_position_m: self.best_m,
             finished,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose_with(covariance_diag: [f64; 6]) -> Pose {
+        Pose {
+            covariance_diag,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn position_sigma_is_the_largest_position_standard_deviation() {
+        // The simulator's marker pose: exactly 0, so the controller flies as before.
+        let exact = position_sigma_m(&pose_with([0.0; 6]));
+        assert_eq!(exact.to_bits(), 0.0f64.to_bits());
+        let sigma = position_sigma_m(&pose_with([0.01, 0.0625, 0.0225, 9.0, 9.0, 9.0]));
+        assert!((sigma - 0.25).abs() < 1e-15, "{sigma}");
+        // The rotation variances do not enter.
+        let sigma = position_sigma_m(&pose_with([0.0, 0.0, 0.0, f64::NAN, -1.0, 0.0]));
+        assert_eq!(sigma, 0.0);
+        for bad in [f64::NAN, -1e-9, f64::INFINITY, f64::NEG_INFINITY] {
+            for axis in 0..3 {
+                let mut diag = [0.01; 6];
+                diag[axis] = bad;
+                assert!(
+                    position_sigma_m(&pose_with(diag)).is_nan(),
+                    "{bad} at {axis}"
+                );
+            }
+        }
     }
 }
