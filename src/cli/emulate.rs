@@ -1,12 +1,15 @@
 //! `skyframe emulate [--bind 127.0.0.1] [--scene NAME] [--loss-pct P]
 //! [--delay-ms D] [--duplicate-pct P] [--reorder-pct P] [--cut-at-s T]
-//! [--cut-for-s D] [--seed N] [--duration-s S]`: a Bebop 2 emulator.
+//! [--cut-for-s D] [--seed N] [--no-video] [--video-frame-interval-ms MS]
+//! [--idr-interval-frames N] [--exact-telemetry] [--duration-s S]`: a Bebop 2
+//! emulator.
 //!
 //! Serves the drone side of the real protocol (TCP 44444 handshake, UDP
 //! 54321, RTP H.264 video to the controller's stream port) for the
 //! simulator's `SimDrone` in the scene, in real time, with the injected
-//! faults; any Bebop 2 client (skyframe's driver, pyparrot, node-bebop) can
-//! connect. Prints one status line a second on stderr; runs until killed,
+//! faults and the default telemetry errors of a Bebop 2 indoors (none with
+//! `--exact-telemetry`); any Bebop 2 client (skyframe's driver, pyparrot,
+//! node-bebop) can connect. Prints one status line a second on stderr; runs until killed,
 //! or for `--duration-s`. The protocol and the failsafe behaviour are in
 //! docs/bebop.md.
 
@@ -15,7 +18,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use skyframe_bebop::emulator::DroneConfig;
+use skyframe_bebop::emulator::{DroneConfig, DroneConfigError, TelemetryErrors};
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions};
 use skyframe_bebop::faults::Faults;
 use skyframe_bebop::handshake::{DEFAULT_C2D_PORT, DISCOVERY_PORT};
@@ -55,15 +58,56 @@ pub struct EmulateArgs {
     /// Length of the cut, s (default: for good).
     #[arg(long, requires = "cut_at_s")]
     cut_for_s: Option<f64>,
-    /// Seeds the fault draws and the simulator's sensor noise.
+    /// Seeds the fault draws, the telemetry errors and the simulator's sensor noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Do not stream video.
     #[arg(long)]
     no_video: bool,
+    /// Stream at most one frame per this interval, ms (default 0: every
+    /// camera frame, 30 fps; 66: 15 fps; at most 60000).
+    #[arg(long)]
+    video_frame_interval_ms: Option<u64>,
+    /// An IDR picture (with SPS and PPS) every this many streamed frames
+    /// (default 30; at least 1).
+    #[arg(long)]
+    idr_interval_frames: Option<u32>,
+    /// Send the simulator's exact telemetry (no velocity, altitude or
+    /// attitude errors, no yaw offset).
+    #[arg(long)]
+    exact_telemetry: bool,
     /// Stop after this many seconds (default: run until killed).
     #[arg(long)]
     duration_s: Option<f64>,
+}
+
+/// The drone's settings from the flags, checked (an error names the flag).
+fn drone_config(args: &EmulateArgs) -> Result<DroneConfig> {
+    let defaults = DroneConfig::default();
+    let drone = DroneConfig {
+        video_frame_interval_ms: args
+            .video_frame_interval_ms
+            .unwrap_or(defaults.video_frame_interval_ms),
+        video_idr_interval_frames: args
+            .idr_interval_frames
+            .unwrap_or(defaults.video_idr_interval_frames),
+        telemetry_errors: if args.exact_telemetry {
+            TelemetryErrors::EXACT
+        } else {
+            defaults.telemetry_errors
+        },
+        ..defaults
+    };
+    if let Err(error) = drone.validate() {
+        let flag = match error {
+            DroneConfigError::FrameInterval { .. } => "--video-frame-interval-ms",
+            DroneConfigError::IdrInterval => "--idr-interval-frames",
+            // No flag sets a single figure: the defaults and EXACT are valid.
+            _ => "the telemetry errors",
+        };
+        return Err(anyhow::Error::new(error).context(flag));
+    }
+    Ok(drone)
 }
 
 pub fn run(args: EmulateArgs) -> Result<()> {
@@ -90,7 +134,7 @@ pub fn run(args: EmulateArgs) -> Result<()> {
         bind: args.bind,
         discovery_port: args.discovery_port,
         c2d_port: args.c2d_port,
-        drone: DroneConfig::default(),
+        drone: drone_config(&args)?,
         faults,
         seed: args.seed,
     };
@@ -126,4 +170,54 @@ pub fn run(args: EmulateArgs) -> Result<()> {
         );
     }
     emulator.stop().context("the emulator stopped")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: EmulateArgs,
+    }
+
+    fn config(flags: &[&str]) -> Result<DroneConfig> {
+        let cli = Cli::try_parse_from(std::iter::once("emulate").chain(flags.iter().copied()))?;
+        drone_config(&cli.args)
+    }
+
+    #[test]
+    fn the_video_flags_and_exact_telemetry_reach_the_drone_config() {
+        let defaults = DroneConfig::default();
+        assert_eq!(config(&[]).unwrap(), defaults);
+        let set = config(&[
+            "--video-frame-interval-ms",
+            "66",
+            "--idr-interval-frames",
+            "5",
+            "--exact-telemetry",
+        ])
+        .unwrap();
+        assert_eq!(set.video_frame_interval_ms, 66);
+        assert_eq!(set.video_idr_interval_frames, 5);
+        assert_eq!(set.telemetry_errors, TelemetryErrors::EXACT);
+        assert_ne!(defaults.telemetry_errors, TelemetryErrors::EXACT);
+    }
+
+    #[test]
+    fn bad_video_flags_are_refused_with_the_flags_name() {
+        for (flags, flag) in [
+            (["--idr-interval-frames", "0"], "--idr-interval-frames"),
+            (
+                ["--video-frame-interval-ms", "60001"],
+                "--video-frame-interval-ms",
+            ),
+        ] {
+            let error = format!("{:#}", config(&flags).unwrap_err());
+            assert!(error.starts_with(flag), "{error}");
+        }
+        assert!(config(&["--idr-interval-frames", "-1"]).is_err());
+    }
 }

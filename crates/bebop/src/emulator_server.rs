@@ -10,6 +10,8 @@
 //! world and steps them in real time on a monotonic clock started by
 //! `start`. Every datagram in both directions passes the seeded
 //! [`FaultInjector`]; during a cut the handshake is not answered either.
+//! The drone's telemetry errors draw from the same seed (their own stream);
+//! a [`DroneConfig`] out of range is refused before any port is bound.
 //! Datagrams from anyone but the current controller are ignored. With a
 //! camera switch, a third thread encodes the world's frames (OpenH264) and
 //! streams them as RTP H.264 to the controller's offered stream port while
@@ -43,7 +45,7 @@ pub struct EmulatorOptions {
     pub c2d_port: u16,
     pub drone: DroneConfig,
     pub faults: Faults,
-    /// Seeds the fault draws.
+    /// Seeds the fault draws and the telemetry errors (separate streams).
     pub seed: u64,
 }
 
@@ -131,6 +133,8 @@ impl Emulator {
         W: DroneLink + Send + 'static,
     {
         let injector = FaultInjector::new(options.faults, options.seed)?;
+        // Refused before any port is bound.
+        options.drone.validate().map_err(DroneError::from)?;
         let listener = TcpListener::bind((options.bind, options.discovery_port)).map_err(io(
             format!("bind TCP {}:{}", options.bind, options.discovery_port),
         ))?;
@@ -173,7 +177,7 @@ impl Emulator {
             (None, None)
         };
         let radio = Radio {
-            core: DroneCore::new(world, options.drone, camera),
+            core: DroneCore::new(world, options.drone, camera, options.seed)?,
             #[cfg(feature = "video")]
             video,
             socket,
