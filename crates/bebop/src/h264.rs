@@ -10,18 +10,25 @@
 //!   coded picture is 864 wide, protocol doc §4.1) is cut to its top-left
 //!   part, which is where SPS cropping keeps the picture. An access unit
 //!   with no picture (parameter sets only) returns `Ok(None)`.
-//! - Error concealment is on (OpenH264's slice copy across IDRs). A picture
-//!   that lost slices is held back (`Ok(None)`), but the pictures after it
-//!   still come out, what their damaged reference lacks filled from earlier
-//!   pictures, and count in [`H264Decoder::concealed_frames`] until the next
-//!   IDR; without concealment they would all be refused. A picture that
-//!   lost slices is held back whether OpenH264 reports it with state 0 or
-//!   with `dsDataErrorConcealed` alone (at 856×480 it mostly does the
-//!   latter). Input that yields no picture with any other state is
-//!   [`CodecError::Decode`], never a panic. (The `openh264` crate's own
-//!   `decode` turns every non-zero decoding state into an error and so drops
-//!   concealed pictures; this module makes the same call itself and keeps
-//!   them.)
+//!   [`H264Decoder::decode_access_unit`] does the same and also says how
+//!   much of the picture is concealment.
+//! - Error concealment is on (OpenH264's slice copy with motion vectors
+//!   from the neighbours, across IDRs). Every access unit that holds a
+//!   slice gives its picture at once, whatever slices it lost: the missing
+//!   macroblocks are filled from the previous picture. Each
+//!   [`DecodedPicture`] says how much of it that is: `concealed_fraction`
+//!   (its own lost slices, from `first_mb_in_slice` of the slices that came
+//!   and where the RTP gaps fell, see [`concealed_spans`]; exactly 0 when
+//!   nothing of it was lost) and `damaged_fraction` (the same, plus what
+//!   its intact P macroblocks inherit from concealed ones since the last
+//!   IDR). Pictures that OpenH264 reports concealed, here or in a
+//!   reference, count in [`H264Decoder::concealed_frames`]. Input that
+//!   yields no picture with a state other than 0 or `dsDataErrorConcealed`
+//!   is [`CodecError::Decode`], never a panic. (The `openh264` crate's own
+//!   `decode` turns every non-zero decoding state into an error, and its
+//!   `DecodeFrameNoDelay` call holds back every picture that lost a slice;
+//!   this module calls `DecodeFrame2` itself with an access unit delimiter
+//!   after the picture, see [`H264Decoder::decode_picture`].)
 //! - [`H264Encoder::encode`] (the emulator's side) turns a BGR
 //!   [`CameraFrame`] into one access unit's NAL units, without start codes,
 //!   ready for [`crate::rtp::Packetizer`]: constrained baseline, bit-rate
@@ -38,13 +45,13 @@ use openh264::encoder::{
 };
 use openh264::formats::{BgrSliceU8, YUVBuffer, YUVSource};
 use openh264_sys2::{
-    DECODER_OPTION_ERROR_CON_IDC, ERROR_CON_IDC, ERROR_CON_SLICE_COPY_CROSS_IDR, SBufferInfo,
+    DECODER_OPTION_ERROR_CON_IDC, ERROR_CON_IDC, ERROR_CON_SLICE_MV_COPY_CROSS_IDR, SBufferInfo,
     dsDataErrorConcealed,
 };
 use skyframe_msgs::link::CameraFrame;
 use thiserror::Error;
 
-use crate::rtp::annex_b_nal_units;
+use crate::rtp::{AccessUnit, START_CODE, annex_b_nal_units, nal_type};
 
 /// The Bebop 2 stream's picture size after cropping (protocol doc §4.1).
 pub const BEBOP_WIDTH_PX: u32 = 856;
@@ -86,12 +93,70 @@ pub enum CodecError {
     },
 }
 
+/// An access unit delimiter (H.264 §7.3.2.4, any primary picture type):
+/// appended to every access unit so that OpenH264 finishes the picture in
+/// the same call, concealing what it lacks (see [`H264Decoder::decode`]).
+const ACCESS_UNIT_DELIMITER: [u8; 2] = [nal_type::AUD, 0xf0];
+
+/// A macroblock is 16×16 luma pixels.
+const MB_SIDE_PX: usize = 16;
+
+/// What the transport lost around an access unit's NAL units, as
+/// [`AccessUnit::lost_before_nal`] and [`AccessUnit::lost_after_last_nal`]
+/// tell it: one count per NAL unit of the Annex-B input, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct TransportLosses<'a> {
+    pub lost_before_nal: &'a [u32],
+    pub lost_after_last_nal: u32,
+}
+
+impl<'a> TransportLosses<'a> {
+    /// Nothing known to be lost, whatever the NAL units.
+    pub const NONE: TransportLosses<'static> = TransportLosses {
+        lost_before_nal: &[],
+        lost_after_last_nal: 0,
+    };
+
+    pub fn of(access_unit: &'a AccessUnit) -> Self {
+        Self {
+            lost_before_nal: &access_unit.lost_before_nal,
+            lost_after_last_nal: access_unit.lost_after_last_nal,
+        }
+    }
+}
+
+/// One decoded picture and how much of it is concealment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DecodedPicture {
+    pub frame: CameraFrame,
+    /// Share of this picture's macroblocks whose slices were lost in
+    /// transit and that OpenH264 filled in (moved by its neighbours' motion
+    /// from the previous picture), in 0..=1; exactly 0 when every slice
+    /// arrived. An estimate where a kept slice and lost ones share a
+    /// stretch of macroblocks (see [`concealed_spans`]).
+    pub concealed_fraction: f32,
+    /// Share of macroblocks concealed here or, where this picture's
+    /// slices arrived, in the pictures it is predicted from back to the
+    /// last IDR: a P macroblock predicted from a concealed one carries the
+    /// error on. In 0..=1 and never below `concealed_fraction`. Position
+    /// for position: the motion that moves damage around is not followed.
+    pub damaged_fraction: f32,
+    /// OpenH264 reported concealment in this picture or in one it is
+    /// predicted from (until an IDR that lost nothing).
+    pub error_concealed: bool,
+}
+
 /// Decodes Annex-B access units into BGR frames; see the module doc.
 pub struct H264Decoder {
     decoder: Decoder,
     max_width_px: u32,
     max_height_px: u32,
     concealed_frames: u64,
+    /// The access unit with the delimiter appended, reused between calls.
+    input: Vec<u8>,
+    /// Per macroblock of the last picture: concealed there or in what it
+    /// was predicted from (see [`DecodedPicture::damaged_fraction`]).
+    damaged: Vec<bool>,
 }
 
 impl std::fmt::Debug for H264Decoder {
@@ -118,7 +183,7 @@ impl H264Decoder {
                     reason: e.to_string(),
                 },
             )?;
-        let mut idc: ERROR_CON_IDC = ERROR_CON_SLICE_COPY_CROSS_IDR;
+        let mut idc: ERROR_CON_IDC = ERROR_CON_SLICE_MV_COPY_CROSS_IDR;
         // SAFETY: SetOption(ERROR_CON_IDC) reads one int through the
         // pointer, which points at `idc` for the whole call; error
         // concealment is a documented option, not one the crate relies on.
@@ -137,6 +202,8 @@ impl H264Decoder {
             max_width_px,
             max_height_px,
             concealed_frames: 0,
+            input: Vec::new(),
+            damaged: Vec::new(),
         })
     }
 
@@ -152,35 +219,73 @@ impl H264Decoder {
     }
 
     /// Decodes one access unit; the frame gets `capture_ns` as its time.
+    /// Nothing is known to be lost (see [`Self::decode_picture`]).
     pub fn decode(
         &mut self,
         annex_b: &[u8],
         capture_ns: u64,
     ) -> Result<Option<CameraFrame>, CodecError> {
-        let len = i32::try_from(annex_b.len()).map_err(|_| CodecError::Decode {
+        Ok(self
+            .decode_picture(annex_b, TransportLosses::NONE, capture_ns)?
+            .map(|picture| picture.frame))
+    }
+
+    /// Decodes an access unit from [`crate::rtp::Depacketizer`], with its
+    /// losses.
+    pub fn decode_access_unit(
+        &mut self,
+        access_unit: &AccessUnit,
+        capture_ns: u64,
+    ) -> Result<Option<DecodedPicture>, CodecError> {
+        self.decode_picture(
+            &access_unit.annex_b,
+            TransportLosses::of(access_unit),
+            capture_ns,
+        )
+    }
+
+    /// Decodes one access unit, whatever slices of it arrived, and tags
+    /// the picture with the share of it that `losses` say was concealed.
+    pub fn decode_picture(
+        &mut self,
+        annex_b: &[u8],
+        losses: TransportLosses<'_>,
+        capture_ns: u64,
+    ) -> Result<Option<DecodedPicture>, CodecError> {
+        // The delimiter ends the picture inside this call: OpenH264 then
+        // conceals the slices it lacks and outputs it. DecodeFrameNoDelay
+        // does not: its flush call finds the picture incomplete and keeps
+        // it back, to conceal it when the next picture starts, and then
+        // wipes that output with its own (welsDecoderExt.cpp,
+        // DecodeFrameNoDelay and DecodeFrameConstruction's "no-delay
+        // decoding, wait for new slice"). At 20 % datagram loss that held
+        // back four pictures in five.
+        self.input.clear();
+        self.input.extend_from_slice(annex_b);
+        self.input.extend_from_slice(&START_CODE);
+        self.input.extend_from_slice(&ACCESS_UNIT_DELIMITER);
+        let len = i32::try_from(self.input.len()).map_err(|_| CodecError::Decode {
             reason: format!("access unit of {} bytes is over 2 GiB", annex_b.len()),
         })?;
         let mut planes = [std::ptr::null_mut::<u8>(); 3];
         let mut info = SBufferInfo::default();
-        // SAFETY: the source pointer and length describe `annex_b`, which
-        // outlives the call; `planes` and `info` are the out-parameters
-        // DecodeFrameNoDelay fills. This is the call the crate's own
-        // `decode` makes.
+        // SAFETY: the source pointer and length describe `self.input`,
+        // which is not touched until the call returns; `planes` and `info`
+        // are the out-parameters DecodeFrame2 fills.
         let state = unsafe {
-            self.decoder.raw_api().decode_frame_no_delay(
-                annex_b.as_ptr(),
+            self.decoder.raw_api().decode_frame2(
+                self.input.as_ptr(),
                 len,
                 planes.as_mut_ptr(),
                 &raw mut info,
             )
         };
         if info.iBufferStatus != 1 || planes.iter().any(|p| p.is_null()) {
-            // `dsDataErrorConcealed` alone: the decoder took the damaged
-            // picture in and concealed it, and holds it back like a
-            // picture that lost slices; the pictures after it decode.
-            // (Refusing it sent the receiver to wait for an IDR, and under
-            // 20 % loss an IDR of ~20 slices is itself almost never intact:
-            // 123 of 453 frames decoded in tests/bebop_run.rs.)
+            // No picture: parameter sets alone (state 0), or a picture
+            // OpenH264 took in and concealed without output
+            // (`dsDataErrorConcealed` alone). Refusing the latter sent the
+            // receiver to wait for an IDR, which under 20 % loss is itself
+            // rarely intact.
             return if state == 0 || state == dsDataErrorConcealed {
                 Ok(None)
             } else {
@@ -235,14 +340,136 @@ impl H264Decoder {
                 px.copy_from_slice(&bgr_from_yuv(y_row[x], u_row[x / 2], v_row[x / 2]));
             }
         }
+        // The cropping OpenH264 applied is under a macroblock a side.
+        let total_mbs = width.div_ceil(MB_SIDE_PX) * height.div_ceil(MB_SIDE_PX);
+        let concealed = concealed_spans(annex_b, losses, total_mbs as u64);
+        let is_idr = annex_b_nal_units(annex_b)
+            .iter()
+            .any(|nal| nal[0] & 0x1f == nal_type::IDR_SLICE);
+        if is_idr || self.damaged.len() != total_mbs {
+            // An IDR's slices that arrived reference nothing before it.
+            self.damaged.clear();
+            self.damaged.resize(total_mbs, false);
+        }
+        let mut concealed_mbs = 0;
+        for span in &concealed {
+            // Spans lie within 0..total_mbs (a usize).
+            self.damaged[span.start as usize..span.end as usize].fill(true);
+            concealed_mbs += span.end - span.start;
+        }
+        let damaged_mbs = self.damaged.iter().filter(|&&d| d).count();
         // Both sides are ≤ the u32 maxima they were clamped to.
-        Ok(Some(CameraFrame {
-            t_ns: capture_ns,
-            width_px: out_width as u32,
-            height_px: out_height as u32,
-            bgr,
+        Ok(Some(DecodedPicture {
+            frame: CameraFrame {
+                t_ns: capture_ns,
+                width_px: out_width as u32,
+                height_px: out_height as u32,
+                bgr,
+            },
+            concealed_fraction: (concealed_mbs as f64 / total_mbs as f64) as f32,
+            damaged_fraction: (damaged_mbs as f64 / total_mbs as f64) as f32,
+            error_concealed: state != 0,
         }))
     }
+}
+
+/// The macroblocks of a picture of `total_mbs` that its lost slices held,
+/// as sorted, disjoint ranges of macroblock addresses, from the slices
+/// that arrived in `annex_b` (each one's `first_mb_in_slice`) and where
+/// `losses` put the gaps:
+/// - before the first slice that arrived, every macroblock is missing;
+/// - between two slices with no loss in between, none is;
+/// - between a slice and the next one (or the picture's end) with `k`
+///   packets lost in between, the stretch is shared by the kept slice and
+///   up to `k` lost ones, whose sizes are unknown. The estimate gives each
+///   an equal share (OpenH264 cuts slices by bytes, so they are alike in
+///   size, not in macroblocks): the kept slice keeps the first
+///   ⌈stretch/(k+1)⌉ macroblocks, at least its own first one, and the rest
+///   counts as missing.
+///
+/// Slices are taken in macroblock order. When `losses` is not
+/// [`TransportLosses::NONE`] and does not have one entry per NAL unit
+/// (input that split differently from how it was assembled), a loss is
+/// assumed before every NAL unit and after the last.
+/// Nothing is missing when nothing was lost and the first slice starts at
+/// macroblock 0; everything is when no slice header parses.
+pub fn concealed_spans(
+    annex_b: &[u8],
+    losses: TransportLosses<'_>,
+    total_mbs: u64,
+) -> Vec<std::ops::Range<u64>> {
+    let nal_units = annex_b_nal_units(annex_b);
+    let aligned =
+        losses == TransportLosses::NONE || losses.lost_before_nal.len() == nal_units.len();
+    let mut slices: Vec<(u64, u32)> = Vec::new();
+    let mut lost = 0u32;
+    for (k, nal) in nal_units.iter().enumerate() {
+        let before = match losses.lost_before_nal.get(k) {
+            Some(&count) if aligned => count,
+            _ => u32::from(!aligned),
+        };
+        lost = lost.saturating_add(before);
+        let kind = nal[0] & 0x1f;
+        if !(nal_type::NON_IDR_SLICE..=nal_type::IDR_SLICE).contains(&kind) {
+            continue;
+        }
+        // A slice whose header does not parse is left out, like a lost one.
+        if let Some(first_mb) = first_mb_in_slice(nal) {
+            slices.push((u64::from(first_mb).min(total_mbs), lost));
+            lost = 0;
+        }
+    }
+    let after = if aligned {
+        losses.lost_after_last_nal
+    } else {
+        1
+    };
+    slices.push((total_mbs, lost.saturating_add(after)));
+    slices.sort_by_key(|&(first_mb, _)| first_mb);
+    let mut spans = Vec::new();
+    let mut push = |span: std::ops::Range<u64>| {
+        if !span.is_empty() {
+            spans.push(span);
+        }
+    };
+    // The picture's end closes the last stretch, with the losses after it.
+    push(0..slices[0].0);
+    for pair in slices.windows(2) {
+        let ((start, _), (end, lost)) = (pair[0], pair[1]);
+        if lost > 0 {
+            let kept = (end - start).div_ceil(u64::from(lost) + 1);
+            push(start + kept..end);
+        }
+    }
+    spans
+}
+
+/// `first_mb_in_slice`, the first field of a slice header (H.264 §7.3.3),
+/// from a slice NAL unit (header byte first), or `None` if it is cut off
+/// or over 2³² − 2.
+pub fn first_mb_in_slice(nal: &[u8]) -> Option<u32> {
+    // The RBSP after the NAL header byte, emulation prevention removed
+    // (§7.4.1: a 0x03 after two zero bytes is not data).
+    let mut zeros = 0;
+    let rbsp = nal.iter().skip(1).filter(move |&&byte| {
+        let keep = !(zeros >= 2 && byte == 3);
+        zeros = if byte == 0 && keep { zeros + 1 } else { 0 };
+        keep
+    });
+    let mut bits = rbsp.flat_map(|&byte| (0..8).rev().map(move |k| (byte >> k) & 1));
+    // ue(v) (§9.1): n leading zeros, a one, then n bits; value 2^n − 1 + bits.
+    let mut leading = 0u32;
+    while bits.next()? == 0 {
+        leading += 1;
+        if leading > 31 {
+            return None;
+        }
+    }
+    let mut suffix = 0u64;
+    for _ in 0..leading {
+        suffix = suffix << 1 | u64::from(bits.next()?);
+    }
+    u32::try_from((1u64 << leading) - 1 + suffix).ok()
 }
 
 /// Limited-range BT.601 YCbCr to BGR, in 8.8 fixed point: the matrix

@@ -209,37 +209,84 @@ mod corrupt {
 }
 
 #[test]
-fn after_a_picture_lost_a_slice_decoding_goes_on_with_concealment() {
+fn a_picture_that_lost_a_slice_comes_out_concealed_and_tagged() {
     let settings = EncoderSettings {
         max_slice_bytes: Some(500),
         ..EncoderSettings::default()
     };
     let mut encoder = H264Encoder::new(settings).unwrap();
     let mut decoder = H264Decoder::bebop().unwrap();
-    let mut psnrs = Vec::new();
+    let mut pictures = Vec::new();
     for i in 0..6u32 {
         let source = test_pattern(256, 192, i, 0);
         let mut picture = encoder.encode(&source).unwrap();
+        let mut lost_before_nal = vec![0; picture.nal_units.len()];
+        let mut stretch_mbs = 0;
         if i == 2 {
             assert!(picture.nal_units.len() > 2, "P frame of several slices");
+            // Slice 1 is lost; slice 0 and it held 0..first_mb(slice 2).
+            let first_mbs: Vec<u32> = picture
+                .nal_units
+                .iter()
+                .map(|nal| first_mb_in_slice(nal).unwrap())
+                .collect();
+            assert_eq!(first_mbs[0], 0);
+            assert!(first_mbs[1] > 0 && first_mbs[2] > first_mbs[1]);
+            stretch_mbs = first_mbs[2];
             picture.nal_units.remove(1);
+            lost_before_nal.remove(1);
+            lost_before_nal[1] = 1;
         }
-        let decoded = decoder.decode(&annex_b(&picture), u64::from(i)).unwrap();
-        psnrs.push(decoded.map(|frame| psnr_db(&frame.bgr, &source.bgr)));
+        let losses = TransportLosses {
+            lost_before_nal: &lost_before_nal,
+            lost_after_last_nal: 0,
+        };
+        let decoded = decoder
+            .decode_picture(&annex_b(&picture), losses, u64::from(i))
+            .unwrap()
+            .expect("every access unit gives a picture at once");
+        assert_eq!(decoded.frame.t_ns, u64::from(i));
+        pictures.push((
+            psnr_db(&decoded.frame.bgr, &source.bgr),
+            decoded,
+            stretch_mbs,
+        ));
     }
-    // OpenH264 keeps the incomplete picture back, then decodes every later
-    // one, concealing what the damaged reference lacks, instead of refusing
-    // them all until the next IDR.
-    assert!(
-        psnrs[..2].iter().all(|p| p.is_some_and(|p| p > 30.0)),
-        "{psnrs:?}"
-    );
-    assert_eq!(psnrs[2], None);
-    assert!(
-        psnrs[3..].iter().all(|p| p.is_some_and(|p| p > 15.0)),
-        "{psnrs:?}"
-    );
-    assert_eq!(decoder.concealed_frames(), 3);
+    // 256×192: 16 × 12 macroblocks.
+    let total_mbs = 16.0 * 12.0;
+    for (i, (psnr, picture, stretch_mbs)) in pictures.iter().enumerate() {
+        match i {
+            0 | 1 => {
+                assert!(*psnr > 30.0, "frame {i}: {psnr:.1} dB");
+                assert_eq!(
+                    (picture.concealed_fraction, picture.damaged_fraction),
+                    (0.0, 0.0)
+                );
+                assert!(!picture.error_concealed);
+            }
+            2 => {
+                // OpenH264 fills the lost slice in from the picture before.
+                assert!(*psnr > 15.0, "frame 2: {psnr:.1} dB");
+                assert!(picture.error_concealed);
+                // The kept slice 0 gets the first half of the stretch.
+                let estimate = f64::from(picture.concealed_fraction) * total_mbs;
+                let expected = stretch_mbs - stretch_mbs.div_ceil(2);
+                assert!(
+                    (estimate - f64::from(expected)).abs() < 1e-3,
+                    "{estimate} MBs"
+                );
+                assert_eq!(picture.damaged_fraction, picture.concealed_fraction);
+            }
+            _ => {
+                // Its own slices all came; its reference's damage carries on.
+                assert!(*psnr > 15.0, "frame {i}: {psnr:.1} dB");
+                assert_eq!(picture.concealed_fraction, 0.0);
+                assert_eq!(picture.damaged_fraction, pictures[2].1.damaged_fraction);
+                assert!(picture.error_concealed);
+            }
+        }
+    }
+    assert_eq!(decoder.concealed_frames(), 4);
 }
 
 #[test]
@@ -270,9 +317,10 @@ fn under_twenty_percent_slice_loss_no_access_unit_is_refused() {
         }
     }
     // Refused pictures sent the receiver to wait for an IDR (58 of 60 were
-    // refused before). Nearly every picture here lost a slice, and
-    // OpenH264 holds such a picture back even when it concealed it.
+    // refused before). Nearly every picture here lost a slice; each one
+    // still gives a picture, concealed (46 of 60 were held back before).
     assert_eq!(refused, 0, "{decoded} decoded");
+    assert_eq!(decoded, 60);
 }
 
 #[test]
@@ -308,4 +356,310 @@ fn after_an_idr_lost_a_slice_the_next_pictures_still_decode() {
         .filter(|o| matches!(o, Ok(Some(p)) if *p > 15.0))
         .count();
     assert!(decoded >= 6, "{outcomes:?}");
+}
+
+mod lossy_rendered {
+    use super::*;
+    use crate::rtp::{Depacketizer, GapPolicy, PAYLOAD_TYPE_H264, Packetizer};
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use skyframe_sim::Scene;
+    use skyframe_sim::camera::{CameraPose, Intrinsics};
+    use skyframe_sim::render::render;
+    use std::collections::HashMap;
+
+    /// 856×480: 54 × 30 macroblocks.
+    const TOTAL_MBS: u64 = 54 * 30;
+
+    /// What was sent of one picture: its slices' macroblock ranges and
+    /// whether each slice's datagram was dropped.
+    pub(crate) struct Sent {
+        /// (first_mb_in_slice, dropped), in sending order.
+        pub slices: Vec<(u64, bool)>,
+    }
+
+    impl Sent {
+        /// The macroblocks the dropped slices held, from the sender's
+        /// complete list (each slice ends where the next begins).
+        pub fn missing_mbs(&self) -> u64 {
+            let mut ends: Vec<u64> = self.slices.iter().skip(1).map(|s| s.0).collect();
+            ends.push(TOTAL_MBS);
+            self.slices
+                .iter()
+                .zip(ends)
+                .filter(|(slice, _)| slice.1)
+                .map(|(slice, end)| end - slice.0)
+                .sum()
+        }
+    }
+
+    /// The NAL units of one datagram of single NAL units and STAP-As
+    /// (RFC 6184 §5.7.1: a 16-bit size before each), as the packetizer
+    /// sends 1200-byte slices.
+    fn nal_units_of(datagram: &[u8]) -> Vec<&[u8]> {
+        let payload = crate::rtp::RtpPacket::parse(datagram).unwrap().payload;
+        if payload[0] & 0x1f != crate::rtp::nal_type::STAP_A {
+            assert!(payload[0] & 0x1f <= 23, "no fragments at this slice size");
+            return vec![payload];
+        }
+        let (mut units, mut rest) = (Vec::new(), &payload[1..]);
+        while let [hi, lo, tail @ ..] = rest {
+            let (unit, next) = tail.split_at(usize::from(u16::from_be_bytes([*hi, *lo])));
+            units.push(unit);
+            rest = next;
+        }
+        units
+    }
+
+    /// `frames` rendered three-people pictures at 15 Hz along a sideways
+    /// pass at 0.4 m/s with the yaw servo's sway, streamed as the emulator
+    /// does (856×480, default encoder settings: 1200-byte slices, 1400-byte
+    /// payloads; an IDR every `idr_interval`) through a seeded drop of each
+    /// datagram with probability `loss` into the receiver's depacketizer.
+    /// Returns the access units that came out and, by RTP timestamp, what
+    /// was sent.
+    pub(crate) fn lossy_stream(
+        frames: u32,
+        idr_interval: u32,
+        loss: f64,
+        seed: u64,
+    ) -> (Vec<AccessUnit>, HashMap<u64, Sent>) {
+        let scene = Scene::builtin("three-people").unwrap();
+        let mut encoder = H264Encoder::new(EncoderSettings {
+            idr_interval_frames: idr_interval,
+            ..EncoderSettings::default()
+        })
+        .unwrap();
+        let mut packetizer = Packetizer::new(0x4152_5353, PAYLOAD_TYPE_H264, 1400, 0).unwrap();
+        let mut depacketizer = Depacketizer::new(GapPolicy::KeepIntactSlices, PAYLOAD_TYPE_H264);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (mut units, mut sent) = (Vec::new(), HashMap::new());
+        for k in 0..frames {
+            let t_s = f64::from(k) / 15.0;
+            let pose = CameraPose {
+                position_world_m: [-0.8 + 0.4 * t_s, -0.9, 1.2],
+                yaw_rad: std::f64::consts::FRAC_PI_2 + 0.08 * (0.7 * t_s).sin(),
+                tilt_rad: 0.0,
+            };
+            let t_ns = (t_s * 1e9) as u64;
+            let picture = encoder
+                .encode(&render(&scene, &pose, &Intrinsics::BEBOP2, t_ns))
+                .unwrap();
+            let timestamp = crate::rtp::rtp_timestamp_from_ns(t_ns);
+            let mut datagrams = Vec::new();
+            packetizer.packetize(
+                picture.nal_units.iter().map(Vec::as_slice),
+                timestamp,
+                &mut datagrams,
+            );
+            // Slices go alone or several in a STAP-A (with SPS and PPS in
+            // an IDR's first); a drop costs every slice its datagram holds.
+            let mut slices = Vec::new();
+            for datagram in &datagrams {
+                let dropped = rng.random_bool(loss);
+                for nal in nal_units_of(datagram) {
+                    if matches!(nal[0] & 0x1f, 1 | 5) {
+                        slices.push((u64::from(first_mb_in_slice(nal).unwrap()), dropped));
+                    }
+                }
+                if !dropped {
+                    units.extend(depacketizer.push(datagram, t_ns).access_units);
+                }
+            }
+            sent.insert(u64::from(timestamp), Sent { slices });
+        }
+        (units, sent)
+    }
+
+    /// The daemon's case (tests/bebop_run.rs: 20 % loss, an IDR every 5
+    /// frames), without the daemon: how many access units give a picture,
+    /// and whether each picture's concealed share matches what was lost.
+    #[test]
+    fn under_twenty_percent_datagram_loss_most_access_units_give_a_picture() {
+        let (units, sent) = lossy_stream(90, 5, 0.2, 7);
+        let mut decoder = H264Decoder::bebop().unwrap();
+        let (mut decodable, mut partial, mut pictures) = (0, 0, 0);
+        let (mut abs_error_mbs, mut worst_error_mbs) = (0.0, 0.0f64);
+        let mut parameter_sets = false;
+        for unit in units.iter().filter(|u| u.has_picture) {
+            // Nothing decodes before the first IDR whose SPS and PPS came
+            // (dsNoParamSets): that is the start-up, not the loss policy.
+            parameter_sets |= unit.is_idr && unit.annex_b[START_CODE.len()] & 0x1f == 7;
+            let decoded = decoder.decode_access_unit(unit, 0);
+            if !parameter_sets {
+                assert!(decoded.is_err());
+                continue;
+            }
+            decodable += 1;
+            partial += usize::from(unit.is_partial);
+            let Some(picture) = decoded.unwrap() else {
+                continue;
+            };
+            pictures += 1;
+            assert!((0.0..=1.0).contains(&picture.concealed_fraction));
+            if !unit.is_partial {
+                assert_eq!(
+                    picture.concealed_fraction, 0.0,
+                    "nothing lost, nothing concealed"
+                );
+            }
+            let missing = sent[&unit.timestamp_90khz].missing_mbs();
+            let estimate = f64::from(picture.concealed_fraction) * TOTAL_MBS as f64;
+            // Every lost slice is seen, and nothing is seen where no slice
+            // of this picture was lost (an SPS, a PPS, or the picture
+            // before's last slice).
+            assert_eq!(
+                estimate > 0.0,
+                missing > 0,
+                "estimate {estimate:.0} MBs, truth {missing}"
+            );
+            let error = (estimate - missing as f64).abs();
+            abs_error_mbs += error;
+            worst_error_mbs = worst_error_mbs.max(error);
+        }
+        let mean_error = abs_error_mbs / f64::from(pictures) / TOTAL_MBS as f64;
+        println!(
+            "20 % loss, IDR every 5: {pictures} pictures of {decodable} decodable access units \
+             ({partial} partial); concealed share off by {mean_error:.3} on average, \
+             {:.3} at worst",
+            worst_error_mbs / TOTAL_MBS as f64
+        );
+        // Before 2026-12-14 OpenH264 held back every partial picture: 17
+        // pictures of these 79 access units.
+        assert!(pictures * 4 >= decodable * 3, "{pictures} of {decodable}");
+        assert!(mean_error < 0.1, "{mean_error}");
+    }
+}
+
+/// A P slice NAL unit whose header starts with `first_mb` as ue(v).
+fn slice_starting_at(first_mb: u32) -> Vec<u8> {
+    // ue(v): n zeros, then the n+1 bits of first_mb + 1; padded with ones.
+    let code = u64::from(first_mb) + 1;
+    let width = 64 - code.leading_zeros();
+    let mut bits: Vec<u8> = std::iter::repeat_n(0, width as usize - 1)
+        .chain((0..width).rev().map(|k| ((code >> k) & 1) as u8))
+        .collect();
+    bits.resize(bits.len().div_ceil(8) * 8 + 8, 1);
+    let mut nal = vec![0x41];
+    nal.extend(
+        bits.chunks(8)
+            .map(|byte| byte.iter().fold(0u8, |acc, &b| acc << 1 | b)),
+    );
+    nal
+}
+
+#[test]
+fn first_mb_in_slice_reads_the_exp_golomb_field() {
+    for first_mb in [0, 1, 2, 5, 53, 1619, 65_535, 1 << 20] {
+        assert_eq!(
+            first_mb_in_slice(&slice_starting_at(first_mb)),
+            Some(first_mb)
+        );
+    }
+    // 23 leading zeros span a 00 00 03 01 with its emulation prevention
+    // byte, which is not data: 2^23 − 1 + 0.
+    let escaped = [0x41, 0x00, 0x00, 0x03, 0x01, 0x00, 0x00, 0x03, 0x00, 0xff];
+    assert_eq!(first_mb_in_slice(&escaped), Some((1 << 23) - 1));
+    assert_eq!(first_mb_in_slice(&[0x41]), None);
+    assert_eq!(first_mb_in_slice(&[0x41, 0x00, 0x00]), None, "cut off");
+    assert_eq!(
+        first_mb_in_slice(&[0x41, 0, 0, 0, 0, 0]),
+        None,
+        "over 32 zeros"
+    );
+}
+
+/// Spans as (start, end) pairs, to compare with literals.
+fn pairs(spans: Vec<std::ops::Range<u64>>) -> Vec<(u64, u64)> {
+    spans
+        .into_iter()
+        .map(|span| (span.start, span.end))
+        .collect()
+}
+
+#[test]
+fn concealed_spans_follow_the_losses_between_slices() {
+    // Slices at 0, 10 and 20 of 30 macroblocks, after an SPS.
+    let nal_units = [
+        vec![7, 0x42],
+        slice_starting_at(0),
+        slice_starting_at(10),
+        slice_starting_at(20),
+    ];
+    let stream: Vec<u8> = nal_units
+        .iter()
+        .flat_map(|nal| START_CODE.iter().chain(nal).copied())
+        .collect();
+    let spans = |before: &[u32], after: u32| {
+        pairs(concealed_spans(
+            &stream,
+            TransportLosses {
+                lost_before_nal: before,
+                lost_after_last_nal: after,
+            },
+            30,
+        ))
+    };
+    assert_eq!(spans(&[0, 0, 0, 0], 0), []);
+    // A lost SPS or an earlier picture's tail costs this picture nothing.
+    assert_eq!(spans(&[2, 0, 0, 0], 0), []);
+    // Lost before the slice at 20: 10..20 shared, the kept one gets 10..15.
+    assert_eq!(spans(&[0, 0, 0, 1], 0), [(15, 20)]);
+    // Three lost there: each of four gets ⌈10/4⌉ = 3, the kept one 10..13.
+    assert_eq!(spans(&[0, 0, 0, 3], 0), [(13, 20)]);
+    // Lost after the last slice: 20..30 shared.
+    assert_eq!(spans(&[0, 0, 0, 0], 1), [(25, 30)]);
+    // Losses before the SPS and the first slice are the same gap.
+    assert_eq!(spans(&[1, 1, 0, 1], 1), [(15, 20), (25, 30)]);
+    // Counts that do not match the NAL units: a loss everywhere.
+    assert_eq!(spans(&[0], 0), [(5, 10), (15, 20), (25, 30)]);
+    // The first slice that came starts at 10: 0..10 is lost whatever the
+    // counts say.
+    let late: Vec<u8> = [slice_starting_at(10)]
+        .iter()
+        .flat_map(|nal| START_CODE.iter().chain(nal).copied())
+        .collect();
+    let none = TransportLosses::NONE;
+    assert_eq!(pairs(concealed_spans(&late, none, 30)), [(0, 10)]);
+    assert_eq!(
+        pairs(concealed_spans(&[], none, 30)),
+        [(0, 30)],
+        "no slice: all lost"
+    );
+}
+
+mod spans {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// Any bytes and counts: sorted, disjoint spans inside the
+        /// picture, and none when nothing was lost and slices start at 0.
+        #[test]
+        fn concealed_spans_stay_inside_the_picture(
+            starts in prop::collection::vec(0u32..2000, 0..8),
+            counts in prop::collection::vec(0u32..4, 0..10),
+            after in 0u32..3,
+            garbage in prop::collection::vec(any::<u8>(), 0..64),
+            total_mbs in 1u64..1700,
+        ) {
+            let mut stream = Vec::new();
+            for first_mb in &starts {
+                stream.extend_from_slice(&START_CODE);
+                stream.extend_from_slice(&slice_starting_at(*first_mb));
+            }
+            stream.extend_from_slice(&garbage);
+            let losses = TransportLosses { lost_before_nal: &counts, lost_after_last_nal: after };
+            let spans = concealed_spans(&stream, losses, total_mbs);
+            prop_assert!(spans.iter().all(|s| s.start < s.end && s.end <= total_mbs));
+            prop_assert!(spans.windows(2).all(|w| w[0].end <= w[1].start));
+            let mut sorted = starts.clone();
+            sorted.sort_unstable();
+            if garbage.is_empty() && sorted.first() == Some(&0) {
+                let zeros = vec![0; starts.len()];
+                let clean = TransportLosses { lost_before_nal: &zeros, lost_after_last_nal: 0 };
+                prop_assert_eq!(concealed_spans(&stream, clean, total_mbs), vec![]);
+            }
+        }
+    }
 }

@@ -24,9 +24,11 @@
 //!   sends every second; `DropAccessUnit` feeds the next pictures to the
 //!   decoder anyway, for streams that refresh with intra slices instead of
 //!   IDRs; `KeepIntactSlices` drops only the NAL units that lost a packet
-//!   and passes the rest of the picture on (marked `is_partial`), for a
-//!   decoder that conceals missing slices and a stream cut in slices of one
-//!   datagram each (the emulator's). Access units with only parameter sets (SPS, PPS, SEI) are always
+//!   and passes the rest of the picture on (marked `is_partial`, with the
+//!   packets lost before each NAL unit kept and after the last one in
+//!   `lost_before_nal` and `lost_after_last_nal`), for a decoder that
+//!   conceals missing slices and a stream cut in slices of one datagram
+//!   each (the emulator's). Access units with only parameter sets (SPS, PPS, SEI) are always
 //!   passed on, and the stream starts in the waiting state (nothing decodes
 //!   before the first IDR). The access unit in which a stream is first
 //!   heard (or restarts: new SSRC, sequence jump backwards) is kept only if
@@ -222,6 +224,17 @@ pub struct AccessUnit {
     pub is_idr: bool,
     /// NAL units of it were lost (only under `KeepIntactSlices`).
     pub is_partial: bool,
+    /// Where it lost them, one entry per NAL unit of `annex_b` in order:
+    /// the packets lost (and NAL units cut out) between that NAL unit and
+    /// the one before it in this access unit; for the first, since the
+    /// previous access unit's last packet. A count is an upper estimate of
+    /// the NAL units missing there: a lost packet may have held a fragment
+    /// or an aggregate. All zero unless `is_partial`.
+    pub lost_before_nal: Vec<u32>,
+    /// The same after the last NAL unit (its marker packet never came, or
+    /// its last NAL unit was cut out). A gap between two access units that
+    /// no marker closed counts in both, since either may have lost it.
+    pub lost_after_last_nal: u32,
     /// Holds at least one slice (types 1–5); false for parameter sets alone.
     pub has_picture: bool,
     /// Caller's clock when the first and the last datagram of this access
@@ -294,6 +307,9 @@ struct Assembly {
     unverified_start: bool,
     /// The type of each NAL unit in `annex_b`, in order.
     nal_types: Vec<u8>,
+    /// Losses before each NAL unit, and those since the last one.
+    lost_before_nal: Vec<u32>,
+    pending_lost: u32,
     /// The type of the FU-A NAL unit being reassembled, if one is open, and
     /// where it starts in `annex_b` (its start code).
     open_fu: Option<u8>,
@@ -359,14 +375,16 @@ impl Depacketizer {
             self.stats.wrong_payload_type += 1;
             return Pushed::default();
         }
-        let (timestamp_90khz, gap, start) = match self.track_sequence(&packet) {
+        let (timestamp_90khz, lost, start) = match self.track_sequence(&packet) {
             Sequence::Drop => return Pushed::default(),
-            Sequence::Start(ts) => (ts, false, true),
-            Sequence::InOrder(ts) => (ts, false, false),
-            Sequence::Gap(ts) => (ts, true, false),
+            Sequence::Start(ts) => (ts, 0, true),
+            Sequence::InOrder(ts) => (ts, 0, false),
+            Sequence::Gap(ts, lost) => (ts, lost, false),
         };
+        let gap = lost > 0;
         let mut access_units = Vec::new();
         if gap && let Some(current) = &mut self.current {
+            current.pending_lost = current.pending_lost.saturating_add(u32::from(lost));
             current.damage();
         }
         if let Some(current) = &self.current
@@ -376,6 +394,7 @@ impl Depacketizer {
             access_units.extend(self.finish());
         }
         let keep_intact = self.policy == GapPolicy::KeepIntactSlices;
+        let fresh = self.current.is_none();
         let current = self.current.get_or_insert_with(|| {
             Assembly::new(&packet, timestamp_90khz, arrival_ns, keep_intact)
         });
@@ -384,12 +403,20 @@ impl Depacketizer {
         if gap {
             current.damaged |= !keep_intact;
             current.lost_parts = true;
+            if fresh {
+                current.pending_lost = u32::from(lost);
+            }
         }
         current.unverified_start |= start;
         current.last_arrival_ns = arrival_ns;
         let error = current.append(packet.payload).err();
-        if error.is_some() {
+        if let Some(error) = &error {
             self.stats.malformed += 1;
+            // What the refused packet carried is lost, unless it continued
+            // a unit already counted: cut out, or begun by lost packets.
+            if *error != RtpError::FuWithoutStart {
+                current.pending_lost = current.pending_lost.saturating_add(1);
+            }
             current.damage();
         }
         if packet.marker {
@@ -439,7 +466,7 @@ impl Depacketizer {
         } else {
             self.stats.lost_packets += u64::from(lost);
             self.require_idr();
-            Sequence::Gap(unwrapped)
+            Sequence::Gap(unwrapped, lost)
         }
     }
 
@@ -486,6 +513,8 @@ impl Depacketizer {
             timestamp_90khz: assembly.timestamp_90khz,
             is_idr,
             is_partial: assembly.lost_parts,
+            lost_before_nal: assembly.lost_before_nal,
+            lost_after_last_nal: assembly.pending_lost,
             has_picture,
             first_arrival_ns: assembly.first_arrival_ns,
             last_arrival_ns: assembly.last_arrival_ns,
@@ -497,7 +526,8 @@ enum Sequence {
     /// The first packet of a stream (or of a restarted one).
     Start(u64),
     InOrder(u64),
-    Gap(u64),
+    /// With the count of sequence numbers skipped (at least 1).
+    Gap(u64, u16),
     Drop,
 }
 
@@ -518,6 +548,8 @@ impl Assembly {
             dropped_nal_units: 0,
             unverified_start: false,
             nal_types: Vec::new(),
+            lost_before_nal: Vec::new(),
+            pending_lost: 0,
             open_fu: None,
             open_fu_start: 0,
             first_arrival_ns: arrival_ns,
@@ -526,16 +558,23 @@ impl Assembly {
     }
 
     /// Something of this access unit is lost or broken: all of it, or under
-    /// `keep_intact` only the NAL unit being reassembled.
+    /// `keep_intact` only the NAL unit being reassembled. The caller has
+    /// counted the packets lost; at least one unit is missing after the
+    /// last kept one.
     fn damage(&mut self) {
         if self.keep_intact {
             self.lost_parts = true;
             if self.open_fu.take().is_some() {
-                // The open unit is always the last one.
+                // The open unit is always the last one; the losses before
+                // it now lie after the kept ones, and the loss that cut it
+                // (a lost fragment) is already counted.
                 self.annex_b.truncate(self.open_fu_start);
                 self.nal_types.pop();
+                let before = self.lost_before_nal.pop().unwrap_or(0);
+                self.pending_lost = self.pending_lost.saturating_add(before);
                 self.dropped_nal_units += 1;
             }
+            self.pending_lost = self.pending_lost.max(1);
         } else {
             // The whole unit goes; later fragments may still append to it.
             self.damaged = true;
@@ -546,6 +585,8 @@ impl Assembly {
         self.annex_b.extend_from_slice(&START_CODE);
         self.annex_b.extend_from_slice(nal);
         self.nal_types.push(nal[0] & 0x1f);
+        self.lost_before_nal
+            .push(std::mem::take(&mut self.pending_lost));
     }
 
     /// Appends one RTP payload (RFC 6184 §5.6–5.8).
@@ -613,6 +654,8 @@ impl Assembly {
             self.annex_b.push(indicator & 0xe0 | nal_type);
             self.annex_b.extend_from_slice(fragment);
             self.nal_types.push(nal_type);
+            self.lost_before_nal
+                .push(std::mem::take(&mut self.pending_lost));
             self.open_fu = Some(nal_type);
         } else {
             let Some(expected) = self.open_fu else {

@@ -208,6 +208,13 @@ fn keep_intact_slices_drops_only_the_nal_unit_that_lost_a_packet() {
     assert!(units[1].is_partial && units[1].has_picture && !units[1].is_idr);
     assert_eq!(units[2].annex_b, annex_b(&[P_SLICE]));
     assert!(units[2].is_partial);
+    // Where: nothing before the IDR's units or slice A; slice B (one lost
+    // fragment, its other fragments refused) before the last P_SLICE; the
+    // lost first packet of the third frame before its only slice.
+    assert_eq!(units[0].lost_before_nal, [0, 0, 0]);
+    assert_eq!(units[1].lost_before_nal, [0, 1]);
+    assert_eq!(units[2].lost_before_nal, [1]);
+    assert!(units.iter().all(|u| u.lost_after_last_nal == 0));
     let s = d.stats();
     assert_eq!(
         (s.lost_packets, s.dropped_nal_units, s.partial_access_units),
@@ -225,6 +232,9 @@ fn keep_intact_slices_does_not_call_a_picture_idr_when_its_idr_slice_was_lost() 
     assert_eq!(units.len(), 1);
     assert_eq!(units[0].annex_b, annex_b(&[SPS, PPS]));
     assert!(!units[0].is_idr && !units[0].has_picture && units[0].is_partial);
+    // The IDR slice, cut out after the two kept units, is one loss.
+    assert_eq!(units[0].lost_before_nal, [0, 0]);
+    assert_eq!(units[0].lost_after_last_nal, 1);
     assert!(d.waiting_for_idr());
 }
 
@@ -670,6 +680,11 @@ proptest! {
                 for au in d.push(datagram, 0).access_units {
                     // Bodies hold no zero byte, so the split is exact.
                     let got = annex_b_nal_units(&au.annex_b);
+                    // One loss count per NAL unit, and a loss counted
+                    // exactly when something is missing.
+                    prop_assert_eq!(au.lost_before_nal.len(), got.len());
+                    let counted = au.lost_before_nal.iter().any(|&n| n > 0) || au.lost_after_last_nal > 0;
+                    prop_assert_eq!(counted, au.is_partial);
                     let expected = &sent[&au.timestamp_90khz];
                     let mut rest = expected.iter();
                     for nal in got {

@@ -14,9 +14,19 @@
 //!   the slices it carried, which the decoder fills from the previous
 //!   picture, instead of the rest of the GOP. Open the receiver before sending
 //!   `VideoEnable(1)`, so the first SPS/PPS are not missed.
+//! - **Concealed pictures.** Every access unit with a slice gives a picture
+//!   ([`DecodedPicture`]), tagged with the share of it the decoder filled
+//!   in (`concealed_fraction`, and `damaged_fraction` with what it inherits
+//!   from concealed references). One whose share is over
+//!   [`VideoReceiverConfig::max_concealed_fraction`] (default
+//!   [`DEFAULT_MAX_CONCEALED_FRACTION`]) or
+//!   [`VideoReceiverConfig::max_damaged_fraction`] (default 1, off) is
+//!   decoded but not offered, and counts in `dropped_concealed`. A limit
+//!   outside 0..=1 (NaN included) is [`VideoError::Fraction`].
 //! - **Newest frame wins.** [`VideoReceiver::latest`] takes the newest
-//!   decoded frame not yet taken (`None`: nothing new). A frame replaced
-//!   before anyone took it counts in `dropped_stale`. Every access unit is
+//!   decoded frame not yet taken (`None`: nothing new);
+//!   [`VideoReceiver::latest_picture`] takes it with its concealment tags.
+//!   A frame replaced before anyone took it counts in `dropped_stale`. Every access unit is
 //!   still decoded (later pictures reference it); if the decoder falls
 //!   behind by more than [`DECODE_QUEUE_LEN`] access units, the newest one
 //!   is dropped (`dropped_decoder_busy`) and pictures are skipped until the
@@ -66,7 +76,8 @@ use skyframe_msgs::link::CameraFrame;
 use thiserror::Error;
 
 use crate::h264::{
-    BEBOP_HEIGHT_PX, BEBOP_WIDTH_PX, CodecError, EncoderSettings, H264Decoder, H264Encoder,
+    BEBOP_HEIGHT_PX, BEBOP_WIDTH_PX, CodecError, DecodedPicture, EncoderSettings, H264Decoder,
+    H264Encoder,
 };
 use crate::rtp::{
     AccessUnit, BEBOP_SSRC, CaptureClock, DEFAULT_MAX_PAYLOAD_LEN, Depacketizer, DepacketizerStats,
@@ -104,6 +115,8 @@ pub enum VideoError {
         dest: SocketAddr,
         source: std::io::Error,
     },
+    #[error("video receiver setting {field} = {value} must be a number in 0..=1")]
+    Fraction { field: &'static str, value: f32 },
     #[error(transparent)]
     Codec(#[from] CodecError),
     #[error(transparent)]
@@ -111,7 +124,7 @@ pub enum VideoError {
 }
 
 /// Where and how to receive.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VideoReceiverConfig {
     /// Local address to bind (default all interfaces).
     pub bind: IpAddr,
@@ -122,6 +135,16 @@ pub struct VideoReceiverConfig {
     pub max_height_px: u32,
     pub gap_policy: GapPolicy,
     pub payload_type: u8,
+    /// A decoded picture whose own lost slices held more than this share
+    /// of it ([`DecodedPicture::concealed_fraction`]) is not offered: it is
+    /// still decoded, as later pictures are predicted from it, and counts
+    /// in `dropped_concealed`. 1 offers every picture (default 0.5).
+    pub max_concealed_fraction: f32,
+    /// The same for [`DecodedPicture::damaged_fraction`], the share
+    /// concealed here or in what the picture is predicted from since the
+    /// last IDR (default 1: not filtered; under 20 % loss and an IDR every
+    /// 5 frames, half the pictures are over 0.4).
+    pub max_damaged_fraction: f32,
 }
 
 impl Default for VideoReceiverConfig {
@@ -133,7 +156,35 @@ impl Default for VideoReceiverConfig {
             max_height_px: BEBOP_HEIGHT_PX,
             gap_policy: GapPolicy::KeepIntactSlices,
             payload_type: PAYLOAD_TYPE_H264,
+            max_concealed_fraction: DEFAULT_MAX_CONCEALED_FRACTION,
+            max_damaged_fraction: 1.0,
         }
+    }
+}
+
+/// More than half of the picture filled in by the decoder: the people and
+/// marker detectors and the visual odometry would mostly see the picture
+/// before, moved by guessed motion.
+pub const DEFAULT_MAX_CONCEALED_FRACTION: f32 = 0.5;
+
+impl VideoReceiverConfig {
+    fn validate(&self) -> Result<(), VideoError> {
+        for (field, value) in [
+            ("max_concealed_fraction", self.max_concealed_fraction),
+            ("max_damaged_fraction", self.max_damaged_fraction),
+        ] {
+            // NaN fails the range test.
+            if !(0.0..=1.0).contains(&value) {
+                return Err(VideoError::Fraction { field, value });
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether a decoded picture is offered to [`VideoReceiver::latest`].
+    pub fn offers(&self, picture: &DecodedPicture) -> bool {
+        picture.concealed_fraction <= self.max_concealed_fraction
+            && picture.damaged_fraction <= self.max_damaged_fraction
     }
 }
 
@@ -172,9 +223,16 @@ pub struct VideoStats {
     /// Access units dropped because the decoder was behind.
     pub dropped_decoder_busy: u64,
     pub decode_errors: u64,
+    /// Pictures decoded, offered or not.
     pub frames_decoded: u64,
     /// Decoded frames with concealed parts (lost slices or references).
     pub frames_concealed: u64,
+    /// Decoded pictures that lost slices of their own (concealed share
+    /// over 0), offered or not.
+    pub frames_partial: u64,
+    /// Decoded pictures not offered: more of them concealed or damaged
+    /// than the config allows.
+    pub dropped_concealed: u64,
     /// Frames replaced in the slot before `latest` took them.
     pub dropped_stale: u64,
     pub frames_taken: u64,
@@ -186,7 +244,7 @@ pub struct VideoStats {
 
 #[derive(Debug, Default)]
 struct Shared {
-    slot: Mutex<Option<CameraFrame>>,
+    slot: Mutex<Option<DecodedPicture>>,
     stats: Mutex<StatsState>,
     stop: AtomicBool,
     /// Set by the decoder thread after an error: skip to the next IDR.
@@ -238,6 +296,7 @@ impl std::fmt::Debug for VideoReceiver {
 impl VideoReceiver {
     /// Binds the socket and starts the socket and decoder threads.
     pub fn spawn(config: VideoReceiverConfig, now_ns: NowNs) -> Result<Self, VideoError> {
+        config.validate()?;
         let addr = SocketAddr::new(config.bind, config.port);
         let socket = UdpSocket::bind(addr).map_err(|source| VideoError::Bind { addr, source })?;
         socket
@@ -255,7 +314,7 @@ impl VideoReceiver {
             let now_ns = Arc::clone(&now_ns);
             std::thread::Builder::new()
                 .name("bebop-video-dec".into())
-                .spawn(move || decode_loop(decoder, jobs_rx, &shared, &*now_ns))
+                .spawn(move || decode_loop(decoder, config, jobs_rx, &shared, &*now_ns))
                 .map_err(|source| VideoError::Thread {
                     name: "bebop-video-dec",
                     source,
@@ -296,11 +355,16 @@ impl VideoReceiver {
 
     /// Takes the newest decoded frame not taken yet.
     pub fn latest(&self) -> Option<CameraFrame> {
-        let frame = lock(&self.shared.slot).take();
-        if frame.is_some() {
+        self.latest_picture().map(|picture| picture.frame)
+    }
+
+    /// [`Self::latest`], with how much of the picture is concealed.
+    pub fn latest_picture(&self) -> Option<DecodedPicture> {
+        let picture = lock(&self.shared.slot).take();
+        if picture.is_some() {
             lock(&self.shared.stats).stats.frames_taken += 1;
         }
-        frame
+        picture
     }
 
     pub fn stats(&self) -> VideoStats {
@@ -382,6 +446,7 @@ fn socket_loop(
 
 fn decode_loop(
     mut decoder: H264Decoder,
+    config: VideoReceiverConfig,
     jobs: Receiver<Job>,
     shared: &Shared,
     now_ns: &(dyn Fn() -> u64 + Send + Sync),
@@ -390,10 +455,10 @@ fn decode_loop(
     // the frame rate.
     let mut failing = false;
     for job in jobs {
-        let frame = match decoder.decode(&job.access_unit.annex_b, job.capture_ns) {
-            Ok(Some(frame)) => {
+        let picture = match decoder.decode_access_unit(&job.access_unit, job.capture_ns) {
+            Ok(Some(picture)) => {
                 failing = false;
-                frame
+                picture
             }
             Ok(None) => continue,
             Err(error) => {
@@ -408,7 +473,17 @@ fn decode_loop(
                 continue;
             }
         };
-        let replaced = lock(&shared.slot).replace(frame).is_some();
+        let partial = picture.concealed_fraction > 0.0;
+        if !config.offers(&picture) {
+            let mut state = lock(&shared.stats);
+            state.stats.frames_decoded += 1;
+            state.stats.frames_concealed = decoder.concealed_frames();
+            state.stats.frames_partial += u64::from(partial);
+            state.stats.dropped_concealed += 1;
+            continue;
+        }
+        let concealed_fraction = picture.concealed_fraction;
+        let replaced = lock(&shared.slot).replace(picture).is_some();
         let done_ns = now_ns();
         let latency_ns = done_ns.saturating_sub(job.access_unit.last_arrival_ns);
         let age_ns = done_ns.saturating_sub(job.capture_ns);
@@ -416,11 +491,13 @@ fn decode_loop(
             age_ms = age_ns as f64 / 1e6,
             datagram_to_frame_ms = latency_ns as f64 / 1e6,
             idr = job.access_unit.is_idr,
+            concealed_fraction,
             "video frame"
         );
         let mut state = lock(&shared.stats);
         state.stats.frames_decoded += 1;
         state.stats.frames_concealed = decoder.concealed_frames();
+        state.stats.frames_partial += u64::from(partial);
         state.stats.dropped_stale += u64::from(replaced);
         push_window(&mut state.latency_ns, latency_ns);
         push_window(&mut state.age_ns, age_ns);

@@ -144,20 +144,25 @@ fn binding_a_port_in_use_is_an_error_naming_the_address() {
     }
 }
 
-#[test]
-fn with_intact_slices_pictures_keep_coming_after_a_lost_datagram() {
-    let receiver = VideoReceiver::spawn(loopback_config(), clock()).unwrap();
-    let config = VideoSenderConfig {
+/// Six 856×480 frames in 500-byte slices over loopback, frame 2 without
+/// its second datagram (some of its slices), each taken before the next is
+/// sent: what the receiver offered of each, its stats, and the sources.
+fn stream_losing_part_of_frame_2(
+    config: VideoReceiverConfig,
+) -> (Vec<Option<DecodedPicture>>, VideoStats, Vec<CameraFrame>) {
+    let receiver = VideoReceiver::spawn(config, clock()).unwrap();
+    let sender_config = VideoSenderConfig {
         encoder: EncoderSettings {
             max_slice_bytes: Some(500),
             ..EncoderSettings::default()
         },
         ..VideoSenderConfig::default()
     };
-    let mut sender = VideoSender::new(receiver.local_addr(), config).unwrap();
+    let mut sender = VideoSender::new(receiver.local_addr(), sender_config).unwrap();
     let sources: Vec<CameraFrame> = (0..6)
         .map(|i| test_pattern(856, 480, i, u64::from(i) * 33_333_333))
         .collect();
+    let mut offered = Vec::new();
     for (i, source) in sources.iter().enumerate() {
         let frame = sender.packetize_frame(source).unwrap();
         assert!(
@@ -165,23 +170,102 @@ fn with_intact_slices_pictures_keep_coming_after_a_lost_datagram() {
             "frame {i}: slices in several datagrams"
         );
         for (k, datagram) in frame.datagrams.iter().enumerate() {
-            // Frame 2 loses its second datagram: some of its slices.
             if !(i == 2 && k == 1) {
                 sender.send_datagram(datagram).unwrap();
             }
         }
-        // Let the receiver drain each burst (default socket buffer).
-        std::thread::sleep(Duration::from_millis(10));
+        wait_for(&receiver, |s| s.frames_decoded > i as u64);
+        offered.push(receiver.latest_picture());
     }
+    (offered, receiver.stats(), sources)
+}
+
+#[test]
+fn with_intact_slices_every_picture_comes_out_tagged_with_its_concealed_share() {
+    let config = VideoReceiverConfig {
+        max_concealed_fraction: 1.0,
+        ..loopback_config()
+    };
+    let (offered, stats, sources) = stream_losing_part_of_frame_2(config);
     // Under WaitForIdr only frames 0 and 1 would decode (the next IDR is
-    // frame 30); here frame 2 is held back and 3–5 come out concealed.
-    let stats = wait_for(&receiver, |s| s.frames_decoded >= 5);
-    assert_eq!(stats.frames_decoded, 5);
-    assert_eq!(stats.frames_concealed, 3);
+    // frame 30); until 2026-12-14 frame 2 was held back.
+    assert_eq!(stats.frames_decoded, 6);
+    assert_eq!((stats.frames_partial, stats.dropped_concealed), (1, 0));
+    assert_eq!(stats.frames_concealed, 4, "frame 2 and the three after it");
     assert_eq!(stats.depacketizer.lost_packets, 1);
     assert_eq!(stats.depacketizer.partial_access_units, 1);
     assert_eq!(stats.decode_errors, 0);
-    let newest = receiver.latest().unwrap();
-    let psnr = psnr_db(&newest.bgr, &sources[5].bgr);
-    assert!(psnr > 15.0, "PSNR {psnr:.1} dB");
+    for (i, (picture, source)) in offered.iter().zip(&sources).enumerate() {
+        let picture = picture.as_ref().expect("every picture offered");
+        let psnr = psnr_db(&picture.frame.bgr, &source.bgr);
+        let own = picture.concealed_fraction;
+        if i == 2 {
+            assert!(psnr > 15.0, "frame 2: PSNR {psnr:.1} dB");
+            assert!(own > 0.0 && own < 1.0, "{own}");
+        } else {
+            assert!(
+                psnr > if i < 2 { 30.0 } else { 15.0 },
+                "frame {i}: PSNR {psnr:.1} dB"
+            );
+            assert_eq!(own, 0.0, "frame {i} lost nothing");
+        }
+        // Frames 3–5 are predicted from frame 2's concealed part.
+        let inherited = if i >= 2 {
+            offered[2].as_ref().unwrap().concealed_fraction
+        } else {
+            0.0
+        };
+        assert_eq!(picture.damaged_fraction, inherited, "frame {i}");
+    }
+}
+
+#[test]
+fn a_picture_concealed_over_the_limit_is_decoded_but_not_offered() {
+    let config = VideoReceiverConfig {
+        max_concealed_fraction: 0.0,
+        ..loopback_config()
+    };
+    let (offered, stats, _) = stream_losing_part_of_frame_2(config);
+    assert_eq!(stats.frames_decoded, 6);
+    assert_eq!((stats.frames_partial, stats.dropped_concealed), (1, 1));
+    let got: Vec<bool> = offered.iter().map(Option::is_some).collect();
+    assert_eq!(got, [true, true, false, true, true, true]);
+    assert_eq!(stats.frames_taken, 5);
+    // A limit on inherited damage drops frame 2 and those after it.
+    let config = VideoReceiverConfig {
+        max_damaged_fraction: 0.0,
+        ..loopback_config()
+    };
+    let (offered, stats, _) = stream_losing_part_of_frame_2(config);
+    let got: Vec<bool> = offered.iter().map(Option::is_some).collect();
+    assert_eq!(got, [true, true, false, false, false, false]);
+    assert_eq!(stats.dropped_concealed, 4);
+}
+
+#[test]
+fn a_limit_outside_zero_to_one_is_refused_naming_its_field() {
+    for (value, damaged) in [(f32::NAN, false), (1.5, false), (-0.1, true)] {
+        let config = if damaged {
+            VideoReceiverConfig {
+                max_damaged_fraction: value,
+                ..loopback_config()
+            }
+        } else {
+            VideoReceiverConfig {
+                max_concealed_fraction: value,
+                ..loopback_config()
+            }
+        };
+        match VideoReceiver::spawn(config, clock()) {
+            Err(VideoError::Fraction { field, .. }) => assert_eq!(
+                field,
+                if damaged {
+                    "max_damaged_fraction"
+                } else {
+                    "max_concealed_fraction"
+                }
+            ),
+            other => panic!("expected a fraction error, got {other:?}"),
+        }
+    }
 }
