@@ -147,6 +147,11 @@ pub struct MissionLogic {
     view: MissionView,
     /// How many of the mission's state changes [`LoopLogic::events`] told.
     state_changes_told: usize,
+    /// The newest tick's time and pose input, to say why a pose was not usable.
+    last_tick_t_ns: u64,
+    last_pose: Option<skyframe_msgs::Pose>,
+    /// Whether the log last said the mission is re-anchoring.
+    reanchoring_told: bool,
 }
 
 impl MissionLogic {
@@ -156,6 +161,9 @@ impl MissionLogic {
             step: MissionStep::new(mission_spec(&scene, config))?,
             view: MissionView::default(),
             state_changes_told: 0,
+            last_tick_t_ns: 0,
+            last_pose: None,
+            reanchoring_told: false,
         })
     }
 
@@ -170,6 +178,8 @@ impl LoopLogic for MissionLogic {
     type Error = MissionError;
 
     fn step(&mut self, inputs: &LoopInputs) -> Result<MissionOutputs, MissionError> {
+        self.last_tick_t_ns = inputs.tick.t_ns;
+        self.last_pose = inputs.pose;
         self.step.step(&mission_inputs(inputs))
     }
 
@@ -181,14 +191,41 @@ impl LoopLogic for MissionLogic {
         let changes = self.step.state_changes();
         let new = changes.get(self.state_changes_told..).unwrap_or_default();
         self.state_changes_told = changes.len();
-        new.iter()
+        // What the pose was when the state changed: a pose hold says whether
+        // it was stale, lost or too uncertain.
+        let pose = match &self.last_pose {
+            None => "no pose yet".to_string(),
+            Some(pose) => {
+                let sigma_m = pose.covariance_diag[..3]
+                    .iter()
+                    .fold(0.0_f64, |a, &v| a.max(v))
+                    .sqrt();
+                format!(
+                    "pose {:?}, {} ms old, sigma {sigma_m:.2} m",
+                    pose.tracking(),
+                    self.last_tick_t_ns.saturating_sub(pose.t_ns) / 1_000_000
+                )
+            }
+        };
+        let mut events: Vec<String> = new
+            .iter()
             .map(|change| {
                 format!(
-                    "flight state {:?} ({:?}) at {:.2} s",
+                    "flight state {:?} ({:?}) at {:.2} s; {pose}",
                     change.state, change.reason, change.t_s
                 )
             })
-            .collect()
+            .collect();
+        let reanchoring = self.step.reanchoring();
+        if reanchoring != self.reanchoring_told {
+            self.reanchoring_told = reanchoring;
+            events.push(if reanchoring {
+                format!("search paused: flying back to the marker to re-anchor the pose; {pose}")
+            } else {
+                format!("search resumed: pose re-anchored; {pose}")
+            });
+        }
+        events
     }
 }
 

@@ -34,6 +34,18 @@
 //! controller's SIGTERM; `max_mission_s`, or a planner with nothing to try,
 //! is an operator abort (land). The mission is finished once the controller is
 //! back in `Idle` after flying, or may exit on the ground after a stop.
+//!
+//! Re-anchoring: when the pose's position sigma passes [`REANCHOR_AT`] of
+//! the controller's `max_position_sigma_m` while searching (dead reckoning
+//! and VO drift between marker fixes), the search pauses (an observation
+//! being collected is dropped) and the drone flies back to where the pose
+//! was last well anchored (sigma at most [`REANCHORED_AT`] of the limit —
+//! where the marker was in view; the entry point before any such place), at
+//! the box's lowest height (a floor marker is in a level camera's view from
+//! closer the lower it flies), and the search resumes once
+//! the sigma is down to [`REANCHORED_AT`] of that limit. Without it the pose
+//! would pass the limit and the failsafe would land the drone mid-search.
+//! The simulator's modelled pose has sigma 0, so it never re-anchors.
 
 use serde::{Deserialize, Serialize};
 use skyframe_composition::{CompositionError, Gmm2, Reference};
@@ -254,6 +266,11 @@ pub struct StateChange {
     pub reason: Reason,
 }
 
+/// Re-anchor above this fraction of `control.max_position_sigma_m`.
+pub const REANCHOR_AT: f64 = 2.0 / 3.0;
+/// Resume the search at or below this fraction of it.
+pub const REANCHORED_AT: f64 = 1.0 / 3.0;
+
 /// The mission state machine (see the module contract).
 pub struct MissionStep {
     spec: MissionSpec,
@@ -266,6 +283,10 @@ pub struct MissionStep {
     tracker: SubjectTracker,
     frames_needed: usize,
     search: SearchPhase,
+    /// Flying back to the entry point for a marker fix (module contract).
+    reanchoring: bool,
+    /// Where the estimate last was while the pose was well anchored.
+    anchored_at_m: Option<[f64; 3]>,
     /// The PCMD sent last tick (the observer predicts with it).
     command: PilotCommand,
     launched: bool,
@@ -317,6 +338,8 @@ impl MissionStep {
             tracker: SubjectTracker::new(spec.intrinsics),
             frames_needed,
             search: SearchPhase::Enter,
+            reanchoring: false,
+            anchored_at_m: None,
             command: PilotCommand::HOVER,
             launched: false,
             photo_requested: false,
@@ -365,6 +388,11 @@ impl MissionStep {
     }
 
     /// Every state change of the controller, with its reason.
+    /// Whether the drone is flying back to the marker for a fix.
+    pub fn reanchoring(&self) -> bool {
+        self.reanchoring
+    }
+
     pub fn state_changes(&self) -> &[StateChange] {
         &self.state_changes
     }
@@ -488,17 +516,44 @@ impl MissionStep {
             self.planner.check_time(t_s - t0);
             self.finish_search(t_s);
         }
+        let state = self.controller.state();
+        if let Some(sigma_m) = pose.map(|p| position_sigma_m(&p)) {
+            let limit_m = self.spec.control.max_position_sigma_m;
+            if !self.reanchoring
+                && state == FlightState::Search
+                && !matches!(self.search, SearchPhase::Enter)
+                && sigma_m > REANCHOR_AT * limit_m
+            {
+                self.reanchoring = true;
+                if let SearchPhase::Collect { target_m, .. } = self.search {
+                    self.search = SearchPhase::Fly { target_m };
+                }
+            } else if sigma_m <= REANCHORED_AT * limit_m {
+                self.reanchoring = false;
+                if state == FlightState::Search {
+                    self.anchored_at_m = Some(estimate.position_m);
+                }
+            }
+        }
         let target = match &self.search {
+            _ if self.reanchoring => {
+                // At the box's lowest height: the level camera sees a floor
+                // marker from closer the lower it flies.
+                let [x, y, _] = self.anchored_at_m.unwrap_or(self.entry_m);
+                Some([x, y, self.spec.search.search_box.min_m[2]])
+            }
             SearchPhase::Enter => Some(self.entry_m),
             SearchPhase::Fly { target_m } | SearchPhase::Collect { target_m, .. } => {
                 Some(*target_m)
             }
             SearchPhase::Converged => self.best_m,
         };
-        let state = self.controller.state();
         let mission = if !self.launched && state == FlightState::Idle {
             MissionEvent::Start
-        } else if state == FlightState::Search && matches!(self.search, SearchPhase::Converged) {
+        } else if state == FlightState::Search
+            && !self.reanchoring
+            && matches!(self.search, SearchPhase::Converged)
+        {
             MissionEvent::SearchConverged
         } else if state == FlightState::Shoot && self.photo_requested {
             MissionEvent::PhotoTaken
@@ -562,7 +617,8 @@ impl MissionStep {
         ));
         self.command = out.pilot;
 
-        let in_search = out.state == FlightState::Search;
+        // Settling at the entry point while re-anchoring is no observation.
+        let in_search = out.state == FlightState::Search && !self.reanchoring;
         let mut observed = None;
         match &mut self.search {
             SearchPhase::Enter => {
@@ -680,6 +736,101 @@ mod tests {
             covariance_diag,
             ..Default::default()
         }
+    }
+
+    /// A simulated mission whose pose sigma the test sets: above 2/3 of the
+    /// controller's limit the search pauses and flies back to where the pose
+    /// was last well anchored, at the box's lowest height; at 1/3 it resumes.
+    #[test]
+    fn an_uncertain_pose_pauses_the_search_for_a_flight_back_to_the_anchor() {
+        use crate::mission::{MissionConfig, mission_spec, pose_message};
+        use crate::{Scene, SimDrone};
+        use skyframe_msgs::link::DroneLink;
+
+        let scene = Scene::builtin("three-people").unwrap();
+        let config = MissionConfig::for_scene(&scene, crate::planner::PlannerKind::Skyframe, 1);
+        let mut drone = SimDrone::new(scene.clone(), config.dynamics, config.seed).unwrap();
+        let mut step = MissionStep::new(mission_spec(&scene, &config)).unwrap();
+        let limit_m = step.controller().config().max_position_sigma_m;
+        let min_z_m = scene.search_box.min_m[2];
+        let mut held = MissionInputs::default();
+        let mut previous: Vec<DroneCommandMsg> = Vec::new();
+        let mut sigma_m = 0.0_f64;
+        let mut pause: Option<(u64, u32, [f64; 3])> = None;
+        let mut resumed_with: Option<u32> = None;
+        let mut final_observations = 0;
+        for index in 0..(120 * Tick::RATE_HZ) {
+            let tick = Tick::at_index(index);
+            if index > 0 {
+                for message in previous.drain(..) {
+                    if let Some(command) = message.command().unwrap() {
+                        drone.send(Tick::at_index(index - 1), command).unwrap();
+                    }
+                }
+            }
+            let polled = drone.poll(tick).unwrap();
+            if let Some(telemetry) = polled.telemetry {
+                held.telemetry = Some(TelemetryMsg::from(telemetry));
+            }
+            if let Some(pose) = drone.take_pose() {
+                let mut message = pose_message(&pose);
+                message.covariance_diag[..3].fill(sigma_m * sigma_m);
+                held.pose = Some(message);
+            }
+            if let Some(detections) = drone.take_detections() {
+                held.detections = Some(detections);
+            }
+            held.tick = tick;
+            let out = step.step(&held).unwrap();
+            previous = out.commands.clone();
+            final_observations = out.observations;
+            match (pause, resumed_with) {
+                (None, _) if out.observations >= 2 && !step.reanchoring() => {
+                    // The pose grows uncertain mid-search.
+                    sigma_m = 0.7 * limit_m;
+                    pause = Some((index, out.observations, out.estimate_position_m));
+                }
+                (Some((at, observations, anchor_m)), None)
+                    if index > at && index <= at + 4 * Tick::RATE_HZ =>
+                {
+                    assert!(step.reanchoring(), "tick {index}");
+                    assert_eq!(
+                        out.observations, observations,
+                        "no observation while paused"
+                    );
+                    let target_m = step.controller().config().search_box.clamp([
+                        anchor_m[0],
+                        anchor_m[1],
+                        min_z_m,
+                    ]);
+                    assert_eq!(out.setpoint_m, Some(target_m), "tick {index}");
+                    if index == at + 4 * Tick::RATE_HZ {
+                        // A marker fix: well anchored again.
+                        sigma_m = 0.3 * limit_m;
+                    }
+                }
+                (Some((at, observations, _)), None) if index > at => {
+                    if !step.reanchoring() {
+                        resumed_with = Some(observations);
+                    }
+                    assert!(
+                        index <= at + 5 * Tick::RATE_HZ,
+                        "still re-anchoring after the fix"
+                    );
+                }
+                _ => {}
+            }
+            if out.finished {
+                break;
+            }
+        }
+        let (_, paused_observations, _) = pause.expect("the search paused");
+        assert!(resumed_with.is_some(), "the search resumed");
+        assert!(
+            final_observations > paused_observations,
+            "the search went on after re-anchoring: {final_observations}"
+        );
+        assert!(step.outcome().is_some(), "the search converged");
     }
 
     #[test]
