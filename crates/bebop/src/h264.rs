@@ -342,8 +342,9 @@ impl H264Decoder {
         }
         // The cropping OpenH264 applied is under a macroblock a side.
         let total_mbs = width.div_ceil(MB_SIDE_PX) * height.div_ceil(MB_SIDE_PX);
-        let concealed = concealed_spans(annex_b, losses, total_mbs as u64);
-        let is_idr = annex_b_nal_units(annex_b)
+        let nal_units = annex_b_nal_units(annex_b);
+        let concealed = spans_of(&nal_units, losses, total_mbs as u64);
+        let is_idr = nal_units
             .iter()
             .any(|nal| nal[0] & 0x1f == nal_type::IDR_SLICE);
         if is_idr || self.damaged.len() != total_mbs {
@@ -398,7 +399,15 @@ pub fn concealed_spans(
     losses: TransportLosses<'_>,
     total_mbs: u64,
 ) -> Vec<std::ops::Range<u64>> {
-    let nal_units = annex_b_nal_units(annex_b);
+    spans_of(&annex_b_nal_units(annex_b), losses, total_mbs)
+}
+
+/// [`concealed_spans`] of an access unit already split into NAL units.
+fn spans_of(
+    nal_units: &[&[u8]],
+    losses: TransportLosses<'_>,
+    total_mbs: u64,
+) -> Vec<std::ops::Range<u64>> {
     let aligned =
         losses == TransportLosses::NONE || losses.lost_before_nal.len() == nal_units.len();
     let mut slices: Vec<(u64, u32)> = Vec::new();

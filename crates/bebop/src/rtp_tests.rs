@@ -224,6 +224,36 @@ fn keep_intact_slices_drops_only_the_nal_unit_that_lost_a_packet() {
 }
 
 #[test]
+fn keep_intact_slices_counts_a_lost_marker_packet_in_both_access_units() {
+    let mut d = Depacketizer::new(GapPolicy::KeepIntactSlices, PT);
+    let slice_a: &[u8] = &[0x41, 0x9a, 0x01];
+    let mut packets = idr_packets(1, 0); // seq 1..=4
+    // A P frame of two slices whose second (the marker, seq 6) is lost;
+    // the next frame's only slice (seq 7) ends the first one.
+    packets.push(packet(5, 3000, false, slice_a));
+    packets.push(packet(7, 6000, true, P_SLICE));
+    let units = push_all_lenient(&mut d, &packets);
+    let stamps: Vec<u64> = units.iter().map(|u| u.timestamp_90khz).collect();
+    assert_eq!(stamps, [0, 3000, 6000]);
+    // Either frame may have lost seq 6: both say so.
+    assert_eq!(
+        (
+            units[1].lost_before_nal.as_slice(),
+            units[1].lost_after_last_nal
+        ),
+        (&[0][..], 1)
+    );
+    assert_eq!(
+        (
+            units[2].lost_before_nal.as_slice(),
+            units[2].lost_after_last_nal
+        ),
+        (&[1][..], 0)
+    );
+    assert!(units[1].is_partial && units[2].is_partial);
+}
+
+#[test]
 fn keep_intact_slices_does_not_call_a_picture_idr_when_its_idr_slice_was_lost() {
     let mut d = Depacketizer::new(GapPolicy::KeepIntactSlices, PT);
     let mut packets = idr_packets(1, 0);
