@@ -178,12 +178,15 @@ mod corrupt {
         #![proptest_config(ProptestConfig::with_cases(48))]
 
         /// Bytes from the network reach the C decoder: corrupted access
-        /// units and random NAL units give frames or errors, never a panic
-        /// or a crash, and every frame has the size its buffer says.
+        /// units and random NAL units, with any loss counts, give frames or
+        /// errors, never a panic or a crash; every frame has the size its
+        /// buffer says and shares in 0..=1.
         #[test]
         fn corrupted_access_units_never_panic(
             flips in prop::collection::vec((0usize..6, any::<prop::sample::Index>(), any::<u8>()), 0..12),
             random_nal in prop::collection::vec(any::<u8>(), 0..200),
+            lost in prop::collection::vec(0u32..3, 0..12),
+            lost_after in 0u32..3,
         ) {
             let mut units: Vec<Vec<u8>> = stream().to_vec();
             for (unit, at, xor) in flips {
@@ -196,12 +199,18 @@ mod corrupt {
             extra.extend_from_slice(&random_nal);
             units.insert(3, extra);
             let mut decoder = H264Decoder::bebop().unwrap();
+            // Loss counts that fit the units or not, as the network makes them.
+            let losses = TransportLosses { lost_before_nal: &lost, lost_after_last_nal: lost_after };
             for unit in &units {
-                if let Ok(Some(frame)) = decoder.decode(unit, 0) {
+                if let Ok(Some(picture)) = decoder.decode_picture(unit, losses, 0) {
+                    let frame = &picture.frame;
                     prop_assert_eq!(
                         frame.bgr.len(),
                         frame.width_px as usize * frame.height_px as usize * 3
                     );
+                    prop_assert!((0.0..=1.0).contains(&picture.concealed_fraction));
+                    prop_assert!(picture.damaged_fraction >= picture.concealed_fraction);
+                    prop_assert!(picture.damaged_fraction <= 1.0);
                 }
             }
         }
