@@ -95,7 +95,8 @@ pub enum CodecError {
 
 /// An access unit delimiter (H.264 §7.3.2.4, any primary picture type):
 /// appended to every access unit so that OpenH264 finishes the picture in
-/// the same call, concealing what it lacks (see [`H264Decoder::decode`]).
+/// the same call, concealing what it lacks (see
+/// [`H264Decoder::decode_picture`]).
 const ACCESS_UNIT_DELIMITER: [u8; 2] = [nal_type::AUD, 0xf0];
 
 /// A macroblock is 16×16 luma pixels.
