@@ -227,6 +227,23 @@ impl FusionFilter {
         }
     }
 
+    /// The normalised innovation squared of a position measurement with
+    /// isotropic noise `sigma_m` against the current state (no prediction;
+    /// ∞ when it cannot be computed).
+    pub fn position_nis(&self, position_m: &Vector3<f64>, sigma_m: f64) -> f64 {
+        let s =
+            self.p.fixed_view::<3, 3>(0, 0) + SMatrix::<f64, 3, 3>::identity() * sigma_m.powi(2);
+        let innovation = position_m - self.position_m();
+        s.try_inverse().map_or(f64::INFINITY, |s_inv| {
+            (innovation.transpose() * s_inv * innovation)[0]
+        })
+    }
+
+    /// Whether telemetry (the drone's own attitude) has arrived.
+    pub fn has_telemetry(&self) -> bool {
+        self.telemetry.is_some()
+    }
+
     /// The filter's time, once it has one.
     pub fn t_ns(&self) -> Option<u64> {
         self.t_ns

@@ -92,6 +92,15 @@ pub struct PoseTrackerConfig {
     /// under the filter's position sigma while only VO holds the pose: VO's
     /// drift is correlated, so repeated VO poses must not average it away.
     pub vo_drift_fraction: f64,
+    /// Marker fixes whose normalised innovation squared (position, 3 dof)
+    /// against the filter is above this are not used while the pose is not
+    /// Lost (25: beyond the 99.99 % point; a wrong fix — the planar pose's
+    /// mirror solution, a concealed video slice — can be metres off).
+    pub marker_gate_chi2: f64,
+    /// Marker fixes whose body roll or pitch differs from the telemetry's by
+    /// more than this are not used (the mirror solution of a far, oblique
+    /// marker tilts the body), degrees.
+    pub marker_max_tilt_error_deg: f64,
     /// VO poses whose normalised innovation squared against the filter's
     /// prediction (position, 3 dof) is above this are rejected
     /// (14.2 = the 99.7 % point of χ²₃).
@@ -128,6 +137,8 @@ impl Default for PoseTrackerConfig {
             vo_yaw_sigma_rad: 0.01,
             vo_drift_fraction: 0.03,
             vision_gate_chi2: 14.2,
+            marker_gate_chi2: 25.0,
+            marker_max_tilt_error_deg: 10.0,
             vo_max_rejections: 3,
             tracking_sigma_m: 0.15,
             lost_sigma_m: 0.35,
@@ -164,6 +175,8 @@ impl PoseTrackerConfig {
             ("vo_position_sigma_m", self.vo_position_sigma_m),
             ("vo_yaw_sigma_rad", self.vo_yaw_sigma_rad),
             ("vision_gate_chi2", self.vision_gate_chi2),
+            ("marker_gate_chi2", self.marker_gate_chi2),
+            ("marker_max_tilt_error_deg", self.marker_max_tilt_error_deg),
             ("tracking_sigma_m", self.tracking_sigma_m),
             ("lost_sigma_m", self.lost_sigma_m),
         ];
@@ -241,6 +254,9 @@ pub struct TrackedPose {
     pub vo_inliers: u32,
     /// VO gave a pose that disagreed with the filter and was not used.
     pub vo_rejected: bool,
+    /// The marker was found but its fix disagreed with the filter or the
+    /// telemetry attitude and was not used.
+    pub marker_rejected: bool,
 }
 
 impl TrackedPose {
@@ -389,6 +405,9 @@ impl PoseTracker {
             None
         };
         self.apply_telemetry_until(t_ns);
+        let found_marker = marker.is_some();
+        let marker = marker.filter(|fix| self.marker_fix_is_consistent(t_ns, fix));
+        let marker_rejected = found_marker && marker.is_none();
         let body_from_camera = self.camera.body_from_camera();
         // VO is seeded from the marker, or from the filter while it still
         // knows where it is (a dead-reckoned keyframe), never from a lost pose.
@@ -485,7 +504,30 @@ impl PoseTracker {
             source,
             vo_inliers: vo.inliers,
             vo_rejected,
+            marker_rejected,
         })
+    }
+
+    /// A marker fix agrees with the telemetry's roll and pitch (when there
+    /// is telemetry) and, unless the pose is Lost, with the filter's
+    /// position within `marker_gate_chi2`.
+    fn marker_fix_is_consistent(&self, t_ns: u64, fix: &crate::MarkerFix) -> bool {
+        if self.filter.has_telemetry() {
+            let (fix_roll, fix_pitch, _) = fix.world_from_body.rotation.euler_angles();
+            let (roll, pitch, _) = self.filter.rotation().euler_angles();
+            let tolerance_rad = self.config.marker_max_tilt_error_deg.to_radians();
+            if (fix_roll - roll).abs() > tolerance_rad || (fix_pitch - pitch).abs() > tolerance_rad
+            {
+                return false;
+            }
+        }
+        if !self.filter.has_position() || self.state_at(t_ns) == TrackingState::Lost {
+            return true;
+        }
+        self.filter.position_nis(
+            &fix.world_from_body.translation.vector,
+            self.config.marker_position_sigma_m,
+        ) <= self.config.marker_gate_chi2
     }
 
     /// The dead-reckoned pose at `t_ns` without a frame (the queued
@@ -504,6 +546,7 @@ impl PoseTracker {
             source: PoseSource::Prediction,
             vo_inliers: 0,
             vo_rejected: false,
+            marker_rejected: false,
         }
     }
 
@@ -591,6 +634,17 @@ mod tests {
         out
     }
 
+    /// Still, at the body's height, with its roll and pitch (telemetry pitch
+    /// is + nose up, the body's euler pitch + nose down).
+    fn attitude_telemetry(t_ns: u64, world_from_body: &Isometry3<f64>) -> TelemetryMsg {
+        let (roll, pitch, _) = world_from_body.rotation.euler_angles();
+        TelemetryMsg {
+            roll_rad: roll as f32,
+            pitch_rad: -pitch as f32,
+            ..hover_telemetry(t_ns, world_from_body.translation.z as f32)
+        }
+    }
+
     fn hover_telemetry(t_ns: u64, altitude_m: f32) -> TelemetryMsg {
         TelemetryMsg {
             t_ns,
@@ -619,7 +673,7 @@ mod tests {
             let t_ns = frame.get() * FRAME_NS;
             if frame.get().is_multiple_of(6) {
                 tracker
-                    .push_telemetry(&hover_telemetry(t_ns, truth_body.translation.z as f32))
+                    .push_telemetry(&attitude_telemetry(t_ns, &truth_body))
                     .unwrap();
             }
             frame.set(frame.get() + 1);
@@ -719,7 +773,7 @@ mod tests {
         for k in 1..=10u64 {
             let t_ns = last.t_ns + 200 * NS_PER_MS;
             tracker
-                .push_telemetry(&hover_telemetry(t_ns, truth_body.translation.z as f32))
+                .push_telemetry(&attitude_telemetry(t_ns, &truth_body))
                 .unwrap();
             let predicted = tracker.predict_pose(t_ns);
             assert_eq!(predicted.t_ns, t_ns);
@@ -738,6 +792,51 @@ mod tests {
         let late = tracker.track(last.t_ns - 100 * NS_PER_MS, &view).unwrap();
         assert_eq!(late.t_ns, last.t_ns);
         assert_eq!(late.source, PoseSource::Marker);
+    }
+
+    /// A marker fix that disagrees with the telemetry's tilt, or one far
+    /// from where the filter knows the drone is, is not used.
+    #[test]
+    fn inconsistent_marker_fixes_are_rejected() {
+        let camera = CameraModel::BEBOP2_STREAM;
+        let marker = MarkerConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let scene = RoomScene::new(&marker, 6.0, 2.5, 0.004, &mut rng).unwrap();
+        let near = look_at(Point3::new(0.3, -1.5, 1.3), Point3::origin(), 0.0);
+        let far = look_at(Point3::new(-1.2, -1.2, 1.3), Point3::origin(), 0.0);
+        let body = |w: &Isometry3<f64>| *w * camera.body_from_camera().inverse();
+        let near_view = bgr(&scene.render(&camera, &near, 0.8, 3.0, &mut rng).unwrap());
+        let far_view = bgr(&scene.render(&camera, &far, 0.8, 3.0, &mut rng).unwrap());
+
+        // Telemetry says level; the view's body is pitched ~40° down.
+        let mut tracker =
+            PoseTracker::new(PoseTrackerConfig::default(), camera, marker.clone()).unwrap();
+        tracker.push_telemetry(&hover_telemetry(0, 1.3)).unwrap();
+        let pose = tracker.track(0, &near_view).unwrap();
+        assert!(pose.marker_rejected);
+        assert_ne!(pose.source, PoseSource::Marker);
+        assert_eq!(pose.state, TrackingState::Lost);
+
+        // Consistent tilt: used; then a jump of 1.5 m with still telemetry: not.
+        let mut tracker = PoseTracker::new(PoseTrackerConfig::default(), camera, marker).unwrap();
+        for k in 0..6u64 {
+            let t_ns = k * FRAME_NS;
+            tracker
+                .push_telemetry(&attitude_telemetry(t_ns, &body(&near)))
+                .unwrap();
+            let pose = tracker.track(t_ns, &near_view).unwrap();
+            assert_eq!(pose.source, PoseSource::Marker, "frame {k}");
+            assert!(!pose.marker_rejected);
+        }
+        let t_ns = 6 * FRAME_NS;
+        tracker
+            .push_telemetry(&attitude_telemetry(t_ns, &body(&far)))
+            .unwrap();
+        let pose = tracker.track(t_ns, &far_view).unwrap();
+        assert!(pose.marker_rejected, "{pose:?}");
+        let error_m =
+            (pose.world_from_body.translation.vector - body(&near).translation.vector).norm();
+        assert!(error_m < 0.1, "the estimate stayed: {error_m} m");
     }
 
     #[test]

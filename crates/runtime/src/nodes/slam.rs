@@ -76,6 +76,7 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
     // What the last tracked frame rested on, so each change is logged once.
     let mut last_basis = None;
     let mut last_output_ns: Option<u64> = None;
+    let (mut marker_rejections, mut vo_rejections) = (0u64, 0u64);
     loop {
         let (frame, telemetry) = {
             let mut slot = lock(shared);
@@ -115,6 +116,22 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
             Err(_) => frame_t_ns.unwrap_or(0),
         };
         let pose = tracked.map(|tracked| {
+            // The first rejection and then every 50th, so the log stays readable.
+            for (rejected, count, what) in [
+                (tracked.marker_rejected, &mut marker_rejections, "marker fix"),
+                (tracked.vo_rejected, &mut vo_rejections, "VO pose"),
+            ] {
+                if rejected {
+                    *count += 1;
+                    if *count == 1 || count.is_multiple_of(50) {
+                        tracing::info!(
+                            t_ns = tracked.t_ns,
+                            rejections = *count,
+                            "slam: {what} disagrees with the filter: not used"
+                        );
+                    }
+                }
+            }
             let basis = (tracked.state, tracked.source);
             if last_basis != Some(basis) {
                 let [x, y, z] = tracked.translation_m();
