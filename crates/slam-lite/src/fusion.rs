@@ -214,6 +214,34 @@ impl FusionFilter {
         VisionUpdate { nis, applied }
     }
 
+    /// Applies a vision position (isotropic noise `sigma_m`) at `t_ns`
+    /// without its rotation, unless its NIS against the prediction is above
+    /// `gate_chi2`: for visual odometry while telemetry gives the heading —
+    /// the drone's own yaw is far steadier than a VO map's, and a VO yaw
+    /// error pulled into δ would turn every telemetry velocity after it.
+    pub fn update_position_gated(
+        &mut self,
+        t_ns: u64,
+        position_m: &Vector3<f64>,
+        sigma_m: f64,
+        gate_chi2: f64,
+    ) -> VisionUpdate {
+        self.predict(t_ns);
+        let nis = self.position_nis(position_m, sigma_m);
+        let applied = !self.has_position || nis <= gate_chi2;
+        if applied {
+            let mut h = SMatrix::<f64, 3, 7>::zeros();
+            for i in 0..3 {
+                h[(i, i)] = 1.0;
+            }
+            let r = SMatrix::<f64, 3, 3>::identity() * sigma_m.powi(2);
+            let innovation = position_m - self.position_m();
+            self.update(innovation, &h, &r);
+            self.has_position = true;
+        }
+        VisionUpdate { nis, applied }
+    }
+
     /// Raises the position variances to at least `variance_m2` each (for a
     /// source whose errors are correlated over time, which repeated updates
     /// would otherwise average away). Raising a diagonal keeps P positive

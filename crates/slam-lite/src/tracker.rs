@@ -455,16 +455,27 @@ impl PoseTracker {
             } else {
                 4.0
             };
-            let update = self.filter.update_vision_gated(
-                t_ns,
-                &VisionMeasurement {
-                    position_m,
-                    rotation: world_from_body.rotation,
-                    position_sigma_m: scale * self.config.vo_position_sigma_m + drift_m,
-                    yaw_sigma_rad: scale * self.config.vo_yaw_sigma_rad,
-                },
-                self.config.vision_gate_chi2,
-            );
+            let position_sigma_m = scale * self.config.vo_position_sigma_m + drift_m;
+            // With telemetry the heading is the drone's: VO gives position only.
+            let update = if self.filter.has_telemetry() {
+                self.filter.update_position_gated(
+                    t_ns,
+                    &position_m,
+                    position_sigma_m,
+                    self.config.vision_gate_chi2,
+                )
+            } else {
+                self.filter.update_vision_gated(
+                    t_ns,
+                    &VisionMeasurement {
+                        position_m,
+                        rotation: world_from_body.rotation,
+                        position_sigma_m,
+                        yaw_sigma_rad: scale * self.config.vo_yaw_sigma_rad,
+                    },
+                    self.config.vision_gate_chi2,
+                )
+            };
             if update.applied {
                 self.vo_path_m = path_m;
                 self.last_vo_position_m = Some(position_m);
