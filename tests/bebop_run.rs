@@ -14,10 +14,15 @@
 //! `whole_photo_mission_on_the_emulator_also_with_loss` asserts exactly that
 //! and is `#[ignore]`d, so CI stays a true signal while the gap is open. Run
 //! it with `cargo test --test bebop_run -- --ignored`. Measured
-//! (docs/bebop.md): 3 of 8 clean flights pass; the rest lose or drift the
-//! slam pose out of the marker's view (the live node sees 5–10 frames a
-//! second while the yaw servo turns), and two of those flew 1.05 m and
-//! 2.78 m past the fence on a pose that said "inside".
+//! (docs/bebop.md): the clean flight re-anchors on the marker and passes
+//! about half the time; the lossy one has not passed yet (its pose grows
+//! uncertain before a marker fix comes, and the failsafe lands it).
+//!
+//! Every flight also checks the daemon's pose against the truth: the test
+//! subscribes to the daemon's pose topic on its iceoryx2 bus and, while the
+//! drone is airborne and nearly still, compares it with the true position,
+//! in units of the pose's own sigma (printed; the honesty of that sigma is
+//! what the geofence's shrinking rests on).
 //!
 //! The flights run one after the other: one flight alone keeps both cores
 //! busy (rendering and encoding in the emulator, decoding, the cascade and
@@ -36,8 +41,9 @@ use std::time::{Duration, Instant};
 use skyframe_bebop::emulator::DroneConfig;
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions, EmulatorStatus};
 use skyframe_bebop::faults::Faults;
-use skyframe_msgs::Tick;
 use skyframe_msgs::link::{DroneCommand, DroneLink, FlyingState, LinkInputs};
+use skyframe_msgs::{Pose, Tick, TrackingState, topics};
+use skyframe_runtime::bus::Bus;
 use skyframe_sim::{DynamicsParams, Scene, SimDrone, SimError};
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -61,6 +67,9 @@ struct Truth {
     worst_at_s: f64,
     /// Highest true altitude, m.
     max_altitude_m: f64,
+    /// The newest true position and velocity (world), m and m/s.
+    position_m: [f64; 3],
+    velocity_m_s: [f64; 3],
 }
 
 /// The simulated drone, watched: every step updates [`Truth`].
@@ -86,6 +95,8 @@ impl Watched {
             .sqrt();
         let mut truth = self.truth.lock().unwrap_or_else(|p| p.into_inner());
         truth.max_altitude_m = truth.max_altitude_m.max(p[2]);
+        truth.position_m = p;
+        truth.velocity_m_s = state.velocity_m_s;
         if outside_m == 0.0 {
             truth.fence_reached = true;
         }
@@ -121,8 +132,62 @@ impl DroneLink for Watched {
     }
 }
 
+/// The daemon's pose against the truth, sampled by the test while the
+/// drone is airborne and nearly still (true speed < 0.25 m/s, so the pose's
+/// own latency of a frame or two adds under ~5 cm).
+#[derive(Debug, Clone, Copy, Default)]
+struct PoseCheck {
+    samples: u32,
+    /// Samples whose horizontal error was beyond 3 of their own sigmas.
+    beyond_3_sigma: u32,
+    worst_error_m: f64,
+    /// The reported sigma at the worst error, m.
+    sigma_at_worst_m: f64,
+    /// The largest error in units of the reported sigma.
+    worst_error_sigmas: f64,
+    /// Wall-clock time of the worst error (to find it in the daemon's log),
+    /// and the pose then.
+    worst_at: Option<std::time::SystemTime>,
+    worst_pose: Option<Pose>,
+    worst_truth_m: [f64; 3],
+}
+
+impl PoseCheck {
+    fn sample(&mut self, pose: &Pose, truth: &Truth) {
+        let speed_m_s = truth.velocity_m_s[..2]
+            .iter()
+            .map(|v| v * v)
+            .sum::<f64>()
+            .sqrt();
+        if pose.tracking() == Some(TrackingState::Lost)
+            || speed_m_s >= 0.25
+            || truth.position_m[2] < 0.5
+        {
+            return;
+        }
+        let error_m = (0..2)
+            .map(|i| (pose.world_from_body_translation_m[i] - truth.position_m[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let sigma_m = pose.covariance_diag[0].max(pose.covariance_diag[1]).sqrt();
+        self.samples += 1;
+        if error_m > 3.0 * sigma_m {
+            self.beyond_3_sigma += 1;
+        }
+        if error_m > self.worst_error_m {
+            self.worst_error_m = error_m;
+            self.sigma_at_worst_m = sigma_m;
+            self.worst_at = Some(std::time::SystemTime::now());
+            self.worst_pose = Some(*pose);
+            self.worst_truth_m = truth.position_m;
+        }
+        self.worst_error_sigmas = self.worst_error_sigmas.max(error_m / sigma_m.max(1e-9));
+    }
+}
+
 /// One flight's outcome.
 struct Flight {
+    pose_check: PoseCheck,
     status: EmulatorStatus,
     stdout: String,
     /// The daemon's log (warnings, and the Bebop backend's closing counters).
@@ -206,7 +271,12 @@ marker_position_m = [{x}, {y}, 0.0]
 marker_yaw_deg = {yaw}
 [slam.tracker]
 marker_max_distance_m = 4.5
-vo_position_sigma_m = 0.15
+# VO weighted ~17× less than the default: on two shared cores slam-lite
+# gets 5–10 frames a second and live VO drifts far beyond its modelled
+# 3 % per metre; at 0.15 the pose was up to 2.3 m off at a sigma of 0.33 m
+# (docs/bebop.md). At 0.5 the telemetry's dead reckoning leads between
+# marker fixes and the sigma stayed honest.
+vo_position_sigma_m = 0.5
 "#,
         pid = std::process::id(),
         port = emu.discovery_port(),
@@ -219,6 +289,10 @@ vo_position_sigma_m = 0.15
     std::fs::File::create(&config)
         .and_then(|mut f| f.write_all(text.as_bytes()))
         .unwrap();
+    let instance = format!("bebop-{name}-{}", std::process::id());
+    let bus = Bus::new(&instance, "test").unwrap();
+    let mut poses = bus.subscriber::<Pose>(topics::POSE).unwrap();
+    let mut pose_check = PoseCheck::default();
     let stderr_path = dir.path().join("stderr.log");
     let mut child = Command::new(env!("CARGO_BIN_EXE_skyframe"))
         .args(["run", "--config"])
@@ -226,7 +300,8 @@ vo_position_sigma_m = 0.15
         .args(["--max-ticks", "3600"])
         .env(
             "RUST_LOG",
-            "warn,skyframe_runtime::bebop_backend=info,skyframe_runtime::runner=info",
+            "warn,skyframe_runtime::bebop_backend=info,skyframe_runtime::runner=info,\
+             skyframe_runtime::nodes::slam=info",
         )
         .env("NO_COLOR", "1")
         .stdout(Stdio::piped())
@@ -243,7 +318,11 @@ vo_position_sigma_m = 0.15
             let _ = child.kill();
             panic!("skyframe run did not finish");
         }
-        std::thread::sleep(Duration::from_millis(200));
+        if let Some(pose) = poses.newest().unwrap() {
+            let now = *truth.lock().unwrap_or_else(|p| p.into_inner());
+            pose_check.sample(&pose, &now);
+        }
+        std::thread::sleep(Duration::from_millis(50));
     };
     let mut stdout = String::new();
     if let Some(mut out) = child.stdout.take() {
@@ -261,6 +340,7 @@ vo_position_sigma_m = 0.15
     emu.stop().unwrap();
     let truth = *truth.lock().unwrap_or_else(|p| p.into_inner());
     Flight {
+        pose_check,
         status,
         stdout,
         stderr,
@@ -283,6 +363,7 @@ fn report(name: &str, flight: &Flight) {
         stdout,
         stderr,
         truth,
+        ..
     } = flight;
     let drone = &status.drone;
     println!("{name}: {}", stdout.trim());
@@ -302,9 +383,31 @@ fn report(name: &str, flight: &Flight) {
         truth.worst_at_s,
         truth.max_altitude_m,
     );
-    for line in stderr.lines().filter(|l| l.contains(" phase")) {
+    for line in stderr.lines().filter(|l| {
+        l.contains(" phase")
+            || l.contains("flight state")
+            || l.contains("search ")
+            || l.contains("slam: pose now")
+    }) {
         println!("{name}: {line}");
     }
+    println!(
+        "{name}: pose vs truth (airborne, nearly still): {} samples, worst horizontal error \
+         {:.3} m at sigma {:.3} m, worst {:.1} sigmas, {} beyond 3 sigmas (worst at {:?}: \
+         pose {:?}, truth {:.2?})",
+        flight.pose_check.samples,
+        flight.pose_check.worst_error_m,
+        flight.pose_check.sigma_at_worst_m,
+        flight.pose_check.worst_error_sigmas,
+        flight.pose_check.beyond_3_sigma,
+        flight.pose_check.worst_at,
+        flight.pose_check.worst_pose.map(|p| (
+            p.t_ns,
+            p.world_from_body_translation_m,
+            p.tracking()
+        )),
+        flight.pose_check.worst_truth_m,
+    );
     println!("{name}: daemon: {}", video_line(stderr));
 }
 

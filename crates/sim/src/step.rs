@@ -39,8 +39,9 @@
 //! the controller's `max_position_sigma_m` while searching (dead reckoning
 //! and VO drift between marker fixes), the search pauses (an observation
 //! being collected is dropped) and the drone flies back to where the pose
-//! was last well anchored (sigma at most [`REANCHORED_AT`] of the limit —
-//! where the marker was in view; the entry point before any such place), at
+//! was last anchored (sigma at most [`ANCHORED_AT`] of the limit, which only
+//! a marker fix gives: the marker was in view there; the entry point before
+//! any such place), at
 //! the box's lowest height (a floor marker is in a level camera's view from
 //! closer the lower it flies), and the search resumes once
 //! the sigma is down to [`REANCHORED_AT`] of that limit. Without it the pose
@@ -267,9 +268,12 @@ pub struct StateChange {
 }
 
 /// Re-anchor above this fraction of `control.max_position_sigma_m`.
-pub const REANCHOR_AT: f64 = 2.0 / 3.0;
+pub const REANCHOR_AT: f64 = 0.5;
 /// Resume the search at or below this fraction of it.
 pub const REANCHORED_AT: f64 = 1.0 / 3.0;
+/// A pose this well known (a fraction of the limit) has just had a marker
+/// fix: where the drone is then is a place to come back to for another.
+pub const ANCHORED_AT: f64 = 1.0 / 6.0;
 
 /// The mission state machine (see the module contract).
 pub struct MissionStep {
@@ -530,9 +534,9 @@ impl MissionStep {
                 }
             } else if sigma_m <= REANCHORED_AT * limit_m {
                 self.reanchoring = false;
-                if state == FlightState::Search {
-                    self.anchored_at_m = Some(estimate.position_m);
-                }
+            }
+            if sigma_m <= ANCHORED_AT * limit_m && state == FlightState::Search {
+                self.anchored_at_m = Some(estimate.position_m);
             }
         }
         let target = match &self.search {
