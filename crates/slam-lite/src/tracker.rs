@@ -101,6 +101,11 @@ pub struct PoseTrackerConfig {
     /// more than this are not used (the mirror solution of a far, oblique
     /// marker tilts the body), degrees.
     pub marker_max_tilt_error_deg: f64,
+    /// Once the heading is known (its sigma under a third of this), marker
+    /// fixes whose yaw differs from the filter's by more than this are not
+    /// used: a wrong heading turns every telemetry velocity, and the
+    /// controller's corrections on it fly the drone away, degrees.
+    pub marker_max_yaw_error_deg: f64,
     /// VO poses whose normalised innovation squared against the filter's
     /// prediction (position, 3 dof) is above this are rejected
     /// (14.2 = the 99.7 % point of χ²₃).
@@ -139,6 +144,7 @@ impl Default for PoseTrackerConfig {
             vision_gate_chi2: 14.2,
             marker_gate_chi2: 25.0,
             marker_max_tilt_error_deg: 10.0,
+            marker_max_yaw_error_deg: 15.0,
             vo_max_rejections: 3,
             tracking_sigma_m: 0.15,
             lost_sigma_m: 0.35,
@@ -177,6 +183,7 @@ impl PoseTrackerConfig {
             ("vision_gate_chi2", self.vision_gate_chi2),
             ("marker_gate_chi2", self.marker_gate_chi2),
             ("marker_max_tilt_error_deg", self.marker_max_tilt_error_deg),
+            ("marker_max_yaw_error_deg", self.marker_max_yaw_error_deg),
             ("tracking_sigma_m", self.tracking_sigma_m),
             ("lost_sigma_m", self.lost_sigma_m),
         ];
@@ -531,6 +538,15 @@ impl PoseTracker {
             {
                 return false;
             }
+            let yaw_tolerance_rad = self.config.marker_max_yaw_error_deg.to_radians();
+            let yaw_sigma_rad = self.filter.covariance_diag(0.0)[5].sqrt();
+            if self.filter.has_position() && yaw_sigma_rad < yaw_tolerance_rad / 3.0 {
+                let (_, _, fix_yaw) = fix.world_from_body.rotation.euler_angles();
+                let (_, _, yaw) = self.filter.rotation().euler_angles();
+                if crate::fusion::wrap_angle(fix_yaw - yaw).abs() > yaw_tolerance_rad {
+                    return false;
+                }
+            }
         }
         if !self.filter.has_position() || self.state_at(t_ns) == TrackingState::Lost {
             return true;
@@ -805,8 +821,9 @@ mod tests {
         assert_eq!(late.source, PoseSource::Marker);
     }
 
-    /// A marker fix that disagrees with the telemetry's tilt, or one far
-    /// from where the filter knows the drone is, is not used.
+    /// A marker fix that disagrees with the telemetry's tilt, with the
+    /// known heading, or one far from where the filter knows the drone is,
+    /// is not used.
     #[test]
     fn inconsistent_marker_fixes_are_rejected() {
         let camera = CameraModel::BEBOP2_STREAM;
@@ -839,7 +856,18 @@ mod tests {
             assert_eq!(pose.source, PoseSource::Marker, "frame {k}");
             assert!(!pose.marker_rejected);
         }
+        // The drone's heading turns 30° (telemetry) while the marker says it
+        // did not: the fix is not used.
         let t_ns = 6 * FRAME_NS;
+        let still = attitude_telemetry(t_ns, &body(&near));
+        let turned = TelemetryMsg {
+            yaw_rad: still.yaw_rad + 30f32.to_radians(),
+            ..still
+        };
+        tracker.push_telemetry(&turned).unwrap();
+        let pose = tracker.track(t_ns, &near_view).unwrap();
+        assert!(pose.marker_rejected, "yaw: {pose:?}");
+        let t_ns = 7 * FRAME_NS;
         tracker
             .push_telemetry(&attitude_telemetry(t_ns, &body(&far)))
             .unwrap();
