@@ -14,9 +14,10 @@
 //! `whole_photo_mission_on_the_emulator_also_with_loss` asserts exactly that
 //! and is `#[ignore]`d, so CI stays a true signal while the gap is open. Run
 //! it with `cargo test --test bebop_run -- --ignored`. Measured
-//! (docs/bebop.md): the clean flight re-anchors on the marker and passes
-//! about half the time; the lossy one has not passed yet (its pose grows
-//! uncertain before a marker fix comes, and the failsafe lands it).
+//! (docs/bebop.md): the clean flight re-anchors on the marker and passed 5
+//! of 7 times, but one flew 4.2 m past the fence on a wrong pose; no lossy
+//! flight passed (its pose grows uncertain before a marker fix comes and the
+//! failsafe lands it, or it ends just past the fence).
 //!
 //! Every flight also checks the daemon's pose against the truth: the test
 //! subscribes to the daemon's pose topic on its iceoryx2 bus and, while the
@@ -483,7 +484,7 @@ fn skyframe_run_flies_on_the_emulator_and_ends_safely_also_with_loss() {
 }
 
 #[test]
-#[ignore = "issue #5 open: the live slam pose out of the marker's view is not reliable yet (3 of 8 clean flights pass; docs/bebop.md)"]
+#[ignore = "issue #5 open: 5 of 7 clean flights pass, 1 flew away on a wrong pose; no lossy flight passes yet (docs/bebop.md)"]
 fn whole_photo_mission_on_the_emulator_also_with_loss() {
     let (clean, lossy) = fly_clean_and_lossy();
     assert_photo_mission(&clean);
