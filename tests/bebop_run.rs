@@ -197,7 +197,10 @@ struct Flight {
 }
 
 /// Fly `skyframe run` against an emulator with `faults`.
-fn fly(name: &str, faults: Faults) -> Flight {
+/// Fly `skyframe run` against an emulator with `faults`; with `record`, the
+/// daemon records the flight to `recording_path(name)` for a post-mortem
+/// (`skyframe replay`, Foxglove).
+fn fly(name: &str, faults: Faults, record: bool) -> Flight {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
     let box_ = scene.search_box;
@@ -299,6 +302,12 @@ vo_position_sigma_m = 0.5
         .args(["run", "--config"])
         .arg(&config)
         .args(["--max-ticks", "3600"])
+        .args(
+            record
+                .then(|| ["--record".into(), recording_path(name)])
+                .into_iter()
+                .flatten(),
+        )
         .env(
             "RUST_LOG",
             "warn,skyframe_runtime::bebop_backend=info,skyframe_runtime::runner=info,\
@@ -461,15 +470,32 @@ fn assert_photo_mission(flight: &Flight) {
 /// A flight on a clean link and one with 20 % packet loss (each
 /// direction, video included), both flown and reported before any
 /// assertion, so a failure reports both.
-fn fly_clean_and_lossy() -> (Flight, Flight) {
-    let clean = fly("clean", Faults::default());
+/// Where a recorded flight is kept (outside the test's temporary directory,
+/// so it outlives a failed assertion).
+fn recording_path(name: &str) -> std::ffi::OsString {
+    std::env::temp_dir()
+        .join(format!("skyframe-bebop-run-{name}.mcap"))
+        .into_os_string()
+}
+
+fn fly_clean_and_lossy(record: bool) -> (Flight, Flight) {
+    let clean = fly("clean", Faults::default(), record);
     let lossy = fly(
         "lossy",
         Faults {
             loss_pct: 20.0,
             ..Faults::default()
         },
+        record,
     );
+    if record {
+        for name in ["clean", "lossy"] {
+            println!(
+                "{name}: recorded to {}",
+                recording_path(name).to_string_lossy()
+            );
+        }
+    }
     report("clean", &clean);
     report("lossy", &lossy);
     (clean, lossy)
@@ -477,7 +503,7 @@ fn fly_clean_and_lossy() -> (Flight, Flight) {
 
 #[test]
 fn skyframe_run_flies_on_the_emulator_and_ends_safely_also_with_loss() {
-    let (clean, lossy) = fly_clean_and_lossy();
+    let (clean, lossy) = fly_clean_and_lossy(false);
     assert_ended_safely(&clean);
     assert_ended_safely(&lossy);
     assert!(lossy.status.datagrams_dropped > 0);
@@ -486,7 +512,7 @@ fn skyframe_run_flies_on_the_emulator_and_ends_safely_also_with_loss() {
 #[test]
 #[ignore = "issue #5 open: 5 of 7 clean flights pass, 1 flew away on a wrong pose; no lossy flight passes yet (docs/bebop.md)"]
 fn whole_photo_mission_on_the_emulator_also_with_loss() {
-    let (clean, lossy) = fly_clean_and_lossy();
+    let (clean, lossy) = fly_clean_and_lossy(true);
     assert_photo_mission(&clean);
     assert_photo_mission(&lossy);
 }
@@ -501,6 +527,7 @@ fn skyframe_run_ends_safely_across_a_link_cut() {
             cut_for_s: Some(6.0),
             ..Faults::default()
         },
+        false,
     );
     report("cut", &cut);
     assert_ended_safely(&cut);
@@ -518,6 +545,7 @@ fn skyframe_run_ends_safely_across_a_link_cut() {
             cut_for_s: Some(6.0),
             ..Faults::default()
         },
+        false,
     );
     report("cut-landing", &cut_landing);
     assert_ended_safely(&cut_landing);

@@ -168,11 +168,18 @@ fn a_run_with_node_threads_records_their_status() {
             (1..=frames_rendered).contains(&received),
             "{topic}: {received} of {frames_rendered} frames: {last}"
         );
-        // Every result or drop was a frame received (some may be in flight).
-        assert!(
-            count("results_published") + count("frames_dropped") <= received,
-            "{topic}: {last}"
-        );
+        if topic == channels::PERCEPTION_STATUS {
+            // Every result or drop was a frame received (some may be in flight).
+            assert!(
+                count("results_published") + count("frames_dropped") <= received,
+                "{topic}: {last}"
+            );
+        } else {
+            // slam-lite also publishes a dead-reckoned pose at a telemetry
+            // sample when its last pose is older than
+            // `nodes::slam::PREDICTION_AFTER_MS` (frames here come at 3 Hz).
+            assert!(count("results_published") >= 1, "{topic}: {last}");
+        }
         assert_eq!(count("frame_errors"), 0, "{topic}: {last}");
         assert!(
             (1..=last_tick_ns).contains(&count("t_ns")),
