@@ -4,6 +4,13 @@
 //! 5 Hz telemetry (velocity, attitude) and a prediction from the commanded
 //! tilt through the documented dynamics model between telemetry samples; the
 //! control crate's controller flies on its estimate. Pure.
+//!
+//! The telemetry's velocity is in the drone's own heading frame (the Bebop's
+//! north-east-up from its magnetometer), which differs from the world (the
+//! marker's) by a constant heading offset: the observer learns it, low-pass,
+//! from each pose whose time is within [`HEADING_PAIR_NS`] of a telemetry
+//! sample (world yaw minus the telemetry's yaw), and turns the telemetry
+//! velocity by it. In the simulator the offset is 0 plus the pose's yaw noise.
 
 use skyframe_msgs::link::{PilotCommand, Telemetry};
 
@@ -27,6 +34,13 @@ impl Estimate {
     }
 }
 
+/// A pose and a telemetry sample this close in time pair for the heading
+/// offset (the drone turns up to 100°/s, so a wider pair would measure its
+/// turn).
+pub const HEADING_PAIR_NS: u64 = 50_000_000;
+/// Weight of one pair's offset against the learnt one.
+const HEADING_GAIN: f64 = 0.05;
+
 /// Pose + telemetry + model prediction.
 #[derive(Debug, Clone)]
 pub struct Observer {
@@ -37,6 +51,10 @@ pub struct Observer {
     pose_gain: f64,
     /// Where the predicted firmware hover hold began, while it holds.
     hover_anchor_m: Option<[f64; 2]>,
+    /// World yaw minus telemetry yaw, once a pose and a sample have paired.
+    heading_offset_rad: Option<f64>,
+    /// The newest telemetry sample's time and yaw.
+    last_telemetry: Option<(u64, f64)>,
 }
 
 impl Observer {
@@ -47,6 +65,8 @@ impl Observer {
             initialised: false,
             pose_gain: 0.3,
             hover_anchor_m: None,
+            heading_offset_rad: None,
+            last_telemetry: None,
         }
     }
 
@@ -92,8 +112,22 @@ impl Observer {
         }
     }
 
+    /// The learnt heading offset (world yaw minus telemetry yaw), rad.
+    pub fn heading_offset_rad(&self) -> Option<f64> {
+        self.heading_offset_rad
+    }
+
     /// Blends in a marker pose.
     pub fn update_pose(&mut self, pose: &PoseEstimate) {
+        if let Some((t_ns, telemetry_yaw_rad)) = self.last_telemetry
+            && pose.t_ns.abs_diff(t_ns) <= HEADING_PAIR_NS
+        {
+            let measured = wrap_angle(pose.yaw_rad - telemetry_yaw_rad);
+            self.heading_offset_rad = Some(match self.heading_offset_rad {
+                None => measured,
+                Some(offset) => wrap_angle(offset + HEADING_GAIN * wrap_angle(measured - offset)),
+            });
+        }
         let e = &mut self.estimate;
         if !self.initialised {
             e.position_m = pose.position_m;
@@ -108,10 +142,14 @@ impl Observer {
         e.yaw_rad += k * wrap_angle(pose.yaw_rad - e.yaw_rad);
     }
 
-    /// Takes velocity and attitude from a telemetry sample.
+    /// Takes velocity (turned into the world by the heading offset, once
+    /// known) and attitude from a telemetry sample.
     pub fn update_telemetry(&mut self, telemetry: &Telemetry) {
+        self.last_telemetry = Some((telemetry.t_ns, f64::from(telemetry.yaw_rad)));
+        let [vx, vy, vz] = telemetry.velocity_world_m_s.map(f64::from);
+        let (sin, cos) = self.heading_offset_rad.unwrap_or(0.0).sin_cos();
         let e = &mut self.estimate;
-        e.velocity_m_s = telemetry.velocity_world_m_s.map(f64::from);
+        e.velocity_m_s = [cos * vx - sin * vy, sin * vx + cos * vy, vz];
         e.tilt_rad = [
             -f64::from(telemetry.pitch_rad),
             f64::from(telemetry.roll_rad),
@@ -158,5 +196,56 @@ mod tests {
             (v_true - v_est).abs() < 0.05 * v_true.abs(),
             "{v_true} vs {v_est}"
         );
+    }
+
+    /// The drone's heading reference is 40° off the world's: the observer
+    /// learns the offset from poses paired with telemetry and turns the
+    /// telemetry velocity into the world.
+    #[test]
+    fn the_telemetry_velocity_is_turned_by_the_learnt_heading_offset() {
+        let offset = 40f64.to_radians();
+        let mut o = Observer::new(DynamicsParams::default());
+        let world_yaw = 1.2_f64;
+        let world_velocity = [0.3, -0.4, 0.1];
+        // The drone's frame is the world turned by the offset.
+        let (s, c) = (-offset).sin_cos();
+        let in_drone_frame = [
+            c * world_velocity[0] - s * world_velocity[1],
+            s * world_velocity[0] + c * world_velocity[1],
+            world_velocity[2],
+        ];
+        for k in 0..5u64 {
+            let t_ns = k * 200_000_000;
+            o.update_telemetry(&Telemetry {
+                t_ns,
+                yaw_rad: wrap_angle(world_yaw - offset) as f32,
+                velocity_world_m_s: in_drone_frame.map(|v| v as f32),
+                ..Telemetry::default()
+            });
+            o.update_pose(&PoseEstimate {
+                t_ns: t_ns + 10_000_000,
+                position_m: [0.0, 0.0, 1.0],
+                yaw_rad: world_yaw,
+            });
+        }
+        let learnt = o.heading_offset_rad().unwrap();
+        assert!((learnt - offset).abs() < 1e-6, "{learnt}");
+        o.update_telemetry(&Telemetry {
+            t_ns: 1_000_000_000,
+            yaw_rad: wrap_angle(world_yaw - offset) as f32,
+            velocity_world_m_s: in_drone_frame.map(|v| v as f32),
+            ..Telemetry::default()
+        });
+        let v = o.estimate().velocity_m_s;
+        for axis in 0..3 {
+            assert!((v[axis] - world_velocity[axis]).abs() < 1e-6, "{v:?}");
+        }
+        // A pose far in time from the newest sample does not pair.
+        o.update_pose(&PoseEstimate {
+            t_ns: 2_000_000_000,
+            position_m: [0.0, 0.0, 1.0],
+            yaw_rad: world_yaw + 1.0,
+        });
+        assert_eq!(o.heading_offset_rad(), Some(learnt));
     }
 }
