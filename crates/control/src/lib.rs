@@ -520,38 +520,18 @@ mod tests {
     use proptest::prelude::*;
 
     fn flying_inputs(tick: Tick, pos: [f64; 3], subjects: &[Subject]) -> ControlInputs<'_> {
-        ControlInputs {
-            pose: Some(PoseEstimate {
+        crate::sigma_tests::inputs(
+            tick,
+            PoseEstimate {
                 t_ns: tick.t_ns,
                 position_world_m: pos,
                 velocity_world_m_s: [0.0; 3],
                 yaw_rad: 0.0,
                 tracking: true,
                 position_sigma_m: 0.0,
-            }),
-            target_world_m: Some([0.0, 0.0, 1.2]),
-            subjects,
-            framing: None,
-            detections_t_ns: Some(tick.t_ns),
-            link_last_rx_t_ns: Some(tick.t_ns),
-            telemetry: Some(Telemetry {
-                t_ns: tick.t_ns,
-                flying_state: if tick.index == 0 {
-                    FlyingState::Landed
-                } else {
-                    FlyingState::Hovering
-                },
-                battery_pct: 90,
-                ..Default::default()
-            }),
-            mission: if tick.index == 0 {
-                MissionEvent::Start
-            } else {
-                MissionEvent::None
             },
-            operator_abort: false,
-            sigterm: false,
-        }
+            subjects,
+        )
     }
 
     #[test]

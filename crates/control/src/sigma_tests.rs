@@ -20,8 +20,13 @@ use crate::{
 
 const MS: u64 = 1_000_000;
 
-/// A pose, telemetry, link and detections all fresh at `tick`.
-fn inputs<'a>(tick: Tick, pose: PoseEstimate, subjects: &'a [Subject]) -> ControlInputs<'a> {
+/// A pose, telemetry, link and detections all fresh at `tick` (also the
+/// controller's own tests' inputs).
+pub(crate) fn inputs<'a>(
+    tick: Tick,
+    pose: PoseEstimate,
+    subjects: &'a [Subject],
+) -> ControlInputs<'a> {
     ControlInputs {
         pose: Some(PoseEstimate {
             t_ns: tick.t_ns,
