@@ -205,22 +205,25 @@ fn slam_thread_tracks_a_flight_past_the_marker_then_degrades_and_is_lost_on_blan
             yaw_rad,
         )
     };
+    // Bebop telemetry at 5 Hz: attitude, world velocity, altitude.
+    let publish_telemetry = |t_ns: u64| {
+        telemetry
+            .publish(TelemetryMsg {
+                t_ns,
+                yaw_rad: yaw_rad as f32,
+                velocity_world_m_s: [speed_m_s as f32, 0.0, 0.0],
+                altitude_m: 1.5,
+                flying_state: skyframe_msgs::link::FlyingState::Flying as u8,
+                battery_pct: 80,
+                ..TelemetryMsg::default()
+            })
+            .expect("publish telemetry");
+    };
     let last = 15;
     for k in 0..=last {
         let t_ns = Tick::at_index(k).t_ns;
         if k % 6 == 0 {
-            // Bebop telemetry at 5 Hz: attitude, world velocity, altitude.
-            telemetry
-                .publish(TelemetryMsg {
-                    t_ns,
-                    yaw_rad: yaw_rad as f32,
-                    velocity_world_m_s: [speed_m_s as f32, 0.0, 0.0],
-                    altitude_m: 1.5,
-                    flying_state: skyframe_msgs::link::FlyingState::Flying as u8,
-                    battery_pct: 80,
-                    ..TelemetryMsg::default()
-                })
-                .expect("publish telemetry");
+            publish_telemetry(t_ns);
         }
         let world_from_camera = body_at(k) * camera.body_from_camera();
         let gray = scene
@@ -257,17 +260,7 @@ fn slam_thread_tracks_a_flight_past_the_marker_then_degrades_and_is_lost_on_blan
     let mut predictions = 0;
     for dt_ms in [200u64, 400] {
         let t_ns = last_ns + dt_ms * 1_000_000;
-        telemetry
-            .publish(TelemetryMsg {
-                t_ns,
-                yaw_rad: yaw_rad as f32,
-                velocity_world_m_s: [speed_m_s as f32, 0.0, 0.0],
-                altitude_m: 1.5,
-                flying_state: skyframe_msgs::link::FlyingState::Flying as u8,
-                battery_pct: 80,
-                ..TelemetryMsg::default()
-            })
-            .expect("publish telemetry");
+        publish_telemetry(t_ns);
         let pose = wait_pose(&mut poses, t_ns);
         predictions += 1;
         let expected_x_m = -0.1 + speed_m_s * (t_ns as f64 * 1e-9);
