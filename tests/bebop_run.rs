@@ -14,8 +14,8 @@
 //! `whole_photo_mission_on_the_emulator_also_with_loss` asserts exactly that
 //! and is `#[ignore]`d, so CI stays a true signal while the gap is open. Run
 //! it with `cargo test --test bebop_run -- --ignored`. Measured
-//! (docs/bebop.md): the clean flight re-anchors on the marker and passed 5
-//! of 7 times, but one flew 4.2 m past the fence on a wrong pose; no lossy
+//! (docs/bebop.md): the clean flight re-anchors on the marker and passed 7
+//! of 9 times, but one flew 4.2 m past the fence on a wrong pose; no lossy
 //! flight passed (its pose grows uncertain before a marker fix comes and the
 //! failsafe lands it, or it ends just past the fence).
 //!
@@ -510,7 +510,7 @@ fn skyframe_run_flies_on_the_emulator_and_ends_safely_also_with_loss() {
 }
 
 #[test]
-#[ignore = "issue #5 open: 5 of 7 clean flights pass, 1 flew away on a wrong pose; no lossy flight passes yet (docs/bebop.md)"]
+#[ignore = "issue #5 open: 7 of 9 clean flights pass, 1 flew away on a wrong pose; no lossy flight passes yet (docs/bebop.md)"]
 fn whole_photo_mission_on_the_emulator_also_with_loss() {
     let (clean, lossy) = fly_clean_and_lossy(true);
     assert_photo_mission(&clean);
