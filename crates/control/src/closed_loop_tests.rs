@@ -442,15 +442,19 @@ fn the_true_position_stays_inside_when_the_pose_is_off_by_its_sigma() {
     let target = [5.0, -5.0, 5.0];
     let start = Airframe::hovering_at([0.0, -0.2, 1.7], 0.4);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let r = fly(
-        &cfg,
-        start,
-        target,
-        8.0,
-        Gust::Constant([0.0; 2]),
-        noise,
-        &mut rng,
-    );
+    // The same 8 s flight for both configurations, drawing on one noise stream.
+    let mut fly_with = |cfg: &ControlConfig| {
+        fly(
+            cfg,
+            start,
+            target,
+            8.0,
+            Gust::Constant([0.0; 2]),
+            noise,
+            &mut rng,
+        )
+    };
+    let r = fly_with(&cfg);
     println!(
         "σ {sigma_m} m, bias 0.45 m: true excursion {:.4} m, estimate at {:?}, \
          plan violation {:.2e} m, {} plans with slack",
@@ -480,15 +484,7 @@ fn the_true_position_stays_inside_when_the_pose_is_off_by_its_sigma() {
 
     let mut no_shrink = cfg;
     no_shrink.geofence_sigma_factor = 0.0;
-    let r = fly(
-        &no_shrink,
-        start,
-        target,
-        8.0,
-        Gust::Constant([0.0; 2]),
-        noise,
-        &mut rng,
-    );
+    let r = fly_with(&no_shrink);
     println!(
         "without the shrink: true excursion {:.4} m",
         r.max_fence_excursion_m
