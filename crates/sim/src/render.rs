@@ -3,7 +3,8 @@
 //! Contract: ray-casts, per pixel centre, a floor with the scene's ArUco
 //! marker on it (OpenCV DICT_4X4_50: a one-cell black border around the id's
 //! 4×4 bits, a one-cell white quiet zone; the printed marker's top towards
-//! the marker's +y, as OpenCV draws it), a back wall behind the people, and
+//! the marker's +y, as OpenCV draws it) or, for a raised or tilted marker, the
+//! same marker as a board of its own, a back wall behind the people, and
 //! each person as a shaded figure (a cylinder body of the person's width with
 //! darker legs and a coloured shirt, a head sphere at the top of the person's
 //! height), lit by one fixed light. Floor and wall carry a fixed,
@@ -20,7 +21,7 @@
 use skyframe_msgs::link::CameraFrame;
 
 use crate::camera::{CameraPose, Intrinsics, dot};
-use crate::scene::{Person, Scene};
+use crate::scene::{Marker, Person, Scene};
 
 /// Shirt colours (RGB) by person index.
 const SHIRTS: [[f64; 3]; 6] = [
@@ -313,6 +314,13 @@ fn shade_ray(
             };
         }
     }
+    if !scene.marker.on_floor()
+        && let Some((t, marker)) = marker_board_hit(&scene.marker, o, d)
+        && t < best_t
+    {
+        best_t = t;
+        colour = marker;
+    }
     for (index, person) in scene.people.iter().enumerate() {
         // Persons past the 64th are always tested.
         if index < 64 && people_bits & (1 << index) == 0 {
@@ -398,14 +406,9 @@ const WALL_CONTRAST: f64 = 0.45;
 const FLOOR_CONTRAST: f64 = 0.6;
 const FLOOR_BASE: [f64; 3] = [160.0, 140.0, 110.0];
 
-fn floor_colour(scene: &Scene, x: f64, y: f64, footprint_m: f64) -> [f64; 3] {
-    let m = &scene.marker;
-    let (s, c) = m.yaw_deg.to_radians().sin_cos();
-    let dx = x - m.position_m[0];
-    let dy = y - m.position_m[1];
-    // Marker frame coordinates, origin at the marker's centre.
-    let mx = c * dx + s * dy;
-    let my = -s * dx + c * dy;
+/// The colour of the marker (with its quiet zone) at (`mx`, `my`) in the
+/// marker's frame, m from its centre; `None` outside the quiet zone.
+fn marker_colour(m: &Marker, mx: f64, my: f64) -> Option<[f64; 3]> {
     let half = 0.5 * m.size_m;
     let cell = m.size_m / 6.0;
     if mx.abs() <= half && my.abs() <= half {
@@ -420,10 +423,47 @@ fn floor_colour(scene: &Scene, x: f64, y: f64, footprint_m: f64) -> [f64; 3] {
         } else {
             false
         };
-        return if white { [245.0; 3] } else { [15.0; 3] };
+        return Some(if white { [245.0; 3] } else { [15.0; 3] });
     }
     if mx.abs() <= half + cell && my.abs() <= half + cell {
-        return [245.0; 3];
+        return Some([245.0; 3]);
+    }
+    None
+}
+
+/// Where the ray `o + t·d` meets a marker that is a board of its own: the
+/// ray parameter and the colour there, if it hits the board.
+fn marker_board_hit(m: &Marker, o: [f64; 3], d: [f64; 3]) -> Option<(f64, [f64; 3])> {
+    let ([x_axis, y_axis, normal], centre) = m.world_from_marker();
+    let denom = dot(d, normal);
+    if denom.abs() < 1e-12 {
+        return None;
+    }
+    let to_centre = [centre[0] - o[0], centre[1] - o[1], centre[2] - o[2]];
+    let t = dot(to_centre, normal) / denom;
+    if t <= 0.0 {
+        return None;
+    }
+    let from_centre = [
+        o[0] + t * d[0] - centre[0],
+        o[1] + t * d[1] - centre[1],
+        o[2] + t * d[2] - centre[2],
+    ];
+    marker_colour(m, dot(from_centre, x_axis), dot(from_centre, y_axis)).map(|c| (t, c))
+}
+
+fn floor_colour(scene: &Scene, x: f64, y: f64, footprint_m: f64) -> [f64; 3] {
+    let m = &scene.marker;
+    if m.on_floor() {
+        let (s, c) = m.yaw_deg.to_radians().sin_cos();
+        let dx = x - m.position_m[0];
+        let dy = y - m.position_m[1];
+        // Marker frame coordinates, origin at the marker's centre.
+        let mx = c * dx + s * dy;
+        let my = -s * dx + c * dy;
+        if let Some(colour) = marker_colour(m, mx, my) {
+            return colour;
+        }
     }
     let clearance_m = scene
         .people

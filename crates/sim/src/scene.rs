@@ -64,18 +64,49 @@ pub struct Person {
     pub width_m: f64,
 }
 
-/// The ArUco marker (OpenCV DICT_4X4_50), flat on the floor, face up.
+/// The ArUco marker (OpenCV DICT_4X4_50). By default flat on the floor,
+/// face up; with `height_m` and `tilt_deg` a board of its own, e.g. upright
+/// on the back wall (`tilt_deg = 90`: face towards the world's −y at yaw 0,
+/// printed top up). Its pose is `world_from_marker` =
+/// translation(x, y, height) · Rz(yaw) · Rx(tilt), in OpenCV's marker frame
+/// (x right, y up the printed marker, z out of its face).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Marker {
     /// Id in DICT_4X4_50 (`render::ARUCO_4X4_50_BITS`).
     pub id: u32,
-    /// Floor position (x, y) of the marker's centre, world frame, m.
+    /// Position (x, y) of the marker's centre, world frame, m.
     pub position_m: [f64; 2],
+    /// Height of the marker's centre above the floor, m.
+    pub height_m: f64,
     /// Heading of the marker's x axis, + from world x towards world y.
     pub yaw_deg: f64,
+    /// Rotation about the marker's x axis after the yaw: 0 face up, 90 upright.
+    pub tilt_deg: f64,
     /// Side of the black square (border included), m.
     pub size_m: f64,
+}
+
+impl Marker {
+    /// Whether the floor carries the marker (face up at height 0); any other
+    /// marker is a board of its own in front of what lies behind it.
+    pub fn on_floor(&self) -> bool {
+        self.height_m == 0.0 && self.tilt_deg == 0.0
+    }
+
+    /// `world_from_marker` as a rotation matrix (columns: the marker's x, y
+    /// and z axes in the world) and the centre, m.
+    pub fn world_from_marker(&self) -> ([[f64; 3]; 3], [f64; 3]) {
+        let (sy, cy) = self.yaw_deg.to_radians().sin_cos();
+        let (st, ct) = self.tilt_deg.to_radians().sin_cos();
+        let x_axis = [cy, sy, 0.0];
+        let y_axis = [-sy * ct, cy * ct, st];
+        let z_axis = [sy * st, -cy * st, ct];
+        (
+            [x_axis, y_axis, z_axis],
+            [self.position_m[0], self.position_m[1], self.height_m],
+        )
+    }
 }
 
 impl Default for Marker {
@@ -83,7 +114,9 @@ impl Default for Marker {
         Self {
             id: 0,
             position_m: [0.0, 0.0],
+            height_m: 0.0,
             yaw_deg: 0.0,
+            tilt_deg: 0.0,
             size_m: 0.3,
         }
     }
@@ -345,6 +378,15 @@ impl Scene {
             finite(&format!("marker.position_m[{d}]"), v)?;
         }
         finite("marker.yaw_deg", file.marker.yaw_deg)?;
+        finite_non_negative("marker.height_m", file.marker.height_m)?;
+        finite("marker.tilt_deg", file.marker.tilt_deg)?;
+        if !(-90.0..=90.0).contains(&file.marker.tilt_deg) {
+            return out_of_range(
+                "marker.tilt_deg",
+                file.marker.tilt_deg,
+                "must be in [-90, 90] degrees (0 face up, 90 upright)",
+            );
+        }
         finite("marker.size_m", file.marker.size_m)?;
         if !(0.05..=2.0).contains(&file.marker.size_m) {
             return out_of_range(

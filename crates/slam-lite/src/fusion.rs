@@ -61,6 +61,26 @@ pub struct VisionMeasurement {
     pub yaw_sigma_rad: f64,
 }
 
+/// The marker seen as a landmark: where its centre lies from the body, in
+/// the body's level frame (the body frame turned by the telemetry's roll
+/// and pitch: x forward and level, z up), with the covariance of that
+/// offset, and the body's world yaw from the marker pose. A far marker's
+/// offset (its centre's bearing and range) is far better known than its
+/// rotation, from which a full marker pose takes the body's position: there
+/// a yaw error of θ moves the body by θ times the range.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MarkerLandmark {
+    /// The marker's centre in the world, m.
+    pub marker_world_m: Vector3<f64>,
+    /// The marker's centre from the body, level frame, m.
+    pub marker_from_body_level_m: Vector3<f64>,
+    /// Covariance of `marker_from_body_level_m`, m².
+    pub offset_covariance_m2: SMatrix<f64, 3, 3>,
+    /// The body's world yaw from the marker pose, and its noise.
+    pub yaw_rad: f64,
+    pub yaw_sigma_rad: f64,
+}
+
 /// What [`FusionFilter::update_vision_gated`] did with a vision pose.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VisionUpdate {
@@ -242,6 +262,70 @@ impl FusionFilter {
         VisionUpdate { nis, applied }
     }
 
+    /// Applies a marker seen as a landmark at `t_ns`: h(x) = [R_z(ψ)ᵀ(m − p);
+    /// ψ] with ψ = ψ_tel + δ, so the filter splits the offset between the
+    /// position and the heading by their covariances. Refused when the NIS
+    /// of the offset (3 dof) against the prediction is above `gate_chi2`.
+    /// Needs telemetry (the level frame is the telemetry's roll and pitch);
+    /// without it, or before any position, use [`Self::update_vision_gated`].
+    pub fn update_marker_landmark_gated(
+        &mut self,
+        t_ns: u64,
+        landmark: &MarkerLandmark,
+        gate_chi2: f64,
+    ) -> VisionUpdate {
+        self.predict(t_ns);
+        let psi = self.telemetry.map_or(0.0, |t| t.yaw_rad) + self.x[6];
+        let (s, c) = psi.sin_cos();
+        let offset_world = landmark.marker_world_m - self.position_m();
+        let (ox, oy) = (offset_world.x, offset_world.y);
+        // R_z(ψ)ᵀ·o and its derivatives by p and δ.
+        let predicted = Vector3::new(c * ox + s * oy, -s * ox + c * oy, offset_world.z);
+        let mut h = SMatrix::<f64, 4, 7>::zeros();
+        h[(0, 0)] = -c;
+        h[(0, 1)] = -s;
+        h[(1, 0)] = s;
+        h[(1, 1)] = -c;
+        h[(2, 2)] = -1.0;
+        h[(0, 6)] = -s * ox + c * oy;
+        h[(1, 6)] = -c * ox - s * oy;
+        h[(3, 6)] = 1.0;
+        let mut r = SMatrix::<f64, 4, 4>::zeros();
+        r.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&landmark.offset_covariance_m2);
+        r[(3, 3)] = landmark.yaw_sigma_rad.powi(2);
+        let offset_innovation = landmark.marker_from_body_level_m - predicted;
+        let innovation = SVector::<f64, 4>::new(
+            offset_innovation.x,
+            offset_innovation.y,
+            offset_innovation.z,
+            wrap_angle(landmark.yaw_rad - psi),
+        );
+        let h_offset = h.fixed_view::<3, 7>(0, 0);
+        let s_offset = h_offset * self.p * h_offset.transpose() + landmark.offset_covariance_m2;
+        let nis = s_offset.try_inverse().map_or(f64::INFINITY, |s_inv| {
+            (offset_innovation.transpose() * s_inv * offset_innovation)[0]
+        });
+        let applied = !self.has_position || nis <= gate_chi2;
+        if applied {
+            self.update(innovation, &h, &r);
+            self.has_position = true;
+        }
+        VisionUpdate { nis, applied }
+    }
+
+    /// The body's rotation by the telemetry's roll and pitch alone (body →
+    /// level frame), once telemetry has come.
+    pub fn level_from_body(&self) -> Option<UnitQuaternion<f64>> {
+        self.telemetry
+            .map(|t| UnitQuaternion::from_euler_angles(t.roll_rad, -t.pitch_rad, 0.0))
+    }
+
+    /// The yaw offset's standard deviation, rad.
+    pub fn yaw_offset_sigma_rad(&self) -> f64 {
+        self.p[(6, 6)].sqrt()
+    }
+
     /// Raises the position variances to at least `variance_m2` each (for a
     /// source whose errors are correlated over time, which repeated updates
     /// would otherwise average away). Raising a diagonal keeps P positive
@@ -381,6 +465,95 @@ mod tests {
             position_sigma_m: 0.01,
             yaw_sigma_rad: 0.01,
         }
+    }
+
+    /// A wall marker 6 m ahead at 2.6 m seen from `body_m` with world yaw
+    /// `yaw_rad`: its centre from the body in the level frame.
+    fn wall_landmark(body_m: [f64; 3], yaw_rad: f64, sigma_m: f64) -> MarkerLandmark {
+        let marker_world_m = Vector3::new(0.0, 6.0, 2.6);
+        let offset_world = marker_world_m - Vector3::from(body_m);
+        let level = UnitQuaternion::from_euler_angles(0.0, 0.0, -yaw_rad) * offset_world;
+        MarkerLandmark {
+            marker_world_m,
+            marker_from_body_level_m: level,
+            offset_covariance_m2: SMatrix::<f64, 3, 3>::identity() * sigma_m.powi(2),
+            yaw_rad,
+            yaw_sigma_rad: 0.05,
+        }
+    }
+
+    #[test]
+    fn a_marker_landmark_moves_the_position_and_the_heading_by_their_covariances() {
+        let yaw = std::f64::consts::FRAC_PI_2;
+        let mut filter = FusionFilter::new(NOISE);
+        filter.update_telemetry(&telemetry(0, yaw, [0.0; 3], 1.0));
+        // The heading known to 0.01 rad, the position only to 0.3 m.
+        filter.update_vision(
+            0,
+            &VisionMeasurement {
+                position_sigma_m: 0.3,
+                ..vision([0.0, 0.0, 1.0], yaw)
+            },
+        );
+        let sigma_before = filter.position_sigma_m();
+        // The truth is 0.1 m to the right of the estimate (world +x).
+        let truth_m = [0.1, 0.0, 1.0];
+        let mut update = VisionUpdate {
+            nis: 0.0,
+            applied: false,
+        };
+        for i in 1..=10u64 {
+            filter.update_telemetry(&telemetry(i * 100_000_000, yaw, [0.0; 3], 1.0));
+            update = filter.update_marker_landmark_gated(
+                i * 100_000_000,
+                &wall_landmark(truth_m, yaw, 0.02),
+                25.0,
+            );
+            assert!(update.applied, "{update:?}");
+        }
+        let p = filter.position_m();
+        assert!((p.x - 0.1).abs() < 0.02 && p.y.abs() < 0.02, "{p}");
+        assert!(filter.position_sigma_m() < sigma_before, "{filter:?}");
+        assert!(update.nis < 3.0, "{update:?}");
+        // A landmark 2 m off is refused by the gate and changes nothing.
+        let before = filter.position_m();
+        let far = filter.update_marker_landmark_gated(
+            1_100_000_000,
+            &wall_landmark([2.1, 0.0, 1.0], yaw, 0.02),
+            25.0,
+        );
+        assert!(!far.applied && far.nis > 25.0, "{far:?}");
+        assert_eq!(filter.position_m(), before);
+    }
+
+    #[test]
+    fn a_marker_landmark_off_in_bearing_turns_an_uncertain_heading() {
+        // Position pinned by a near pose; heading from the telemetry with δ
+        // unknown to ~6°: a landmark seen 3° to the left of where the
+        // estimate expects it is mostly a heading error.
+        let mut filter = FusionFilter::new(NOISE);
+        filter.update_telemetry(&telemetry(0, 0.0, [0.0; 3], 1.0));
+        filter.update_vision(
+            0,
+            &VisionMeasurement {
+                yaw_sigma_rad: 0.1,
+                ..vision([0.0, 0.0, 1.0], std::f64::consts::FRAC_PI_2)
+            },
+        );
+        let delta_before = filter.x[6];
+        let turned = wall_landmark([0.0, 0.0, 1.0], std::f64::consts::FRAC_PI_2 + 0.05, 0.01);
+        let update = filter.update_marker_landmark_gated(1, &turned, 25.0);
+        assert!(update.applied, "{update:?}");
+        let turned_by = filter.x[6] - delta_before;
+        assert!(
+            turned_by > 0.03 && turned_by < 0.06,
+            "δ turned by {turned_by}"
+        );
+        assert!(
+            filter.position_m().x.abs() < 0.15,
+            "{}",
+            filter.position_m()
+        );
     }
 
     fn telemetry(t_ns: u64, yaw_rad: f64, velocity: [f64; 3], altitude_m: f64) -> TelemetrySample {

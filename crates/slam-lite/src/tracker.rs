@@ -49,7 +49,9 @@ use skyframe_msgs::link::Telemetry;
 use skyframe_msgs::{Pose, TelemetryMsg, TrackingState};
 
 use crate::error::OpenCvContext;
-use crate::fusion::{FusionFilter, FusionNoise, TelemetrySample, VisionMeasurement};
+use crate::fusion::{
+    FusionFilter, FusionNoise, MarkerLandmark, TelemetrySample, VisionMeasurement,
+};
 use crate::vo::{VisualOdometry, VoConfig, VoQuality};
 use crate::{CameraModel, MarkerConfig, MarkerLocator, SlamError};
 
@@ -75,6 +77,10 @@ pub struct PoseTrackerConfig {
     pub telemetry_attitude_sigma_rad: f64,
     pub marker_position_sigma_m: f64,
     pub marker_yaw_sigma_rad: f64,
+    /// Corner noise of a marker detection, px: a fix's noise follows from it
+    /// and the geometry (range, side, tilt; see `apply_marker_fix`), on top
+    /// of `marker_position_sigma_m` and `marker_yaw_sigma_rad`.
+    pub marker_corner_sigma_px: f64,
     /// Marker fixes whose corner reprojection RMS is above this are ignored, px.
     pub marker_max_reprojection_px: f64,
     /// Marker fixes from farther than this are ignored (their noise would
@@ -135,6 +141,7 @@ impl Default for PoseTrackerConfig {
             telemetry_attitude_sigma_rad: 0.02,
             marker_position_sigma_m: 0.02,
             marker_yaw_sigma_rad: 0.01,
+            marker_corner_sigma_px: 0.5,
             marker_max_reprojection_px: 2.0,
             marker_max_distance_m: 2.5,
             marker_search_interval_frames: 1,
@@ -174,6 +181,7 @@ impl PoseTrackerConfig {
             ),
             ("marker_position_sigma_m", self.marker_position_sigma_m),
             ("marker_yaw_sigma_rad", self.marker_yaw_sigma_rad),
+            ("marker_corner_sigma_px", self.marker_corner_sigma_px),
             (
                 "marker_max_reprojection_px",
                 self.marker_max_reprojection_px,
@@ -288,6 +296,17 @@ impl TrackedPose {
             _reserved: [0; 7],
         }
     }
+}
+
+/// How a marker fix entered the filter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum MarkerUse {
+    /// As a landmark: the bearing and range of its centre.
+    Landmark,
+    /// As a full pose (no telemetry yet, or the heading still unknown).
+    Pose,
+    /// Not at all: its NIS was above the gate.
+    Refused,
 }
 
 /// Marker + visual odometry + telemetry fusion for one camera.
@@ -413,33 +432,31 @@ impl PoseTracker {
         };
         self.apply_telemetry_until(t_ns);
         let found_marker = marker.is_some();
-        let marker = marker.filter(|fix| self.marker_fix_is_consistent(t_ns, fix));
-        let marker_rejected = found_marker && marker.is_none();
+        let marker = marker.filter(|fix| self.marker_fix_is_consistent(fix));
         let body_from_camera = self.camera.body_from_camera();
-        // VO is seeded from the marker, or from the filter while it still
-        // knows where it is (a dead-reckoned keyframe), never from a lost pose.
+        // VO's map is anchored where the fix puts the camera: the fix's own
+        // pose when it entered the filter as a pose, the fused pose when it
+        // entered as a landmark (a far marker's rotation, and so its pose,
+        // can be decimetres off).
+        let marker_anchor = marker.and_then(|fix| match self.apply_marker_fix(t_ns, &fix) {
+            MarkerUse::Refused => None,
+            MarkerUse::Pose => Some(fix.world_from_camera),
+            MarkerUse::Landmark => Some(self.filter_world_from_body() * body_from_camera),
+        });
+        let marker_rejected = found_marker && marker_anchor.is_none();
+        // Otherwise VO is seeded from the filter while it still knows where
+        // it is (a dead-reckoned keyframe), never from a lost pose.
         let prior_world_from_camera = (self.filter.has_position()
             && self.state_at(t_ns) != TrackingState::Lost)
             .then(|| self.filter_world_from_body() * body_from_camera);
-        let vo = self.vo.process(
-            &gray,
-            marker.as_ref().map(|fix| fix.world_from_camera),
-            prior_world_from_camera,
-        )?;
+        let vo = self
+            .vo
+            .process(&gray, marker_anchor, prior_world_from_camera)?;
         self.last_vo_good = vo.quality == VoQuality::Good;
         let mut source = PoseSource::Prediction;
         let mut weak = false;
         let mut vo_rejected = false;
-        if let Some(fix) = &marker {
-            self.filter.update_vision(
-                t_ns,
-                &VisionMeasurement {
-                    position_m: fix.world_from_body.translation.vector,
-                    rotation: fix.world_from_body.rotation,
-                    position_sigma_m: self.config.marker_position_sigma_m,
-                    yaw_sigma_rad: self.config.marker_yaw_sigma_rad,
-                },
-            );
+        if marker_anchor.is_some() {
             self.last_good_fix_ns = Some(t_ns);
             source = PoseSource::Marker;
             // The marker re-anchored VO's map: its drift starts again.
@@ -526,10 +543,9 @@ impl PoseTracker {
         })
     }
 
-    /// A marker fix agrees with the telemetry's roll and pitch (when there
-    /// is telemetry) and, unless the pose is Lost, with the filter's
-    /// position within `marker_gate_chi2`.
-    fn marker_fix_is_consistent(&self, t_ns: u64, fix: &crate::MarkerFix) -> bool {
+    /// A marker fix agrees with the telemetry's roll and pitch and, once the
+    /// heading is known, its yaw (when there is telemetry).
+    fn marker_fix_is_consistent(&self, fix: &crate::MarkerFix) -> bool {
         if self.filter.has_telemetry() {
             let (fix_roll, fix_pitch, _) = fix.world_from_body.rotation.euler_angles();
             let (roll, pitch, _) = self.filter.rotation().euler_angles();
@@ -548,13 +564,104 @@ impl PoseTracker {
                 }
             }
         }
-        if !self.filter.has_position() || self.state_at(t_ns) == TrackingState::Lost {
-            return true;
+        true
+    }
+
+    /// Fuses a consistent marker fix, as a landmark or as a pose; refused
+    /// when its NIS is above `marker_gate_chi2` while the pose is not Lost.
+    ///
+    /// Noise from the geometry, with σ = `marker_corner_sigma_px` of corner
+    /// noise, range d, side s and focal length f: the centre's range is
+    /// known to d²σ/(f·s), its bearing to d·σ/f; the marker's rotation about
+    /// its own normal to d·σ/(f·s), but about an axis in its face (nearly
+    /// fronto-parallel, the planar pose's ambiguity) only to that times d/s.
+    /// The body's yaw error mixes the two by the marker's tilt. As a pose,
+    /// the fix's position is off by that rotation error times the range. As
+    /// a landmark ([`crate::fusion::MarkerLandmark`]: once there is
+    /// telemetry and the heading is known), it is off by the telemetry
+    /// attitude's error times the range; the fix enters the way it is off
+    /// less (a near floor marker as a pose, a far wall marker as a landmark).
+    fn apply_marker_fix(&mut self, t_ns: u64, fix: &crate::MarkerFix) -> MarkerUse {
+        let corner_sigma_px = self.config.marker_corner_sigma_px;
+        let focal_px = self.camera.fx_px;
+        let marker = self.locator.config();
+        let side_m = marker.size_m;
+        let range_m = fix.camera_from_marker.translation.vector.norm();
+        let normal_world = marker.world_from_marker.rotation * Vector3::z();
+        let cos_tilt = normal_world.z.abs().min(1.0);
+        let sin_tilt = (1.0 - cos_tilt * cos_tilt).sqrt();
+        let in_plane_rad = corner_sigma_px * range_m / (focal_px * side_m);
+        let geometric_yaw_sigma_rad = in_plane_rad * (cos_tilt + sin_tilt * range_m / side_m);
+        let yaw_sigma_rad = self.config.marker_yaw_sigma_rad + geometric_yaw_sigma_rad;
+        let gate_chi2 = if self.state_at(t_ns) == TrackingState::Lost {
+            f64::INFINITY
+        } else {
+            self.config.marker_gate_chi2
+        };
+        let (_, _, fix_yaw) = fix.world_from_body.rotation.euler_angles();
+        // The landmark's model is linearised in the heading: it needs the
+        // heading within the yaw check's tolerance.
+        let heading_known =
+            self.filter.yaw_offset_sigma_rad() < self.config.marker_max_yaw_error_deg.to_radians();
+        let level_from_body = self.filter.level_from_body();
+        // The landmark's bearing error is the telemetry attitude's (and the
+        // corners'), the pose's is its rotation's: use the better one.
+        let bearing_sigma_rad =
+            corner_sigma_px / focal_px + self.config.telemetry_attitude_sigma_rad;
+        let landmark_is_better = geometric_yaw_sigma_rad > bearing_sigma_rad;
+        let (update, used_as) = match level_from_body {
+            Some(level_from_body)
+                if self.filter.has_position() && heading_known && landmark_is_better =>
+            {
+                let body_from_camera = self.camera.body_from_camera();
+                let marker_camera_m = fix.camera_from_marker.translation.vector;
+                let marker_body_m = body_from_camera * nalgebra::Point3::from(marker_camera_m);
+                let level_from_camera = level_from_body * body_from_camera.rotation;
+                let base_m = self.config.marker_position_sigma_m;
+                let range_sigma_m =
+                    base_m + range_m * range_m * corner_sigma_px / (focal_px * side_m);
+                let bearing_sigma_m = base_m + range_m * bearing_sigma_rad;
+                let camera_covariance = nalgebra::Matrix3::from_diagonal(&Vector3::new(
+                    bearing_sigma_m.powi(2),
+                    bearing_sigma_m.powi(2),
+                    range_sigma_m.powi(2),
+                ));
+                let rotation = level_from_camera.to_rotation_matrix();
+                let update = self.filter.update_marker_landmark_gated(
+                    t_ns,
+                    &MarkerLandmark {
+                        marker_world_m: marker.world_from_marker.translation.vector,
+                        marker_from_body_level_m: level_from_body * marker_body_m.coords,
+                        offset_covariance_m2: rotation.matrix()
+                            * camera_covariance
+                            * rotation.matrix().transpose(),
+                        yaw_rad: fix_yaw,
+                        yaw_sigma_rad,
+                    },
+                    gate_chi2,
+                );
+                (update, MarkerUse::Landmark)
+            }
+            _ => {
+                let update = self.filter.update_vision_gated(
+                    t_ns,
+                    &VisionMeasurement {
+                        position_m: fix.world_from_body.translation.vector,
+                        rotation: fix.world_from_body.rotation,
+                        position_sigma_m: self.config.marker_position_sigma_m
+                            + range_m * geometric_yaw_sigma_rad,
+                        yaw_sigma_rad,
+                    },
+                    gate_chi2,
+                );
+                (update, MarkerUse::Pose)
+            }
+        };
+        if update.applied {
+            used_as
+        } else {
+            MarkerUse::Refused
         }
-        self.filter.position_nis(
-            &fix.world_from_body.translation.vector,
-            self.config.marker_position_sigma_m,
-        ) <= self.config.marker_gate_chi2
     }
 
     /// The dead-reckoned pose at `t_ns` without a frame (the queued

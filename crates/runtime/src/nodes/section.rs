@@ -129,6 +129,7 @@ struct SlamKeys {
     marker_size_m: f64,
     marker_position_m: [f64; 3],
     marker_yaw_deg: f64,
+    marker_tilt_deg: f64,
     tracker: PoseTrackerConfig,
 }
 
@@ -143,6 +144,7 @@ impl Default for SlamKeys {
             marker_size_m: 0.20,
             marker_position_m: [0.0; 3],
             marker_yaw_deg: 0.0,
+            marker_tilt_deg: 0.0,
             tracker: PoseTrackerConfig::default(),
         }
     }
@@ -220,6 +222,12 @@ impl SlamSection {
                 keys.marker_yaw_deg
             ));
         }
+        if !(keys.marker_tilt_deg.is_finite() && (-90.0..=90.0).contains(&keys.marker_tilt_deg)) {
+            errors.push(format!(
+                "[slam] marker_tilt_deg = {}: must be degrees in [-90, 90] (0 face up on the floor, 90 upright)",
+                keys.marker_tilt_deg
+            ));
+        }
         if let Err(error) = keys.tracker.validate() {
             errors.push(format!("[slam.tracker]: {error}"));
         }
@@ -239,6 +247,9 @@ impl SlamSection {
                             UnitQuaternion::from_axis_angle(
                                 &Vector3::z_axis(),
                                 keys.marker_yaw_deg.to_radians(),
+                            ) * UnitQuaternion::from_axis_angle(
+                                &Vector3::x_axis(),
+                                keys.marker_tilt_deg.to_radians(),
                             ),
                         ),
                     },
@@ -346,6 +357,17 @@ mod tests {
             "{p}"
         );
         assert_eq!(section.marker.id, 7);
+        // Upright on a wall at yaw 0: the face (marker z) towards −y, the
+        // printed top (marker y) up.
+        let text = "marker_position_m = [0.0, 5.0, 2.5]\nmarker_tilt_deg = 90.0\n";
+        let section = SlamSection::from_value(&value(text)).expect("parse");
+        let world_from_marker = section.marker.world_from_marker;
+        let face = world_from_marker * skyframe_slam_lite::nalgebra::Point3::new(0.0, 0.0, 1.0);
+        let top = world_from_marker * skyframe_slam_lite::nalgebra::Point3::new(0.0, 1.0, 0.0);
+        assert!((face - skyframe_slam_lite::nalgebra::Point3::new(0.0, 4.0, 2.5)).norm() < 1e-12, "{face}");
+        assert!((top - skyframe_slam_lite::nalgebra::Point3::new(0.0, 5.0, 3.5)).norm() < 1e-12, "{top}");
+        let error = SlamSection::from_value(&value("marker_tilt_deg = 120.0\n")).unwrap_err();
+        assert!(format!("{error:?}").contains("marker_tilt_deg"), "{error:?}");
     }
 
     #[test]
