@@ -515,7 +515,9 @@ mod tests {
         assert!((p.x - 0.1).abs() < 0.02 && p.y.abs() < 0.02, "{p}");
         assert!(filter.position_sigma_m() < sigma_before, "{filter:?}");
         assert!(update.nis < 3.0, "{update:?}");
-        // A landmark 2 m off is refused by the gate and changes nothing.
+        // A landmark 2 m off is refused by the gate and changes nothing
+        // beyond the prediction to its time.
+        filter.predict(1_100_000_000);
         let before = filter.position_m();
         let far = filter.update_marker_landmark_gated(
             1_100_000_000,
