@@ -86,7 +86,7 @@ pub fn run(args: NodeArgs) -> Result<()> {
             let (mut node, status) = SlamNode::new(
                 &instance,
                 config.slam.tracker,
-                config.slam.marker.clone(),
+                config.slam.markers.clone(),
                 camera,
             )
             .context("cannot start the slam node")?;

@@ -186,7 +186,7 @@ fn slam_thread_tracks_a_flight_past_the_marker_then_degrades_and_is_lost_on_blan
     };
     let marker = MarkerConfig::default();
     let tracker = PoseTrackerConfig::default();
-    let node = SlamNode::spawn(&instance, tracker, marker.clone(), camera).expect("node");
+    let node = SlamNode::spawn(&instance, tracker, vec![marker.clone()], camera).expect("node");
     let bus = Bus::new(&instance, "test").expect("bus");
     let frames = bus.frame_publisher().expect("frames");
     let telemetry = bus
@@ -564,7 +564,7 @@ fn slam_frames_are_answered_or_counted_as_dropped_newest_first() {
     let node = SlamNode::spawn(
         &instance,
         PoseTrackerConfig::default(),
-        marker.clone(),
+        vec![marker.clone()],
         camera,
     )
     .expect("node");

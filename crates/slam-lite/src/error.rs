@@ -22,6 +22,15 @@ pub enum SlamError {
     },
     #[error("marker size_m must be finite and > 0, got {0}")]
     InvalidMarkerSize(f64),
+    #[error("no markers given: a marker map needs at least one")]
+    NoMarkers,
+    #[error("marker map mixes dictionaries {first} and {other}: all its markers must share one")]
+    MixedMarkerDictionaries {
+        first: &'static str,
+        other: &'static str,
+    },
+    #[error("marker id {0} appears twice in the marker map")]
+    DuplicateMarkerId(i32),
     #[error(
         "image is {width_px}x{height_px} px but the camera model is {camera_width_px}x{camera_height_px} px"
     )]

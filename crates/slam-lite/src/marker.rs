@@ -1,6 +1,7 @@
-//! Marker anchoring: detect the ArUco marker of a known dictionary, id and
-//! side length, estimate its pose in the camera with IPPE-square, and chain it
-//! with the marker's known world pose into `world_from_camera` and
+//! Marker anchoring: detect the ArUco markers of a known dictionary, ids and
+//! side lengths (a marker map: one marker or several, one detection pass per
+//! frame), estimate each one's pose in the camera with IPPE-square, and chain
+//! it with that marker's known world pose into `world_from_camera` and
 //! `world_from_body`. Marker frame (OpenCV 4.6 aruco, CCW-centre pattern):
 //! origin at the marker's centre, x to the right of the printed marker, y to
 //! its top, z out of its face. A marker lying face up on the floor at the
@@ -113,6 +114,8 @@ impl Default for MarkerConfig {
 /// One marker-based pose.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MarkerFix {
+    /// Which of the locator's markers ([`MarkerLocator::markers`]) it is.
+    pub marker_index: usize,
     pub world_from_camera: Isometry3<f64>,
     pub world_from_body: Isometry3<f64>,
     pub camera_from_marker: Isometry3<f64>,
@@ -122,9 +125,10 @@ pub struct MarkerFix {
     pub reprojection_rms_px: f64,
 }
 
-/// Finds one configured marker in frames of one camera.
+/// Finds the configured markers in frames of one camera.
 pub struct MarkerLocator {
-    config: MarkerConfig,
+    /// Non-empty, one dictionary, distinct ids.
+    markers: Vec<MarkerConfig>,
     camera: CameraModel,
     dictionary: core::Ptr<aruco::Dictionary>,
     /// Corner refinement off: finds the marker in the whole frame.
@@ -136,19 +140,44 @@ pub struct MarkerLocator {
 }
 
 impl MarkerLocator {
+    /// A locator for one marker.
     pub fn new(config: MarkerConfig, camera: CameraModel) -> Result<Self, SlamError> {
+        Self::with_markers(vec![config], camera)
+    }
+
+    /// A locator for a marker map: every marker of one dictionary, each id
+    /// once.
+    pub fn with_markers(
+        markers: Vec<MarkerConfig>,
+        camera: CameraModel,
+    ) -> Result<Self, SlamError> {
         camera.validate()?;
-        if !(config.size_m.is_finite() && config.size_m > 0.0) {
-            return Err(SlamError::InvalidMarkerSize(config.size_m));
+        let Some(first) = markers.first() else {
+            return Err(SlamError::NoMarkers);
+        };
+        let dictionary_kind = first.dictionary;
+        for (index, config) in markers.iter().enumerate() {
+            if !(config.size_m.is_finite() && config.size_m > 0.0) {
+                return Err(SlamError::InvalidMarkerSize(config.size_m));
+            }
+            if !(0..config.dictionary.size()).contains(&config.id) {
+                return Err(SlamError::MarkerIdOutOfRange {
+                    id: config.id,
+                    dictionary: config.dictionary.name(),
+                    size: config.dictionary.size(),
+                });
+            }
+            if config.dictionary != dictionary_kind {
+                return Err(SlamError::MixedMarkerDictionaries {
+                    first: dictionary_kind.name(),
+                    other: config.dictionary.name(),
+                });
+            }
+            if markers[..index].iter().any(|m| m.id == config.id) {
+                return Err(SlamError::DuplicateMarkerId(config.id));
+            }
         }
-        if !(0..config.dictionary.size()).contains(&config.id) {
-            return Err(SlamError::MarkerIdOutOfRange {
-                id: config.id,
-                dictionary: config.dictionary.name(),
-                size: config.dictionary.size(),
-            });
-        }
-        let dictionary = config.dictionary.load()?;
+        let dictionary = dictionary_kind.load()?;
         let mut detector =
             aruco::DetectorParameters::create().call("aruco::DetectorParameters::create")?;
         // Corners from AprilTag-style quad line fits. Measured on the 2 m test
@@ -174,7 +203,7 @@ impl MarkerLocator {
         let distortion =
             Mat::from_slice_2d(&[camera.distortion]).call("Mat::from_slice_2d(distortion)")?;
         Ok(MarkerLocator {
-            config,
+            markers,
             camera,
             dictionary,
             coarse,
@@ -184,18 +213,30 @@ impl MarkerLocator {
         })
     }
 
+    /// The first marker (the only one of a locator made by [`Self::new`]).
     pub fn config(&self) -> &MarkerConfig {
-        &self.config
+        // `with_markers` refuses an empty map.
+        &self.markers[0]
+    }
+
+    pub fn markers(&self) -> &[MarkerConfig] {
+        &self.markers
     }
 
     pub fn camera(&self) -> &CameraModel {
         &self.camera
     }
 
-    /// The pose from the configured marker in `image` (8-bit gray or BGR, the
-    /// camera's size), or `None` if that marker is not detected. If the id
-    /// appears more than once, the first detection is used.
+    /// The pose from the first configured marker seen in `image` (8-bit gray
+    /// or BGR, the camera's size), or `None` if none is detected.
     pub fn locate(&self, image: &Mat) -> Result<Option<MarkerFix>, SlamError> {
+        Ok(self.locate_all(image)?.into_iter().next())
+    }
+
+    /// One pose per configured marker detected in `image`, in the order of
+    /// [`Self::markers`]. If an id appears more than once, its first
+    /// detection is used.
+    pub fn locate_all(&self, image: &Mat) -> Result<Vec<MarkerFix>, SlamError> {
         let size = image.size().call("Mat::size")?;
         if size.width != self.camera.width_px as i32 || size.height != self.camera.height_px as i32
         {
@@ -216,17 +257,30 @@ impl MarkerLocator {
             }
             other => return Err(SlamError::UnsupportedImageType(other)),
         };
-        let Some(marker_corners) = self.find(&gray, &self.coarse)? else {
-            return Ok(None);
-        };
-        let Some(marker_corners) = self.refined_corners(&gray, &marker_corners)? else {
-            return Ok(None);
-        };
-        let mut ours = Vector::<Vector<Point2f>>::new();
-        ours.push(marker_corners.clone());
+        let (corners, ids) = self.detect(&gray, &self.coarse)?;
+        let mut fixes = Vec::new();
+        for (marker_index, config) in self.markers.iter().enumerate() {
+            let Some(index) = ids.iter().position(|id| id == config.id) else {
+                continue;
+            };
+            let coarse = corners.get(index).call("corners.get")?;
+            if let Some(refined) = self.refined_corners(&gray, &coarse, config.id)? {
+                fixes.push(self.fix(marker_index, config, &refined)?);
+            }
+        }
+        Ok(fixes)
+    }
+
+    /// The pose from one marker's detected corners.
+    fn fix(
+        &self,
+        marker_index: usize,
+        config: &MarkerConfig,
+        marker_corners: &Vector<Point2f>,
+    ) -> Result<MarkerFix, SlamError> {
         // solvePnP on our own corner model (the same CCW-centre pattern that
         // aruco::estimatePoseSingleMarkers uses), IPPE-square then an LM polish.
-        let half = (self.config.size_m / 2.0) as f32;
+        let half = (config.size_m / 2.0) as f32;
         let object: Vector<Point3f> = marker_corners_m(half)
             .iter()
             .map(|p| Point3f::new(p.x, p.y, p.z))
@@ -235,7 +289,7 @@ impl MarkerLocator {
         let mut tvec_mat = Mat::default();
         calib3d::solve_pnp(
             &object,
-            &marker_corners,
+            marker_corners,
             &self.camera_matrix,
             &self.distortion,
             &mut rvec_mat,
@@ -246,7 +300,7 @@ impl MarkerLocator {
         .call("calib3d::solvePnP")?;
         calib3d::solve_pnp_refine_lm_def(
             &object,
-            &marker_corners,
+            marker_corners,
             &self.camera_matrix,
             &self.distortion,
             &mut rvec_mat,
@@ -260,28 +314,29 @@ impl MarkerLocator {
             Translation3::new(tvec[0], tvec[1], tvec[2]),
             UnitQuaternion::from_scaled_axis(Vector3::new(rvec[0], rvec[1], rvec[2])),
         );
-        let reprojection_rms_px = self.reprojection_rms_px(&marker_corners, &rvec, &tvec)?;
-        let world_from_camera =
-            world_from_camera(&self.config.world_from_marker, &camera_from_marker);
+        let reprojection_rms_px =
+            self.reprojection_rms_px(&object, marker_corners, &rvec, &tvec)?;
+        let world_from_camera = world_from_camera(&config.world_from_marker, &camera_from_marker);
         let mut corners_px = [[0.0; 2]; 4];
         for (slot, corner) in corners_px.iter_mut().zip(marker_corners.iter()) {
             *slot = [f64::from(corner.x), f64::from(corner.y)];
         }
-        Ok(Some(MarkerFix {
+        Ok(MarkerFix {
+            marker_index,
             world_from_camera,
             world_from_body: world_from_camera * self.camera.body_from_camera().inverse(),
             camera_from_marker,
             corners_px,
             reprojection_rms_px,
-        }))
+        })
     }
 
-    /// The configured marker's corners in `gray` with `parameters`, if detected.
-    fn find(
+    /// Every marker of the dictionary in `gray` with `parameters`: corners and ids.
+    fn detect(
         &self,
         gray: &Mat,
         parameters: &core::Ptr<aruco::DetectorParameters>,
-    ) -> Result<Option<Vector<Point2f>>, SlamError> {
+    ) -> Result<(Vector<Vector<Point2f>>, Vector<i32>), SlamError> {
         let mut corners = Vector::<Vector<Point2f>>::new();
         let mut ids = Vector::<i32>::new();
         let mut rejected = Vector::<Vector<Point2f>>::new();
@@ -294,7 +349,18 @@ impl MarkerLocator {
             &mut rejected,
         )
         .call("aruco::detectMarkers")?;
-        let Some(index) = ids.iter().position(|id| id == self.config.id) else {
+        Ok((corners, ids))
+    }
+
+    /// Marker `id`'s corners in `gray` with `parameters`, if detected.
+    fn find(
+        &self,
+        gray: &Mat,
+        parameters: &core::Ptr<aruco::DetectorParameters>,
+        id: i32,
+    ) -> Result<Option<Vector<Point2f>>, SlamError> {
+        let (corners, ids) = self.detect(gray, parameters)?;
+        let Some(index) = ids.iter().position(|found| found == id) else {
             return Ok(None);
         };
         corners.get(index).call("corners.get").map(Some)
@@ -307,6 +373,7 @@ impl MarkerLocator {
         &self,
         gray: &Mat,
         coarse: &Vector<Point2f>,
+        id: i32,
     ) -> Result<Option<Vector<Point2f>>, SlamError> {
         let (mut min_x, mut min_y, mut max_x, mut max_y) = (f32::MAX, f32::MAX, f32::MIN, f32::MIN);
         for corner in coarse {
@@ -325,7 +392,7 @@ impl MarkerLocator {
                 .call("Mat::roi")?
                 .try_clone()
                 .call("Mat::try_clone")?;
-            if let Some(corners) = self.find(&crop, &self.detector)? {
+            if let Some(corners) = self.find(&crop, &self.detector, id)? {
                 let (dx, dy) = (x0 as f32, y0 as f32);
                 return Ok(Some(
                     corners
@@ -335,27 +402,23 @@ impl MarkerLocator {
                 ));
             }
         }
-        self.find(gray, &self.detector)
+        self.find(gray, &self.detector, id)
     }
 
     fn reprojection_rms_px(
         &self,
+        object: &Vector<Point3f>,
         detected: &Vector<Point2f>,
         rvec: &core::Vec3d,
         tvec: &core::Vec3d,
     ) -> Result<f64, SlamError> {
-        let half = (self.config.size_m / 2.0) as f32;
-        let object: Vector<Point3f> = marker_corners_m(half)
-            .iter()
-            .map(|p| Point3f::new(p.x, p.y, p.z))
-            .collect();
         let mut projected = Vector::<Point2f>::new();
         let rvec_data = [rvec[0], rvec[1], rvec[2]];
         let tvec_data = [tvec[0], tvec[1], tvec[2]];
         let rvec_mat = Mat::from_slice(&rvec_data).call("Mat::from_slice(rvec)")?;
         let tvec_mat = Mat::from_slice(&tvec_data).call("Mat::from_slice(tvec)")?;
         calib3d::project_points_def(
-            &object,
+            object,
             &rvec_mat,
             &tvec_mat,
             &self.camera_matrix,
@@ -544,6 +607,31 @@ mod tests {
                 .unwrap()
                 .is_none()
         );
+        // In a marker map the seen marker is found by its index, the unseen
+        // one is left out.
+        let map = MarkerLocator::with_markers(
+            vec![
+                MarkerConfig {
+                    id: 1,
+                    ..MarkerConfig::default()
+                },
+                MarkerConfig::default(),
+            ],
+            camera,
+        )
+        .unwrap();
+        let fixes = map.locate_all(&view).unwrap();
+        assert_eq!(fixes.len(), 1);
+        assert_eq!(fixes[0].marker_index, 1);
+        let single = MarkerLocator::new(MarkerConfig::default(), camera)
+            .unwrap()
+            .locate(&view)
+            .unwrap()
+            .unwrap();
+        assert_eq!(
+            fixes[0].world_from_camera, single.world_from_camera,
+            "the same corners, the same pose"
+        );
         let away = look_at(Point3::new(0.0, 0.0, 1.5), Point3::new(5.0, 5.0, 1.0), 0.0);
         let empty = scene.render(&camera, &away, 0.8, 3.0, &mut rng).unwrap();
         let locator = MarkerLocator::new(MarkerConfig::default(), camera).unwrap();
@@ -568,6 +656,24 @@ mod tests {
         assert!(matches!(
             MarkerLocator::new(bad_size, camera),
             Err(SlamError::InvalidMarkerSize(_))
+        ));
+        assert!(matches!(
+            MarkerLocator::with_markers(Vec::new(), camera),
+            Err(SlamError::NoMarkers)
+        ));
+        let twice = vec![MarkerConfig::default(), MarkerConfig::default()];
+        assert!(matches!(
+            MarkerLocator::with_markers(twice, camera),
+            Err(SlamError::DuplicateMarkerId(0))
+        ));
+        let other_dictionary = MarkerConfig {
+            id: 1,
+            dictionary: "DICT_5X5_50".parse().unwrap(),
+            ..MarkerConfig::default()
+        };
+        assert!(matches!(
+            MarkerLocator::with_markers(vec![MarkerConfig::default(), other_dictionary], camera),
+            Err(SlamError::MixedMarkerDictionaries { .. })
         ));
         let locator = MarkerLocator::new(MarkerConfig::default(), camera).unwrap();
         let small =

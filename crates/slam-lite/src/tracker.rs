@@ -330,13 +330,23 @@ pub struct PoseTracker {
 }
 
 impl PoseTracker {
+    /// A tracker anchored on one marker.
     pub fn new(
         config: PoseTrackerConfig,
         camera: CameraModel,
         marker: MarkerConfig,
     ) -> Result<Self, SlamError> {
+        Self::with_markers(config, camera, vec![marker])
+    }
+
+    /// A tracker anchored on a marker map (see [`MarkerLocator::with_markers`]).
+    pub fn with_markers(
+        config: PoseTrackerConfig,
+        camera: CameraModel,
+        markers: Vec<MarkerConfig>,
+    ) -> Result<Self, SlamError> {
         config.validate()?;
-        let locator = MarkerLocator::new(marker, camera)?;
+        let locator = MarkerLocator::with_markers(markers, camera)?;
         let vo = VisualOdometry::new(config.vo, camera)?;
         let filter = FusionFilter::new(FusionNoise {
             accel_noise_m_s2: config.accel_noise_m_s2,
@@ -420,29 +430,42 @@ impl PoseTracker {
         self.frames_since_marker_search = self.frames_since_marker_search.saturating_add(1);
         let search = !self.last_vo_good
             || self.frames_since_marker_search >= self.config.marker_search_interval_frames;
-        let marker = if search {
+        let fixes = if search {
             self.frames_since_marker_search = 0;
-            self.locator.locate(&gray)?.filter(|fix| {
+            let mut fixes = self.locator.locate_all(&gray)?;
+            fixes.retain(|fix| {
                 fix.reprojection_rms_px <= self.config.marker_max_reprojection_px
                     && fix.camera_from_marker.translation.vector.norm()
                         <= self.config.marker_max_distance_m
-            })
+            });
+            fixes
         } else {
-            None
+            Vec::new()
         };
         self.apply_telemetry_until(t_ns);
-        let found_marker = marker.is_some();
-        let marker = marker.filter(|fix| self.marker_fix_is_consistent(fix));
+        let found_marker = !fixes.is_empty();
         let body_from_camera = self.camera.body_from_camera();
-        // VO's map is anchored where the fix puts the camera: the fix's own
-        // pose when it entered the filter as a pose, the fused pose when it
-        // entered as a landmark (a far marker's rotation, and so its pose,
-        // can be decimetres off).
-        let marker_anchor = marker.and_then(|fix| match self.apply_marker_fix(t_ns, &fix) {
-            MarkerUse::Refused => None,
-            MarkerUse::Pose => Some(fix.world_from_camera),
-            MarkerUse::Landmark => Some(self.filter_world_from_body() * body_from_camera),
-        });
+        // Each marker seen is checked and fused in turn. VO's map is anchored
+        // where the fixes put the camera: the first fix's own pose that
+        // entered the filter as a pose, else the fused pose if one entered as
+        // a landmark (a far marker's rotation, and so its pose, can be
+        // decimetres off).
+        let mut pose_anchor = None;
+        let mut landmark_used = false;
+        for fix in &fixes {
+            if !self.marker_fix_is_consistent(fix) {
+                continue;
+            }
+            match self.apply_marker_fix(t_ns, fix) {
+                MarkerUse::Refused => {}
+                MarkerUse::Pose => {
+                    pose_anchor = pose_anchor.or(Some(fix.world_from_camera));
+                }
+                MarkerUse::Landmark => landmark_used = true,
+            }
+        }
+        let marker_anchor = pose_anchor
+            .or_else(|| landmark_used.then(|| self.filter_world_from_body() * body_from_camera));
         let marker_rejected = found_marker && marker_anchor.is_none();
         // Otherwise VO is seeded from the filter while it still knows where
         // it is (a dead-reckoned keyframe), never from a lost pose.
@@ -584,7 +607,9 @@ impl PoseTracker {
     fn apply_marker_fix(&mut self, t_ns: u64, fix: &crate::MarkerFix) -> MarkerUse {
         let corner_sigma_px = self.config.marker_corner_sigma_px;
         let focal_px = self.camera.fx_px;
-        let marker = self.locator.config();
+        let Some(marker) = self.locator.markers().get(fix.marker_index) else {
+            return MarkerUse::Refused;
+        };
         let side_m = marker.size_m;
         let range_m = fix.camera_from_marker.translation.vector.norm();
         let normal_world = marker.world_from_marker.rotation * Vector3::z();

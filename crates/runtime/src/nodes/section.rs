@@ -130,7 +130,22 @@ struct SlamKeys {
     marker_position_m: [f64; 3],
     marker_yaw_deg: f64,
     marker_tilt_deg: f64,
+    extra_markers: Vec<ExtraMarkerKeys>,
     tracker: PoseTrackerConfig,
+}
+
+/// `[[slam.extra_markers]]`: more markers of the same dictionary (a marker
+/// map), placed like the first.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExtraMarkerKeys {
+    id: i32,
+    size_m: f64,
+    position_m: [f64; 3],
+    #[serde(default)]
+    yaw_deg: f64,
+    #[serde(default)]
+    tilt_deg: f64,
 }
 
 impl Default for SlamKeys {
@@ -145,8 +160,73 @@ impl Default for SlamKeys {
             marker_position_m: [0.0; 3],
             marker_yaw_deg: 0.0,
             marker_tilt_deg: 0.0,
+            extra_markers: Vec::new(),
             tracker: PoseTrackerConfig::default(),
         }
+    }
+}
+
+impl ExtraMarkerKeys {
+    /// world_from_marker = translation · Rz(yaw) · Rx(tilt).
+    fn marker_config(&self, dictionary: ArucoDictionary) -> MarkerConfig {
+        let [x, y, z] = self.position_m;
+        MarkerConfig {
+            dictionary,
+            id: self.id,
+            size_m: self.size_m,
+            world_from_marker: Isometry3::from_parts(
+                Translation3::new(x, y, z),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.yaw_deg.to_radians())
+                    * UnitQuaternion::from_axis_angle(
+                        &Vector3::x_axis(),
+                        self.tilt_deg.to_radians(),
+                    ),
+            ),
+        }
+    }
+}
+
+/// Every problem of one marker's placement; `field` prefixes the key names
+/// (`[slam] marker_` or `[slam.extra_markers][i] `).
+fn check_marker_placement(
+    field: &str,
+    marker: &ExtraMarkerKeys,
+    dictionary: Option<ArucoDictionary>,
+    errors: &mut Vec<String>,
+) {
+    if let Some(dictionary) = dictionary
+        && !(0..dictionary.size()).contains(&marker.id)
+    {
+        errors.push(format!(
+            "{field}id = {}: {} has ids 0..{}",
+            marker.id,
+            dictionary.name(),
+            dictionary.size()
+        ));
+    }
+    if !(marker.size_m.is_finite() && marker.size_m > 0.0) {
+        errors.push(format!(
+            "{field}size_m = {}: must be a positive number of metres",
+            marker.size_m
+        ));
+    }
+    if marker.position_m.iter().any(|v| !v.is_finite()) {
+        errors.push(format!(
+            "{field}position_m = {:?}: must be finite metres",
+            marker.position_m
+        ));
+    }
+    if !marker.yaw_deg.is_finite() {
+        errors.push(format!(
+            "{field}yaw_deg = {}: must be finite degrees",
+            marker.yaw_deg
+        ));
+    }
+    if !(marker.tilt_deg.is_finite() && (-90.0..=90.0).contains(&marker.tilt_deg)) {
+        errors.push(format!(
+            "{field}tilt_deg = {}: must be degrees in [-90, 90] (0 face up on the floor, 90 upright)",
+            marker.tilt_deg
+        ));
     }
 }
 
@@ -159,7 +239,8 @@ pub struct SlamSection {
     pub run_as: RunAs,
     /// A camera TOML file (docs/slam-lite.md); empty: the Bebop 2 stream.
     pub camera: String,
-    pub marker: MarkerConfig,
+    /// The marker map: `marker_*` first, then `[[slam.extra_markers]]`.
+    pub markers: Vec<MarkerConfig>,
     /// `[slam.tracker]`: filter noise, state timeouts, `[slam.tracker.vo]`.
     pub tracker: PoseTrackerConfig,
     given: toml::Table,
@@ -171,7 +252,7 @@ impl Default for SlamSection {
             enabled: false,
             run_as: RunAs::Thread,
             camera: String::new(),
-            marker: MarkerConfig::default(),
+            markers: vec![MarkerConfig::default()],
             tracker: PoseTrackerConfig::default(),
             given: toml::Table::new(),
         }
@@ -194,69 +275,44 @@ impl SlamSection {
             .parse::<ArucoDictionary>()
             .map_err(|error| errors.push(format!("[slam] dictionary: {error}")))
             .ok();
-        if let Some(dictionary) = dictionary
-            && !(0..dictionary.size()).contains(&keys.marker_id)
-        {
-            errors.push(format!(
-                "[slam] marker_id = {}: {} has ids 0..{}",
-                keys.marker_id,
-                dictionary.name(),
-                dictionary.size()
-            ));
+        let first = ExtraMarkerKeys {
+            id: keys.marker_id,
+            size_m: keys.marker_size_m,
+            position_m: keys.marker_position_m,
+            yaw_deg: keys.marker_yaw_deg,
+            tilt_deg: keys.marker_tilt_deg,
+        };
+        let mut placements = vec![("[slam] marker_".to_string(), first)];
+        for (index, extra) in keys.extra_markers.iter().enumerate() {
+            placements.push((format!("[slam.extra_markers][{index}] "), extra.clone()));
         }
-        if !(keys.marker_size_m.is_finite() && keys.marker_size_m > 0.0) {
-            errors.push(format!(
-                "[slam] marker_size_m = {}: must be a positive number of metres",
-                keys.marker_size_m
-            ));
-        }
-        if keys.marker_position_m.iter().any(|v| !v.is_finite()) {
-            errors.push(format!(
-                "[slam] marker_position_m = {:?}: must be finite metres",
-                keys.marker_position_m
-            ));
-        }
-        if !keys.marker_yaw_deg.is_finite() {
-            errors.push(format!(
-                "[slam] marker_yaw_deg = {}: must be finite degrees",
-                keys.marker_yaw_deg
-            ));
-        }
-        if !(keys.marker_tilt_deg.is_finite() && (-90.0..=90.0).contains(&keys.marker_tilt_deg)) {
-            errors.push(format!(
-                "[slam] marker_tilt_deg = {}: must be degrees in [-90, 90] (0 face up on the floor, 90 upright)",
-                keys.marker_tilt_deg
-            ));
+        for (index, (field, placement)) in placements.iter().enumerate() {
+            check_marker_placement(field, placement, dictionary, &mut errors);
+            if placements[..index]
+                .iter()
+                .any(|(_, m)| m.id == placement.id)
+            {
+                errors.push(format!(
+                    "{field}id = {}: the marker map has this id twice",
+                    placement.id
+                ));
+            }
         }
         if let Err(error) = keys.tracker.validate() {
             errors.push(format!("[slam.tracker]: {error}"));
         }
         match dictionary {
-            Some(dictionary) if errors.is_empty() => {
-                let [x, y, z] = keys.marker_position_m;
-                Ok(Self {
-                    enabled: keys.enabled,
-                    run_as: keys.run_as,
-                    camera: keys.camera,
-                    marker: MarkerConfig {
-                        dictionary,
-                        id: keys.marker_id,
-                        size_m: keys.marker_size_m,
-                        world_from_marker: Isometry3::from_parts(
-                            Translation3::new(x, y, z),
-                            UnitQuaternion::from_axis_angle(
-                                &Vector3::z_axis(),
-                                keys.marker_yaw_deg.to_radians(),
-                            ) * UnitQuaternion::from_axis_angle(
-                                &Vector3::x_axis(),
-                                keys.marker_tilt_deg.to_radians(),
-                            ),
-                        ),
-                    },
-                    tracker: keys.tracker,
-                    given,
-                })
-            }
+            Some(dictionary) if errors.is_empty() => Ok(Self {
+                enabled: keys.enabled,
+                run_as: keys.run_as,
+                camera: keys.camera,
+                markers: placements
+                    .iter()
+                    .map(|(_, placement)| placement.marker_config(dictionary))
+                    .collect(),
+                tracker: keys.tracker,
+                given,
+            }),
             _ => Err(errors),
         }
     }
@@ -350,24 +406,64 @@ mod tests {
                     [tracker]\nlost_after_ms = 5000\n";
         let section = SlamSection::from_value(&value(text)).expect("parse");
         assert_eq!(section.tracker.lost_after_ms, 5000);
-        let p = section.marker.world_from_marker
+        let p = section.markers[0].world_from_marker
             * skyframe_slam_lite::nalgebra::Point3::new(1.0, 0.0, 0.0);
         assert!(
             (p.x - 1.0).abs() < 1e-12 && (p.y - 3.0).abs() < 1e-12,
             "{p}"
         );
-        assert_eq!(section.marker.id, 7);
+        assert_eq!(section.markers[0].id, 7);
         // Upright on a wall at yaw 0: the face (marker z) towards −y, the
         // printed top (marker y) up.
         let text = "marker_position_m = [0.0, 5.0, 2.5]\nmarker_tilt_deg = 90.0\n";
         let section = SlamSection::from_value(&value(text)).expect("parse");
-        let world_from_marker = section.marker.world_from_marker;
+        let world_from_marker = section.markers[0].world_from_marker;
         let face = world_from_marker * skyframe_slam_lite::nalgebra::Point3::new(0.0, 0.0, 1.0);
         let top = world_from_marker * skyframe_slam_lite::nalgebra::Point3::new(0.0, 1.0, 0.0);
-        assert!((face - skyframe_slam_lite::nalgebra::Point3::new(0.0, 4.0, 2.5)).norm() < 1e-12, "{face}");
-        assert!((top - skyframe_slam_lite::nalgebra::Point3::new(0.0, 5.0, 3.5)).norm() < 1e-12, "{top}");
+        assert!(
+            (face - skyframe_slam_lite::nalgebra::Point3::new(0.0, 4.0, 2.5)).norm() < 1e-12,
+            "{face}"
+        );
+        assert!(
+            (top - skyframe_slam_lite::nalgebra::Point3::new(0.0, 5.0, 3.5)).norm() < 1e-12,
+            "{top}"
+        );
         let error = SlamSection::from_value(&value("marker_tilt_deg = 120.0\n")).unwrap_err();
-        assert!(format!("{error:?}").contains("marker_tilt_deg"), "{error:?}");
+        assert!(
+            format!("{error:?}").contains("marker_tilt_deg"),
+            "{error:?}"
+        );
+    }
+
+    #[test]
+    fn extra_markers_make_a_marker_map_and_are_checked_by_index() {
+        let text = "marker_size_m = 0.45\n\
+                    [[extra_markers]]\nid = 1\nsize_m = 0.7\nposition_m = [-0.65, 5.85, 2.6]\ntilt_deg = 90.0\n";
+        let section = SlamSection::from_value(&value(text)).expect("parse");
+        assert_eq!(section.markers.len(), 2);
+        assert_eq!((section.markers[0].id, section.markers[1].id), (0, 1));
+        assert_eq!(section.markers[1].size_m, 0.7);
+        let centre = section.markers[1].world_from_marker.translation.vector;
+        assert_eq!([centre.x, centre.y, centre.z], [-0.65, 5.85, 2.6]);
+        let text = "[[extra_markers]]\nid = 0\nsize_m = 0.7\nposition_m = [0.0, 1.0, 2.0]\n\
+                    [[extra_markers]]\nid = 2\nsize_m = -1.0\nposition_m = [0.0, 1.0, 2.0]\ntilt_deg = 100.0\n";
+        let errors = SlamSection::from_value(&value(text)).expect_err("bad");
+        let joined = errors.join("\n");
+        assert_eq!(errors.len(), 3, "{joined}");
+        assert!(
+            joined.contains("[slam.extra_markers][0] id = 0: the marker map has this id twice"),
+            "{joined}"
+        );
+        assert!(
+            joined.contains("[slam.extra_markers][1] size_m"),
+            "{joined}"
+        );
+        assert!(
+            joined.contains("[slam.extra_markers][1] tilt_deg"),
+            "{joined}"
+        );
+        let errors = SlamSection::from_value(&value("[[extra_markers]]\nid = 1\nsize_m = 0.5\nposition_m = [0.0, 1.0, 2.0]\nheight_m = 1.0\n")).expect_err("unknown key");
+        assert!(errors[0].contains("height_m"), "{errors:?}");
     }
 
     #[test]
@@ -425,14 +521,14 @@ mod tests {
                 slam.enabled,
                 slam.run_as,
                 &slam.camera,
-                &slam.marker,
+                &slam.markers,
                 slam.tracker
             ),
             (
                 default.enabled,
                 default.run_as,
                 &default.camera,
-                &default.marker,
+                &default.markers,
                 default.tracker
             )
         );
@@ -485,8 +581,8 @@ mod tests {
             }
             match SlamSection::from_value(&value) {
                 Ok(slam) => {
-                    proptest::prop_assert!(slam.marker.size_m.is_finite() && slam.marker.size_m > 0.0);
-                    proptest::prop_assert!(slam.marker.world_from_marker.translation.vector.iter().all(|v| v.is_finite()));
+                    proptest::prop_assert!(slam.markers.iter().all(|m| m.size_m.is_finite() && m.size_m > 0.0));
+                    proptest::prop_assert!(slam.markers.iter().all(|m| m.world_from_marker.translation.vector.iter().all(|v| v.is_finite())));
                 }
                 Err(errors) => proptest::prop_assert!(!errors.is_empty()),
             }

@@ -177,7 +177,7 @@ impl SlamNode {
     pub fn new(
         instance: &str,
         tracker: PoseTrackerConfig,
-        marker: MarkerConfig,
+        markers: Vec<MarkerConfig>,
         camera: CameraModel,
     ) -> Result<(Self, TopicPublisher<NodeStatus>), NodeRunError> {
         let bus = Bus::new(instance, "slam")?;
@@ -191,16 +191,18 @@ impl SlamNode {
         let thread_shared = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("slam-tracker".into())
-            .spawn(move || match PoseTracker::new(tracker, camera, marker) {
-                Ok(tracker) => {
-                    // The receiver waits for this one message.
-                    let _ = ready_tx.send(Ok(()));
-                    track_frames(tracker, &thread_shared, &results_tx);
-                }
-                Err(error) => {
-                    let _ = ready_tx.send(Err(error));
-                }
-            })
+            .spawn(
+                move || match PoseTracker::with_markers(tracker, camera, markers) {
+                    Ok(tracker) => {
+                        // The receiver waits for this one message.
+                        let _ = ready_tx.send(Ok(()));
+                        track_frames(tracker, &thread_shared, &results_tx);
+                    }
+                    Err(error) => {
+                        let _ = ready_tx.send(Err(error));
+                    }
+                },
+            )
             .map_err(|source| NodeRunError::Spawn {
                 node: "slam",
                 source,
@@ -232,12 +234,12 @@ impl SlamNode {
     pub fn spawn(
         instance: &str,
         tracker: PoseTrackerConfig,
-        marker: MarkerConfig,
+        markers: Vec<MarkerConfig>,
         camera: CameraModel,
     ) -> Result<NodeThread, NodeRunError> {
         let instance = instance.to_string();
         NodeThread::spawn("slam", move || {
-            Self::new(&instance, tracker, marker, camera)
+            Self::new(&instance, tracker, markers, camera)
         })
     }
 
@@ -253,7 +255,7 @@ impl SlamNode {
         Self::spawn(
             instance,
             section.tracker,
-            section.marker.clone(),
+            section.markers.clone(),
             section.camera_model()?,
         )
     }
