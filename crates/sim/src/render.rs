@@ -1,10 +1,11 @@
 //! The camera renderer: a simple but recognisable 856×480 frame.
 //!
 //! Contract: ray-casts, per pixel centre, a floor with the scene's ArUco
-//! marker on it (OpenCV DICT_4X4_50: a one-cell black border around the id's
-//! 4×4 bits, a one-cell white quiet zone; the printed marker's top towards
-//! the marker's +y, as OpenCV draws it) or, for a raised or tilted marker, the
-//! same marker as a board of its own, a back wall behind the people, and
+//! markers on it (every marker of `Scene::markers`; OpenCV DICT_4X4_50: a
+//! one-cell black border around the id's 4×4 bits, a one-cell white quiet
+//! zone; the printed marker's top towards the marker's +y, as OpenCV draws
+//! it) and, for each raised or tilted marker, the same marker as a board of
+//! its own (the nearest surface along the ray wins), a back wall behind the people, and
 //! each person as a shaded figure (a cylinder body of the person's width with
 //! darker legs and a coloured shirt, a head sphere at the top of the person's
 //! height), lit by one fixed light. Floor and wall carry a fixed,
@@ -314,12 +315,13 @@ fn shade_ray(
             };
         }
     }
-    if !scene.marker.on_floor()
-        && let Some((t, marker)) = marker_board_hit(&scene.marker, o, d)
-        && t < best_t
-    {
-        best_t = t;
-        colour = marker;
+    for board in scene.markers().filter(|m| !m.on_floor()) {
+        if let Some((t, marker)) = marker_board_hit(board, o, d)
+            && t < best_t
+        {
+            best_t = t;
+            colour = marker;
+        }
     }
     for (index, person) in scene.people.iter().enumerate() {
         // Persons past the 64th are always tested.
@@ -453,8 +455,8 @@ fn marker_board_hit(m: &Marker, o: [f64; 3], d: [f64; 3]) -> Option<(f64, [f64; 
 }
 
 fn floor_colour(scene: &Scene, x: f64, y: f64, footprint_m: f64) -> [f64; 3] {
-    let m = &scene.marker;
-    if m.on_floor() {
+    // Overlapping floor markers: the first in `Scene::markers` order shows.
+    for m in scene.markers().filter(|m| m.on_floor()) {
         let (s, c) = m.yaw_deg.to_radians().sin_cos();
         let dx = x - m.position_m[0];
         let dy = y - m.position_m[1];
@@ -527,6 +529,109 @@ mod tests {
             let outside = pixel((b[2] + 3.0) as u32, v);
             assert_ne!(outside, pixel(u, v));
         }
+    }
+
+    /// The grey level OpenCV prints at (`mx`, `my`) m from the centre of a
+    /// marker of side `size_m` whose inner bits are `rows` (top row first,
+    /// '1' white), counting the quiet zone; `None` outside it.
+    fn printed_grey(rows: [&str; 4], size_m: f64, mx: f64, my: f64) -> Option<u8> {
+        let cell_m = size_m / 6.0;
+        // Cell column and row from the quiet zone's top-left cell (0) on.
+        let col = ((mx + 4.0 * cell_m) / cell_m).floor() as i64;
+        let row = ((4.0 * cell_m - my) / cell_m).floor() as i64;
+        match (col, row) {
+            (c, r) if !(0..8).contains(&c) || !(0..8).contains(&r) => None,
+            (0 | 7, _) | (_, 0 | 7) => Some(245),
+            (1 | 6, _) | (_, 1 | 6) => Some(15),
+            (c, r) => Some(if rows[r as usize - 2].as_bytes()[c as usize - 2] == b'1' {
+                245
+            } else {
+                15
+            }),
+        }
+    }
+
+    #[test]
+    fn board_markers_show_their_cells_and_the_nearest_one_wins() {
+        // A person off to the side; the floor marker (id 0) out of view under the camera.
+        let head = "name = \"t\"\nreference = \"thirds-row-3\"\n\
+            [[people]]\nposition_m = [2.5, 4.0]\nheight_m = 1.7\nwidth_m = 0.45\n";
+        let far_board = "[[extra_markers]]\nid = 1\nposition_m = [0.0, 3.0]\nheight_m = 1.2\n\
+            tilt_deg = 90.0\nsize_m = 0.5\n";
+        // DICT_4X4_50 id 1 (0x0f9a) and id 2 (0x332d), rows top first.
+        let id1 = ["0000", "1111", "1001", "1010"];
+        let id2 = ["0011", "0011", "0010", "1101"];
+        let k = Intrinsics::BEBOP2;
+        let pose = CameraPose {
+            position_world_m: [0.0, 0.0, 1.2],
+            yaw_rad: std::f64::consts::FRAC_PI_2,
+            tilt_rad: 0.0,
+        };
+        // Facing the camera, level with it: marker point (mx, my) at depth
+        // `depth_m` is world (mx, depth_m, 1.2 + my), camera (mx, −my, depth_m).
+        let pixel_of = |frame: &CameraFrame, mx: f64, my: f64, depth_m: f64| {
+            let u = (k.cx_px + k.fx_px * mx / depth_m).floor() as u32;
+            let v = (k.cy_px - k.fy_px * my / depth_m).floor() as u32;
+            let i = ((v * k.width_px + u) * 3) as usize;
+            [frame.bgr[i], frame.bgr[i + 1], frame.bgr[i + 2]]
+        };
+        let cell_m = 0.5 / 6.0;
+        // Sample points at the cell centres of the 8×8 cells (quiet zone included).
+        let centres: Vec<f64> = (0..8).map(|i| (f64::from(i) - 3.5) * cell_m).collect();
+
+        let scene = Scene::from_toml_str(&format!("{head}{far_board}")).unwrap();
+        let frame = render(&scene, &pose, &k, 0);
+        let mut dark_and_light = [0, 0];
+        for &mx in &centres {
+            for &my in &centres {
+                let grey = printed_grey(id1, 0.5, mx, my).unwrap();
+                assert_eq!(
+                    pixel_of(&frame, mx, my, 3.0),
+                    [grey; 3],
+                    "cell at ({mx}, {my})"
+                );
+                dark_and_light[usize::from(grey == 245)] += 1;
+            }
+        }
+        assert!(
+            dark_and_light[0] > 20 && dark_and_light[1] > 20,
+            "{dark_and_light:?}"
+        );
+        // The top-left border cell is dark, the quiet zone left of it light.
+        assert_eq!(pixel_of(&frame, -2.5 * cell_m, 2.5 * cell_m, 3.0), [15; 3]);
+        assert_eq!(pixel_of(&frame, -3.5 * cell_m, 2.5 * cell_m, 3.0), [245; 3]);
+        // Beside the board: the plain wall (bgr of [205, 200, 190]) behind it.
+        assert_eq!(pixel_of(&frame, 0.6, 0.0, 3.0), [190, 200, 205]);
+
+        // A smaller board in front of the first one hides its middle,
+        // though it is listed first (nearest wins, not last drawn).
+        let nearer = format!(
+            "{head}[[extra_markers]]\nid = 2\nposition_m = [0.0, 2.0]\nheight_m = 1.2\n\
+             tilt_deg = 90.0\nsize_m = 0.2\n{far_board}"
+        );
+        let frame = render(&Scene::from_toml_str(&nearer).unwrap(), &pose, &k, 0);
+        let mut differ = 0;
+        for &mx in &centres {
+            for &my in &centres {
+                // The far marker's cell centre, and where its ray meets the near board.
+                let (near_mx, near_my) = (mx * 2.0 / 3.0, my * 2.0 / 3.0);
+                let far = printed_grey(id1, 0.5, mx, my).unwrap();
+                let expected = printed_grey(id2, 0.2, near_mx, near_my).unwrap_or(far);
+                // Only where the point is over 0.1 near cell (≥ 0.9 px) from
+                // the near board's cell edges, so the pixel's cell is unambiguous.
+                let near_cell_m = 0.2 / 6.0;
+                let clear = |x: f64| ((x / near_cell_m).fract().abs() - 0.5).abs() < 0.4;
+                if clear(near_mx) && clear(near_my) {
+                    differ += usize::from(expected != far);
+                    assert_eq!(
+                        pixel_of(&frame, mx, my, 3.0),
+                        [expected; 3],
+                        "cell at ({mx}, {my})"
+                    );
+                }
+            }
+        }
+        assert!(differ > 5, "{differ}");
     }
 
     #[test]

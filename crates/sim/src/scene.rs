@@ -1,13 +1,14 @@
 //! Scenes: the simulated world a mission flies in, read from TOML.
 //!
 //! Contract: a scene file (`config/scenes/*.toml`, format in `docs/sim.md`)
-//! names standing people (floor position, height, width), the marker, the
-//! search box, the reference composition (a preset name or an inline table in
+//! names standing people (floor position, height, width), the marker and
+//! optional further markers (`[[extra_markers]]`, a marker map), the search box, the reference composition (a preset name or an inline table in
 //! the reference format), the detector's geometry and noise, an optional
 //! expected subject count and optional viewpoint-search settings. Parsing is
 //! strict (`deny_unknown_fields`) and validation rejects, with an error naming
-//! the field: no subjects, non-finite or out-of-range numbers, and a subject
-//! inside the search box or closer to it than `keep_out_m`. Pure: the caller
+//! the field: no subjects, non-finite or out-of-range numbers, two markers
+//! with one id, and a subject inside the search box or closer to it than
+//! `keep_out_m`. Pure: the caller
 //! reads files; built-in scenes are compiled in.
 
 use serde::{Deserialize, Serialize};
@@ -43,6 +44,11 @@ pub enum SceneError {
         distance_m: f64,
         keep_out_m: f64,
     },
+    #[error(
+        "scene field `{field}` = {id}: marker id {id} is already used by another marker \
+         (every marker of a scene needs its own id)"
+    )]
+    DuplicateMarkerId { field: String, id: u32 },
     #[error("scene field `search_box`: {0}")]
     SearchBox(#[source] skyframe_pso::PsoError),
     #[error("scene field `reference`: {0}")]
@@ -240,6 +246,9 @@ pub struct SceneFile {
     pub people: Vec<Person>,
     #[serde(default)]
     pub marker: Marker,
+    /// Further markers (`[[extra_markers]]`); with `marker`, the scene's marker map.
+    #[serde(default)]
+    pub extra_markers: Vec<Marker>,
     #[serde(default)]
     pub takeoff: Takeoff,
     #[serde(default)]
@@ -271,6 +280,8 @@ pub struct Scene {
     pub name: String,
     pub people: Vec<Person>,
     pub marker: Marker,
+    /// Further markers; [`Scene::markers`] gives all of them.
+    pub extra_markers: Vec<Marker>,
     pub takeoff: Takeoff,
     pub search_box: SearchBox,
     pub reference: Reference,
@@ -367,33 +378,16 @@ impl Scene {
                 });
             }
         }
-        if file.marker.id as usize >= crate::render::ARUCO_4X4_50_BITS.len() {
-            return out_of_range(
-                "marker.id",
-                f64::from(file.marker.id),
-                "DICT_4X4_50 has ids 0..49",
-            );
-        }
-        for (d, &v) in file.marker.position_m.iter().enumerate() {
-            finite(&format!("marker.position_m[{d}]"), v)?;
-        }
-        finite("marker.yaw_deg", file.marker.yaw_deg)?;
-        finite_non_negative("marker.height_m", file.marker.height_m)?;
-        finite("marker.tilt_deg", file.marker.tilt_deg)?;
-        if !(-90.0..=90.0).contains(&file.marker.tilt_deg) {
-            return out_of_range(
-                "marker.tilt_deg",
-                file.marker.tilt_deg,
-                "must be in [-90, 90] degrees (0 face up, 90 upright)",
-            );
-        }
-        finite("marker.size_m", file.marker.size_m)?;
-        if !(0.05..=2.0).contains(&file.marker.size_m) {
-            return out_of_range(
-                "marker.size_m",
-                file.marker.size_m,
-                "must be in [0.05, 2] m",
-            );
+        validate_marker("marker", &file.marker)?;
+        for (i, marker) in file.extra_markers.iter().enumerate() {
+            validate_marker(&format!("extra_markers[{i}]"), marker)?;
+            let mut earlier = std::iter::once(&file.marker).chain(&file.extra_markers[..i]);
+            if earlier.any(|m| m.id == marker.id) {
+                return Err(SceneError::DuplicateMarkerId {
+                    field: format!("extra_markers[{i}].id"),
+                    id: marker.id,
+                });
+            }
         }
         for (d, &v) in file.takeoff.position_m.iter().enumerate() {
             finite(&format!("takeoff.position_m[{d}]"), v)?;
@@ -429,6 +423,7 @@ impl Scene {
             name: file.name,
             people: file.people,
             marker: file.marker,
+            extra_markers: file.extra_markers,
             takeoff: file.takeoff,
             search_box,
             reference,
@@ -437,6 +432,11 @@ impl Scene {
             noise: file.noise,
             search,
         })
+    }
+
+    /// Every marker of the scene: `marker` first, then `extra_markers` in file order.
+    pub fn markers(&self) -> impl Iterator<Item = &Marker> {
+        std::iter::once(&self.marker).chain(&self.extra_markers)
     }
 
     /// The centroid of the people's floor positions (the yaw rule aims at it).
@@ -499,6 +499,37 @@ fn out_of_range<T>(field: &str, value: f64, reason: &'static str) -> Result<T, S
         value,
         reason,
     })
+}
+
+/// Checks one marker; `prefix` names it in errors (`marker`, `extra_markers[1]`).
+fn validate_marker(prefix: &str, marker: &Marker) -> Result<(), SceneError> {
+    if marker.id as usize >= crate::render::ARUCO_4X4_50_BITS.len() {
+        return out_of_range(
+            &format!("{prefix}.id"),
+            f64::from(marker.id),
+            "DICT_4X4_50 has ids 0..49",
+        );
+    }
+    for (d, &v) in marker.position_m.iter().enumerate() {
+        finite(&format!("{prefix}.position_m[{d}]"), v)?;
+    }
+    finite(&format!("{prefix}.yaw_deg"), marker.yaw_deg)?;
+    finite_non_negative(&format!("{prefix}.height_m"), marker.height_m)?;
+    let tilt_field = format!("{prefix}.tilt_deg");
+    finite(&tilt_field, marker.tilt_deg)?;
+    if !(-90.0..=90.0).contains(&marker.tilt_deg) {
+        return out_of_range(
+            &tilt_field,
+            marker.tilt_deg,
+            "must be in [-90, 90] degrees (0 face up, 90 upright)",
+        );
+    }
+    let size_field = format!("{prefix}.size_m");
+    finite(&size_field, marker.size_m)?;
+    if !(0.05..=2.0).contains(&marker.size_m) {
+        return out_of_range(&size_field, marker.size_m, "must be in [0.05, 2] m");
+    }
+    Ok(())
 }
 
 fn validate_detector(d: &DetectorConfig) -> Result<(), SceneError> {
@@ -575,6 +606,77 @@ width_m = 0.45
         let bad = format!("{MINIMAL}[marker]\nid = 50\n");
         let err = Scene::from_toml_str(&bad).unwrap_err();
         assert!(err.to_string().contains("marker.id"), "{err}");
+    }
+
+    const WALL_MARKER: &str = "[[extra_markers]]\nid = 1\nposition_m = [-0.65, 5.85]\n\
+        height_m = 2.6\ntilt_deg = 90.0\nsize_m = 0.7\n";
+
+    #[test]
+    fn an_extra_marker_parses_and_follows_the_marker() {
+        let text = format!("{MINIMAL}{WALL_MARKER}[[extra_markers]]\nid = 7\n");
+        let scene = Scene::from_toml_str(&text).unwrap();
+        let wall = Marker {
+            id: 1,
+            position_m: [-0.65, 5.85],
+            height_m: 2.6,
+            yaw_deg: 0.0,
+            tilt_deg: 90.0,
+            size_m: 0.7,
+        };
+        let unset = Marker {
+            id: 7,
+            ..Marker::default()
+        };
+        assert_eq!(scene.extra_markers, vec![wall, unset]);
+        let all: Vec<Marker> = scene.markers().copied().collect();
+        assert_eq!(all, vec![Marker::default(), wall, unset]);
+        assert!(!wall.on_floor());
+        // No `[[extra_markers]]`: the marker alone.
+        let alone = Scene::from_toml_str(MINIMAL).unwrap();
+        assert_eq!(alone.markers().count(), 1);
+    }
+
+    #[test]
+    fn a_marker_id_used_twice_is_rejected_with_the_id() {
+        // The default `[marker]` has id 0.
+        let text = format!("{MINIMAL}{}", WALL_MARKER.replace("id = 1", "id = 0"));
+        let err = Scene::from_toml_str(&text).unwrap_err();
+        assert!(
+            matches!(&err, SceneError::DuplicateMarkerId { id: 0, field } if field == "extra_markers[0].id"),
+            "{err}"
+        );
+        assert!(err.to_string().contains("marker id 0"), "{err}");
+        // Two extra markers with one id.
+        let text = format!("{MINIMAL}[marker]\nid = 3\n{WALL_MARKER}[[extra_markers]]\nid = 1\n");
+        let err = Scene::from_toml_str(&text).unwrap_err();
+        assert!(
+            matches!(&err, SceneError::DuplicateMarkerId { id: 1, field } if field == "extra_markers[1].id"),
+            "{err}"
+        );
+        assert!(err.to_string().contains("marker id 1"), "{err}");
+    }
+
+    #[test]
+    fn an_extra_marker_is_validated_by_its_own_field_names() {
+        let tilted = format!("{MINIMAL}{}", WALL_MARKER.replace("90.0", "95.0"));
+        let err = Scene::from_toml_str(&tilted).unwrap_err();
+        assert!(
+            matches!(&err, SceneError::OutOfRange { field, value, .. }
+                if field == "extra_markers[0].tilt_deg" && *value == 95.0),
+            "{err}"
+        );
+        let second = format!("{MINIMAL}{WALL_MARKER}[[extra_markers]]\nid = 2\nsize_m = 3.0\n");
+        let err = Scene::from_toml_str(&second).unwrap_err();
+        assert!(err.to_string().contains("extra_markers[1].size_m"), "{err}");
+        let nan = format!("{MINIMAL}{}", WALL_MARKER.replace("2.6", "nan"));
+        let err = Scene::from_toml_str(&nan).unwrap_err();
+        assert!(
+            err.to_string().contains("extra_markers[0].height_m"),
+            "{err}"
+        );
+        let id = format!("{MINIMAL}{}", WALL_MARKER.replace("id = 1", "id = 50"));
+        let err = Scene::from_toml_str(&id).unwrap_err();
+        assert!(err.to_string().contains("extra_markers[0].id"), "{err}");
     }
 
     #[test]
