@@ -70,7 +70,7 @@ pub struct Person {
     pub width_m: f64,
 }
 
-/// The ArUco marker (OpenCV DICT_4X4_50). By default flat on the floor,
+/// An ArUco marker (OpenCV DICT_4X4_50). By default flat on the floor,
 /// face up; with `height_m` and `tilt_deg` a board of its own, e.g. upright
 /// on the back wall (`tilt_deg = 90`: face towards the world's −y at yaw 0,
 /// printed top up). Its pose is `world_from_marker` =
