@@ -197,6 +197,21 @@ struct Flight {
 }
 
 /// Fly `skyframe run` against an emulator with `faults`.
+/// The daemon's `[[slam.extra_markers]]` for the scene's extra markers: the
+/// slam node knows the scene's whole marker map, as a real flight's would.
+fn extra_markers_toml(markers: &[skyframe_sim::scene::Marker]) -> String {
+    markers
+        .iter()
+        .map(|m| {
+            format!(
+                "[[slam.extra_markers]]\nid = {}\nsize_m = {}\nposition_m = [{}, {}, {}]\n\
+                 yaw_deg = {}\ntilt_deg = {}\n",
+                m.id, m.size_m, m.position_m[0], m.position_m[1], m.height_m, m.yaw_deg, m.tilt_deg
+            )
+        })
+        .collect()
+}
+
 /// Fly `skyframe run` against an emulator with `faults`; with `record`, the
 /// daemon records the flight to `recording_path(name)` for a post-mortem
 /// (`skyframe replay`, Foxglove).
@@ -205,6 +220,7 @@ fn fly(name: &str, faults: Faults, record: bool) -> Flight {
     let scene = Scene::builtin("three-people").unwrap();
     let box_ = scene.search_box;
     let marker = scene.marker;
+    let extra_markers = scene.extra_markers.clone();
     let truth = Arc::new(Mutex::new(Truth::default()));
     let world = Watched {
         drone: SimDrone::new(scene, DynamicsParams::default(), 2).unwrap(),
@@ -271,10 +287,13 @@ min_height_px = 120
 enabled = true
 marker_id = {id}
 marker_size_m = {size}
-marker_position_m = [{x}, {y}, 0.0]
+marker_position_m = [{x}, {y}, {z}]
 marker_yaw_deg = {yaw}
+marker_tilt_deg = {tilt}
+{extra_markers}
 [slam.tracker]
-marker_max_distance_m = 4.5
+# The scene's wall marker is 7 m from the take-off spot.
+marker_max_distance_m = 8.0
 # VO weighted ~17× less than the default: on two shared cores slam-lite
 # gets 5–10 frames a second and live VO drifts far beyond its modelled
 # 3 % per metre; at 0.15 the pose was up to 2.3 m off at a sigma of 0.33 m
@@ -288,7 +307,10 @@ vo_position_sigma_m = 0.5
         size = marker.size_m,
         x = marker.position_m[0],
         y = marker.position_m[1],
+        z = marker.height_m,
         yaw = marker.yaw_deg,
+        tilt = marker.tilt_deg,
+        extra_markers = extra_markers_toml(&extra_markers),
     );
     std::fs::File::create(&config)
         .and_then(|mut f| f.write_all(text.as_bytes()))

@@ -180,8 +180,8 @@ fn slam_node_tracks_sim_frames_along_a_path_in_the_search_box() {
         marker_max_distance_m: 4.5,
         ..PoseTrackerConfig::default()
     };
-    let node =
-        SlamNode::spawn(&instance, tracker, marker, CameraModel::BEBOP2_STREAM).expect("node");
+    let node = SlamNode::spawn(&instance, tracker, vec![marker], CameraModel::BEBOP2_STREAM)
+        .expect("node");
     let bus = Bus::new(&instance, "test").expect("bus");
     let frames = bus.frame_publisher().expect("frames");
     let telemetry = bus
@@ -262,4 +262,96 @@ fn slam_node_tracks_sim_frames_along_a_path_in_the_search_box() {
     assert!(worst_m < 0.10, "worst Tracking position error {worst_m} m");
     let done = node.stop().expect("stop");
     assert_eq!(done.results_published, frame_count);
+}
+
+/// slam-lite's config for one sim scene marker (floor or board).
+fn marker_config(m: &skyframe_sim::scene::Marker) -> MarkerConfig {
+    let (axes, centre) = m.world_from_marker();
+    let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+        Vector3::from(axes[0]),
+        Vector3::from(axes[1]),
+        Vector3::from(axes[2]),
+    ]));
+    MarkerConfig {
+        id: m.id as i32,
+        size_m: m.size_m,
+        world_from_marker: Isometry3::from_parts(
+            Translation3::new(centre[0], centre[1], centre[2]),
+            UnitQuaternion::from_rotation_matrix(&rotation),
+        ),
+        ..MarkerConfig::default()
+    }
+}
+
+/// three-people's wall marker from 45 views over the whole search box
+/// (level, facing the people): seen from 43 (measured: all but the two
+/// lowest front corners), its centre's bearing and range good to a few
+/// centimetres (worst 9.4 cm, at 7 m), while the full pose from it is off by
+/// decimetres (worst 46.5 cm) (a far, nearly fronto-parallel marker's rotation is its weak
+/// part) — why slam-lite fuses such a fix as a landmark (docs/slam-lite.md).
+#[test]
+fn the_wall_marker_is_seen_from_the_whole_box_and_its_centre_is_what_it_measures_well() {
+    let scene = Scene::builtin("three-people").expect("scene");
+    let markers: Vec<MarkerConfig> = scene.markers().map(marker_config).collect();
+    let wall_index = scene
+        .markers()
+        .position(|m| !m.on_floor())
+        .expect("three-people has a wall marker");
+    let k = Intrinsics::BEBOP2;
+    let locator =
+        MarkerLocator::with_markers(markers.clone(), CameraModel::BEBOP2_STREAM).expect("locator");
+    let wall = &markers[wall_index];
+    let (mut seen, mut total) = (0, 0);
+    let (mut worst_centre_m, mut worst_pose_m) = (0.0f64, 0.0f64);
+    let b = scene.search_box;
+    for fx in [0.0, 0.25, 0.5, 0.75, 1.0] {
+        for fy in [0.0, 0.5, 1.0] {
+            for fz in [0.0, 0.5, 1.0] {
+                total += 1;
+                let position = [
+                    b.min_m[0] + fx * (b.max_m[0] - b.min_m[0]),
+                    b.min_m[1] + fy * (b.max_m[1] - b.min_m[1]),
+                    b.min_m[2] + fz * (b.max_m[2] - b.min_m[2]),
+                ];
+                let pose = CameraPose {
+                    position_world_m: position,
+                    yaw_rad: scene.yaw_towards_subjects_rad(position),
+                    tilt_rad: 0.0,
+                };
+                let frame = render(&scene, &pose, &k, 0);
+                let fixes = locator.locate_all(&bgr_mat(&frame)).expect("locate");
+                let Some(fix) = fixes.iter().find(|f| f.marker_index == wall_index) else {
+                    eprintln!("{position:?}: wall marker not seen");
+                    continue;
+                };
+                seen += 1;
+                let truth = world_from_camera(&pose);
+                // The centre in the camera, from the truth, against the fix's.
+                let centre_camera_m = truth.inverse()
+                    * skyframe_slam_lite::nalgebra::Point3::from(
+                        wall.world_from_marker.translation.vector,
+                    );
+                let centre_error_m =
+                    (fix.camera_from_marker.translation.vector - centre_camera_m.coords).norm();
+                let pose_error_m =
+                    (fix.world_from_camera.translation.vector - truth.translation.vector).norm();
+                worst_centre_m = worst_centre_m.max(centre_error_m);
+                worst_pose_m = worst_pose_m.max(pose_error_m);
+            }
+        }
+    }
+    eprintln!(
+        "wall marker seen from {seen} of {total} views; worst centre error {:.1} cm, \
+         worst pose position error {:.1} cm",
+        100.0 * worst_centre_m,
+        100.0 * worst_pose_m
+    );
+    // Not from the two lowest front corners: there it is just above the
+    // picture.
+    assert!(seen >= total - 2, "seen from {seen} of {total}");
+    assert!(worst_centre_m < 0.12, "centre off by {worst_centre_m} m");
+    assert!(
+        worst_pose_m > 3.0 * worst_centre_m,
+        "the pose ({worst_pose_m} m) should be far worse than the centre ({worst_centre_m} m)"
+    );
 }
