@@ -81,6 +81,10 @@ pub struct PoseTrackerConfig {
     /// and the geometry (range, side, tilt; see `apply_marker_fix`), on top
     /// of `marker_position_sigma_m` and `marker_yaw_sigma_rad`.
     pub marker_corner_sigma_px: f64,
+    /// Marker fixes seen more obliquely than this (line of sight against the
+    /// face normal) are ignored: edge-on, as a floor marker from a drone on
+    /// the ground, the planar pose is meaningless, degrees.
+    pub marker_max_view_angle_deg: f64,
     /// Marker fixes whose corner reprojection RMS is above this are ignored, px.
     pub marker_max_reprojection_px: f64,
     /// Marker fixes from farther than this are ignored (their noise would
@@ -142,6 +146,7 @@ impl Default for PoseTrackerConfig {
             marker_position_sigma_m: 0.02,
             marker_yaw_sigma_rad: 0.01,
             marker_corner_sigma_px: 0.5,
+            marker_max_view_angle_deg: 80.0,
             marker_max_reprojection_px: 2.0,
             marker_max_distance_m: 2.5,
             marker_search_interval_frames: 1,
@@ -182,6 +187,7 @@ impl PoseTrackerConfig {
             ("marker_position_sigma_m", self.marker_position_sigma_m),
             ("marker_yaw_sigma_rad", self.marker_yaw_sigma_rad),
             ("marker_corner_sigma_px", self.marker_corner_sigma_px),
+            ("marker_max_view_angle_deg", self.marker_max_view_angle_deg),
             (
                 "marker_max_reprojection_px",
                 self.marker_max_reprojection_px,
@@ -216,6 +222,13 @@ impl PoseTrackerConfig {
                 field: "vo_drift_fraction",
                 expected: "in 0..=1",
                 value: self.vo_drift_fraction,
+            });
+        }
+        if self.marker_max_view_angle_deg > 90.0 {
+            return Err(SlamError::InvalidTrackerField {
+                field: "marker_max_view_angle_deg",
+                expected: "in (0, 90] degrees",
+                value: self.marker_max_view_angle_deg,
             });
         }
         if self.vo_max_rejections == 0 {
@@ -433,10 +446,18 @@ impl PoseTracker {
         let fixes = if search {
             self.frames_since_marker_search = 0;
             let mut fixes = self.locator.locate_all(&gray)?;
+            let min_view_cos = self.config.marker_max_view_angle_deg.to_radians().cos();
             fixes.retain(|fix| {
                 fix.reprojection_rms_px <= self.config.marker_max_reprojection_px
                     && fix.camera_from_marker.translation.vector.norm()
                         <= self.config.marker_max_distance_m
+                    && view_cos(fix) >= min_view_cos
+            });
+            // The best-measured fix first: it anchors, and the gate then
+            // holds the others to it.
+            fixes.sort_by(|a, b| {
+                self.marker_rotation_sigma_rad(a)
+                    .total_cmp(&self.marker_rotation_sigma_rad(b))
             });
             fixes
         } else {
@@ -590,6 +611,22 @@ impl PoseTracker {
         true
     }
 
+    /// The body-yaw error of a fix's rotation from its geometry (see
+    /// [`Self::apply_marker_fix`]), rad; ∞ for a fix of an unknown marker.
+    fn marker_rotation_sigma_rad(&self, fix: &crate::MarkerFix) -> f64 {
+        let Some(marker) = self.locator.markers().get(fix.marker_index) else {
+            return f64::INFINITY;
+        };
+        let side_m = marker.size_m;
+        let range_m = fix.camera_from_marker.translation.vector.norm();
+        let normal_world = marker.world_from_marker.rotation * Vector3::z();
+        let cos_tilt = normal_world.z.abs().min(1.0);
+        let sin_tilt = (1.0 - cos_tilt * cos_tilt).sqrt();
+        let in_plane_rad =
+            self.config.marker_corner_sigma_px * range_m / (self.camera.fx_px * side_m);
+        in_plane_rad * (cos_tilt + sin_tilt * range_m / side_m)
+    }
+
     /// Fuses a consistent marker fix, as a landmark or as a pose; refused
     /// when its NIS is above `marker_gate_chi2` while the pose is not Lost.
     ///
@@ -612,17 +649,12 @@ impl PoseTracker {
         };
         let side_m = marker.size_m;
         let range_m = fix.camera_from_marker.translation.vector.norm();
-        let normal_world = marker.world_from_marker.rotation * Vector3::z();
-        let cos_tilt = normal_world.z.abs().min(1.0);
-        let sin_tilt = (1.0 - cos_tilt * cos_tilt).sqrt();
-        let in_plane_rad = corner_sigma_px * range_m / (focal_px * side_m);
-        let geometric_yaw_sigma_rad = in_plane_rad * (cos_tilt + sin_tilt * range_m / side_m);
+        let geometric_yaw_sigma_rad = self.marker_rotation_sigma_rad(fix);
         let yaw_sigma_rad = self.config.marker_yaw_sigma_rad + geometric_yaw_sigma_rad;
-        let gate_chi2 = if self.state_at(t_ns) == TrackingState::Lost {
-            f64::INFINITY
-        } else {
-            self.config.marker_gate_chi2
-        };
+        // Also while Lost: the grown covariance opens the gate by itself,
+        // and a wild fix (a marker seen edge-on from the ground put a drone
+        // 7 m away) must not be taken because the pose is uncertain.
+        let gate_chi2 = self.config.marker_gate_chi2;
         let (_, _, fix_yaw) = fix.world_from_body.rotation.euler_angles();
         // The landmark's model is linearised in the heading: it needs the
         // heading within the yaw check's tolerance.
@@ -750,6 +782,19 @@ impl PoseTracker {
         } else {
             TrackingState::Tracking
         }
+    }
+}
+
+/// The cosine of the angle between a fix's line of sight and its marker's
+/// face normal (1 seen square-on, 0 edge-on).
+fn view_cos(fix: &crate::MarkerFix) -> f64 {
+    let to_marker = fix.camera_from_marker.translation.vector;
+    let normal = fix.camera_from_marker.rotation * Vector3::z();
+    let range_m = to_marker.norm();
+    if range_m > 0.0 {
+        (normal.dot(&to_marker) / range_m).abs()
+    } else {
+        0.0
     }
 }
 
