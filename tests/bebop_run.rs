@@ -419,7 +419,7 @@ fn report(name: &str, flight: &Flight) {
         l.contains(" phase")
             || l.contains("flight state")
             || l.contains("search ")
-            || l.contains("slam: pose now")
+            || l.contains("slam: ")
     }) {
         println!("{name}: {line}");
     }
@@ -689,4 +689,108 @@ fn slam_pose_holds_out_of_marker_view_on_rendered_frames() {
         "Tracking on {tracking} of {after_fix}"
     );
     assert!(worst_m < 0.6, "worst position error {worst_m} m");
+}
+
+/// slam-lite's tracker with the daemon's settings for three-people's marker
+/// map (the floor and the wall marker) on rendered frames of the take-off:
+/// from the floor at the take-off spot up to 1 m at 0.5 m/s, then a second
+/// of hover, 15 Hz frames, 5 Hz telemetry. The mission starts its search at
+/// the top, and flies only on a pose it can trust there.
+#[test]
+fn slam_pose_is_trusted_at_the_top_of_the_climb_on_the_marker_map() {
+    use skyframe_msgs::{TelemetryMsg, TrackingState};
+    use skyframe_perception::Frame;
+    use skyframe_sim::camera::{CameraPose, Intrinsics};
+    use skyframe_sim::render::render;
+    use skyframe_slam_lite::nalgebra::{
+        Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3,
+    };
+    use skyframe_slam_lite::{CameraModel, MarkerConfig, PoseTracker, PoseTrackerConfig};
+
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let scene = Scene::builtin("three-people").unwrap();
+    let markers: Vec<MarkerConfig> = scene
+        .markers()
+        .map(|m| {
+            let (axes, centre) = m.world_from_marker();
+            let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+                Vector3::from(axes[0]),
+                Vector3::from(axes[1]),
+                Vector3::from(axes[2]),
+            ]));
+            MarkerConfig {
+                id: m.id as i32,
+                size_m: m.size_m,
+                world_from_marker: Isometry3::from_parts(
+                    Translation3::new(centre[0], centre[1], centre[2]),
+                    UnitQuaternion::from_rotation_matrix(&rotation),
+                ),
+                ..MarkerConfig::default()
+            }
+        })
+        .collect();
+    let config = PoseTrackerConfig {
+        marker_max_distance_m: 8.0,
+        vo_position_sigma_m: 0.5,
+        ..PoseTrackerConfig::default()
+    };
+    let mut tracker =
+        PoseTracker::with_markers(config, CameraModel::BEBOP2_STREAM, markers).unwrap();
+    let [x, y] = scene.takeoff.position_m;
+    let yaw_rad = scene.takeoff.yaw_deg.to_radians();
+    let (rate_hz, climb_m_s) = (15.0, 0.5);
+    let mut last = None;
+    for k in 0..45u64 {
+        let t_s = k as f64 / rate_hz;
+        let z_m = (0.05 + climb_m_s * t_s).min(1.0);
+        let vz_m_s = if z_m < 1.0 { climb_m_s } else { 0.0 };
+        let t_ns = (t_s * 1e9) as u64;
+        if k.is_multiple_of(3) {
+            tracker
+                .push_telemetry(&TelemetryMsg {
+                    t_ns,
+                    yaw_rad: yaw_rad as f32,
+                    velocity_world_m_s: [0.0, 0.0, vz_m_s as f32],
+                    altitude_m: z_m as f32,
+                    flying_state: FlyingState::Flying as u8,
+                    battery_pct: 80,
+                    ..TelemetryMsg::default()
+                })
+                .unwrap();
+        }
+        let pose = CameraPose {
+            position_world_m: [x, y, z_m],
+            yaw_rad,
+            tilt_rad: 0.0,
+        };
+        let frame = render(&scene, &pose, &Intrinsics::BEBOP2, t_ns);
+        let image = Frame::from_bgr(frame.width_px, frame.height_px, &frame.bgr).unwrap();
+        let tracked = tracker.track(t_ns, image.mat()).unwrap();
+        let p = tracked.translation_m();
+        let sigma_m = tracked.covariance_diag[..3]
+            .iter()
+            .fold(0.0f64, |a, &b| a.max(b))
+            .sqrt();
+        println!(
+            "frame {k}: z {z_m:.2} m: {:?} from {:?}, ({:.2}, {:.2}, {:.2}) m, sigma {sigma_m:.3} m{}",
+            tracked.state,
+            tracked.source,
+            p[0],
+            p[1],
+            p[2],
+            if tracked.marker_rejected {
+                ", marker rejected"
+            } else {
+                ""
+            }
+        );
+        last = Some((tracked, p, sigma_m));
+    }
+    let (tracked, p, sigma_m) = last.unwrap();
+    let error_m = ((p[0] - x).powi(2) + (p[1] - y).powi(2) + (p[2] - 1.0).powi(2)).sqrt();
+    assert_eq!(tracked.state, TrackingState::Tracking, "sigma {sigma_m}");
+    assert!(
+        error_m < 3.0 * sigma_m.max(0.05),
+        "error {error_m} m at sigma {sigma_m} m"
+    );
 }

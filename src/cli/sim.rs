@@ -163,6 +163,7 @@ fn fly_recorded(
                 t_ns: frame.t_ns,
                 width_px: frame.width_px,
                 height_px: frame.height_px,
+                damaged_mb_rows: frame.damaged_mb_rows,
             };
             frames.publish(header, &frame.bgr)?;
         }

@@ -63,6 +63,13 @@ pub struct Bebop2Config {
     pub video: bool,
     /// Local RTP port offered in the handshake; 0 = any free port.
     pub video_port: u16,
+    /// Pictures more than this share concealed after packet loss are not
+    /// delivered (`video::VideoReceiverConfig::max_concealed_fraction`).
+    pub video_max_concealed_fraction: f32,
+    /// Pictures more than this share damaged, their own concealment and
+    /// what they inherit from damaged references, are not delivered
+    /// (`video::VideoReceiverConfig::max_damaged_fraction`; 1 = off).
+    pub video_max_damaged_fraction: f32,
     /// Session timing and failsafe thresholds.
     pub link: SessionConfig,
 }
@@ -78,6 +85,10 @@ impl Default for Bebop2Config {
             reconnect_after_ms: 5000,
             video: cfg!(feature = "video"),
             video_port: crate::handshake::CLIENT_STREAM_PORT,
+            // video::DEFAULT_MAX_CONCEALED_FRACTION (that module is behind
+            // the `video` feature; a test keeps the two equal).
+            video_max_concealed_fraction: 0.5,
+            video_max_damaged_fraction: 1.0,
             link: SessionConfig::default(),
         }
     }
@@ -102,6 +113,23 @@ impl Bebop2Config {
                 field: "video",
                 reason: "this build has no video (feature `video` off)".into(),
             });
+        }
+        for (field, value) in [
+            (
+                "video_max_concealed_fraction",
+                self.video_max_concealed_fraction,
+            ),
+            (
+                "video_max_damaged_fraction",
+                self.video_max_damaged_fraction,
+            ),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(DriverError::Config {
+                    field,
+                    reason: format!("{value} is not a share in [0, 1]"),
+                });
+            }
         }
         if self.discovery_port == 0 {
             return Err(DriverError::Config {
@@ -315,6 +343,8 @@ impl Bebop2 {
                 crate::video::VideoReceiverConfig {
                     bind: bind.ip(),
                     port: config.video_port,
+                    max_concealed_fraction: config.video_max_concealed_fraction,
+                    max_damaged_fraction: config.video_max_damaged_fraction,
                     ..crate::video::VideoReceiverConfig::default()
                 },
                 now_ns,
@@ -748,6 +778,22 @@ mod tests {
         assert_eq!(config.discovery_port, 44444);
         assert_eq!(config.d2c_port, 43210);
         assert!(config.validate().is_ok());
+        #[cfg(feature = "video")]
+        assert_eq!(
+            config.video_max_concealed_fraction,
+            crate::video::DEFAULT_MAX_CONCEALED_FRACTION
+        );
+        let bad_share = Bebop2Config {
+            video_max_damaged_fraction: 1.5,
+            ..config.clone()
+        };
+        assert!(matches!(
+            bad_share.validate(),
+            Err(DriverError::Config {
+                field: "video_max_damaged_fraction",
+                ..
+            })
+        ));
         let bad = Bebop2Config {
             reconnect_after_ms: 0,
             ..config

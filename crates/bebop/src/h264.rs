@@ -360,6 +360,13 @@ impl H264Decoder {
             concealed_mbs += span.end - span.start;
         }
         let damaged_mbs = self.damaged.iter().filter(|&&d| d).count();
+        let mbs_per_row = width.div_ceil(MB_SIDE_PX).max(1);
+        let damaged_mb_rows = self
+            .damaged
+            .iter()
+            .enumerate()
+            .filter(|(_, damaged)| **damaged)
+            .fold(0u32, |rows, (mb, _)| rows | 1 << (mb / mbs_per_row).min(31));
         // Both sides are ≤ the u32 maxima they were clamped to.
         Ok(Some(DecodedPicture {
             frame: CameraFrame {
@@ -367,6 +374,7 @@ impl H264Decoder {
                 width_px: out_width as u32,
                 height_px: out_height as u32,
                 bgr,
+                damaged_mb_rows,
             },
             concealed_fraction: (concealed_mbs as f64 / total_mbs as f64) as f32,
             damaged_fraction: (damaged_mbs as f64 / total_mbs as f64) as f32,
@@ -705,6 +713,7 @@ pub fn test_pattern(width_px: u32, height_px: u32, index: u32, t_ns: u64) -> Cam
         width_px,
         height_px,
         bgr,
+        damaged_mb_rows: 0,
     }
 }
 

@@ -171,6 +171,8 @@ pub struct Controller {
     predicted_velocity: Option<(u64, [f64; 3])>,
     fence_armed: bool,
     hold_point_m: Option<[f64; 3]>,
+    /// Home as the return flies to it, kept while it stays reachable.
+    home_target_m: Option<[f64; 3]>,
     last_fly_target_m: Option<[f64; 3]>,
     settle_target_m: Option<[f64; 3]>,
     settled_ticks: u32,
@@ -195,6 +197,7 @@ impl Controller {
             predicted_velocity: None,
             fence_armed: false,
             hold_point_m: None,
+            home_target_m: None,
             last_fly_target_m: None,
             settle_target_m: None,
             settled_ticks: 0,
@@ -288,6 +291,9 @@ impl Controller {
         if decision.action != Action::HoldPosition {
             self.hold_point_m = None;
         }
+        if decision.action != Action::ReturnHome {
+            self.home_target_m = None;
+        }
         let here = pose.map(|p| p.position_world_m);
         let target = match decision.action {
             Action::FlyToTarget => {
@@ -303,7 +309,17 @@ impl Controller {
                 self.hold_point_m
             }
             Action::ReturnHome => {
-                Some(reachable.clamp(self.cfg.search_box.clamp(self.cfg.failsafe.home_m)))
+                // Home clamped into the fence shrunk by the pose's sigma,
+                // which changes every tick: kept unless it has left that
+                // fence by more than the settle radius, since a moving
+                // target restarts the settling and the return would never
+                // end (it did not on the emulator, 49 s at home).
+                let home = reachable.clamp(self.cfg.search_box.clamp(self.cfg.failsafe.home_m));
+                let kept = self
+                    .home_target_m
+                    .filter(|kept| dist3(*kept, home) <= self.cfg.settle.radius_m);
+                self.home_target_m = Some(kept.unwrap_or(home));
+                self.home_target_m
             }
             Action::Ground | Action::TakeOff | Action::HoverAttitude | Action::Land => None,
         };

@@ -219,6 +219,62 @@ fn hold_point_and_home_aim_inside_the_shrunk_fence() {
     }
 }
 
+/// A return whose pose's sigma changes every tick keeps one home target (the
+/// shrunk fence moves it by centimetres, and a moving target would restart
+/// the settling forever), settles there and lands; a sigma that moves the
+/// clamped home by more than the settle radius moves the target.
+#[test]
+fn the_return_keeps_its_home_while_the_sigma_wobbles_and_lands() {
+    let cfg = ControlConfig::default();
+    let home_pose = |sigma_m: f64| pose_at(cfg.failsafe.home_m, sigma_m);
+    let mut c = searching(cfg, home_pose(0.1));
+    let mut targets = Vec::new();
+    let mut landed_at = None;
+    for i in 2..200u64 {
+        let t = Tick::at_index(i);
+        // 0.08..0.12 m: the shrunk fence's floor moves by ±4 cm per tick.
+        let sigma_m = 0.1 + 0.02 * if i % 2 == 0 { 1.0 } else { -1.0 };
+        let mut inp = inputs(t, home_pose(sigma_m), &[]);
+        if let Some(tel) = inp.telemetry.as_mut() {
+            tel.battery_pct = cfg.failsafe.battery_low_pct;
+        }
+        let out = c.step(t, &inp);
+        if out.state == FlightState::Return {
+            targets.push(out.diagnostics.position_target_m.unwrap());
+        }
+        if out.state == FlightState::Land {
+            landed_at = Some(i);
+            break;
+        }
+    }
+    assert!(!targets.is_empty());
+    assert!(targets.iter().all(|t| *t == targets[0]), "{targets:?}");
+    assert_eq!(
+        c.state(),
+        FlightState::Land,
+        "settled and landed (tick {landed_at:?})"
+    );
+    // A sigma jump that moves the clamped home by more than the radius: at
+    // σ 0.28 the shrunk floor is 0.5 + 0.15 + 0.56 = 1.21 m, home's 1.0 m
+    // moves up 0.21 m (radius 0.1 m).
+    let far = 0.28;
+    let mut c = searching(cfg, home_pose(0.0));
+    let mut step = |i: u64, sigma_m: f64| {
+        let t = Tick::at_index(i);
+        let mut inp = inputs(t, home_pose(sigma_m), &[]);
+        if let Some(tel) = inp.telemetry.as_mut() {
+            tel.battery_pct = cfg.failsafe.battery_low_pct;
+        }
+        c.step(t, &inp).diagnostics.position_target_m.unwrap()
+    };
+    let first = step(2, 0.0);
+    let moved = step(3, far);
+    assert!(
+        moved[2] > first[2] + cfg.settle.radius_m,
+        "{first:?} -> {moved:?}"
+    );
+}
+
 /// The breach rules compare the estimate with the geofence itself: a pose
 /// inside the geofence but outside the shrunk fence is flown back in by the
 /// MPC (no breach); a pose beyond the geofence brakes towards the shrunk

@@ -471,6 +471,9 @@ pub struct CameraFrameHeader {
     pub t_ns: u64,
     pub width_px: u32,
     pub height_px: u32,
+    /// `link::CameraFrame::damaged_mb_rows`: the bands of 16 pixel rows
+    /// damaged by lost video packets (bit r: band r; 0 = whole).
+    pub damaged_mb_rows: u32,
 }
 
 impl CameraFrameHeader {
@@ -641,6 +644,7 @@ mod tests {
             t_ns: 0,
             width_px: CAMERA_WIDTH_PX,
             height_px: CAMERA_HEIGHT_PX,
+            damaged_mb_rows: 0,
         };
         assert_eq!(full.payload_bytes(), Some(856 * 480 * 3));
         let too_big = CameraFrameHeader {
@@ -652,6 +656,7 @@ mod tests {
             t_ns: 0,
             width_px: u32::MAX,
             height_px: u32::MAX,
+            damaged_mb_rows: 0,
         };
         assert_eq!(overflow.payload_bytes(), None);
     }

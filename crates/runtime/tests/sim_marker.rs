@@ -226,6 +226,7 @@ fn slam_node_tracks_sim_frames_along_a_path_in_the_search_box() {
                     t_ns: tick.t_ns,
                     width_px: frame.width_px,
                     height_px: frame.height_px,
+                    damaged_mb_rows: 0,
                 },
                 &frame.bgr,
             )
@@ -284,10 +285,9 @@ fn marker_config(m: &skyframe_sim::scene::Marker) -> MarkerConfig {
 }
 
 /// three-people's wall marker from 45 views over the whole search box
-/// (level, facing the people): seen from 43 (measured: all but the two
-/// lowest front corners), its centre's bearing and range good to a few
-/// centimetres (worst 9.4 cm, at 7 m), while the full pose from it is off by
-/// decimetres (worst 46.5 cm) (a far, nearly fronto-parallel marker's rotation is its weak
+/// (level, facing the people): seen from all 45, its centre's bearing and
+/// range good to a few centimetres (measured worst 4.5 cm), while the full
+/// pose from it is off by decimetres (worst 56.3 cm) (a far, nearly fronto-parallel marker's rotation is its weak
 /// part) — why slam-lite fuses such a fix as a landmark (docs/slam-lite.md).
 #[test]
 fn the_wall_marker_is_seen_from_the_whole_box_and_its_centre_is_what_it_measures_well() {
@@ -346,10 +346,8 @@ fn the_wall_marker_is_seen_from_the_whole_box_and_its_centre_is_what_it_measures
         100.0 * worst_centre_m,
         100.0 * worst_pose_m
     );
-    // Not from the two lowest front corners: there it is just above the
-    // picture.
-    assert!(seen >= total - 2, "seen from {seen} of {total}");
-    assert!(worst_centre_m < 0.12, "centre off by {worst_centre_m} m");
+    assert_eq!(seen, total);
+    assert!(worst_centre_m < 0.08, "centre off by {worst_centre_m} m");
     assert!(
         worst_pose_m > 3.0 * worst_centre_m,
         "the pose ({worst_pose_m} m) should be far worse than the centre ({worst_centre_m} m)"

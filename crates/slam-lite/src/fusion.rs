@@ -64,10 +64,10 @@ pub struct VisionMeasurement {
 /// The marker seen as a landmark: where its centre lies from the body, in
 /// the body's level frame (the body frame turned by the telemetry's roll
 /// and pitch: x forward and level, z up), with the covariance of that
-/// offset, and the body's world yaw from the marker pose. A far marker's
-/// offset (its centre's bearing and range) is far better known than its
-/// rotation, from which a full marker pose takes the body's position: there
-/// a yaw error of θ moves the body by θ times the range.
+/// offset. A far marker's offset (its centre's bearing and range) is far
+/// better known than its rotation, from which a full marker pose takes the
+/// body's position: there a yaw error of θ moves the body by θ times the
+/// range.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MarkerLandmark {
     /// The marker's centre in the world, m.
@@ -76,9 +76,6 @@ pub struct MarkerLandmark {
     pub marker_from_body_level_m: Vector3<f64>,
     /// Covariance of `marker_from_body_level_m`, m².
     pub offset_covariance_m2: SMatrix<f64, 3, 3>,
-    /// The body's world yaw from the marker pose, and its noise.
-    pub yaw_rad: f64,
-    pub yaw_sigma_rad: f64,
 }
 
 /// What [`FusionFilter::update_vision_gated`] did with a vision pose.
@@ -262,12 +259,16 @@ impl FusionFilter {
         VisionUpdate { nis, applied }
     }
 
-    /// Applies a marker seen as a landmark at `t_ns`: h(x) = [R_z(ψ)ᵀ(m − p);
-    /// ψ] with ψ = ψ_tel + δ, so the filter splits the offset between the
-    /// position and the heading by their covariances. Refused when the NIS
-    /// of the offset (3 dof) against the prediction is above `gate_chi2`.
-    /// Needs telemetry (the level frame is the telemetry's roll and pitch);
-    /// without it, or before any position, use [`Self::update_vision_gated`].
+    /// Applies a marker seen as a landmark at `t_ns`: h(x) = R_z(ψ)ᵀ(m − p)
+    /// with ψ = ψ_tel + δ, a measurement of the position only. The heading
+    /// is not moved by it: its uncertainty is added to the offset's noise
+    /// (J σ_δ² Jᵀ, J = ∂h/∂δ). A landmark's bearing error, explained as a
+    /// heading error, would turn every telemetry velocity after it, and the
+    /// controller's corrections on such an estimate fly the drone away (a
+    /// lossy emulator flight went 4 m past the fence that way); δ is learnt
+    /// from marker poses. Refused when its NIS (3 dof) against the
+    /// prediction is above `gate_chi2`. Needs telemetry (the level frame is
+    /// the telemetry's roll and pitch).
     pub fn update_marker_landmark_gated(
         &mut self,
         t_ns: u64,
@@ -281,30 +282,19 @@ impl FusionFilter {
         let (ox, oy) = (offset_world.x, offset_world.y);
         // R_z(ψ)ᵀ·o and its derivatives by p and δ.
         let predicted = Vector3::new(c * ox + s * oy, -s * ox + c * oy, offset_world.z);
-        let mut h = SMatrix::<f64, 4, 7>::zeros();
+        let mut h = SMatrix::<f64, 3, 7>::zeros();
         h[(0, 0)] = -c;
         h[(0, 1)] = -s;
         h[(1, 0)] = s;
         h[(1, 1)] = -c;
         h[(2, 2)] = -1.0;
-        h[(0, 6)] = -s * ox + c * oy;
-        h[(1, 6)] = -c * ox - s * oy;
-        h[(3, 6)] = 1.0;
-        let mut r = SMatrix::<f64, 4, 4>::zeros();
-        r.fixed_view_mut::<3, 3>(0, 0)
-            .copy_from(&landmark.offset_covariance_m2);
-        r[(3, 3)] = landmark.yaw_sigma_rad.powi(2);
-        let offset_innovation = landmark.marker_from_body_level_m - predicted;
-        let innovation = SVector::<f64, 4>::new(
-            offset_innovation.x,
-            offset_innovation.y,
-            offset_innovation.z,
-            wrap_angle(landmark.yaw_rad - psi),
-        );
-        let h_offset = h.fixed_view::<3, 7>(0, 0);
-        let s_offset = h_offset * self.p * h_offset.transpose() + landmark.offset_covariance_m2;
-        let nis = s_offset.try_inverse().map_or(f64::INFINITY, |s_inv| {
-            (offset_innovation.transpose() * s_inv * offset_innovation)[0]
+        let by_heading = Vector3::new(-s * ox + c * oy, -c * ox - s * oy, 0.0);
+        let r =
+            landmark.offset_covariance_m2 + by_heading * by_heading.transpose() * self.p[(6, 6)];
+        let innovation = landmark.marker_from_body_level_m - predicted;
+        let s_innovation = h * self.p * h.transpose() + r;
+        let nis = s_innovation.try_inverse().map_or(f64::INFINITY, |s_inv| {
+            (innovation.transpose() * s_inv * innovation)[0]
         });
         let applied = !self.has_position || nis <= gate_chi2;
         if applied {
@@ -477,13 +467,11 @@ mod tests {
             marker_world_m,
             marker_from_body_level_m: level,
             offset_covariance_m2: SMatrix::<f64, 3, 3>::identity() * sigma_m.powi(2),
-            yaw_rad,
-            yaw_sigma_rad: 0.05,
         }
     }
 
     #[test]
-    fn a_marker_landmark_moves_the_position_and_the_heading_by_their_covariances() {
+    fn a_marker_landmark_moves_the_position_and_is_gated() {
         let yaw = std::f64::consts::FRAC_PI_2;
         let mut filter = FusionFilter::new(NOISE);
         filter.update_telemetry(&telemetry(0, yaw, [0.0; 3], 1.0));
@@ -512,7 +500,7 @@ mod tests {
             assert!(update.applied, "{update:?}");
         }
         let p = filter.position_m();
-        assert!((p.x - 0.1).abs() < 0.02 && p.y.abs() < 0.02, "{p}");
+        assert!((p.x - 0.1).abs() < 0.03 && p.y.abs() < 0.02, "{p}");
         assert!(filter.position_sigma_m() < sigma_before, "{filter:?}");
         assert!(update.nis < 3.0, "{update:?}");
         // A landmark 2 m off is refused by the gate and changes nothing
@@ -529,10 +517,11 @@ mod tests {
     }
 
     #[test]
-    fn a_marker_landmark_off_in_bearing_turns_an_uncertain_heading() {
-        // Position pinned by a near pose; heading from the telemetry with δ
-        // unknown to ~6°: a landmark seen 3° to the left of where the
-        // estimate expects it is mostly a heading error.
+    fn a_marker_landmark_leaves_the_heading_alone_and_counts_its_uncertainty() {
+        // Heading from a pose with δ known to ~6°: a landmark seen 3° to the
+        // left of where the estimate expects it moves the position, not δ,
+        // and its NIS is small because the heading's 6° at 6 m (0.6 m)
+        // covers the 0.3 m it is off.
         let mut filter = FusionFilter::new(NOISE);
         filter.update_telemetry(&telemetry(0, 0.0, [0.0; 3], 1.0));
         filter.update_vision(
@@ -545,17 +534,8 @@ mod tests {
         let delta_before = filter.x[6];
         let turned = wall_landmark([0.0, 0.0, 1.0], std::f64::consts::FRAC_PI_2 + 0.05, 0.01);
         let update = filter.update_marker_landmark_gated(1, &turned, 25.0);
-        assert!(update.applied, "{update:?}");
-        let turned_by = filter.x[6] - delta_before;
-        assert!(
-            turned_by > 0.03 && turned_by < 0.06,
-            "δ turned by {turned_by}"
-        );
-        assert!(
-            filter.position_m().x.abs() < 0.15,
-            "{}",
-            filter.position_m()
-        );
+        assert!(update.applied && update.nis < 1.0, "{update:?}");
+        assert_eq!(filter.x[6], delta_before, "δ moved");
     }
 
     fn telemetry(t_ns: u64, yaw_rad: f64, velocity: [f64; 3], altitude_m: f64) -> TelemetrySample {

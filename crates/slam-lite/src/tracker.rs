@@ -436,6 +436,21 @@ impl PoseTracker {
     /// The pose for the frame captured at `t_ns` (8-bit BGR or gray, the
     /// camera's size). Errors: wrong image size or type, an OpenCV failure.
     pub fn track(&mut self, t_ns: u64, image: &Mat) -> Result<TrackedPose, SlamError> {
+        self.track_damaged(t_ns, image, 0)
+    }
+
+    /// [`Self::track`] on a picture of which lost video packets damaged the
+    /// bands of 16 pixel rows in `damaged_mb_rows` (bit r: band r, bit 31
+    /// also every band below; `CameraFrameHeader::damaged_mb_rows`). A
+    /// marker whose corners, with a band of margin, touch a damaged band is
+    /// not used: concealment copies an older picture's blocks into it, and
+    /// such a fix was seen 0.7 m off in range.
+    pub fn track_damaged(
+        &mut self,
+        t_ns: u64,
+        image: &Mat,
+        damaged_mb_rows: u32,
+    ) -> Result<TrackedPose, SlamError> {
         let gray = to_gray(image)?;
         // OpenCV already spreads ORB and the marker search over both cores
         // (parallel_for_); running the two side by side measured no faster
@@ -452,6 +467,7 @@ impl PoseTracker {
                     && fix.camera_from_marker.translation.vector.norm()
                         <= self.config.marker_max_distance_m
                     && view_cos(fix) >= min_view_cos
+                    && !touches_damaged_rows(fix, damaged_mb_rows)
             });
             // The best-measured fix first: it anchors, and the gate then
             // holds the others to it.
@@ -655,7 +671,6 @@ impl PoseTracker {
         // and a wild fix (a marker seen edge-on from the ground put a drone
         // 7 m away) must not be taken because the pose is uncertain.
         let gate_chi2 = self.config.marker_gate_chi2;
-        let (_, _, fix_yaw) = fix.world_from_body.rotation.euler_angles();
         // The landmark's model is linearised in the heading: it needs the
         // heading within the yaw check's tolerance.
         let heading_known =
@@ -692,8 +707,6 @@ impl PoseTracker {
                         offset_covariance_m2: rotation.matrix()
                             * camera_covariance
                             * rotation.matrix().transpose(),
-                        yaw_rad: fix_yaw,
-                        yaw_sigma_rad,
                     },
                     gate_chi2,
                 );
@@ -783,6 +796,25 @@ impl PoseTracker {
             TrackingState::Tracking
         }
     }
+}
+
+/// Whether a fix's corners, one 16-pixel band of margin either side, lie in
+/// a damaged band of `damaged_mb_rows`.
+fn touches_damaged_rows(fix: &crate::MarkerFix, damaged_mb_rows: u32) -> bool {
+    if damaged_mb_rows == 0 {
+        return false;
+    }
+    let (top_px, bottom_px) = fix
+        .corners_px
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(top, bottom), c| {
+            (top.min(c[1]), bottom.max(c[1]))
+        });
+    // Corners lie inside the picture, so the bands are small and finite.
+    let first = ((top_px / 16.0).floor() as i64 - 1).clamp(0, 31) as u32;
+    let last = ((bottom_px / 16.0).floor() as i64 + 1).clamp(0, 31) as u32;
+    let span = (first..=last).fold(0u32, |bits, band| bits | 1 << band);
+    span & damaged_mb_rows != 0
 }
 
 /// The cosine of the angle between a fix's line of sight and its marker's

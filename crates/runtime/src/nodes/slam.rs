@@ -39,7 +39,8 @@ pub fn lost_pose(t_ns: u64) -> Pose {
 /// What the node thread hands to the tracking thread.
 #[derive(Default)]
 struct Slot {
-    frame: Option<(u64, Frame)>,
+    /// Capture time, damaged macroblock rows, the frame.
+    frame: Option<(u64, u32, Frame)>,
     telemetry: Vec<TelemetryMsg>,
     dropped_frames: u64,
     stop: bool,
@@ -95,9 +96,11 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
                 tracing::warn!(t_ns = sample.t_ns, %error, "slam: telemetry skipped");
             }
         }
-        let frame_t_ns = frame.as_ref().map(|(t_ns, _)| *t_ns);
+        let frame_t_ns = frame.as_ref().map(|(t_ns, _, _)| *t_ns);
         let tracked = match frame {
-            Some((t_ns, frame)) => tracker.track(t_ns, frame.mat()),
+            Some((t_ns, damaged_mb_rows, frame)) => {
+                tracker.track_damaged(t_ns, frame.mat(), damaged_mb_rows)
+            }
             None => {
                 let newest_ns = telemetry.iter().map(|sample| sample.t_ns).max();
                 // Before the first tracked frame there is nothing to predict.
@@ -290,7 +293,7 @@ impl BesideLoop for SlamNode {
                 busy = true;
                 counters.received(header.t_ns);
                 match Frame::from_bgr(header.width_px, header.height_px, &bgr) {
-                    Ok(frame) => Some((header.t_ns, frame)),
+                    Ok(frame) => Some((header.t_ns, header.damaged_mb_rows, frame)),
                     Err(error) => {
                         counters.frame_error();
                         tracing::warn!(t_ns = header.t_ns, %error, "slam: unusable frame");
@@ -305,7 +308,7 @@ impl BesideLoop for SlamNode {
             let mut slot = lock(&self.shared);
             slot.telemetry.extend(telemetry);
             if let Some(frame) = frame
-                && let Some((dropped_t_ns, _)) = slot.frame.replace(frame)
+                && let Some((dropped_t_ns, _, _)) = slot.frame.replace(frame)
             {
                 slot.dropped_frames += 1;
                 let dropped = slot.dropped_frames;
