@@ -17,12 +17,15 @@
 //! older than the filter's time is applied at the filter's time. At most
 //! [`MAX_QUEUED_TELEMETRY`] samples wait; older ones are dropped first.
 //!
-//! Each frame: the marker is searched (while the previous frame's VO pose
-//! was good, only every `marker_search_interval_frames`-th frame); visual
-//! odometry (ORB, [`crate::vo`])
-//! tracks its map, re-anchored to the marker whenever the marker is in view;
-//! the fusion filter ([`crate::fusion`]) takes the marker pose if there is
-//! one, else the VO pose, after the queued telemetry. A VO pose whose
+//! Each frame: the markers of the marker map are searched (while the
+//! previous frame's VO pose was good, only every
+//! `marker_search_interval_frames`-th frame); each fix seen, checked
+//! (reprojection, distance, view angle, damaged rows, tilt and yaw against
+//! the telemetry, then the filter's gate), enters the fusion filter
+//! ([`crate::fusion`]) as a pose or, a far marker whose rotation is its weak
+//! part, as a landmark, with noise from its geometry; visual odometry (ORB,
+//! [`crate::vo`]) tracks its map, re-anchored whenever a fix was used, and
+//! its pose enters the filter when no fix did, after the queued telemetry. A VO pose whose
 //! innovation against the filter is beyond `vision_gate_chi2` is rejected
 //! (after `vo_max_rejections` in a row VO rebuilds its map from the
 //! filter's pose); an accepted one counts its drift, `vo_drift_fraction` of
@@ -102,10 +105,11 @@ pub struct PoseTrackerConfig {
     /// under the filter's position sigma while only VO holds the pose: VO's
     /// drift is correlated, so repeated VO poses must not average it away.
     pub vo_drift_fraction: f64,
-    /// Marker fixes whose normalised innovation squared (position, 3 dof)
-    /// against the filter is above this are not used while the pose is not
-    /// Lost (25: beyond the 99.99 % point; a wrong fix — the planar pose's
-    /// mirror solution, a concealed video slice — can be metres off).
+    /// Marker fixes whose normalised innovation squared (position or the
+    /// landmark's offset, 3 dof) against the filter is above this are not
+    /// used, also while Lost (25: beyond the 99.99 % point; a wrong fix — the
+    /// planar pose's mirror solution, a concealed video slice, a marker seen
+    /// edge-on — can be metres off).
     pub marker_gate_chi2: f64,
     /// Marker fixes whose body roll or pitch differs from the telemetry's by
     /// more than this are not used (the mirror solution of a far, oblique
