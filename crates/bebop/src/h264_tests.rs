@@ -217,6 +217,12 @@ mod corrupt {
     }
 }
 
+/// The first macroblock the lost slice held when the kept slice 0 and it
+/// shared a stretch of `stretch_mbs`: the kept one gets the first half.
+fn expected_first_concealed_mb(stretch_mbs: u32) -> u32 {
+    stretch_mbs.div_ceil(2)
+}
+
 #[test]
 fn a_picture_that_lost_a_slice_comes_out_concealed_and_tagged() {
     let settings = EncoderSettings {
@@ -271,6 +277,7 @@ fn a_picture_that_lost_a_slice_comes_out_concealed_and_tagged() {
                     (picture.concealed_fraction, picture.damaged_fraction),
                     (0.0, 0.0)
                 );
+                assert_eq!(picture.frame.damaged_mb_rows, 0);
                 assert!(!picture.error_concealed);
             }
             2 => {
@@ -285,12 +292,21 @@ fn a_picture_that_lost_a_slice_comes_out_concealed_and_tagged() {
                     "{estimate} MBs"
                 );
                 assert_eq!(picture.damaged_fraction, picture.concealed_fraction);
+                // Macroblocks expected..stretch, 16 to a row: those rows.
+                let first_row = expected_first_concealed_mb(*stretch_mbs) / 16;
+                let last_row = (stretch_mbs - 1) / 16;
+                let rows = (first_row..=last_row).fold(0u32, |bits, r| bits | 1 << r);
+                assert_eq!(picture.frame.damaged_mb_rows, rows, "{rows:#b}");
             }
             _ => {
                 // Its own slices all came; its reference's damage carries on.
                 assert!(*psnr > 15.0, "frame {i}: {psnr:.1} dB");
                 assert_eq!(picture.concealed_fraction, 0.0);
                 assert_eq!(picture.damaged_fraction, pictures[2].1.damaged_fraction);
+                assert_eq!(
+                    picture.frame.damaged_mb_rows,
+                    pictures[2].1.frame.damaged_mb_rows
+                );
                 assert!(picture.error_concealed);
             }
         }

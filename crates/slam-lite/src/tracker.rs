@@ -1092,6 +1092,31 @@ mod tests {
     }
 
     #[test]
+    fn a_marker_fix_is_refused_only_where_the_damage_is() {
+        // Corners from 40 to 90 px down: bands 2..=5, with margin 1..=6.
+        let fix = crate::MarkerFix {
+            marker_index: 0,
+            world_from_camera: Isometry3::identity(),
+            world_from_body: Isometry3::identity(),
+            camera_from_marker: Isometry3::identity(),
+            corners_px: [[100.0, 40.0], [160.0, 41.0], [161.0, 90.0], [99.0, 89.0]],
+            reprojection_rms_px: 0.1,
+        };
+        assert!(!touches_damaged_rows(&fix, 0));
+        assert!(!touches_damaged_rows(&fix, 1 << 0 | 1 << 7 | 1 << 29));
+        for band in 1..=6 {
+            assert!(touches_damaged_rows(&fix, 1 << band), "band {band}");
+        }
+        // Bit 31 stands for band 31 and below: a marker at the bottom of a
+        // tall picture touches it.
+        let low = crate::MarkerFix {
+            corners_px: [[0.0, 700.0], [10.0, 700.0], [10.0, 710.0], [0.0, 710.0]],
+            ..fix
+        };
+        assert!(touches_damaged_rows(&low, 1 << 31));
+    }
+
+    #[test]
     fn before_any_fix_the_state_is_lost() {
         let camera = CameraModel::BEBOP2_STREAM;
         let mut tracker = PoseTracker::new(
