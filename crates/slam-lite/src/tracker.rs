@@ -315,6 +315,11 @@ impl TrackedPose {
     }
 }
 
+/// The pitch a landmark's level frame can be off by because the telemetry
+/// attitude is sampled at 5 Hz and held (a Bebop braking or accelerating
+/// pitches up to its max tilt within that time), rad: 0.1 rad ≈ 6°.
+const LANDMARK_PITCH_LAG_SIGMA_RAD: f64 = 0.1;
+
 /// How a marker fix entered the filter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum MarkerUse {
@@ -703,14 +708,20 @@ impl PoseTracker {
                     range_sigma_m.powi(2),
                 ));
                 let rotation = level_from_camera.to_rotation_matrix();
+                let mut offset_covariance_m2 =
+                    rotation.matrix() * camera_covariance * rotation.matrix().transpose();
+                // The level frame is the newest telemetry's pitch, up to a
+                // 5 Hz sample old: a braking drone pitches several degrees
+                // in that time, and each degree moves a marker 7 m away by
+                // 12 cm in height (on the emulator the pose's height jumped
+                // 0.4 m). Telemetry's altitude measures height better.
+                offset_covariance_m2[(2, 2)] += (range_m * LANDMARK_PITCH_LAG_SIGMA_RAD).powi(2);
                 let update = self.filter.update_marker_landmark_gated(
                     t_ns,
                     &MarkerLandmark {
                         marker_world_m: marker.world_from_marker.translation.vector,
                         marker_from_body_level_m: level_from_body * marker_body_m.coords,
-                        offset_covariance_m2: rotation.matrix()
-                            * camera_covariance
-                            * rotation.matrix().transpose(),
+                        offset_covariance_m2,
                     },
                     gate_chi2,
                 );
