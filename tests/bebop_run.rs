@@ -1,8 +1,9 @@
 //! `skyframe run` on the Bebop backend against the emulator, on loopback:
 //! the whole daemon (loop, mission, perception and slam-lite nodes on the
 //! decoded video, the Bebop 2 driver) flies the emulated drone over the
-//! real protocol. The slam node is given the scene's marker (0.45 m at
-//! (−0.65, 2.5)), as a real flight would be.
+//! real protocol. The slam node is given the scene's marker map (the 0.45 m
+//! floor marker at (−0.65, 2.5) and the 0.7 m wall marker), as a real
+//! flight would be.
 //!
 //! What CI asserts, on a clean link, with 20 % packet loss and across link
 //! cuts: the daemon takes off, flies, and ends safely — landed, `Done`, no
@@ -14,10 +15,10 @@
 //! `whole_photo_mission_on_the_emulator_also_with_loss` asserts exactly that
 //! and is `#[ignore]`d, so CI stays a true signal while the gap is open. Run
 //! it with `cargo test --test bebop_run -- --ignored`. Measured
-//! (docs/bebop.md): the clean flight re-anchors on the marker and passed 7
-//! of 9 times, but one flew 4.2 m past the fence on a wrong pose; no lossy
-//! flight passed (its pose grows uncertain before a marker fix comes and the
-//! failsafe lands it, or it ends just past the fence).
+//! (docs/bebop.md), over the last 6 pairs: clean 5 of 6 passed (most of them
+//! swung around home until the mission cap landed them); no lossy flight
+//! passed (4 had no usable pose at the top of the climb and the failsafe
+//! landed them, 2 ended 0.23–0.30 m past the fence).
 //!
 //! Every flight also checks the daemon's pose against the truth: the test
 //! subscribes to the daemon's pose topic on its iceoryx2 bus and, while the
@@ -532,7 +533,7 @@ fn skyframe_run_flies_on_the_emulator_and_ends_safely_also_with_loss() {
 }
 
 #[test]
-#[ignore = "issue #5 open: 7 of 9 clean flights pass, 1 flew away on a wrong pose; no lossy flight passes yet (docs/bebop.md)"]
+#[ignore = "issue #5 open: clean 5 of 6 pass, no lossy flight does yet (docs/bebop.md)"]
 fn whole_photo_mission_on_the_emulator_also_with_loss() {
     let (clean, lossy) = fly_clean_and_lossy(true);
     assert_photo_mission(&clean);
