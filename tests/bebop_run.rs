@@ -574,6 +574,28 @@ fn skyframe_run_ends_safely_across_a_link_cut() {
     assert_ended_safely(&cut_landing);
 }
 
+/// slam-lite's config for one of a sim scene's markers (floor or board).
+fn marker_config(m: &skyframe_sim::scene::Marker) -> skyframe_slam_lite::MarkerConfig {
+    use skyframe_slam_lite::nalgebra::{
+        Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3,
+    };
+    let (axes, centre) = m.world_from_marker();
+    let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+        Vector3::from(axes[0]),
+        Vector3::from(axes[1]),
+        Vector3::from(axes[2]),
+    ]));
+    skyframe_slam_lite::MarkerConfig {
+        id: m.id as i32,
+        size_m: m.size_m,
+        world_from_marker: Isometry3::from_parts(
+            Translation3::new(centre[0], centre[1], centre[2]),
+            UnitQuaternion::from_rotation_matrix(&rotation),
+        ),
+        ..skyframe_slam_lite::MarkerConfig::default()
+    }
+}
+
 /// slam-lite's tracker (the daemon's `[slam]` settings for this scene) on
 /// rendered three-people frames at 15 Hz along a 7 m path through the
 /// search box at 0.4 m/s, with 5 Hz telemetry: low and rear (marker in
@@ -585,24 +607,12 @@ fn slam_pose_holds_out_of_marker_view_on_rendered_frames() {
     use skyframe_perception::Frame;
     use skyframe_sim::camera::{CameraPose, Intrinsics};
     use skyframe_sim::render::render;
-    use skyframe_slam_lite::nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-    use skyframe_slam_lite::{
-        CameraModel, MarkerConfig, PoseSource, PoseTracker, PoseTrackerConfig,
-    };
+    use skyframe_slam_lite::{CameraModel, PoseSource, PoseTracker, PoseTrackerConfig};
 
     // Not beside a real-time flight: both would be slower.
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
-    let m = &scene.marker;
-    let marker = MarkerConfig {
-        id: m.id as i32,
-        size_m: m.size_m,
-        world_from_marker: Isometry3::from_parts(
-            Translation3::new(m.position_m[0], m.position_m[1], 0.0),
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), m.yaw_deg.to_radians()),
-        ),
-        ..MarkerConfig::default()
-    };
+    let marker = marker_config(&scene.marker);
     let config = PoseTrackerConfig {
         marker_max_distance_m: 4.5,
         ..PoseTrackerConfig::default()
@@ -703,33 +713,11 @@ fn slam_pose_is_trusted_at_the_top_of_the_climb_on_the_marker_map() {
     use skyframe_perception::Frame;
     use skyframe_sim::camera::{CameraPose, Intrinsics};
     use skyframe_sim::render::render;
-    use skyframe_slam_lite::nalgebra::{
-        Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3,
-    };
     use skyframe_slam_lite::{CameraModel, MarkerConfig, PoseTracker, PoseTrackerConfig};
 
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
-    let markers: Vec<MarkerConfig> = scene
-        .markers()
-        .map(|m| {
-            let (axes, centre) = m.world_from_marker();
-            let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
-                Vector3::from(axes[0]),
-                Vector3::from(axes[1]),
-                Vector3::from(axes[2]),
-            ]));
-            MarkerConfig {
-                id: m.id as i32,
-                size_m: m.size_m,
-                world_from_marker: Isometry3::from_parts(
-                    Translation3::new(centre[0], centre[1], centre[2]),
-                    UnitQuaternion::from_rotation_matrix(&rotation),
-                ),
-                ..MarkerConfig::default()
-            }
-        })
-        .collect();
+    let markers: Vec<MarkerConfig> = scene.markers().map(marker_config).collect();
     let config = PoseTrackerConfig {
         marker_max_distance_m: 8.0,
         vo_position_sigma_m: 0.5,

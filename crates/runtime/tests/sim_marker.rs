@@ -74,20 +74,6 @@ fn world_from_camera(pose: &CameraPose) -> Isometry3<f64> {
     )
 }
 
-/// slam-lite's marker config for the scene's marker (flat, face up).
-fn scene_marker_config(scene: &Scene) -> MarkerConfig {
-    let m = &scene.marker;
-    MarkerConfig {
-        id: m.id as i32,
-        size_m: m.size_m,
-        world_from_marker: Isometry3::from_parts(
-            Translation3::new(m.position_m[0], m.position_m[1], 0.0),
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), m.yaw_deg.to_radians()),
-        ),
-        ..MarkerConfig::default()
-    }
-}
-
 fn bgr_mat(frame: &skyframe_msgs::link::CameraFrame) -> Mat {
     let flat = Mat::from_slice(&frame.bgr).expect("mat");
     flat.reshape(3, frame.height_px as i32)
@@ -100,7 +86,7 @@ fn bgr_mat(frame: &skyframe_msgs::link::CameraFrame) -> Mat {
 fn marker_locator_finds_the_sim_marker_at_the_sim_camera_pose() {
     let scene = Scene::builtin("three-people").expect("scene");
     let k = Intrinsics::BEBOP2;
-    let marker = scene_marker_config(&scene);
+    let marker = marker_config(&scene.marker);
     let mut worst = (0.0f64, 0.0f64);
     // Views from the part of the search box that sees the marker, level and
     // tilted, looking along +y and turned a little.
@@ -172,7 +158,7 @@ fn slam_node_tracks_sim_frames_along_a_path_in_the_search_box() {
         NEXT.fetch_add(1, Ordering::SeqCst)
     );
     let scene = Scene::builtin("three-people").expect("scene");
-    let marker = scene_marker_config(&scene);
+    let marker = marker_config(&scene.marker);
     // The marker is 2.9-3.4 m away on this path: the default 2.5 m bound is
     // for the 0.20 m default marker; the scene's 0.45 m one is as many pixels
     // wide at 2.25 times that distance.
