@@ -3,7 +3,10 @@
 //! Contract: [`Observer`] fuses the 30 Hz marker pose (position, yaw) with the
 //! 5 Hz telemetry (velocity, attitude) and a prediction from the commanded
 //! tilt through the documented dynamics model between telemetry samples; the
-//! control crate's controller flies on its estimate. Pure.
+//! control crate's controller flies on its estimate. A pose more than
+//! [`FRESH_POSE_NS`] old at the tick it is blended in at is first moved on by
+//! the estimated velocity for its age (the simulator's, sampled within the
+//! tick, are used as they are). Pure.
 //!
 //! The telemetry's velocity is in the drone's own heading frame (the Bebop's
 //! north-east-up from its magnetometer), which differs from the world (the
@@ -40,6 +43,10 @@ impl Estimate {
 pub const HEADING_PAIR_NS: u64 = 50_000_000;
 /// Weight of one pair's offset against the learnt one.
 const HEADING_GAIN: f64 = 0.05;
+/// Poses at most this old when blended in are taken as current: the loop
+/// ticks every 33 ms and the simulator's camera samples within a tick; the
+/// Bebop's video poses are 150–250 ms old.
+pub const FRESH_POSE_NS: u64 = 50_000_000;
 
 /// Pose + telemetry + model prediction.
 #[derive(Debug, Clone)]
@@ -117,8 +124,13 @@ impl Observer {
         self.heading_offset_rad
     }
 
-    /// Blends in a marker pose.
-    pub fn update_pose(&mut self, pose: &PoseEstimate) {
+    /// Blends in a marker pose, taken at `pose.t_ns`, at `now_ns`: a pose
+    /// from a frame some time ago is first moved on by the estimated
+    /// velocity for that time. Blending it in as it was would hold the
+    /// estimate that far behind the drone; with the Bebop's video a pose is
+    /// 0.15–0.25 s old, and at 1 m/s the controller's corrections on the
+    /// lagging estimate swung the drone ±0.45 m around home (emulator).
+    pub fn update_pose(&mut self, pose: &PoseEstimate, now_ns: u64) {
         if let Some((t_ns, telemetry_yaw_rad)) = self.last_telemetry
             && pose.t_ns.abs_diff(t_ns) <= HEADING_PAIR_NS
         {
@@ -136,8 +148,17 @@ impl Observer {
             return;
         }
         let k = self.pose_gain;
+        let age_ns = now_ns.saturating_sub(pose.t_ns);
+        let age_s = age_ns as f64 * 1e-9;
         for axis in 0..3 {
-            e.position_m[axis] += k * (pose.position_m[axis] - e.position_m[axis]);
+            // A pose within a tick and a half (the simulator's, sampled with
+            // the tick's camera frame) is used exactly as it is.
+            let now_m = if age_ns > FRESH_POSE_NS {
+                pose.position_m[axis] + e.velocity_m_s[axis] * age_s
+            } else {
+                pose.position_m[axis]
+            };
+            e.position_m[axis] += k * (now_m - e.position_m[axis]);
         }
         e.yaw_rad += k * wrap_angle(pose.yaw_rad - e.yaw_rad);
     }
@@ -164,6 +185,61 @@ mod tests {
     use skyframe_msgs::link::FlyingState;
 
     #[test]
+    fn an_old_pose_is_moved_on_by_the_velocity_before_it_is_blended_in() {
+        let mut o = Observer::new(DynamicsParams::default());
+        o.update_pose(
+            &PoseEstimate {
+                t_ns: 0,
+                position_m: [0.0, 0.0, 1.0],
+                yaw_rad: 0.0,
+            },
+            0,
+        );
+        o.update_telemetry(&Telemetry {
+            t_ns: 1_000_000_000,
+            velocity_world_m_s: [1.0, 0.0, 0.0],
+            ..Telemetry::default()
+        });
+        // A pose of 0.2 s ago at x = 1.0, with the drone at 1 m/s: now 1.2.
+        o.update_pose(
+            &PoseEstimate {
+                t_ns: 1_000_000_000,
+                position_m: [1.0, 0.0, 1.0],
+                yaw_rad: 0.0,
+            },
+            1_200_000_000,
+        );
+        let gain = 0.3;
+        let x = o.estimate().position_m[0];
+        assert!((x - gain * 1.2).abs() < 1e-12, "{x}");
+        // The same pose blended within FRESH_POSE_NS of its time is used as
+        // it is.
+        let mut fresh = Observer::new(DynamicsParams::default());
+        fresh.update_pose(
+            &PoseEstimate {
+                t_ns: 0,
+                position_m: [0.0, 0.0, 1.0],
+                yaw_rad: 0.0,
+            },
+            0,
+        );
+        fresh.update_telemetry(&Telemetry {
+            t_ns: 1_000_000_000,
+            velocity_world_m_s: [1.0, 0.0, 0.0],
+            ..Telemetry::default()
+        });
+        fresh.update_pose(
+            &PoseEstimate {
+                t_ns: 1_000_000_000,
+                position_m: [1.0, 0.0, 1.0],
+                yaw_rad: 0.0,
+            },
+            1_000_000_000 + FRESH_POSE_NS,
+        );
+        assert_eq!(fresh.estimate().position_m[0], gain * 1.0);
+    }
+
+    #[test]
     fn the_observer_tracks_the_prediction_between_telemetry_samples() {
         let params = DynamicsParams::default();
         let mut d = Dynamics::new(params, [0.0, 0.0], 0.0).unwrap();
@@ -172,11 +248,14 @@ mod tests {
             d.step();
         }
         let mut o = Observer::new(params);
-        o.update_pose(&PoseEstimate {
-            t_ns: 0,
-            position_m: d.state().position_m,
-            yaw_rad: 0.0,
-        });
+        o.update_pose(
+            &PoseEstimate {
+                t_ns: 0,
+                position_m: d.state().position_m,
+                yaw_rad: 0.0,
+            },
+            0,
+        );
         let cmd = PilotCommand {
             pitch_pct: 50,
             flag: 1,
@@ -222,11 +301,14 @@ mod tests {
                 velocity_world_m_s: in_drone_frame.map(|v| v as f32),
                 ..Telemetry::default()
             });
-            o.update_pose(&PoseEstimate {
-                t_ns: t_ns + 10_000_000,
-                position_m: [0.0, 0.0, 1.0],
-                yaw_rad: world_yaw,
-            });
+            o.update_pose(
+                &PoseEstimate {
+                    t_ns: t_ns + 10_000_000,
+                    position_m: [0.0, 0.0, 1.0],
+                    yaw_rad: world_yaw,
+                },
+                t_ns + 10_000_000,
+            );
         }
         let learnt = o.heading_offset_rad().unwrap();
         assert!((learnt - offset).abs() < 1e-6, "{learnt}");
@@ -241,11 +323,14 @@ mod tests {
             assert!((v[axis] - world_velocity[axis]).abs() < 1e-6, "{v:?}");
         }
         // A pose far in time from the newest sample does not pair.
-        o.update_pose(&PoseEstimate {
-            t_ns: 2_000_000_000,
-            position_m: [0.0, 0.0, 1.0],
-            yaw_rad: world_yaw + 1.0,
-        });
+        o.update_pose(
+            &PoseEstimate {
+                t_ns: 2_000_000_000,
+                position_m: [0.0, 0.0, 1.0],
+                yaw_rad: world_yaw + 1.0,
+            },
+            2_000_000_000,
+        );
         assert_eq!(o.heading_offset_rad(), Some(learnt));
     }
 }

@@ -459,11 +459,14 @@ impl MissionStep {
         if let Some(pose) = fresh(inputs.pose, |p: &Pose| p.t_ns, &mut self.last_pose_ns)
             && pose.tracking() != Some(TrackingState::Lost)
         {
-            self.observer.update_pose(&PoseEstimate {
-                t_ns: pose.t_ns,
-                position_m: pose.world_from_body_translation_m,
-                yaw_rad: pose.yaw_rad(),
-            });
+            self.observer.update_pose(
+                &PoseEstimate {
+                    t_ns: pose.t_ns,
+                    position_m: pose.world_from_body_translation_m,
+                    yaw_rad: pose.yaw_rad(),
+                },
+                inputs.tick.t_ns,
+            );
         }
         Ok(fresh(
             inputs.detections,
