@@ -15,10 +15,10 @@
 //! `whole_photo_mission_on_the_emulator_also_with_loss` asserts exactly that
 //! and is `#[ignore]`d, so CI stays a true signal while the gap is open. Run
 //! it with `cargo test --test bebop_run -- --ignored`. Measured
-//! (docs/bebop.md), over the last 6 pairs: clean 5 of 6 passed (most of them
-//! swung around home until the mission cap landed them); no lossy flight
-//! passed (4 had no usable pose at the top of the climb and the failsafe
-//! landed them, 2 ended 0.23–0.30 m past the fence).
+//! (docs/bebop.md), 5 pairs on the final code: clean 3 of 5 passed (one
+//! never settled at home, one was sent home by a breach right after
+//! take-off); no lossy flight passed (the failsafe landed most, the worst
+//! ended 0.44 m past the fence).
 //!
 //! Every flight also checks the daemon's pose against the truth: the test
 //! subscribes to the daemon's pose topic on its iceoryx2 bus and, while the
@@ -533,7 +533,7 @@ fn skyframe_run_flies_on_the_emulator_and_ends_safely_also_with_loss() {
 }
 
 #[test]
-#[ignore = "issue #5 open: clean 5 of 6 pass, no lossy flight does yet (docs/bebop.md)"]
+#[ignore = "issue #5 open: clean 3 of 5 pass, no lossy flight does yet (docs/bebop.md)"]
 fn whole_photo_mission_on_the_emulator_also_with_loss() {
     let (clean, lossy) = fly_clean_and_lossy(true);
     assert_photo_mission(&clean);
