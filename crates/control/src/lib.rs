@@ -313,7 +313,7 @@ impl Controller {
                 // which changes every tick: kept unless it has left that
                 // fence by more than the settle radius, since a moving
                 // target restarts the settling and the return would never
-                // end (it did not on the emulator, 49 s at home).
+                // end.
                 let home = reachable.clamp(self.cfg.search_box.clamp(self.cfg.failsafe.home_m));
                 let kept = self
                     .home_target_m
