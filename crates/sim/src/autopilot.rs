@@ -186,57 +186,30 @@ mod tests {
 
     #[test]
     fn an_old_pose_is_moved_on_by_the_velocity_before_it_is_blended_in() {
-        let mut o = Observer::new(DynamicsParams::default());
-        o.update_pose(
-            &PoseEstimate {
-                t_ns: 0,
-                position_m: [0.0, 0.0, 1.0],
+        // The x the observer holds after a pose at x = 1.0 taken at 1 s is
+        // blended in at `now_ns`, the drone at 1 m/s along x.
+        let blended_at = |now_ns: u64| {
+            let mut o = Observer::new(DynamicsParams::default());
+            let pose = |t_ns: u64, x: f64| PoseEstimate {
+                t_ns,
+                position_m: [x, 0.0, 1.0],
                 yaw_rad: 0.0,
-            },
-            0,
-        );
-        o.update_telemetry(&Telemetry {
-            t_ns: 1_000_000_000,
-            velocity_world_m_s: [1.0, 0.0, 0.0],
-            ..Telemetry::default()
-        });
-        // A pose of 0.2 s ago at x = 1.0, with the drone at 1 m/s: now 1.2.
-        o.update_pose(
-            &PoseEstimate {
+            };
+            o.update_pose(&pose(0, 0.0), 0);
+            o.update_telemetry(&Telemetry {
                 t_ns: 1_000_000_000,
-                position_m: [1.0, 0.0, 1.0],
-                yaw_rad: 0.0,
-            },
-            1_200_000_000,
-        );
+                velocity_world_m_s: [1.0, 0.0, 0.0],
+                ..Telemetry::default()
+            });
+            o.update_pose(&pose(1_000_000_000, 1.0), now_ns);
+            o.estimate().position_m[0]
+        };
         let gain = 0.3;
-        let x = o.estimate().position_m[0];
+        // 0.2 s old: it is at 1.2 now.
+        let x = blended_at(1_200_000_000);
         assert!((x - gain * 1.2).abs() < 1e-12, "{x}");
-        // The same pose blended within FRESH_POSE_NS of its time is used as
-        // it is.
-        let mut fresh = Observer::new(DynamicsParams::default());
-        fresh.update_pose(
-            &PoseEstimate {
-                t_ns: 0,
-                position_m: [0.0, 0.0, 1.0],
-                yaw_rad: 0.0,
-            },
-            0,
-        );
-        fresh.update_telemetry(&Telemetry {
-            t_ns: 1_000_000_000,
-            velocity_world_m_s: [1.0, 0.0, 0.0],
-            ..Telemetry::default()
-        });
-        fresh.update_pose(
-            &PoseEstimate {
-                t_ns: 1_000_000_000,
-                position_m: [1.0, 0.0, 1.0],
-                yaw_rad: 0.0,
-            },
-            1_000_000_000 + FRESH_POSE_NS,
-        );
-        assert_eq!(fresh.estimate().position_m[0], gain * 1.0);
+        // Within FRESH_POSE_NS of its time: used as it is.
+        assert_eq!(blended_at(1_000_000_000 + FRESH_POSE_NS), gain * 1.0);
     }
 
     #[test]
