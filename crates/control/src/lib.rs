@@ -253,17 +253,21 @@ impl Controller {
                     && s.radius_m >= 0.0
             })
             .collect();
-        if let Some(p) = pose
-            && self.fence.excursion_m(p.position_world_m) == 0.0
-        {
-            self.fence_armed = true;
-        }
         let excursion = pose.map(|p| self.fence.excursion_m(p.position_world_m));
         // The MPC keeps the estimate k·σ inside the geofence, so the true
-        // position stays inside with that confidence; the breach rules above
+        // position stays inside with that confidence; the breach rules
         // compare the estimate with the geofence itself.
         let planning_fence =
             pose.map_or(self.fence, |p| self.cfg.planning_fence(p.position_sigma_m));
+        // Armed once the estimate is as far inside as the MPC keeps it (k·σ;
+        // the geofence itself at σ = 0). Armed on the geofence itself, an
+        // estimate of a take-off spot just outside it that strayed in by
+        // noise armed the fence and its next stray out was a breach.
+        if let Some(p) = pose
+            && planning_fence.excursion_m(p.position_world_m) == 0.0
+        {
+            self.fence_armed = true;
+        }
         // Where a hold, a return or a brake may aim: the MPC's fence after its tightening.
         let reachable = planning_fence.inflated(-self.cfg.mpc.tightening_m);
         let framing = inputs.framing.as_ref();

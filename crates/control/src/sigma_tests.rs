@@ -102,6 +102,8 @@ fn assert_box_near(a: Aabb, b: Aabb) {
 fn sigma_zero_plans_exactly_against_the_geofence() {
     let cfg = ControlConfig::default();
     let b = cfg.search_box;
+    // Inside the fence shrunk for σ = 0.2, so the fence is armed at both σ.
+    let inner = shrunk(&cfg, cfg.geofence_sigma_factor * 0.2);
     for seed in 0..12 {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let subjects: Vec<Subject> = (0..rng.random_range(0..4))
@@ -110,7 +112,7 @@ fn sigma_zero_plans_exactly_against_the_geofence() {
                 radius_m: rng.random_range(0.1..0.4),
             })
             .collect();
-        let position = [0, 1, 2].map(|i| rng.random_range(b.min_m[i]..b.max_m[i]));
+        let position = [0, 1, 2].map(|i| rng.random_range(inner.min_m[i]..inner.max_m[i]));
         let velocity = [0, 1, 2].map(|_| rng.random_range(-0.8..0.8));
         let yaw = rng.random_range(-3.0..3.0);
         let target = [0, 1, 2].map(|i| rng.random_range(b.min_m[i] - 1.0..b.max_m[i] + 1.0));
@@ -303,6 +305,39 @@ fn breach_uses_the_geofence_and_the_brake_aims_inside_the_shrunk_fence() {
     let want = 0.3 * (1.25 - 1.85);
     let got = out.diagnostics.world_command.tilt_world_rad[0];
     assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+}
+
+/// A take-off spot just outside the geofence: an estimate that strays in and
+/// out of the geofence by less than k·σ does not arm the fence, so its strays
+/// are no breach; once it is inside the shrunk fence the fence is armed and
+/// the next excursion is one.
+#[test]
+fn the_fence_arms_only_inside_the_shrunk_fence() {
+    let cfg = ControlConfig::default();
+    let sigma_m = 0.1;
+    let edge_x = cfg.geofence().max_m[0];
+    let mut c = searching(cfg, pose_at([edge_x + 0.15, 0.0, 1.2], sigma_m));
+    let strays = [-0.05, 0.1, -0.15, 0.05, -0.1, 0.15];
+    for (i, dx) in strays.into_iter().enumerate() {
+        let t = Tick::at_index(2 + i as u64);
+        let out = c.step(
+            t,
+            &inputs(t, pose_at([edge_x + dx, 0.0, 1.2], sigma_m), &[]),
+        );
+        assert_eq!(out.state, FlightState::Search, "stray {dx} m");
+        assert_ne!(out.diagnostics.fallback, Some(Fallback::OutsideFence));
+    }
+    let inside_x = edge_x - cfg.geofence_sigma_factor * sigma_m - 0.01;
+    let t = Tick::at_index(8);
+    let out = c.step(t, &inputs(t, pose_at([inside_x, 0.0, 1.2], sigma_m), &[]));
+    assert_eq!(out.state, FlightState::Search);
+    let t = Tick::at_index(9);
+    let out = c.step(
+        t,
+        &inputs(t, pose_at([edge_x + 0.05, 0.0, 1.2], sigma_m), &[]),
+    );
+    assert_eq!(out.state, FlightState::Return);
+    assert_eq!(out.reason, Some(Reason::Trigger(Trigger::GeofenceBreach)));
 }
 
 /// A σ above `max_position_sigma_m` is a lost pose: hold attitude (hover
