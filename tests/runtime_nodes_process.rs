@@ -107,7 +107,7 @@ fn a_perception_process_serves_the_test_instance_and_stops_on_sigterm() {
                     t_ns: k,
                     width_px: frame.width_px,
                     height_px: frame.height_px,
-                    damaged_mb_rows: 0,
+                    damaged_mbs: Default::default(),
                 },
                 &frame.bgr,
             )
@@ -242,7 +242,7 @@ fn a_slam_process_reports_the_marker_pose_on_the_test_instance() {
                     t_ns: k * 33_333_333,
                     width_px: 856,
                     height_px: 480,
-                    damaged_mb_rows: 0,
+                    damaged_mbs: Default::default(),
                 },
                 &bgr,
             )

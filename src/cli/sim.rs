@@ -163,7 +163,7 @@ fn fly_recorded(
                 t_ns: frame.t_ns,
                 width_px: frame.width_px,
                 height_px: frame.height_px,
-                damaged_mb_rows: frame.damaged_mb_rows,
+                damaged_mbs: frame.damaged_mbs,
             };
             frames.publish(header, &frame.bgr)?;
         }

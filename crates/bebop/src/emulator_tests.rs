@@ -296,7 +296,7 @@ impl DroneLink for Camera {
                 width_px: 2,
                 height_px: 2,
                 bgr: vec![0; 12],
-                damaged_mb_rows: 0,
+                damaged_mbs: Default::default(),
             }
         });
         Ok(LinkInputs {

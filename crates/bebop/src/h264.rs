@@ -48,6 +48,7 @@ use openh264_sys2::{
     DECODER_OPTION_ERROR_CON_IDC, ERROR_CON_IDC, ERROR_CON_SLICE_MV_COPY_CROSS_IDR, SBufferInfo,
     dsDataErrorConcealed,
 };
+use skyframe_msgs::DamagedMacroblocks;
 use skyframe_msgs::link::CameraFrame;
 use thiserror::Error;
 
@@ -359,14 +360,12 @@ impl H264Decoder {
             self.damaged[span.start as usize..span.end as usize].fill(true);
             concealed_mbs += span.end - span.start;
         }
-        let damaged_mbs = self.damaged.iter().filter(|&&d| d).count();
+        let damaged_count = self.damaged.iter().filter(|&&d| d).count();
         let mbs_per_row = width.div_ceil(MB_SIDE_PX).max(1);
-        let damaged_mb_rows = self
-            .damaged
-            .iter()
-            .enumerate()
-            .filter(|(_, damaged)| **damaged)
-            .fold(0u32, |rows, (mb, _)| rows | 1 << (mb / mbs_per_row).min(31));
+        let mut damaged_mbs = DamagedMacroblocks::default();
+        for (mb, _) in self.damaged.iter().enumerate().filter(|(_, d)| **d) {
+            damaged_mbs.mark(mb / mbs_per_row, mb % mbs_per_row);
+        }
         // Both sides are ≤ the u32 maxima they were clamped to.
         Ok(Some(DecodedPicture {
             frame: CameraFrame {
@@ -374,10 +373,10 @@ impl H264Decoder {
                 width_px: out_width as u32,
                 height_px: out_height as u32,
                 bgr,
-                damaged_mb_rows,
+                damaged_mbs,
             },
             concealed_fraction: (concealed_mbs as f64 / total_mbs as f64) as f32,
-            damaged_fraction: (damaged_mbs as f64 / total_mbs as f64) as f32,
+            damaged_fraction: (damaged_count as f64 / total_mbs as f64) as f32,
             error_concealed: state != 0,
         }))
     }
@@ -713,7 +712,7 @@ pub fn test_pattern(width_px: u32, height_px: u32, index: u32, t_ns: u64) -> Cam
         width_px,
         height_px,
         bgr,
-        damaged_mb_rows: 0,
+        damaged_mbs: DamagedMacroblocks::default(),
     }
 }
 

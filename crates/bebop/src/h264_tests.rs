@@ -277,7 +277,7 @@ fn a_picture_that_lost_a_slice_comes_out_concealed_and_tagged() {
                     (picture.concealed_fraction, picture.damaged_fraction),
                     (0.0, 0.0)
                 );
-                assert_eq!(picture.frame.damaged_mb_rows, 0);
+                assert!(picture.frame.damaged_mbs.is_whole());
                 assert!(!picture.error_concealed);
             }
             2 => {
@@ -292,21 +292,20 @@ fn a_picture_that_lost_a_slice_comes_out_concealed_and_tagged() {
                     "{estimate} MBs"
                 );
                 assert_eq!(picture.damaged_fraction, picture.concealed_fraction);
-                // Macroblocks expected..stretch, 16 to a row: those rows.
-                let first_row = expected_first_concealed_mb(*stretch_mbs) / 16;
-                let last_row = (stretch_mbs - 1) / 16;
-                let rows = (first_row..=last_row).fold(0u32, |bits, r| bits | 1 << r);
-                assert_eq!(picture.frame.damaged_mb_rows, rows, "{rows:#b}");
+                // Macroblocks from the first concealed one to the end of
+                // the stretch, 16 to a row: exactly those.
+                let mut expected_mbs = skyframe_msgs::DamagedMacroblocks::default();
+                for mb in expected_first_concealed_mb(*stretch_mbs)..*stretch_mbs {
+                    expected_mbs.mark(mb as usize / 16, mb as usize % 16);
+                }
+                assert_eq!(picture.frame.damaged_mbs, expected_mbs);
             }
             _ => {
                 // Its own slices all came; its reference's damage carries on.
                 assert!(*psnr > 15.0, "frame {i}: {psnr:.1} dB");
                 assert_eq!(picture.concealed_fraction, 0.0);
                 assert_eq!(picture.damaged_fraction, pictures[2].1.damaged_fraction);
-                assert_eq!(
-                    picture.frame.damaged_mb_rows,
-                    pictures[2].1.frame.damaged_mb_rows
-                );
+                assert_eq!(picture.frame.damaged_mbs, pictures[2].1.frame.damaged_mbs);
                 assert!(picture.error_concealed);
             }
         }

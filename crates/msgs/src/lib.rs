@@ -453,6 +453,84 @@ pub const CAMERA_HEIGHT_PX: u32 = 480;
 /// Bytes of one 8-bit BGR frame at the stream's size (1 232 640).
 pub const CAMERA_FRAME_MAX_BYTES: usize = (CAMERA_WIDTH_PX * CAMERA_HEIGHT_PX * 3) as usize;
 
+/// Which 16 × 16 pixel macroblocks of a picture lost video packets damaged:
+/// concealed in it, or inherited from a damaged picture it was predicted
+/// from. Bit `c` of `rows[r]` is the macroblock at pixels
+/// `16c..16c + 16` × `16r..16r + 16`; the last row (31) and column (63)
+/// also stand for every macroblock beyond them, so a bigger picture is
+/// marked conservatively. All zero (the default) is a whole picture, as
+/// every rendered or camera frame is. 856 × 480 is 54 × 30 macroblocks.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(
+    feature = "zero-copy",
+    derive(ZeroCopySend),
+    type_name("skyframe::DamagedMacroblocks")
+)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct DamagedMacroblocks {
+    pub rows: [u64; DamagedMacroblocks::MAX_ROWS],
+}
+
+impl DamagedMacroblocks {
+    pub const MAX_ROWS: usize = 32;
+    pub const MAX_COLUMNS: usize = 64;
+    /// A macroblock's side, px.
+    pub const SIDE_PX: usize = 16;
+
+    /// Marks the macroblock at (`row`, `column`), folded into the last row
+    /// and column when beyond them.
+    pub fn mark(&mut self, row: usize, column: usize) {
+        let row = row.min(Self::MAX_ROWS - 1);
+        let column = column.min(Self::MAX_COLUMNS - 1);
+        self.rows[row] |= 1 << column;
+    }
+
+    /// Nothing damaged.
+    pub fn is_whole(&self) -> bool {
+        self.rows.iter().all(|&row| row == 0)
+    }
+
+    /// Damaged macroblocks (those folded into the last row or column count once).
+    pub fn count(&self) -> u32 {
+        self.rows.iter().map(|row| row.count_ones()).sum()
+    }
+
+    /// Whether a damaged macroblock lies in the pixel box `[min_px, max_px]`
+    /// (x, y, inclusive) grown by `margin_mbs` macroblocks on every side. A
+    /// box with a coordinate that is not a number counts as touching.
+    pub fn touches_px(&self, min_px: [f64; 2], max_px: [f64; 2], margin_mbs: usize) -> bool {
+        if self.is_whole() {
+            return false;
+        }
+        if min_px.iter().chain(&max_px).any(|v| v.is_nan()) {
+            return true;
+        }
+        // Saturating casts: negative coordinates give macroblock 0, huge
+        // ones the last.
+        let mb = |px: f64, last: usize| {
+            ((px / Self::SIDE_PX as f64).floor().max(0.0) as usize).min(last)
+        };
+        let first_column = mb(min_px[0], Self::MAX_COLUMNS - 1).saturating_sub(margin_mbs);
+        let last_column =
+            (mb(max_px[0], Self::MAX_COLUMNS - 1) + margin_mbs).min(Self::MAX_COLUMNS - 1);
+        let first_row = mb(min_px[1], Self::MAX_ROWS - 1).saturating_sub(margin_mbs);
+        let last_row = (mb(max_px[1], Self::MAX_ROWS - 1) + margin_mbs).min(Self::MAX_ROWS - 1);
+        if first_column > last_column || first_row > last_row {
+            return false;
+        }
+        let width = last_column - first_column + 1;
+        let columns = if width == Self::MAX_COLUMNS {
+            u64::MAX
+        } else {
+            ((1u64 << width) - 1) << first_column
+        };
+        self.rows[first_row..=last_row]
+            .iter()
+            .any(|&row| row & columns != 0)
+    }
+}
+
 /// The fixed header of a camera frame (topic [`topics::CAMERA_FRAME`]). The
 /// pixels travel as the sample's `[u8]` payload of `height_px * width_px * 3`
 /// BGR bytes, row-major, top-left origin; the service is created with a fixed
@@ -471,9 +549,9 @@ pub struct CameraFrameHeader {
     pub t_ns: u64,
     pub width_px: u32,
     pub height_px: u32,
-    /// `link::CameraFrame::damaged_mb_rows`: the bands of 16 pixel rows
-    /// damaged by lost video packets (bit r: band r; 0 = whole).
-    pub damaged_mb_rows: u32,
+    /// `link::CameraFrame::damaged_mbs`: the macroblocks lost video
+    /// packets damaged (all zero = whole).
+    pub damaged_mbs: DamagedMacroblocks,
 }
 
 impl CameraFrameHeader {
@@ -644,7 +722,7 @@ mod tests {
             t_ns: 0,
             width_px: CAMERA_WIDTH_PX,
             height_px: CAMERA_HEIGHT_PX,
-            damaged_mb_rows: 0,
+            damaged_mbs: DamagedMacroblocks::default(),
         };
         assert_eq!(full.payload_bytes(), Some(856 * 480 * 3));
         let too_big = CameraFrameHeader {
@@ -656,9 +734,36 @@ mod tests {
             t_ns: 0,
             width_px: u32::MAX,
             height_px: u32::MAX,
-            damaged_mb_rows: 0,
+            damaged_mbs: DamagedMacroblocks::default(),
         };
         assert_eq!(overflow.payload_bytes(), None);
+    }
+
+    #[test]
+    fn damaged_macroblocks_answer_for_a_pixel_box_and_its_margin() {
+        let mut damaged = DamagedMacroblocks::default();
+        assert!(damaged.is_whole());
+        assert!(!damaged.touches_px([0.0, 0.0], [855.0, 479.0], 1));
+        // The macroblock at pixels 160..176 × 48..64.
+        damaged.mark(3, 10);
+        assert!(!damaged.is_whole());
+        assert_eq!(damaged.count(), 1);
+        assert!(damaged.touches_px([165.0, 50.0], [166.0, 51.0], 0));
+        // Just left of it, and just below it: only with a margin.
+        assert!(!damaged.touches_px([140.0, 50.0], [159.9, 60.0], 0));
+        assert!(damaged.touches_px([140.0, 50.0], [159.9, 60.0], 1));
+        assert!(!damaged.touches_px([160.0, 64.0], [175.0, 70.0], 0));
+        assert!(damaged.touches_px([160.0, 64.0], [175.0, 70.0], 1));
+        // Two macroblocks away is outside a one-macroblock margin.
+        assert!(!damaged.touches_px([192.0, 96.0], [200.0, 100.0], 1));
+        assert!(damaged.touches_px([f64::NAN, 0.0], [1.0, 1.0], 0));
+        // Beyond the last row and column: folded into them.
+        let mut far = DamagedMacroblocks::default();
+        far.mark(40, 70);
+        assert_eq!(far.rows[31], 1 << 63);
+        assert!(far.touches_px([2000.0, 900.0], [2100.0, 950.0], 0));
+        assert!(far.touches_px([-5.0, -5.0], [1e9, 1e9], 0));
+        assert!(!far.touches_px([0.0, 0.0], [100.0, 100.0], 1));
     }
 
     #[test]

@@ -94,11 +94,10 @@ pub struct CameraFrame {
     pub t_ns: u64,
     pub width_px: u32,
     pub height_px: u32,
-    /// Bit r set: the r-th band of 16 pixel rows (a macroblock row) holds
-    /// picture damaged by lost video packets, concealed here or inherited
-    /// from a damaged reference (bit 31 stands for row 31 and below). 0 for
-    /// a picture that arrived whole, and for rendered or camera frames.
-    pub damaged_mb_rows: u32,
+    /// The macroblocks lost video packets damaged, concealed here or
+    /// inherited from a damaged reference; all zero for a picture that
+    /// arrived whole, and for rendered or camera frames.
+    pub damaged_mbs: crate::DamagedMacroblocks,
     pub bgr: Vec<u8>,
 }
 

@@ -36,7 +36,7 @@ fn from_bgr_keeps_the_bytes_and_checks_sizes() {
         width_px: 5,
         height_px: 3,
         bgr: bytes.clone(),
-        damaged_mb_rows: 0,
+        damaged_mbs: Default::default(),
     };
     assert_eq!(
         Frame::from_camera_frame(&camera)

@@ -84,7 +84,7 @@ impl BebopBackend {
                     t_ns: frame.t_ns,
                     width_px: frame.width_px,
                     height_px: frame.height_px,
-                    damaged_mb_rows: frame.damaged_mb_rows,
+                    damaged_mbs: frame.damaged_mbs,
                 },
                 &frame.bgr,
             )?;

@@ -79,7 +79,7 @@ fn publish(frames: &FramePublisher, t_ns: u64, width_px: u32, height_px: u32, bg
                 t_ns,
                 width_px,
                 height_px,
-                damaged_mb_rows: 0,
+                damaged_mbs: Default::default(),
             },
             bgr,
         )
@@ -351,7 +351,7 @@ impl Node for FrameEveryTick {
                     t_ns: tick.t_ns,
                     width_px: 4,
                     height_px: 4,
-                    damaged_mb_rows: 0,
+                    damaged_mbs: Default::default(),
                 },
                 &bgr,
             )

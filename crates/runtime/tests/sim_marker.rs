@@ -212,7 +212,7 @@ fn slam_node_tracks_sim_frames_along_a_path_in_the_search_box() {
                     t_ns: tick.t_ns,
                     width_px: frame.width_px,
                     height_px: frame.height_px,
-                    damaged_mb_rows: 0,
+                    damaged_mbs: Default::default(),
                 },
                 &frame.bgr,
             )

@@ -117,7 +117,7 @@ fn render_with(
         width_px: w,
         height_px: h,
         bgr,
-        damaged_mb_rows: 0,
+        damaged_mbs: Default::default(),
     }
 }
 

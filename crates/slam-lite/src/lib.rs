@@ -30,5 +30,7 @@ pub use marker::{ArucoDictionary, MarkerConfig, MarkerFix, MarkerLocator, read_i
 /// Re-exported so callers build poses with the same nalgebra version.
 pub use nalgebra;
 pub use skyframe_msgs::TrackingState;
-pub use tracker::{MAX_QUEUED_TELEMETRY, PoseSource, PoseTracker, PoseTrackerConfig, TrackedPose};
+pub use tracker::{
+    MAX_QUEUED_TELEMETRY, MarkerCounts, PoseSource, PoseTracker, PoseTrackerConfig, TrackedPose,
+};
 pub use vo::{DetectedFrame, VisualOdometry, VoConfig, VoOutput, VoQuality};

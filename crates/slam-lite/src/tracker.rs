@@ -20,7 +20,7 @@
 //! Each frame: the markers of the marker map are searched (while the
 //! previous frame's VO pose was good, only every
 //! `marker_search_interval_frames`-th frame); each fix seen, checked
-//! (reprojection, distance, view angle, damaged rows, tilt and yaw against
+//! (reprojection, distance, view angle, damaged macroblocks, tilt and yaw against
 //! the telemetry, then the filter's gate), enters the fusion filter
 //! ([`crate::fusion`]) as a pose or, a far marker whose rotation is its weak
 //! part, as a landmark, with noise from its geometry; visual odometry (ORB,
@@ -49,7 +49,7 @@ use opencv::imgproc;
 use opencv::prelude::*;
 use serde::Deserialize;
 use skyframe_msgs::link::Telemetry;
-use skyframe_msgs::{Pose, TelemetryMsg, TrackingState};
+use skyframe_msgs::{DamagedMacroblocks, Pose, TelemetryMsg, TrackingState};
 
 use crate::error::OpenCvContext;
 use crate::fusion::{
@@ -331,6 +331,26 @@ enum MarkerUse {
     Refused,
 }
 
+/// What became of the marker detections since the tracker was made, for
+/// the post-flight log: every detection lands in exactly one count.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MarkerCounts {
+    /// Frames given to `track`, and those searched for markers.
+    pub frames: u64,
+    pub searched_frames: u64,
+    /// Detections too oblique, too far or too badly reprojected to use.
+    pub ignored_geometry: u64,
+    /// Detections touching a band that lost video packets damaged.
+    pub ignored_damaged: u64,
+    /// Detections whose attitude disagreed with the telemetry's.
+    pub rejected_attitude: u64,
+    /// Detections gated out by the filter (NIS above the gate).
+    pub rejected_gate: u64,
+    /// Detections fused as a full pose, and as a landmark.
+    pub used_pose: u64,
+    pub used_landmark: u64,
+}
+
 /// Marker + visual odometry + telemetry fusion for one camera.
 pub struct PoseTracker {
     config: PoseTrackerConfig,
@@ -349,6 +369,7 @@ pub struct PoseTracker {
     vo_path_m: f64,
     last_vo_position_m: Option<Vector3<f64>>,
     vo_rejections_in_row: u32,
+    marker_counts: MarkerCounts,
 }
 
 impl PoseTracker {
@@ -390,6 +411,7 @@ impl PoseTracker {
             vo_path_m: 0.0,
             last_vo_position_m: None,
             vo_rejections_in_row: 0,
+            marker_counts: MarkerCounts::default(),
         })
     }
 
@@ -437,6 +459,11 @@ impl PoseTracker {
         Ok(())
     }
 
+    /// What became of the marker detections so far.
+    pub fn marker_counts(&self) -> MarkerCounts {
+        self.marker_counts
+    }
+
     /// [`Self::push_telemetry`] for the link's value type.
     pub fn push_link_telemetry(&mut self, telemetry: &Telemetry) -> Result<(), SlamError> {
         self.push_telemetry(&TelemetryMsg::from(*telemetry))
@@ -445,20 +472,21 @@ impl PoseTracker {
     /// The pose for the frame captured at `t_ns` (8-bit BGR or gray, the
     /// camera's size). Errors: wrong image size or type, an OpenCV failure.
     pub fn track(&mut self, t_ns: u64, image: &Mat) -> Result<TrackedPose, SlamError> {
-        self.track_damaged(t_ns, image, 0)
+        self.track_damaged(t_ns, image, &DamagedMacroblocks::default())
     }
 
     /// [`Self::track`] on a picture of which lost video packets damaged the
-    /// bands of 16 pixel rows in `damaged_mb_rows` (bit r: band r, bit 31
-    /// also every band below; `CameraFrameHeader::damaged_mb_rows`). A
-    /// marker whose corners, with a band of margin, touch a damaged band is
-    /// not used: concealment copies an older picture's blocks into it, and
-    /// such a fix was seen 0.7 m off in range.
+    /// macroblocks in `damaged_mbs` (`CameraFrameHeader::damaged_mbs`). A
+    /// marker whose corners' bounding box, with a macroblock of margin,
+    /// touches a damaged macroblock is not used: concealment copies an
+    /// older picture's blocks into it, and such a fix was seen 0.7 m off in
+    /// range. Its corners come from edge fits along the whole outline, so
+    /// the whole box counts, not only the corners' own blocks.
     pub fn track_damaged(
         &mut self,
         t_ns: u64,
         image: &Mat,
-        damaged_mb_rows: u32,
+        damaged_mbs: &DamagedMacroblocks,
     ) -> Result<TrackedPose, SlamError> {
         let gray = to_gray(image)?;
         // OpenCV already spreads ORB and the marker search over both cores
@@ -467,16 +495,28 @@ impl PoseTracker {
         self.frames_since_marker_search = self.frames_since_marker_search.saturating_add(1);
         let search = !self.last_vo_good
             || self.frames_since_marker_search >= self.config.marker_search_interval_frames;
+        self.marker_counts.frames += 1;
         let fixes = if search {
             self.frames_since_marker_search = 0;
+            self.marker_counts.searched_frames += 1;
             let mut fixes = self.locator.locate_all(&gray)?;
             let min_view_cos = self.config.marker_max_view_angle_deg.to_radians().cos();
+            let counts = &mut self.marker_counts;
             fixes.retain(|fix| {
-                fix.reprojection_rms_px <= self.config.marker_max_reprojection_px
+                let usable_geometry = fix.reprojection_rms_px
+                    <= self.config.marker_max_reprojection_px
                     && fix.camera_from_marker.translation.vector.norm()
                         <= self.config.marker_max_distance_m
-                    && view_cos(fix) >= min_view_cos
-                    && !touches_damaged_rows(fix, damaged_mb_rows)
+                    && view_cos(fix) >= min_view_cos;
+                if !usable_geometry {
+                    counts.ignored_geometry += 1;
+                    return false;
+                }
+                if touches_damage(fix, damaged_mbs) {
+                    counts.ignored_damaged += 1;
+                    return false;
+                }
+                true
             });
             // The best-measured fix first: it anchors, and the gate then
             // holds the others to it.
@@ -500,14 +540,19 @@ impl PoseTracker {
         let mut landmark_used = false;
         for fix in &fixes {
             if !self.marker_fix_is_consistent(fix) {
+                self.marker_counts.rejected_attitude += 1;
                 continue;
             }
             match self.apply_marker_fix(t_ns, fix) {
-                MarkerUse::Refused => {}
+                MarkerUse::Refused => self.marker_counts.rejected_gate += 1,
                 MarkerUse::Pose => {
+                    self.marker_counts.used_pose += 1;
                     pose_anchor = pose_anchor.or(Some(fix.world_from_camera));
                 }
-                MarkerUse::Landmark => landmark_used = true,
+                MarkerUse::Landmark => {
+                    self.marker_counts.used_landmark += 1;
+                    landmark_used = true;
+                }
             }
         }
         let marker_anchor = pose_anchor
@@ -813,23 +858,19 @@ impl PoseTracker {
     }
 }
 
-/// Whether a fix's corners, one 16-pixel band of margin either side, lie in
-/// a damaged band of `damaged_mb_rows`.
-fn touches_damaged_rows(fix: &crate::MarkerFix, damaged_mb_rows: u32) -> bool {
-    if damaged_mb_rows == 0 {
-        return false;
-    }
-    let (top_px, bottom_px) = fix
-        .corners_px
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(top, bottom), c| {
-            (top.min(c[1]), bottom.max(c[1]))
-        });
-    // Corners lie inside the picture, so the bands are small and finite.
-    let first = ((top_px / 16.0).floor() as i64 - 1).clamp(0, 31) as u32;
-    let last = ((bottom_px / 16.0).floor() as i64 + 1).clamp(0, 31) as u32;
-    let span = (first..=last).fold(0u32, |bits, band| bits | 1 << band);
-    span & damaged_mb_rows != 0
+/// Whether a fix's corners' bounding box, one macroblock of margin on every
+/// side, touches a damaged macroblock.
+fn touches_damage(fix: &crate::MarkerFix, damaged_mbs: &DamagedMacroblocks) -> bool {
+    let (min_px, max_px) = fix.corners_px.iter().fold(
+        ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
+        |(min, max), c| {
+            (
+                [min[0].min(c[0]), min[1].min(c[1])],
+                [max[0].max(c[0]), max[1].max(c[1])],
+            )
+        },
+    );
+    damaged_mbs.touches_px(min_px, max_px, 1)
 }
 
 /// The cosine of the angle between a fix's line of sight and its marker's
@@ -1104,7 +1145,8 @@ mod tests {
 
     #[test]
     fn a_marker_fix_is_refused_only_where_the_damage_is() {
-        // Corners from 40 to 90 px down: bands 2..=5, with margin 1..=6.
+        // Corners 99..161 px across, 40..90 px down: macroblock columns
+        // 6..=10 and rows 2..=5, with the margin columns 5..=11, rows 1..=6.
         let fix = crate::MarkerFix {
             marker_index: 0,
             world_from_camera: Isometry3::identity(),
@@ -1113,18 +1155,27 @@ mod tests {
             corners_px: [[100.0, 40.0], [160.0, 41.0], [161.0, 90.0], [99.0, 89.0]],
             reprojection_rms_px: 0.1,
         };
-        assert!(!touches_damaged_rows(&fix, 0));
-        assert!(!touches_damaged_rows(&fix, 1 << 0 | 1 << 7 | 1 << 29));
-        for band in 1..=6 {
-            assert!(touches_damaged_rows(&fix, 1 << band), "band {band}");
-        }
-        // Bit 31 stands for band 31 and below: a marker at the bottom of a
-        // tall picture touches it.
-        let low = crate::MarkerFix {
-            corners_px: [[0.0, 700.0], [10.0, 700.0], [10.0, 710.0], [0.0, 710.0]],
-            ..fix
+        let damaged = |cells: &[(usize, usize)]| {
+            let mut d = DamagedMacroblocks::default();
+            for &(row, column) in cells {
+                d.mark(row, column);
+            }
+            d
         };
-        assert!(touches_damaged_rows(&low, 1 << 31));
+        assert!(!touches_damage(&fix, &DamagedMacroblocks::default()));
+        // The same rows far to the side, and rows beyond the margin.
+        assert!(!touches_damage(
+            &fix,
+            &damaged(&[(3, 0), (3, 4), (3, 12), (4, 40), (0, 8), (7, 8)])
+        ));
+        for row in 1..=6 {
+            for column in 5..=11 {
+                assert!(
+                    touches_damage(&fix, &damaged(&[(row, column)])),
+                    "{row}, {column}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -191,7 +191,7 @@ mod tests {
             t_ns: 123,
             width_px: 856,
             height_px: 480,
-            damaged_mb_rows: 0,
+            damaged_mbs: Default::default(),
         };
         let tracks: Vec<Track> = (0..40).map(|k| track(k + 1, k as f64)).collect();
         let message = detections_message(&header, &tracks);

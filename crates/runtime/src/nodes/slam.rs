@@ -19,7 +19,7 @@ use std::sync::mpsc::{self, Receiver, Sender};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 
-use skyframe_msgs::{NodeStatus, Pose, TelemetryMsg, TrackingState, topics};
+use skyframe_msgs::{DamagedMacroblocks, NodeStatus, Pose, TelemetryMsg, TrackingState, topics};
 use skyframe_perception::Frame;
 use skyframe_slam_lite::{CameraModel, MarkerConfig, PoseTracker, PoseTrackerConfig};
 
@@ -39,8 +39,8 @@ pub fn lost_pose(t_ns: u64) -> Pose {
 /// What the node thread hands to the tracking thread.
 #[derive(Default)]
 struct Slot {
-    /// Capture time, damaged macroblock rows, the frame.
-    frame: Option<(u64, u32, Frame)>,
+    /// Capture time, damaged macroblocks, the frame.
+    frame: Option<(u64, DamagedMacroblocks, Frame)>,
     telemetry: Vec<TelemetryMsg>,
     dropped_frames: u64,
     stop: bool,
@@ -83,6 +83,22 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
             let mut slot = lock(shared);
             loop {
                 if slot.stop {
+                    let c = tracker.marker_counts();
+                    tracing::info!(
+                        "slam: closing: {} frames tracked ({} searched for markers); marker \
+                         detections: {} used as a pose, {} as a landmark, {} gated out, {} \
+                         against the telemetry's attitude, {} in damaged rows, {} too far, \
+                         oblique or badly reprojected; {} frames dropped for newer ones",
+                        c.frames,
+                        c.searched_frames,
+                        c.used_pose,
+                        c.used_landmark,
+                        c.rejected_gate,
+                        c.rejected_attitude,
+                        c.ignored_damaged,
+                        c.ignored_geometry,
+                        slot.dropped_frames,
+                    );
                     return;
                 }
                 if slot.frame.is_some() || !slot.telemetry.is_empty() {
@@ -98,8 +114,8 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
         }
         let frame_t_ns = frame.as_ref().map(|(t_ns, _, _)| *t_ns);
         let tracked = match frame {
-            Some((t_ns, damaged_mb_rows, frame)) => {
-                tracker.track_damaged(t_ns, frame.mat(), damaged_mb_rows)
+            Some((t_ns, damaged_mbs, frame)) => {
+                tracker.track_damaged(t_ns, frame.mat(), &damaged_mbs)
             }
             None => {
                 let newest_ns = telemetry.iter().map(|sample| sample.t_ns).max();
@@ -293,7 +309,7 @@ impl BesideLoop for SlamNode {
                 busy = true;
                 counters.received(header.t_ns);
                 match Frame::from_bgr(header.width_px, header.height_px, &bgr) {
-                    Ok(frame) => Some((header.t_ns, header.damaged_mb_rows, frame)),
+                    Ok(frame) => Some((header.t_ns, header.damaged_mbs, frame)),
                     Err(error) => {
                         counters.frame_error();
                         tracing::warn!(t_ns = header.t_ns, %error, "slam: unusable frame");
