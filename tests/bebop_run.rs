@@ -197,7 +197,6 @@ struct Flight {
     truth: Truth,
 }
 
-/// Fly `skyframe run` against an emulator with `faults`.
 /// The daemon's `[[slam.extra_markers]]` for the scene's extra markers: the
 /// slam node knows the scene's whole marker map, as a real flight's would.
 fn extra_markers_toml(markers: &[skyframe_sim::scene::Marker]) -> String {
@@ -490,9 +489,6 @@ fn assert_photo_mission(flight: &Flight) {
     );
 }
 
-/// A flight on a clean link and one with 20 % packet loss (each
-/// direction, video included), both flown and reported before any
-/// assertion, so a failure reports both.
 /// Where a recorded flight is kept (outside the test's temporary directory,
 /// so it outlives a failed assertion).
 fn recording_path(name: &str) -> std::ffi::OsString {
@@ -501,6 +497,9 @@ fn recording_path(name: &str) -> std::ffi::OsString {
         .into_os_string()
 }
 
+/// A flight on a clean link and one with 20 % packet loss (each
+/// direction, video included), both flown and reported before any
+/// assertion, so a failure reports both.
 fn fly_clean_and_lossy(record: bool) -> (Flight, Flight) {
     let clean = fly("clean", Faults::default(), record);
     let lossy = fly(

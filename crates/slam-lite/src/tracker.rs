@@ -20,10 +20,10 @@
 //! Each frame: the markers of the marker map are searched (while the
 //! previous frame's VO pose was good, only every
 //! `marker_search_interval_frames`-th frame); each fix seen, checked
-//! (reprojection, distance, view angle, damaged macroblocks, tilt and yaw against
-//! the telemetry, then the filter's gate), enters the fusion filter
-//! ([`crate::fusion`]) as a pose or, a far marker whose rotation is its weak
-//! part, as a landmark, with noise from its geometry; visual odometry (ORB,
+//! (reprojection, distance, view angle, damaged macroblocks; as a pose also
+//! its tilt and yaw against the telemetry; then the filter's gate), enters
+//! the fusion filter ([`crate::fusion`]) as a pose or, a far marker whose
+//! rotation is its weak part, as a landmark, with noise from its geometry; visual odometry (ORB,
 //! [`crate::vo`]) tracks its map, re-anchored whenever a fix was used, and
 //! its pose enters the filter when no fix did, after the queued telemetry. A VO pose whose
 //! innovation against the filter is beyond `vision_gate_chi2` is rejected
@@ -329,6 +329,8 @@ enum MarkerUse {
     Pose,
     /// Not at all: its NIS was above the gate.
     Refused,
+    /// Not at all: as a pose, its rotation disagreed with the telemetry's.
+    Inconsistent,
 }
 
 /// What became of the marker detections since the tracker was made, for
@@ -539,11 +541,8 @@ impl PoseTracker {
         let mut pose_anchor = None;
         let mut landmark_used = false;
         for fix in &fixes {
-            if !self.marker_fix_is_consistent(fix) {
-                self.marker_counts.rejected_attitude += 1;
-                continue;
-            }
             match self.apply_marker_fix(t_ns, fix) {
+                MarkerUse::Inconsistent => self.marker_counts.rejected_attitude += 1,
                 MarkerUse::Refused => self.marker_counts.rejected_gate += 1,
                 MarkerUse::Pose => {
                     self.marker_counts.used_pose += 1;
@@ -657,8 +656,11 @@ impl PoseTracker {
         })
     }
 
-    /// A marker fix agrees with the telemetry's roll and pitch and, once the
-    /// heading is known, its yaw (when there is telemetry).
+    /// A marker fix's rotation agrees with the telemetry's roll and pitch
+    /// and, once the heading is known, its yaw (when there is telemetry).
+    /// Asked only of a fix that enters as a pose: a landmark uses the
+    /// marker centre's position in the camera, which a far marker gives
+    /// well while its rotation is tens of degrees off.
     fn marker_fix_is_consistent(&self, fix: &crate::MarkerFix) -> bool {
         if self.filter.has_telemetry() {
             let (fix_roll, fix_pitch, _) = fix.world_from_body.rotation.euler_angles();
@@ -697,8 +699,9 @@ impl PoseTracker {
         in_plane_rad * (cos_tilt + sin_tilt * range_m / side_m)
     }
 
-    /// Fuses a consistent marker fix, as a landmark or as a pose; refused
-    /// when its NIS is above `marker_gate_chi2` while the pose is not Lost.
+    /// Fuses a marker fix, as a landmark or as a pose; refused when its NIS
+    /// is above `marker_gate_chi2`, and as a pose also when its rotation
+    /// disagrees with the telemetry ([`Self::marker_fix_is_consistent`]).
     ///
     /// Noise from the geometry, with σ = `marker_corner_sigma_px` of corner
     /// noise, range d, side s and focal length f: the centre's range is
@@ -773,6 +776,9 @@ impl PoseTracker {
                 (update, MarkerUse::Landmark)
             }
             _ => {
+                if !self.marker_fix_is_consistent(fix) {
+                    return MarkerUse::Inconsistent;
+                }
                 let update = self.filter.update_vision_gated(
                     t_ns,
                     &VisionMeasurement {
