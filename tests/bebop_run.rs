@@ -154,6 +154,36 @@ struct PoseCheck {
     worst_truth_m: [f64; 3],
 }
 
+/// One line of a flight's pose trace (`trace_path`): seconds since the
+/// daemon started, the pose (position, sigma, state), the true position and
+/// velocity then. The pose is a frame or two old, the truth is not.
+fn trace_line(elapsed_s: f64, pose: &Pose, truth: &Truth) -> String {
+    let p = pose.world_from_body_translation_m;
+    let sigma_m = pose.covariance_diag[..3]
+        .iter()
+        .fold(0.0_f64, |a, &v| a.max(v))
+        .sqrt();
+    let (t, v) = (truth.position_m, truth.velocity_m_s);
+    format!(
+        "{elapsed_s:.3},{:.3},{:.3},{:.3},{sigma_m:.3},{:?},{:.3},{:.3},{:.3},{:.2},{:.2},{:.2}\n",
+        p[0],
+        p[1],
+        p[2],
+        pose.tracking(),
+        t[0],
+        t[1],
+        t[2],
+        v[0],
+        v[1],
+        v[2]
+    )
+}
+
+/// Where a flight's pose trace is kept, beside its recording.
+fn trace_path(name: &str) -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("skyframe-bebop-run-{name}-pose.csv"))
+}
+
 impl PoseCheck {
     fn sample(&mut self, pose: &Pose, truth: &Truth) {
         let speed_m_s = truth.velocity_m_s[..2]
@@ -319,6 +349,11 @@ vo_position_sigma_m = 0.5
     let bus = Bus::new(&instance, "test").unwrap();
     let mut poses = bus.subscriber::<Pose>(topics::POSE).unwrap();
     let mut pose_check = PoseCheck::default();
+    let mut trace = String::from(
+        "t_s,pose_x_m,pose_y_m,pose_z_m,sigma_m,state,true_x_m,true_y_m,true_z_m,\
+         true_vx_m_s,true_vy_m_s,true_vz_m_s\n",
+    );
+    let started = Instant::now();
     let stderr_path = dir.path().join("stderr.log");
     let mut child = Command::new(env!("CARGO_BIN_EXE_skyframe"))
         .args(["run", "--config"])
@@ -353,6 +388,7 @@ vo_position_sigma_m = 0.5
         if let Some(pose) = poses.newest().unwrap() {
             let now = *truth.lock().unwrap_or_else(|p| p.into_inner());
             pose_check.sample(&pose, &now);
+            trace.push_str(&trace_line(started.elapsed().as_secs_f64(), &pose, &now));
         }
         std::thread::sleep(Duration::from_millis(50));
     };
@@ -362,6 +398,7 @@ vo_position_sigma_m = 0.5
         let _ = out.read_to_string(&mut stdout);
     }
     let stderr = std::fs::read_to_string(&stderr_path).unwrap_or_default();
+    std::fs::write(trace_path(name), trace).unwrap();
     assert!(
         exit.success(),
         "skyframe run failed: {exit}\n{stdout}\n{stderr}"
@@ -441,6 +478,7 @@ fn report(name: &str, flight: &Flight) {
         flight.pose_check.worst_truth_m,
     );
     println!("{name}: daemon: {}", video_line(stderr));
+    println!("{name}: pose trace in {}", trace_path(name).display());
 }
 
 fn assert_ended_safely(flight: &Flight) {
@@ -781,4 +819,85 @@ fn slam_pose_is_trusted_at_the_top_of_the_climb_on_the_marker_map() {
         error_m < 3.0 * sigma_m.max(0.05),
         "error {error_m} m at sigma {sigma_m} m"
     );
+}
+
+/// The framing servo tilts the camera while the drone hovers: with the
+/// drone's tilt reports in the telemetry, the marker map still gives the
+/// true position (frames taken about a tilt change are not used). Without
+/// them every fix after a tilt would be off by the tilt (a 10° error at the
+/// wall marker's 7 m is over a metre).
+#[test]
+fn slam_pose_follows_the_camera_tilt_the_drone_reports() {
+    use skyframe_msgs::TelemetryMsg;
+    use skyframe_perception::Frame;
+    use skyframe_sim::camera::{CameraPose, Intrinsics};
+    use skyframe_sim::render::render;
+    use skyframe_slam_lite::{CameraModel, MarkerConfig, PoseTracker, PoseTrackerConfig};
+
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let scene = Scene::builtin("three-people").unwrap();
+    let markers: Vec<MarkerConfig> = scene.markers().map(marker_config).collect();
+    let config = PoseTrackerConfig {
+        marker_max_distance_m: 8.0,
+        vo_position_sigma_m: 0.5,
+        ..PoseTrackerConfig::default()
+    };
+    let mut tracker =
+        PoseTracker::with_markers(config, CameraModel::BEBOP2_STREAM, markers).unwrap();
+    let here_m = [0.2, -0.3, 1.3];
+    let yaw_rad = 90f64.to_radians();
+    // A new tilt every 15 frames (1 s at 15 Hz), reported when it is set.
+    let tilts_deg: [f64; 6] = [0.0, -8.0, -15.0, -4.0, 6.0, -10.0];
+    let rate_hz = 15.0;
+    let (mut worst_error_m, mut measured_frames) = (0.0f64, 0);
+    for k in 0..(15 * tilts_deg.len() as u64) {
+        let t_ns = (k as f64 / rate_hz * 1e9) as u64;
+        let tilt_deg = tilts_deg[(k / 15) as usize];
+        if k % 3 == 0 || k % 15 == 0 {
+            tracker
+                .push_telemetry(&TelemetryMsg {
+                    t_ns,
+                    yaw_rad: yaw_rad as f32,
+                    altitude_m: here_m[2] as f32,
+                    camera_tilt_deg: tilt_deg as f32,
+                    flying_state: FlyingState::Hovering as u8,
+                    battery_pct: 80,
+                    ..TelemetryMsg::default()
+                })
+                .unwrap();
+        }
+        let pose = CameraPose {
+            position_world_m: here_m,
+            yaw_rad,
+            tilt_rad: tilt_deg.to_radians(),
+        };
+        let frame = render(&scene, &pose, &Intrinsics::BEBOP2, t_ns);
+        let image = Frame::from_bgr(frame.width_px, frame.height_px, &frame.bgr).unwrap();
+        let used_before = tracker.marker_counts().used_pose + tracker.marker_counts().used_landmark;
+        let tracked = tracker.track(t_ns, image.mat()).unwrap();
+        let counts = tracker.marker_counts();
+        if counts.used_pose + counts.used_landmark > used_before {
+            measured_frames += 1;
+        }
+        if tracked.state == TrackingState::Tracking {
+            let p = tracked.translation_m();
+            let error_m = (0..3)
+                .map(|i| (p[i] - here_m[i]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            worst_error_m = worst_error_m.max(error_m);
+        }
+    }
+    let counts = tracker.marker_counts();
+    println!("tilting camera: {counts:?}, worst error {worst_error_m:.3} m");
+    // Each change costs the frames within 100 ms of it (one or two at 15 Hz).
+    assert!(counts.frames_tilting >= 5, "{counts:?}");
+    assert!(counts.frames_tilting <= 3 * 5, "{counts:?}");
+    // The fixes after every change are used, and they agree with the truth.
+    assert!(
+        measured_frames >= 60,
+        "{measured_frames} frames measured: {counts:?}"
+    );
+    assert_eq!(counts.rejected_attitude, 0, "{counts:?}");
+    assert!(worst_error_m < 0.2, "worst error {worst_error_m} m");
 }

@@ -665,6 +665,10 @@ impl Timer {
                     t.altitude_m = altitude_m as f32;
                     true
                 }
+                Event::CameraOrientationV2 { tilt_deg, .. } => {
+                    t.camera_tilt_deg = tilt_deg;
+                    true
+                }
                 Event::BatteryStateChanged { percent } => {
                     t.battery_pct = percent;
                     true

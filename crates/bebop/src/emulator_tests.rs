@@ -202,6 +202,7 @@ fn telemetry_becomes_navdata_in_north_east_down() {
         yaw_rad: 0.5,
         velocity_world_m_s: [1.0, 2.0, 3.0],
         altitude_m: 1.25,
+        camera_tilt_deg: 0.0,
         battery_pct: 87,
     });
     let frames = decoded(&c.step(MS).unwrap());
@@ -359,6 +360,7 @@ fn truth_at(t_ns: u64) -> Telemetry {
         yaw_rad: 0.3 * t_s.sin(),
         velocity_world_m_s: [0.6 * t_s.cos(), -0.4 * t_s.sin(), 0.1],
         altitude_m: 1.2 + 0.1 * t_s.sin(),
+        camera_tilt_deg: 0.0,
         battery_pct: 80,
     }
 }
@@ -757,6 +759,7 @@ fn any_truth() -> impl Strategy<Value = Telemetry> {
                 yaw_rad: yaw,
                 velocity_world_m_s: [vx, vy, vz],
                 altitude_m: altitude,
+                camera_tilt_deg: 0.0,
                 battery_pct: 50,
             },
         )

@@ -198,10 +198,13 @@ pub struct TelemetryMsg {
     pub yaw_rad: f32,
     pub velocity_world_m_s: [f32; 3],
     pub altitude_m: f32,
+    /// `link::Telemetry::camera_tilt_deg`: the camera's tilt as the drone
+    /// reports it, degrees, + up.
+    pub camera_tilt_deg: f32,
     /// A [`link::FlyingState`] code (ARCommands numbering).
     pub flying_state: u8,
     pub battery_pct: u8,
-    pub _reserved: [u8; 2],
+    pub _reserved: [u8; 6],
 }
 
 /// A flying-state code no Bebop 2 firmware sends.
@@ -218,9 +221,10 @@ impl From<link::Telemetry> for TelemetryMsg {
             yaw_rad: value.yaw_rad,
             velocity_world_m_s: value.velocity_world_m_s,
             altitude_m: value.altitude_m,
+            camera_tilt_deg: value.camera_tilt_deg,
             flying_state: value.flying_state as u8,
             battery_pct: value.battery_pct,
-            _reserved: [0; 2],
+            _reserved: [0; 6],
         }
     }
 }
@@ -250,6 +254,7 @@ impl TryFrom<TelemetryMsg> for link::Telemetry {
             yaw_rad: value.yaw_rad,
             velocity_world_m_s: value.velocity_world_m_s,
             altitude_m: value.altitude_m,
+            camera_tilt_deg: value.camera_tilt_deg,
             battery_pct: value.battery_pct,
         })
     }
@@ -648,6 +653,7 @@ mod tests {
                 yaw_rad: 3.0,
                 velocity_world_m_s: [1.0, 2.0, 3.0],
                 altitude_m: 1.25,
+                camera_tilt_deg: -12.5,
                 battery_pct: 88,
             };
             let msg = TelemetryMsg::from(telemetry);

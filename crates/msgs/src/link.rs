@@ -84,6 +84,10 @@ pub struct Telemetry {
     pub velocity_world_m_s: [f32; 3],
     /// Height above take-off, m.
     pub altitude_m: f32,
+    /// The camera's tilt as the drone reports it (the Bebop's
+    /// `CameraState.OrientationV2`), degrees, + up; 0 until reported.
+    /// Marker and VO poses need it: the framing servo tilts the camera.
+    pub camera_tilt_deg: f32,
     pub battery_pct: u8,
 }
 

@@ -166,7 +166,10 @@ impl SimDrone {
         loop {
             // Samples due at the current time come first, so t = 0 has them too.
             while self.next_telemetry_ns <= self.t_ns {
-                self.telemetry = Some(self.dynamics.telemetry(self.next_telemetry_ns));
+                self.telemetry = Some(Telemetry {
+                    camera_tilt_deg: self.camera_tilt_rad.to_degrees() as f32,
+                    ..self.dynamics.telemetry(self.next_telemetry_ns)
+                });
                 self.next_telemetry_ns += TELEMETRY_PERIOD_NS;
             }
             while Self::frame_time_ns(self.next_frame_index) <= self.t_ns {

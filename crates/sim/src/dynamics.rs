@@ -415,6 +415,8 @@ impl Dynamics {
             yaw_rad: wrap_angle(s.yaw_rad) as f32,
             velocity_world_m_s: s.velocity_m_s.map(|v| v as f32),
             altitude_m: s.position_m[2] as f32,
+            // The camera is the drone's (`SimDrone`), not the airframe's.
+            camera_tilt_deg: 0.0,
             battery_pct: s.battery_pct.ceil().clamp(0.0, 100.0) as u8,
         }
     }

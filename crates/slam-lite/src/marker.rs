@@ -227,6 +227,12 @@ impl MarkerLocator {
         &self.camera
     }
 
+    /// Tilts the camera the fixes' body poses are computed with (the
+    /// framing servo moves it; the intrinsics stay).
+    pub fn set_camera_tilt_down_deg(&mut self, tilt_down_deg: f64) {
+        self.camera.tilt_down_deg = tilt_down_deg;
+    }
+
     /// The pose from the first configured marker seen in `image` (8-bit gray
     /// or BGR, the camera's size), or `None` if none is detected.
     pub fn locate(&self, image: &Mat) -> Result<Option<MarkerFix>, SlamError> {

@@ -337,9 +337,11 @@ enum MarkerUse {
 /// the post-flight log: every detection lands in exactly one count.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct MarkerCounts {
-    /// Frames given to `track`, and those searched for markers.
+    /// Frames given to `track`, those searched for markers, and those not
+    /// used because the camera tilted about when they were taken.
     pub frames: u64,
     pub searched_frames: u64,
+    pub frames_tilting: u64,
     /// Detections too oblique, too far or too badly reprojected to use.
     pub ignored_geometry: u64,
     /// Detections touching a band that lost video packets damaged.
@@ -372,7 +374,23 @@ pub struct PoseTracker {
     last_vo_position_m: Option<Vector3<f64>>,
     vo_rejections_in_row: u32,
     marker_counts: MarkerCounts,
+    /// The camera model's tilt: the mount's, with the gimbal at 0.
+    mount_tilt_down_deg: f64,
+    /// The reported gimbal tilt's changes, (t_ns, degrees + up), in time
+    /// order, at most [`MAX_CAMERA_TILT_CHANGES`]; 0 before the first.
+    camera_tilt_changes: VecDeque<(u64, f64)>,
 }
+
+/// Reported camera-tilt changes kept (a few seconds of servo steps).
+const MAX_CAMERA_TILT_CHANGES: usize = 64;
+
+/// How far a reported camera-tilt change may be from when the picture
+/// really tilted: the report's own latency, and 25 ms more for each lost
+/// repeat of the command or of its report.
+pub const CAMERA_TILT_TIMING_MS: u64 = 100;
+
+/// Tilt changes below this leave a frame usable, degrees.
+const CAMERA_TILT_TOLERANCE_DEG: f64 = 0.2;
 
 impl PoseTracker {
     /// A tracker anchored on one marker.
@@ -414,6 +432,8 @@ impl PoseTracker {
             last_vo_position_m: None,
             vo_rejections_in_row: 0,
             marker_counts: MarkerCounts::default(),
+            mount_tilt_down_deg: camera.tilt_down_deg,
+            camera_tilt_changes: VecDeque::new(),
         })
     }
 
@@ -432,6 +452,7 @@ impl PoseTracker {
             ("velocity_world_m_s[1]", telemetry.velocity_world_m_s[1]),
             ("velocity_world_m_s[2]", telemetry.velocity_world_m_s[2]),
             ("altitude_m", telemetry.altitude_m),
+            ("camera_tilt_deg", telemetry.camera_tilt_deg),
         ];
         for (field, value) in fields {
             if !value.is_finite() {
@@ -450,6 +471,17 @@ impl PoseTracker {
             velocity_m_s: Vector3::new(vx, vy, vz),
             altitude_m: f64::from(telemetry.altitude_m),
         };
+        let tilt_deg = f64::from(telemetry.camera_tilt_deg);
+        if (tilt_deg - self.camera_tilt_at(telemetry.t_ns)).abs() > f64::EPSILON {
+            let at = self
+                .camera_tilt_changes
+                .partition_point(|&(t_ns, _)| t_ns <= telemetry.t_ns);
+            self.camera_tilt_changes
+                .insert(at, (telemetry.t_ns, tilt_deg));
+            if self.camera_tilt_changes.len() > MAX_CAMERA_TILT_CHANGES {
+                self.camera_tilt_changes.pop_front();
+            }
+        }
         // Keep the queue in time order; equal stamps keep arrival order.
         let at = self
             .queued_telemetry
@@ -459,6 +491,29 @@ impl PoseTracker {
             self.queued_telemetry.pop_front();
         }
         Ok(())
+    }
+
+    /// The camera tilt reported at or before `t_ns`, degrees + up.
+    fn camera_tilt_at(&self, t_ns: u64) -> f64 {
+        let at = self
+            .camera_tilt_changes
+            .partition_point(|&(t, _)| t <= t_ns);
+        at.checked_sub(1)
+            .and_then(|i| self.camera_tilt_changes.get(i))
+            .map_or(0.0, |&(_, tilt_deg)| tilt_deg)
+    }
+
+    /// Whether the camera may have tilted by more than the tolerance within
+    /// [`CAMERA_TILT_TIMING_MS`] of `t_ns`: the picture's tilt is then not
+    /// known.
+    fn camera_tilting_near(&self, t_ns: u64) -> bool {
+        let window_ns = CAMERA_TILT_TIMING_MS * 1_000_000;
+        let mut before_deg = 0.0;
+        self.camera_tilt_changes.iter().any(|&(t, tilt_deg)| {
+            let moved = (tilt_deg - before_deg).abs() > CAMERA_TILT_TOLERANCE_DEG;
+            before_deg = tilt_deg;
+            moved && t.abs_diff(t_ns) <= window_ns
+        })
     }
 
     /// What became of the marker detections so far.
@@ -491,6 +546,17 @@ impl PoseTracker {
         damaged_mbs: &DamagedMacroblocks,
     ) -> Result<TrackedPose, SlamError> {
         let gray = to_gray(image)?;
+        // The framing servo tilts the camera: fixes and VO poses need the
+        // tilt the picture was taken with. Near a change that is not known,
+        // and the frame gives no measurement.
+        if self.camera_tilting_near(t_ns) {
+            self.marker_counts.frames += 1;
+            self.marker_counts.frames_tilting += 1;
+            return Ok(self.predict_pose(t_ns));
+        }
+        let tilt_down_deg = self.mount_tilt_down_deg - self.camera_tilt_at(t_ns);
+        self.camera.tilt_down_deg = tilt_down_deg;
+        self.locator.set_camera_tilt_down_deg(tilt_down_deg);
         // OpenCV already spreads ORB and the marker search over both cores
         // (parallel_for_); running the two side by side measured no faster
         // (docs/slam-lite.md, bench).

@@ -85,12 +85,14 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
                 if slot.stop {
                     let c = tracker.marker_counts();
                     tracing::info!(
-                        "slam: closing: {} frames tracked ({} searched for markers); marker \
+                        "slam: closing: {} frames tracked ({} searched for markers, {} not used: \
+                         the camera tilted then); marker \
                          detections: {} used as a pose, {} as a landmark, {} gated out, {} \
                          against the telemetry's attitude, {} in damaged rows, {} too far, \
                          oblique or badly reprojected; {} frames dropped for newer ones",
                         c.frames,
                         c.searched_frames,
+                        c.frames_tilting,
                         c.used_pose,
                         c.used_landmark,
                         c.rejected_gate,
