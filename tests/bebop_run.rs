@@ -437,13 +437,15 @@ fn report(name: &str, flight: &Flight) {
     let drone = &status.drone;
     println!("{name}: {}", stdout.trim());
     println!(
-        "{name}: emulator: take-offs {}, landings {}, photos {}, PCMDs {}, video frames sent {}, \
-         dropped datagrams {}; true path: fence reached {}, worst fence excursion {:.3} m \
+        "{name}: emulator: take-offs {}, landings {}, photos {}, PCMDs {}, camera tilts {} (at {:.1}°), \
+         video frames sent {}, dropped datagrams {}; true path: fence reached {}, worst fence excursion {:.3} m \
          (at {:.2?} m, {:.1} s), highest {:.2} m",
         drone.takeoffs,
         drone.landings,
         drone.photos,
         drone.pcmds_in,
+        drone.camera_tilts,
+        drone.telemetry.map_or(0.0, |t| t.camera_tilt_deg),
         status.video_frames_sent,
         status.datagrams_dropped,
         truth.fence_reached,

@@ -352,6 +352,8 @@ pub struct DroneStatus {
     pub emergencies: u64,
     pub auto_landings: u64,
     pub photos: u64,
+    /// Camera-tilt commands (OrientationV2) applied, repeats included.
+    pub camera_tilts: u64,
 }
 
 /// Switches the world's camera on or off (`SimDrone::set_frame_output`).
@@ -618,6 +620,7 @@ impl<W: DroneLink> DroneCore<W> {
             Command::CameraOrientationV2 { tilt_deg, .. } => {
                 // The Bebop 2's virtual gimbal limits (doc §7.1).
                 self.camera_tilt_deg = tilt_deg.clamp(-83.0, 17.0);
+                self.status.camera_tilts += 1;
                 self.world_send(
                     now,
                     DroneCommand::CameraTilt {
