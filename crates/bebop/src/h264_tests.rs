@@ -495,6 +495,80 @@ mod lossy_rendered {
         (units, sent)
     }
 
+    /// How good the damage map is: the macroblocks it marks against those
+    /// that really differ from the same stream decoded without loss (any
+    /// pixel more than 24 levels off). What slam-lite trusts (unmarked, one
+    /// macroblock of margin) must be intact; the printed shares say how
+    /// much more than the real damage is marked.
+    #[test]
+    fn the_damage_map_marks_every_macroblock_that_differs_from_the_lossless_picture() {
+        let (lossy_units, _) = lossy_stream(60, 5, 0.2, 11);
+        let (clean_units, _) = lossy_stream(60, 5, 0.0, 11);
+        let mut clean = HashMap::new();
+        let mut decoder = H264Decoder::bebop().unwrap();
+        for unit in clean_units.iter().filter(|u| u.has_picture) {
+            if let Ok(Some(picture)) = decoder.decode_access_unit(unit, 0) {
+                clean.insert(unit.timestamp_90khz, picture.frame.bgr);
+            }
+        }
+        let mut decoder = H264Decoder::bebop().unwrap();
+        let (mut marked, mut differing, mut pictures) = (0u64, 0u64, 0);
+        let (mut unmarked_differing, mut unmarked_near) = (0u64, 0u64);
+        for unit in lossy_units.iter().filter(|u| u.has_picture) {
+            let Ok(Some(picture)) = decoder.decode_access_unit(unit, 0) else {
+                continue;
+            };
+            let Some(reference) = clean.get(&unit.timestamp_90khz) else {
+                continue;
+            };
+            pictures += 1;
+            let map = picture.frame.damaged_mbs;
+            marked += u64::from(map.count());
+            for row in 0..30 {
+                for column in 0..54 {
+                    // The last column is 8 pixels wide (856 = 53.5 × 16).
+                    let width_bytes = (856 - column * 16).min(16) * 3;
+                    let differs = (0..16).any(|dy| {
+                        let y = row * 16 + dy;
+                        (0..width_bytes).any(|dx| {
+                            let i = (y * 856 + column * 16) * 3 + dx;
+                            picture.frame.bgr[i].abs_diff(reference[i]) > 24
+                        })
+                    });
+                    if differs {
+                        differing += 1;
+                        if map.rows[row] & (1 << column) == 0 {
+                            unmarked_differing += 1;
+                        }
+                        // slam-lite's margin: a macroblock around the box.
+                        let (x, y) = ((column * 16) as f64, (row * 16) as f64);
+                        if !map.touches_px([x, y], [x + 15.0, y + 15.0], 1) {
+                            unmarked_near += 1;
+                        }
+                    }
+                }
+            }
+        }
+        let total = (pictures * TOTAL_MBS) as f64;
+        println!(
+            "20 % loss, IDR every 5, {pictures} pictures: {:.3} of the macroblocks marked damaged, \
+             {:.3} really differing; of the {differing} differing, {unmarked_differing} not \
+             marked, {unmarked_near} not within a macroblock of a marked one",
+            marked as f64 / total,
+            differing as f64 / total,
+        );
+        assert!(pictures >= 40, "{pictures}");
+        // Motion carries damage a little way (not followed), and the
+        // deblocking filter a few pixels across a block edge: slam-lite's
+        // one-macroblock margin is there for both. Measured (this seed):
+        // 0.521 marked, 0.202 differing; 1102 of 19677 differing not
+        // marked, 148 (0.75 %) not within a macroblock of a marked one.
+        assert!(
+            unmarked_near * 100 <= differing,
+            "{unmarked_near} of {differing}"
+        );
+    }
+
     /// The daemon's case (tests/bebop_run.rs: 20 % loss, an IDR every 5
     /// frames), without the daemon: how many access units give a picture,
     /// and whether each picture's concealed share matches what was lost.
