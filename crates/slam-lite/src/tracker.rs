@@ -20,8 +20,8 @@
 //! Each frame: the markers of the marker map are searched (while the
 //! previous frame's VO pose was good, only every
 //! `marker_search_interval_frames`-th frame); each fix seen, checked
-//! (reprojection, distance, view angle, damaged macroblocks; as a pose also
-//! its tilt and yaw against the telemetry; then the filter's gate), enters
+//! (reprojection, distance, view angle, damaged macroblocks, tilt and yaw
+//! against the telemetry, then the filter's gate), enters
 //! the fusion filter ([`crate::fusion`]) as a pose or, a far marker whose
 //! rotation is its weak part, as a landmark, with noise from its geometry; visual odometry (ORB,
 //! [`crate::vo`]) tracks its map, re-anchored whenever a fix was used, and
@@ -329,7 +329,7 @@ enum MarkerUse {
     Pose,
     /// Not at all: its NIS was above the gate.
     Refused,
-    /// Not at all: as a pose, its rotation disagreed with the telemetry's.
+    /// Not at all: its rotation disagreed with the telemetry's.
     Inconsistent,
 }
 
@@ -724,9 +724,11 @@ impl PoseTracker {
 
     /// A marker fix's rotation agrees with the telemetry's roll and pitch
     /// and, once the heading is known, its yaw (when there is telemetry).
-    /// Asked only of a fix that enters as a pose: a landmark uses the
-    /// marker centre's position in the camera, which a far marker gives
-    /// well while its rotation is tens of degrees off.
+    /// Asked of landmarks too, though they do not use the rotation: a
+    /// rotation that far off means corners that far off, and the centre's
+    /// range comes from the same corners. Without the check for landmarks
+    /// (tried on the emulator, 6 clean photo missions) none took its photo
+    /// and the pose was up to 11.6 sigmas off.
     fn marker_fix_is_consistent(&self, fix: &crate::MarkerFix) -> bool {
         if self.filter.has_telemetry() {
             let (fix_roll, fix_pitch, _) = fix.world_from_body.rotation.euler_angles();
@@ -765,9 +767,10 @@ impl PoseTracker {
         in_plane_rad * (cos_tilt + sin_tilt * range_m / side_m)
     }
 
-    /// Fuses a marker fix, as a landmark or as a pose; refused when its NIS
-    /// is above `marker_gate_chi2`, and as a pose also when its rotation
-    /// disagrees with the telemetry ([`Self::marker_fix_is_consistent`]).
+    /// Fuses a marker fix, as a landmark or as a pose; refused when its
+    /// rotation disagrees with the telemetry
+    /// ([`Self::marker_fix_is_consistent`]) or its NIS is above
+    /// `marker_gate_chi2`.
     ///
     /// Noise from the geometry, with σ = `marker_corner_sigma_px` of corner
     /// noise, range d, side s and focal length f: the centre's range is
@@ -781,6 +784,9 @@ impl PoseTracker {
     /// attitude's error times the range; the fix enters the way it is off
     /// less (a near floor marker as a pose, a far wall marker as a landmark).
     fn apply_marker_fix(&mut self, t_ns: u64, fix: &crate::MarkerFix) -> MarkerUse {
+        if !self.marker_fix_is_consistent(fix) {
+            return MarkerUse::Inconsistent;
+        }
         let corner_sigma_px = self.config.marker_corner_sigma_px;
         let focal_px = self.camera.fx_px;
         let Some(marker) = self.locator.markers().get(fix.marker_index) else {
@@ -842,9 +848,6 @@ impl PoseTracker {
                 (update, MarkerUse::Landmark)
             }
             _ => {
-                if !self.marker_fix_is_consistent(fix) {
-                    return MarkerUse::Inconsistent;
-                }
                 let update = self.filter.update_vision_gated(
                     t_ns,
                     &VisionMeasurement {
