@@ -15,10 +15,11 @@
 //! `whole_photo_mission_on_the_emulator_also_with_loss` asserts exactly that
 //! and is `#[ignore]`d, so CI stays a true signal while the gap is open. Run
 //! it with `cargo test --test bebop_run -- --ignored`. Measured
-//! (docs/bebop.md), 5 pairs on the final code: clean 3 of 5 passed (one
-//! never settled at home, one was sent home by a breach right after
-//! take-off); no lossy flight passed (the failsafe landed most, the worst
-//! ended 0.44 m past the fence).
+//! (docs/bebop.md): on 2026-12-14, 5 pairs, clean 3 of 5 passed and no
+//! lossy flight; on 2026-12-22, 3 pairs on the final code, no flight passed
+//! (one clean flight took its photo, 0.18 m past the fence), and the
+//! 2026-12-14 code flew no better on that day's machine: its slam poses
+//! came more than 500 ms late 18 times a flight.
 //!
 //! Every flight also checks the daemon's pose against the truth: the test
 //! subscribes to the daemon's pose topic on its iceoryx2 bus and, while the
@@ -572,7 +573,7 @@ fn skyframe_run_flies_on_the_emulator_and_ends_safely_also_with_loss() {
 }
 
 #[test]
-#[ignore = "issue #5 open: clean 3 of 5 pass, no lossy flight does yet (docs/bebop.md)"]
+#[ignore = "issue #5 open: the photo mission does not pass reliably yet (docs/bebop.md, Measured)"]
 fn whole_photo_mission_on_the_emulator_also_with_loss() {
     let (clean, lossy) = fly_clean_and_lossy(true);
     assert_photo_mission(&clean);
