@@ -742,6 +742,20 @@ fn slam_pose_holds_out_of_marker_view_on_rendered_frames() {
     assert!(worst_m < 0.6, "worst position error {worst_m} m");
 }
 
+/// slam-lite's tracker as the daemon's flights above configure it: the
+/// scene's whole marker map, `marker_max_distance_m = 8`,
+/// `vo_position_sigma_m = 0.5`.
+fn marker_map_tracker(scene: &Scene) -> skyframe_slam_lite::PoseTracker {
+    use skyframe_slam_lite::{CameraModel, MarkerConfig, PoseTracker, PoseTrackerConfig};
+    let markers: Vec<MarkerConfig> = scene.markers().map(marker_config).collect();
+    let config = PoseTrackerConfig {
+        marker_max_distance_m: 8.0,
+        vo_position_sigma_m: 0.5,
+        ..PoseTrackerConfig::default()
+    };
+    PoseTracker::with_markers(config, CameraModel::BEBOP2_STREAM, markers).unwrap()
+}
+
 /// slam-lite's tracker with the daemon's settings for three-people's marker
 /// map (the floor and the wall marker) on rendered frames of the take-off:
 /// from the floor at the take-off spot up to 1 m at 0.5 m/s, then a second
@@ -753,18 +767,10 @@ fn slam_pose_is_trusted_at_the_top_of_the_climb_on_the_marker_map() {
     use skyframe_perception::Frame;
     use skyframe_sim::camera::{CameraPose, Intrinsics};
     use skyframe_sim::render::render;
-    use skyframe_slam_lite::{CameraModel, MarkerConfig, PoseTracker, PoseTrackerConfig};
 
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
-    let markers: Vec<MarkerConfig> = scene.markers().map(marker_config).collect();
-    let config = PoseTrackerConfig {
-        marker_max_distance_m: 8.0,
-        vo_position_sigma_m: 0.5,
-        ..PoseTrackerConfig::default()
-    };
-    let mut tracker =
-        PoseTracker::with_markers(config, CameraModel::BEBOP2_STREAM, markers).unwrap();
+    let mut tracker = marker_map_tracker(&scene);
     let [x, y] = scene.takeoff.position_m;
     let yaw_rad = scene.takeoff.yaw_deg.to_radians();
     let (rate_hz, climb_m_s) = (15.0, 0.5);
@@ -827,26 +833,19 @@ fn slam_pose_is_trusted_at_the_top_of_the_climb_on_the_marker_map() {
 /// The framing servo tilts the camera while the drone hovers: with the
 /// drone's tilt reports in the telemetry, the marker map still gives the
 /// true position (frames taken about a tilt change are not used). Without
-/// them every fix after a tilt would be off by the tilt (a 10° error at the
-/// wall marker's 7 m is over a metre).
+/// them the fixes after a tilt are computed with the wrong tilt, and the
+/// attitude check refuses those it catches (30 of 120 here; the test then
+/// fails).
 #[test]
 fn slam_pose_follows_the_camera_tilt_the_drone_reports() {
     use skyframe_msgs::TelemetryMsg;
     use skyframe_perception::Frame;
     use skyframe_sim::camera::{CameraPose, Intrinsics};
     use skyframe_sim::render::render;
-    use skyframe_slam_lite::{CameraModel, MarkerConfig, PoseTracker, PoseTrackerConfig};
 
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
-    let markers: Vec<MarkerConfig> = scene.markers().map(marker_config).collect();
-    let config = PoseTrackerConfig {
-        marker_max_distance_m: 8.0,
-        vo_position_sigma_m: 0.5,
-        ..PoseTrackerConfig::default()
-    };
-    let mut tracker =
-        PoseTracker::with_markers(config, CameraModel::BEBOP2_STREAM, markers).unwrap();
+    let mut tracker = marker_map_tracker(&scene);
     let here_m = [0.2, -0.3, 1.3];
     let yaw_rad = 90f64.to_radians();
     // A new tilt every 15 frames (1 s at 15 Hz), reported when it is set.

@@ -16,14 +16,18 @@
 //! the first `track` whose frame time is at or after the sample; telemetry
 //! older than the filter's time is applied at the filter's time. At most
 //! [`MAX_QUEUED_TELEMETRY`] samples wait; older ones are dropped first.
+//! The camera's tilt is the mount's (`CameraModel::tilt_down_deg`) less the
+//! gimbal tilt the telemetry reports at the frame's capture time; a frame
+//! within [`CAMERA_TILT_TIMING_MS`] of a reported change gives no
+//! measurement (its tilt is not known), only the dead-reckoned pose.
 //!
 //! Each frame: the markers of the marker map are searched (while the
 //! previous frame's VO pose was good, only every
 //! `marker_search_interval_frames`-th frame); each fix seen, checked
 //! (reprojection, distance, view angle, damaged macroblocks, tilt and yaw
-//! against the telemetry, then the filter's gate), enters
-//! the fusion filter ([`crate::fusion`]) as a pose or, a far marker whose
-//! rotation is its weak part, as a landmark, with noise from its geometry; visual odometry (ORB,
+//! against the telemetry, then the filter's gate), enters the fusion filter
+//! ([`crate::fusion`]) as a pose or, a far marker whose rotation is its weak
+//! part, as a landmark, with noise from its geometry; visual odometry (ORB,
 //! [`crate::vo`]) tracks its map, re-anchored whenever a fix was used, and
 //! its pose enters the filter when no fix did, after the queued telemetry. A VO pose whose
 //! innovation against the filter is beyond `vision_gate_chi2` is rejected
@@ -344,7 +348,7 @@ pub struct MarkerCounts {
     pub frames_tilting: u64,
     /// Detections too oblique, too far or too badly reprojected to use.
     pub ignored_geometry: u64,
-    /// Detections touching a band that lost video packets damaged.
+    /// Detections touching macroblocks that lost video packets damaged.
     pub ignored_damaged: u64,
     /// Detections whose attitude disagreed with the telemetry's.
     pub rejected_attitude: u64,
@@ -546,11 +550,11 @@ impl PoseTracker {
         damaged_mbs: &DamagedMacroblocks,
     ) -> Result<TrackedPose, SlamError> {
         let gray = to_gray(image)?;
+        self.marker_counts.frames += 1;
         // The framing servo tilts the camera: fixes and VO poses need the
         // tilt the picture was taken with. Near a change that is not known,
         // and the frame gives no measurement.
         if self.camera_tilting_near(t_ns) {
-            self.marker_counts.frames += 1;
             self.marker_counts.frames_tilting += 1;
             return Ok(self.predict_pose(t_ns));
         }
@@ -563,7 +567,6 @@ impl PoseTracker {
         self.frames_since_marker_search = self.frames_since_marker_search.saturating_add(1);
         let search = !self.last_vo_good
             || self.frames_since_marker_search >= self.config.marker_search_interval_frames;
-        self.marker_counts.frames += 1;
         let fixes = if search {
             self.frames_since_marker_search = 0;
             self.marker_counts.searched_frames += 1;
