@@ -830,7 +830,7 @@ fn slam_pose_is_trusted_at_the_top_of_the_climb_on_the_marker_map() {
     );
 }
 
-/// The framing servo tilts the camera while the drone hovers: with the
+/// The camera is tilted while the drone hovers: with the
 /// drone's tilt reports in the telemetry, the marker map still gives the
 /// true position (frames taken about a tilt change are not used). Without
 /// them the fixes after a tilt are computed with the wrong tilt, and the

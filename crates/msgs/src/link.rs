@@ -86,7 +86,7 @@ pub struct Telemetry {
     pub altitude_m: f32,
     /// The camera's tilt as the drone reports it (the Bebop's
     /// `CameraState.OrientationV2`), degrees, + up; 0 until reported.
-    /// Marker and VO poses need it: the framing servo tilts the camera.
+    /// Marker and VO poses need it whenever the camera is tilted.
     pub camera_tilt_deg: f32,
     pub battery_pct: u8,
 }

@@ -551,8 +551,8 @@ impl PoseTracker {
     ) -> Result<TrackedPose, SlamError> {
         let gray = to_gray(image)?;
         self.marker_counts.frames += 1;
-        // The framing servo tilts the camera: fixes and VO poses need the
-        // tilt the picture was taken with. Near a change that is not known,
+        // The camera may be tilted (a servo, an operator): fixes and VO
+        // poses need the tilt the picture was taken with. Near a change that is not known,
         // and the frame gives no measurement.
         if self.camera_tilting_near(t_ns) {
             self.marker_counts.frames_tilting += 1;
