@@ -644,9 +644,7 @@ fn marker_config(m: &skyframe_sim::scene::Marker) -> skyframe_slam_lite::MarkerC
 #[test]
 fn slam_pose_holds_out_of_marker_view_on_rendered_frames() {
     use skyframe_msgs::{TelemetryMsg, TrackingState};
-    use skyframe_perception::Frame;
-    use skyframe_sim::camera::{CameraPose, Intrinsics};
-    use skyframe_sim::render::render;
+    use skyframe_sim::camera::CameraPose;
     use skyframe_slam_lite::{CameraModel, PoseSource, PoseTracker, PoseTrackerConfig};
 
     // Not beside a real-time flight: both would be slower.
@@ -701,8 +699,7 @@ fn slam_pose_holds_out_of_marker_view_on_rendered_frames() {
                 yaw_rad,
                 tilt_rad: 0.0,
             };
-            let frame = render(&scene, &pose, &Intrinsics::BEBOP2, t_ns);
-            let image = Frame::from_bgr(frame.width_px, frame.height_px, &frame.bgr).unwrap();
+            let image = rendered(&scene, &pose, t_ns);
             let tracked = tracker.track(t_ns, image.mat()).unwrap();
             if tracked.source == PoseSource::Marker {
                 first_fix.get_or_insert(k);
@@ -742,6 +739,18 @@ fn slam_pose_holds_out_of_marker_view_on_rendered_frames() {
     assert!(worst_m < 0.6, "worst position error {worst_m} m");
 }
 
+/// The scene from `pose` as the Bebop's camera renders it at `t_ns`, as the
+/// slam node gets it.
+fn rendered(
+    scene: &Scene,
+    pose: &skyframe_sim::camera::CameraPose,
+    t_ns: u64,
+) -> skyframe_perception::Frame {
+    let frame =
+        skyframe_sim::render::render(scene, pose, &skyframe_sim::camera::Intrinsics::BEBOP2, t_ns);
+    skyframe_perception::Frame::from_bgr(frame.width_px, frame.height_px, &frame.bgr).unwrap()
+}
+
 /// slam-lite's tracker as the daemon's flights above configure it: the
 /// scene's whole marker map, `marker_max_distance_m = 8`,
 /// `vo_position_sigma_m = 0.5`.
@@ -764,9 +773,7 @@ fn marker_map_tracker(scene: &Scene) -> skyframe_slam_lite::PoseTracker {
 #[test]
 fn slam_pose_is_trusted_at_the_top_of_the_climb_on_the_marker_map() {
     use skyframe_msgs::{TelemetryMsg, TrackingState};
-    use skyframe_perception::Frame;
-    use skyframe_sim::camera::{CameraPose, Intrinsics};
-    use skyframe_sim::render::render;
+    use skyframe_sim::camera::CameraPose;
 
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
@@ -798,8 +805,7 @@ fn slam_pose_is_trusted_at_the_top_of_the_climb_on_the_marker_map() {
             yaw_rad,
             tilt_rad: 0.0,
         };
-        let frame = render(&scene, &pose, &Intrinsics::BEBOP2, t_ns);
-        let image = Frame::from_bgr(frame.width_px, frame.height_px, &frame.bgr).unwrap();
+        let image = rendered(&scene, &pose, t_ns);
         let tracked = tracker.track(t_ns, image.mat()).unwrap();
         let p = tracked.translation_m();
         let sigma_m = tracked.covariance_diag[..3]
@@ -839,9 +845,7 @@ fn slam_pose_is_trusted_at_the_top_of_the_climb_on_the_marker_map() {
 #[test]
 fn slam_pose_follows_the_camera_tilt_the_drone_reports() {
     use skyframe_msgs::TelemetryMsg;
-    use skyframe_perception::Frame;
-    use skyframe_sim::camera::{CameraPose, Intrinsics};
-    use skyframe_sim::render::render;
+    use skyframe_sim::camera::CameraPose;
 
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
@@ -873,8 +877,7 @@ fn slam_pose_follows_the_camera_tilt_the_drone_reports() {
             yaw_rad,
             tilt_rad: tilt_deg.to_radians(),
         };
-        let frame = render(&scene, &pose, &Intrinsics::BEBOP2, t_ns);
-        let image = Frame::from_bgr(frame.width_px, frame.height_px, &frame.bgr).unwrap();
+        let image = rendered(&scene, &pose, t_ns);
         let used_before = tracker.marker_counts().used_pose + tracker.marker_counts().used_landmark;
         let tracked = tracker.track(t_ns, image.mat()).unwrap();
         let counts = tracker.marker_counts();

@@ -88,7 +88,7 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
                         "slam: closing: {} frames tracked ({} searched for markers, {} not used: \
                          the camera tilted then); marker \
                          detections: {} used as a pose, {} as a landmark, {} gated out, {} \
-                         against the telemetry's attitude, {} in damaged rows, {} too far, \
+                         against the telemetry's attitude, {} in damaged macroblocks, {} too far, \
                          oblique or badly reprojected; {} frames dropped for newer ones",
                         c.frames,
                         c.searched_frames,
