@@ -27,10 +27,23 @@ pub struct CameraModel {
     /// The camera's optical centre in the body frame (x forward, y left, z up), metres.
     #[serde(default)]
     pub body_from_camera_translation_m: [f64; 3],
+    /// The picture is stabilised in roll and pitch (the Bebop 2 stream's
+    /// default `VideoStabilizationMode`, roll_pitch): it turns with the body's
+    /// yaw and the virtual tilt only, so the "body" of `body_from_camera` is
+    /// the level heading frame, not the tilted airframe. `false` for a camera
+    /// fixed to the airframe.
+    #[serde(default = "stabilised_by_default")]
+    pub stabilised: bool,
+}
+
+/// The Bebop 2 streams a stabilised picture unless told otherwise.
+fn stabilised_by_default() -> bool {
+    true
 }
 
 impl CameraModel {
-    /// The Bebop 2 video stream (856×480), no distortion, camera level with the body.
+    /// The Bebop 2 video stream (856×480), no distortion, camera level,
+    /// stabilised in roll and pitch.
     pub const BEBOP2_STREAM: CameraModel = CameraModel {
         width_px: 856,
         height_px: 480,
@@ -41,6 +54,7 @@ impl CameraModel {
         distortion: [0.0; 5],
         tilt_down_deg: 0.0,
         body_from_camera_translation_m: [0.0; 3],
+        stabilised: true,
     };
 
     /// Parses and validates a camera TOML file's text.

@@ -47,7 +47,7 @@
 
 use std::collections::VecDeque;
 
-use nalgebra::{Isometry3, Translation3, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use opencv::core::{self, Mat};
 use opencv::imgproc;
 use opencv::prelude::*;
@@ -321,7 +321,8 @@ impl TrackedPose {
 
 /// The pitch a landmark's level frame can be off by because the telemetry
 /// attitude is sampled at 5 Hz and held (a Bebop braking or accelerating
-/// pitches up to its max tilt within that time), rad: 0.1 rad ≈ 6°.
+/// pitches up to its max tilt within that time), rad: 0.1 rad ≈ 6°. Only
+/// for a camera fixed to the airframe: a stabilised picture is level.
 const LANDMARK_PITCH_LAG_SIGMA_RAD: f64 = 0.1;
 
 /// How a marker fix entered the filter.
@@ -623,14 +624,14 @@ impl PoseTracker {
                 }
             }
         }
-        let marker_anchor = pose_anchor
-            .or_else(|| landmark_used.then(|| self.filter_world_from_body() * body_from_camera));
+        let marker_anchor =
+            pose_anchor.or_else(|| landmark_used.then(|| self.filter_world_from_camera()));
         let marker_rejected = found_marker && marker_anchor.is_none();
         // Otherwise VO is seeded from the filter while it still knows where
         // it is (a dead-reckoned keyframe), never from a lost pose.
         let prior_world_from_camera = (self.filter.has_position()
             && self.state_at(t_ns) != TrackingState::Lost)
-            .then(|| self.filter_world_from_body() * body_from_camera);
+            .then(|| self.filter_world_from_camera());
         let vo = self
             .vo
             .process(&gray, marker_anchor, prior_world_from_camera)?;
@@ -735,7 +736,7 @@ impl PoseTracker {
     fn marker_fix_is_consistent(&self, fix: &crate::MarkerFix) -> bool {
         if self.filter.has_telemetry() {
             let (fix_roll, fix_pitch, _) = fix.world_from_body.rotation.euler_angles();
-            let (roll, pitch, _) = self.filter.rotation().euler_angles();
+            let (roll, pitch, _) = self.picture_rotation().euler_angles();
             let tolerance_rad = self.config.marker_max_tilt_error_deg.to_radians();
             if (fix_roll - roll).abs() > tolerance_rad || (fix_pitch - pitch).abs() > tolerance_rad
             {
@@ -807,7 +808,12 @@ impl PoseTracker {
         // heading within the yaw check's tolerance.
         let heading_known =
             self.filter.yaw_offset_sigma_rad() < self.config.marker_max_yaw_error_deg.to_radians();
-        let level_from_body = self.filter.level_from_body();
+        // A stabilised picture is level whatever the airframe's attitude.
+        let level_from_body = if self.camera.stabilised {
+            self.filter.has_telemetry().then(UnitQuaternion::identity)
+        } else {
+            self.filter.level_from_body()
+        };
         // The landmark's bearing error is the telemetry attitude's (and the
         // corners'), the pose's is its rotation's: use the better one.
         let bearing_sigma_rad =
@@ -838,7 +844,10 @@ impl PoseTracker {
                 // in that time, and each degree moves a marker 7 m away by
                 // 12 cm in height (on the emulator the pose's height jumped
                 // 0.4 m). Telemetry's altitude measures height better.
-                offset_covariance_m2[(2, 2)] += (range_m * LANDMARK_PITCH_LAG_SIGMA_RAD).powi(2);
+                if !self.camera.stabilised {
+                    offset_covariance_m2[(2, 2)] +=
+                        (range_m * LANDMARK_PITCH_LAG_SIGMA_RAD).powi(2);
+                }
                 let update = self.filter.update_marker_landmark_gated(
                     t_ns,
                     &MarkerLandmark {
@@ -910,6 +919,25 @@ impl PoseTracker {
     fn filter_world_from_body(&self) -> Isometry3<f64> {
         let p = self.filter.position_m();
         Isometry3::from_parts(Translation3::new(p.x, p.y, p.z), self.filter.rotation())
+    }
+
+    /// The rotation of the frame the picture is taken in (the "body" of
+    /// `body_from_camera`): the filter's heading alone for a stabilised
+    /// picture, the airframe's whole attitude otherwise.
+    fn picture_rotation(&self) -> UnitQuaternion<f64> {
+        let rotation = self.filter.rotation();
+        if self.camera.stabilised {
+            UnitQuaternion::from_euler_angles(0.0, 0.0, rotation.euler_angles().2)
+        } else {
+            rotation
+        }
+    }
+
+    /// Where the filter puts the camera.
+    fn filter_world_from_camera(&self) -> Isometry3<f64> {
+        let p = self.filter.position_m();
+        Isometry3::from_parts(Translation3::new(p.x, p.y, p.z), self.picture_rotation())
+            * self.camera.body_from_camera()
     }
 
     /// The state from the filter's position sigma and the age of the
@@ -1026,7 +1054,11 @@ mod tests {
 
     #[test]
     fn marker_then_blank_frames_degrade_then_lose_then_recover() {
-        let camera = CameraModel::BEBOP2_STREAM;
+        // Fixed to the airframe: the views pitch the body to see the floor.
+        let camera = CameraModel {
+            stabilised: false,
+            ..CameraModel::BEBOP2_STREAM
+        };
         let marker = MarkerConfig::default();
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let scene = RoomScene::new(&marker, 6.0, 2.5, 0.004, &mut rng).unwrap();
@@ -1169,7 +1201,11 @@ mod tests {
     /// is not used.
     #[test]
     fn inconsistent_marker_fixes_are_rejected() {
-        let camera = CameraModel::BEBOP2_STREAM;
+        // Fixed to the airframe: the views pitch the body to see the floor.
+        let camera = CameraModel {
+            stabilised: false,
+            ..CameraModel::BEBOP2_STREAM
+        };
         let marker = MarkerConfig::default();
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let scene = RoomScene::new(&marker, 6.0, 2.5, 0.004, &mut rng).unwrap();
@@ -1219,6 +1255,74 @@ mod tests {
         let error_m =
             (pose.world_from_body.translation.vector - body(&near).translation.vector).norm();
         assert!(error_m < 0.1, "the estimate stayed: {error_m} m");
+    }
+
+    /// The Bebop's picture is stabilised: while the airframe pitches and
+    /// rolls (accelerating), the picture stays level, and the marker fixes
+    /// are used. A tracker that took the camera as fixed to the airframe
+    /// refuses them against the telemetry's attitude.
+    #[test]
+    fn a_stabilised_picture_is_used_whatever_the_airframe_s_attitude() {
+        let camera = CameraModel {
+            tilt_down_deg: 40.0,
+            ..CameraModel::BEBOP2_STREAM
+        };
+        let marker = MarkerConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let scene = RoomScene::new(&marker, 6.0, 2.5, 0.004, &mut rng).unwrap();
+        // Level, 1.5 m from the floor marker and facing it.
+        let body_m = Vector3::new(0.3_f64, -1.5, 1.3);
+        let yaw_rad = (-body_m.y).atan2(-body_m.x);
+        let world_from_level_body = Isometry3::from_parts(
+            Translation3::from(body_m),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_rad),
+        );
+        let view = bgr(&scene
+            .render(
+                &camera,
+                &(world_from_level_body * camera.body_from_camera()),
+                0.8,
+                3.0,
+                &mut rng,
+            )
+            .unwrap());
+        // The airframe pitched 12° nose down and rolled 8°.
+        let manoeuvre = |t_ns: u64| TelemetryMsg {
+            roll_rad: 8f32.to_radians(),
+            pitch_rad: -12f32.to_radians(),
+            yaw_rad: yaw_rad as f32,
+            ..hover_telemetry(t_ns, 1.3)
+        };
+        let fly = |camera: CameraModel| {
+            let mut tracker =
+                PoseTracker::new(PoseTrackerConfig::default(), camera, marker.clone()).unwrap();
+            (0..6u64)
+                .map(|k| {
+                    let t_ns = k * FRAME_NS;
+                    tracker.push_telemetry(&manoeuvre(t_ns)).unwrap();
+                    tracker.track(t_ns, &view).unwrap()
+                })
+                .collect::<Vec<_>>()
+        };
+        for (k, pose) in fly(camera).iter().enumerate() {
+            assert_eq!(pose.source, PoseSource::Marker, "frame {k}: {pose:?}");
+            let error_m = (pose.world_from_body.translation.vector - body_m).norm();
+            assert!(error_m < 0.05, "frame {k}: {error_m} m off");
+            // The pose's attitude is the airframe's (the telemetry's).
+            let (roll, pitch, _) = pose.world_from_body.rotation.euler_angles();
+            assert!(
+                (roll - 8f64.to_radians()).abs() < 1e-3
+                    && (pitch - 12f64.to_radians()).abs() < 1e-3
+            );
+        }
+        let rigid = fly(CameraModel {
+            stabilised: false,
+            ..camera
+        });
+        // The first fix places the drone (no position yet to check it
+        // against is no reason to refuse it); the check is of the rotation,
+        // which is there from the first frame.
+        assert!(rigid.iter().all(|p| p.marker_rejected), "{rigid:?}");
     }
 
     #[test]
@@ -1387,7 +1491,11 @@ mod path_tests {
     /// back: VO carries the pose in between, the marker re-anchors it on return.
     #[test]
     fn vo_carries_the_pose_without_the_marker_and_the_marker_re_anchors_it() {
-        let camera = CameraModel::BEBOP2_STREAM;
+        // Fixed to the airframe: the views pitch the body to see the floor.
+        let camera = CameraModel {
+            stabilised: false,
+            ..CameraModel::BEBOP2_STREAM
+        };
         let marker = MarkerConfig::default();
         let mut rng = ChaCha8Rng::seed_from_u64(21);
         let scene = RoomScene::new(&marker, 10.0, 3.0, 0.004, &mut rng).unwrap();
