@@ -4,9 +4,12 @@
 //! 5 Hz telemetry (velocity, attitude) and a prediction from the commanded
 //! tilt through the documented dynamics model between telemetry samples; the
 //! control crate's controller flies on its estimate. A pose more than
-//! [`FRESH_POSE_NS`] old at the tick it is blended in at is first moved on by
-//! the estimated velocity for its age (the simulator's, sampled within the
-//! tick, are used as they are). Pure.
+//! [`FRESH_POSE_NS`] old at the tick it is blended in at is compared with
+//! the estimate the observer held at the pose's time (its own past, kept
+//! for [`HISTORY_TICKS`] ticks by [`Observer::remember`]), and the
+//! difference corrects the estimate now and that past alike; a pose older
+//! than that past is moved on by the estimated velocity for its age. The
+//! simulator's poses, sampled within the tick, are used as they are. Pure.
 //!
 //! The telemetry's velocity is in the drone's own heading frame (the Bebop's
 //! north-east-up from its magnetometer), which differs from the world (the
@@ -48,6 +51,10 @@ const HEADING_GAIN: f64 = 0.05;
 /// Bebop's video poses are 150–250 ms old.
 pub const FRESH_POSE_NS: u64 = 50_000_000;
 
+/// How many ticks of its own past the observer keeps for late poses
+/// (2.1 s at 30 Hz; the Bebop's video poses are 0.1–0.5 s old).
+pub const HISTORY_TICKS: usize = 64;
+
 /// Pose + telemetry + model prediction.
 #[derive(Debug, Clone)]
 pub struct Observer {
@@ -62,6 +69,8 @@ pub struct Observer {
     heading_offset_rad: Option<f64>,
     /// The newest telemetry sample's time and yaw.
     last_telemetry: Option<(u64, f64)>,
+    /// The estimate's position and yaw at the last ticks, oldest first.
+    history: std::collections::VecDeque<(u64, [f64; 3], f64)>,
 }
 
 impl Observer {
@@ -74,7 +83,50 @@ impl Observer {
             hover_anchor_m: None,
             heading_offset_rad: None,
             last_telemetry: None,
+            history: std::collections::VecDeque::with_capacity(HISTORY_TICKS),
         }
+    }
+
+    /// Keeps the estimate as it is at `now_ns` (after the tick's
+    /// prediction), for poses that arrive late.
+    pub fn remember(&mut self, now_ns: u64) {
+        if self
+            .history
+            .back()
+            .is_some_and(|&(t_ns, ..)| t_ns >= now_ns)
+        {
+            return;
+        }
+        if self.history.len() == HISTORY_TICKS {
+            self.history.pop_front();
+        }
+        let e = &self.estimate;
+        self.history.push_back((now_ns, e.position_m, e.yaw_rad));
+    }
+
+    /// The remembered estimate at `t_ns` (linear between ticks; the newest
+    /// after it), or `None` before the remembered past.
+    fn past_at(&self, t_ns: u64) -> Option<([f64; 3], f64)> {
+        let first = self.history.front()?;
+        if t_ns < first.0 {
+            return None;
+        }
+        let after = self.history.iter().position(|&(t, ..)| t >= t_ns);
+        let Some(after) = after.filter(|&i| i > 0) else {
+            let &(_, position_m, yaw_rad) = if after == Some(0) {
+                first
+            } else {
+                self.history.back()?
+            };
+            return Some((position_m, yaw_rad));
+        };
+        let (t0, p0, yaw0) = self.history[after - 1];
+        let (t1, p1, yaw1) = self.history[after];
+        let a = (t_ns - t0) as f64 / (t1 - t0) as f64;
+        Some((
+            std::array::from_fn(|axis| p0[axis] + a * (p1[axis] - p0[axis])),
+            yaw0 + a * wrap_angle(yaw1 - yaw0),
+        ))
     }
 
     pub fn estimate(&self) -> &Estimate {
@@ -149,6 +201,29 @@ impl Observer {
         }
         let k = self.pose_gain;
         let age_ns = now_ns.saturating_sub(pose.t_ns);
+        if age_ns > FRESH_POSE_NS
+            && let Some((then_m, then_yaw_rad)) = self.past_at(pose.t_ns)
+        {
+            // The estimate was off by this much at the pose's time, and
+            // (the model being linear in the position) is still: correct
+            // the past as well, or the next late pose is compared with an
+            // uncorrected past and the correction counted twice.
+            let correction_m: [f64; 3] =
+                std::array::from_fn(|axis| k * (pose.position_m[axis] - then_m[axis]));
+            let correction_rad = k * wrap_angle(pose.yaw_rad - then_yaw_rad);
+            let e = &mut self.estimate;
+            let past = self.history.iter_mut().map(|(_, p, yaw)| (p, yaw));
+            for (position_m, yaw_rad) in
+                std::iter::once((&mut e.position_m, &mut e.yaw_rad)).chain(past)
+            {
+                for (value_m, by_m) in position_m.iter_mut().zip(correction_m) {
+                    *value_m += by_m;
+                }
+                *yaw_rad = wrap_angle(*yaw_rad + correction_rad);
+            }
+            return;
+        }
+        let e = &mut self.estimate;
         let age_s = age_ns as f64 * 1e-9;
         for axis in 0..3 {
             // A pose within a tick and a half (the simulator's, sampled with
@@ -187,7 +262,8 @@ mod tests {
     #[test]
     fn an_old_pose_is_moved_on_by_the_velocity_before_it_is_blended_in() {
         // The x the observer holds after a pose at x = 1.0 taken at 1 s is
-        // blended in at `now_ns`, the drone at 1 m/s along x.
+        // blended in at `now_ns`, the drone at 1 m/s along x; nothing
+        // remembered of the past (`remember` never called).
         let blended_at = |now_ns: u64| {
             let mut o = Observer::new(DynamicsParams::default());
             let pose = |t_ns: u64, x: f64| PoseEstimate {
@@ -210,6 +286,60 @@ mod tests {
         assert!((x - gain * 1.2).abs() < 1e-12, "{x}");
         // Within FRESH_POSE_NS of its time: used as it is.
         assert_eq!(blended_at(1_000_000_000 + FRESH_POSE_NS), gain * 1.0);
+    }
+
+    /// A late pose corrects by how far the estimate was off at the pose's
+    /// own time, even when the drone has sped up since; the past is
+    /// corrected with the present, so the same pose again corrects by less.
+    #[test]
+    fn a_late_pose_is_compared_with_the_estimate_at_its_own_time() {
+        let tick_ns = 33_333_333u64;
+        let mut o = Observer::new(DynamicsParams::default());
+        o.update_pose(
+            &PoseEstimate {
+                t_ns: 0,
+                position_m: [0.0, 0.0, 1.0],
+                yaw_rad: 0.0,
+            },
+            0,
+        );
+        let level = PilotCommand {
+            flag: 1,
+            ..PilotCommand::HOVER
+        };
+        o.remember(0);
+        for k in 1..=24u64 {
+            if k == 15 {
+                // Still until 0.5 s, then 1 m/s along x.
+                o.update_telemetry(&Telemetry {
+                    t_ns: k * tick_ns,
+                    velocity_world_m_s: [1.0, 0.0, 0.0],
+                    ..Telemetry::default()
+                });
+            }
+            o.predict(level, 1.0 / 30.0);
+            o.remember(k * tick_ns);
+        }
+        let now_ns = 24 * tick_ns;
+        let before_m = o.estimate().position_m[0];
+        assert!(before_m > 0.2, "moving: {before_m}");
+        // Taken at 0.4 s, when the estimate was still at x = 0: 0.1 m off.
+        let late = PoseEstimate {
+            t_ns: 12 * tick_ns,
+            position_m: [0.1, 0.0, 1.0],
+            yaw_rad: 0.0,
+        };
+        o.update_pose(&late, now_ns);
+        let gain = 0.3;
+        let moved_m = o.estimate().position_m[0] - before_m;
+        assert!((moved_m - gain * 0.1).abs() < 1e-12, "{moved_m}");
+        let again_before_m = o.estimate().position_m[0];
+        o.update_pose(&late, now_ns);
+        let moved_m = o.estimate().position_m[0] - again_before_m;
+        assert!(
+            (moved_m - gain * (0.1 - gain * 0.1)).abs() < 1e-12,
+            "{moved_m}"
+        );
     }
 
     #[test]

@@ -63,6 +63,38 @@ pub struct MissionConfig {
     /// Render a camera frame every this many ticks for the tick callback
     /// (0: never; rendering does not change the mission).
     pub frame_every_ticks: u64,
+    /// When the marker pose reaches the mission step (the simulator's is
+    /// fresh every tick; the Bebop's comes from its video, late and slower).
+    pub pose_timing: PoseTiming,
+}
+
+/// When the mission step sees the marker pose: a pose taken at tick `k`
+/// (with `k` a multiple of `every_ticks`) is handed over at tick
+/// `k + delay_ticks`, with its own capture time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PoseTiming {
+    pub every_ticks: u64,
+    pub delay_ticks: u64,
+}
+
+impl PoseTiming {
+    /// The simulator's own pose: every tick, within the tick.
+    pub const FRESH: Self = Self {
+        every_ticks: 1,
+        delay_ticks: 0,
+    };
+    /// The Bebop's video pose as `bebop_run` measures it on two cores:
+    /// 10 Hz, 267 ms after capture.
+    pub const BEBOP_VIDEO: Self = Self {
+        every_ticks: 3,
+        delay_ticks: 8,
+    };
+}
+
+impl Default for PoseTiming {
+    fn default() -> Self {
+        Self::FRESH
+    }
 }
 
 /// Which faults a mission flies with.
@@ -152,6 +184,7 @@ impl MissionConfig {
             faults: Faults::None,
             render_photo: true,
             frame_every_ticks: 0,
+            pose_timing: PoseTiming::FRESH,
         }
     }
 }
@@ -264,6 +297,9 @@ pub fn run_mission_with(
     let mut path: Vec<PathPoint> = Vec::new();
     let mut path_length_m = 0.0;
     let mut index: u64 = 0;
+    // Poses taken but not yet handed over, oldest first: (tick index due, pose).
+    let mut poses_in_flight: std::collections::VecDeque<(u64, Pose)> = Default::default();
+    let pose_every_ticks = config.pose_timing.every_ticks.max(1);
     loop {
         let tick = Tick::at_index(index);
         let t_s = tick.t_s();
@@ -306,8 +342,16 @@ pub fn run_mission_with(
         }
         if let Some(pose) = drone.take_pose()
             && !active.pose_loss
+            && index.is_multiple_of(pose_every_ticks)
         {
-            held.pose = Some(pose_message(&pose));
+            poses_in_flight
+                .push_back((index + config.pose_timing.delay_ticks, pose_message(&pose)));
+        }
+        while let Some(&(due, pose)) = poses_in_flight.front()
+            && due <= index
+        {
+            held.pose = Some(pose);
+            poses_in_flight.pop_front();
         }
         if let Some(detections) = drone.take_detections()
             && !active.detection_dropout
@@ -460,5 +504,46 @@ mod tests {
                     < 0.1
             }
         );
+    }
+}
+
+#[cfg(test)]
+mod pose_timing_tests {
+    use super::*;
+
+    /// The Bebop's video pose reaches the loop 267 ms after capture, at
+    /// 10 Hz ([`PoseTiming::BEBOP_VIDEO`]): the mission still takes its
+    /// photo inside the fence, and the observer's estimate stays within
+    /// 9 cm of the truth (it compares each late pose with its own past;
+    /// moving the pose on by the velocity for its age instead was up to
+    /// 9.5 cm off on seed 1).
+    #[test]
+    fn a_mission_on_the_bebop_s_late_video_pose_takes_its_photo_inside_the_fence() {
+        let scene = Scene::builtin("three-people").unwrap();
+        for seed in 1..=3 {
+            let mut config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, seed);
+            config.render_photo = false;
+            config.max_mission_s = 90.0;
+            config.pose_timing = PoseTiming::BEBOP_VIDEO;
+            let mut worst_error_m: f64 = 0.0;
+            let report = run_mission_with(&scene, &config, &mut |r| {
+                let (e, t) = (r.outputs.estimate_position_m, r.truth.position_m);
+                if t[2] > 0.5 {
+                    worst_error_m = worst_error_m.max((e[0] - t[0]).hypot(e[1] - t[1]));
+                }
+                ControlFlow::Continue(())
+            })
+            .unwrap();
+            assert_eq!(
+                report.status, "ok",
+                "seed {seed}: {:?}",
+                report.state_changes
+            );
+            assert_eq!(report.max_geofence_excursion_m, 0.0, "seed {seed}");
+            assert!(
+                worst_error_m < 0.09,
+                "seed {seed}: estimate {worst_error_m} m off"
+            );
+        }
     }
 }

@@ -448,6 +448,7 @@ impl MissionStep {
             1.0 / Tick::RATE_HZ as f64
         };
         self.observer.predict(self.command, dt_s);
+        self.observer.remember(inputs.tick.t_ns);
         if let Some(message) = fresh(
             inputs.telemetry,
             |t: &TelemetryMsg| t.t_ns,
