@@ -70,9 +70,10 @@ struct Truth {
     worst_at_s: f64,
     /// Highest true altitude, m.
     max_altitude_m: f64,
-    /// The newest true position and velocity (world), m and m/s.
+    /// The newest true position, velocity and yaw (world), m, m/s and rad.
     position_m: [f64; 3],
     velocity_m_s: [f64; 3],
+    yaw_rad: f64,
 }
 
 /// The simulated drone, watched: every step updates [`Truth`].
@@ -100,6 +101,7 @@ impl Watched {
         truth.max_altitude_m = truth.max_altitude_m.max(p[2]);
         truth.position_m = p;
         truth.velocity_m_s = state.velocity_m_s;
+        truth.yaw_rad = state.yaw_rad;
         if outside_m == 0.0 {
             truth.fence_reached = true;
         }
@@ -156,8 +158,9 @@ struct PoseCheck {
 }
 
 /// One line of a flight's pose trace (`trace_path`): seconds since the
-/// daemon started, the pose (position, sigma, state), the true position and
-/// velocity then. The pose is a frame or two old, the truth is not.
+/// daemon started, the pose (position, sigma, state, yaw), the true
+/// position, velocity and yaw then. The pose is a frame or two old, the
+/// truth is not.
 fn trace_line(elapsed_s: f64, pose: &Pose, truth: &Truth) -> String {
     let p = pose.world_from_body_translation_m;
     let sigma_m = pose.covariance_diag[..3]
@@ -166,17 +169,19 @@ fn trace_line(elapsed_s: f64, pose: &Pose, truth: &Truth) -> String {
         .sqrt();
     let (t, v) = (truth.position_m, truth.velocity_m_s);
     format!(
-        "{elapsed_s:.3},{:.3},{:.3},{:.3},{sigma_m:.3},{:?},{:.3},{:.3},{:.3},{:.2},{:.2},{:.2}\n",
+        "{elapsed_s:.3},{:.3},{:.3},{:.3},{sigma_m:.3},{:?},{:.2},{:.3},{:.3},{:.3},{:.2},{:.2},{:.2},{:.2}\n",
         p[0],
         p[1],
         p[2],
         pose.tracking(),
+        pose.yaw_rad().to_degrees(),
         t[0],
         t[1],
         t[2],
         v[0],
         v[1],
-        v[2]
+        v[2],
+        truth.yaw_rad.to_degrees()
     )
 }
 
@@ -351,8 +356,8 @@ vo_position_sigma_m = 0.5
     let mut poses = bus.subscriber::<Pose>(topics::POSE).unwrap();
     let mut pose_check = PoseCheck::default();
     let mut trace = String::from(
-        "t_s,pose_x_m,pose_y_m,pose_z_m,sigma_m,state,true_x_m,true_y_m,true_z_m,\
-         true_vx_m_s,true_vy_m_s,true_vz_m_s\n",
+        "t_s,pose_x_m,pose_y_m,pose_z_m,sigma_m,state,pose_yaw_deg,true_x_m,true_y_m,true_z_m,\
+         true_vx_m_s,true_vy_m_s,true_vz_m_s,true_yaw_deg\n",
     );
     let started = Instant::now();
     let stderr_path = dir.path().join("stderr.log");
@@ -480,6 +485,13 @@ fn report(name: &str, flight: &Flight) {
         )),
         flight.pose_check.worst_truth_m,
     );
+    println!(
+        "{name}: emulator video, capture to first datagram sent: min {:.1} ms, mean {:.1} ms, max {:.1} ms",
+        status.video_capture_to_send_min_ns as f64 * 1e-6,
+        status.video_capture_to_send_total_ns as f64 * 1e-6
+            / status.video_frames_sent.max(1) as f64,
+        status.video_capture_to_send_max_ns as f64 * 1e-6,
+    );
     println!("{name}: daemon: {}", video_line(stderr));
     println!("{name}: pose trace in {}", trace_path(name).display());
 }
@@ -578,6 +590,15 @@ fn whole_photo_mission_on_the_emulator_also_with_loss() {
     let (clean, lossy) = fly_clean_and_lossy(true);
     assert_photo_mission(&clean);
     assert_photo_mission(&lossy);
+}
+
+/// One clean photo mission, recorded, with its report and no assertion: the
+/// quick measurement while the photo-mission test above is ignored.
+#[test]
+#[ignore = "a measurement (about 2 min): prints what one clean photo mission did"]
+fn one_clean_photo_mission_on_the_emulator_measured() {
+    let clean = fly("clean", Faults::default(), true);
+    report("clean", &clean);
 }
 
 #[test]

@@ -99,6 +99,12 @@ pub struct EmulatorStatus {
     pub datagrams_dropped: u64,
     /// Camera frames encoded and streamed as RTP H.264.
     pub video_frames_sent: u64,
+    /// Capture (the frame's world time) to its first datagram's send, over
+    /// the frames sent: shortest, longest and sum, ns. The receiver's
+    /// capture clock takes the shortest as zero latency.
+    pub video_capture_to_send_min_ns: u64,
+    pub video_capture_to_send_max_ns: u64,
+    pub video_capture_to_send_total_ns: u64,
     pub error: Option<String>,
 }
 
@@ -589,6 +595,9 @@ impl Streamer {
                 }
             };
             let now = self.started.elapsed();
+            let latency_ns = u64::try_from(now.as_nanos())
+                .unwrap_or(u64::MAX)
+                .saturating_sub(frame.t_ns);
             for datagram in &packets.datagrams {
                 // Video sees loss and the cut; delay and reordering apply
                 // to the control link only.
@@ -598,7 +607,18 @@ impl Streamer {
                     tracing::debug!(%error, "video datagram not sent");
                 }
             }
-            lock(&self.status).video_frames_sent += 1;
+            let mut status = lock(&self.status);
+            status.video_capture_to_send_min_ns = if status.video_frames_sent == 0 {
+                latency_ns
+            } else {
+                status.video_capture_to_send_min_ns.min(latency_ns)
+            };
+            status.video_capture_to_send_max_ns =
+                status.video_capture_to_send_max_ns.max(latency_ns);
+            status.video_capture_to_send_total_ns = status
+                .video_capture_to_send_total_ns
+                .saturating_add(latency_ns);
+            status.video_frames_sent += 1;
         }
         Ok(())
     }
