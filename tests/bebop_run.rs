@@ -45,7 +45,7 @@ use skyframe_bebop::emulator::DroneConfig;
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions, EmulatorStatus};
 use skyframe_bebop::faults::Faults;
 use skyframe_msgs::link::{DroneCommand, DroneLink, FlyingState, LinkInputs};
-use skyframe_msgs::{Pose, Tick, TrackingState, topics};
+use skyframe_msgs::{LoopStatus, Pose, Tick, TrackingState, topics};
 use skyframe_runtime::bus::Bus;
 use skyframe_sim::{DynamicsParams, Scene, SimDrone, SimError};
 
@@ -158,10 +158,11 @@ struct PoseCheck {
 }
 
 /// One line of a flight's pose trace (`trace_path`): seconds since the
-/// daemon started, the pose (position, sigma, state, yaw), the true
+/// test started the daemon, the daemon's newest tick and the pose's capture
+/// time on the loop clock, the pose (position, sigma, state, yaw), the true
 /// position, velocity and yaw then. The pose is a frame or two old, the
 /// truth is not.
-fn trace_line(elapsed_s: f64, pose: &Pose, truth: &Truth) -> String {
+fn trace_line(elapsed_s: f64, loop_t_ns: u64, pose: &Pose, truth: &Truth) -> String {
     let p = pose.world_from_body_translation_m;
     let sigma_m = pose.covariance_diag[..3]
         .iter()
@@ -169,7 +170,9 @@ fn trace_line(elapsed_s: f64, pose: &Pose, truth: &Truth) -> String {
         .sqrt();
     let (t, v) = (truth.position_m, truth.velocity_m_s);
     format!(
-        "{elapsed_s:.3},{:.3},{:.3},{:.3},{sigma_m:.3},{:?},{:.2},{:.3},{:.3},{:.3},{:.2},{:.2},{:.2},{:.2}\n",
+        "{elapsed_s:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{sigma_m:.3},{:?},{:.2},{:.3},{:.3},{:.3},{:.2},{:.2},{:.2},{:.2}\n",
+        loop_t_ns as f64 * 1e-9,
+        pose.t_ns as f64 * 1e-9,
         p[0],
         p[1],
         p[2],
@@ -306,6 +309,10 @@ discovery_port = {port}
 d2c_port = 0
 bind_address = "127.0.0.1"
 video_port = 0
+# The emulator's shortest capture-to-send on two loaded cores (41-67 ms
+# measured): the slam pose matched the truth best 50 ms before its stamp
+# without it (docs/bebop.md, Capture time).
+video_min_latency_ms = 50
 [search]
 timeout_s = 30.0
 [search.skyframe]
@@ -354,9 +361,10 @@ vo_position_sigma_m = 0.5
     let instance = format!("bebop-{name}-{}", std::process::id());
     let bus = Bus::new(&instance, "test").unwrap();
     let mut poses = bus.subscriber::<Pose>(topics::POSE).unwrap();
+    let mut loop_status = bus.subscriber::<LoopStatus>(topics::LOOP_STATUS).unwrap();
     let mut pose_check = PoseCheck::default();
     let mut trace = String::from(
-        "t_s,pose_x_m,pose_y_m,pose_z_m,sigma_m,state,pose_yaw_deg,true_x_m,true_y_m,true_z_m,\
+        "t_s,loop_t_s,pose_t_s,pose_x_m,pose_y_m,pose_z_m,sigma_m,state,pose_yaw_deg,true_x_m,true_y_m,true_z_m,\
          true_vx_m_s,true_vy_m_s,true_vz_m_s,true_yaw_deg\n",
     );
     let started = Instant::now();
@@ -394,7 +402,13 @@ vo_position_sigma_m = 0.5
         if let Some(pose) = poses.newest().unwrap() {
             let now = *truth.lock().unwrap_or_else(|p| p.into_inner());
             pose_check.sample(&pose, &now);
-            trace.push_str(&trace_line(started.elapsed().as_secs_f64(), &pose, &now));
+            let loop_t_ns = loop_status.newest().unwrap().map_or(0, |s| s.t_ns);
+            trace.push_str(&trace_line(
+                started.elapsed().as_secs_f64(),
+                loop_t_ns,
+                &pose,
+                &now,
+            ));
         }
         std::thread::sleep(Duration::from_millis(50));
     };

@@ -70,6 +70,13 @@ pub struct Bebop2Config {
     /// what they inherit from damaged references, are not delivered
     /// (`video::VideoReceiverConfig::max_damaged_fraction`; 1 = off).
     pub video_max_damaged_fraction: f32,
+    /// The stream's shortest capture-to-arrival latency, ms: every frame's
+    /// capture time is taken this much before the fastest picture's arrival
+    /// pattern says (`video::VideoReceiverConfig::min_latency_ms`; 0 = not
+    /// known, capture times are then late by the drone's render and encode
+    /// time). Measure it for the drone; the emulator's is 40–70 ms on two
+    /// loaded cores (`EmulatorStatus::video_capture_to_send_min_ns`).
+    pub video_min_latency_ms: u32,
     /// Session timing and failsafe thresholds.
     pub link: SessionConfig,
 }
@@ -89,6 +96,7 @@ impl Default for Bebop2Config {
             // the `video` feature; a test keeps the two equal).
             video_max_concealed_fraction: 0.5,
             video_max_damaged_fraction: 1.0,
+            video_min_latency_ms: 0,
             link: SessionConfig::default(),
         }
     }
@@ -345,6 +353,7 @@ impl Bebop2 {
                     port: config.video_port,
                     max_concealed_fraction: config.video_max_concealed_fraction,
                     max_damaged_fraction: config.video_max_damaged_fraction,
+                    min_latency_ms: config.video_min_latency_ms,
                     ..crate::video::VideoReceiverConfig::default()
                 },
                 now_ns,

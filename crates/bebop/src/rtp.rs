@@ -43,7 +43,9 @@
 //!   drift between drone and controller is followed. A capture time is never
 //!   later than its picture's first datagram arrived. The estimate cannot see
 //!   the drone's encode time or the fastest transit, so an age computed from
-//!   it is a lower bound of the true age.
+//!   it is a lower bound of the true age — unless the stream's shortest
+//!   capture-to-arrival latency is known: [`CaptureClock::with_min_latency_ns`]
+//!   takes the fastest picture as that late, not as captured on arrival.
 //! - [`Packetizer`] is the sender side (the emulator): NAL units that fit
 //!   in the payload size are sent as single NAL packets, runs of small ones
 //!   (SPS + PPS) aggregated into STAP-A, larger ones split into FU-A
@@ -850,6 +852,8 @@ pub struct CaptureClock {
     /// (arrival − media time) of the estimate, ns, and the arrival it was
     /// taken at.
     offset: Option<(i128, u64)>,
+    /// The fastest picture's capture-to-arrival latency, ns.
+    min_latency_ns: u64,
 }
 
 impl CaptureClock {
@@ -859,6 +863,15 @@ impl CaptureClock {
 
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A clock for a stream whose fastest picture arrives this long after
+    /// its capture (the drone's shortest render + encode + transit).
+    pub fn with_min_latency_ns(min_latency_ns: u64) -> Self {
+        Self {
+            min_latency_ns,
+            ..Self::default()
+        }
     }
 
     /// Takes a picture whose first datagram arrived at `arrival_ns` and
@@ -884,7 +897,8 @@ impl CaptureClock {
         };
         // offset ≤ sample, so capture ≤ arrival; clamp at 0 for a clock
         // that starts after the drone's.
-        u64::try_from((media_ns + offset).max(0)).unwrap_or(u64::MAX)
+        let capture_ns = media_ns + offset - i128::from(self.min_latency_ns);
+        u64::try_from(capture_ns.max(0)).unwrap_or(u64::MAX)
     }
 }
 

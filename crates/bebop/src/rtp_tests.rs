@@ -535,6 +535,21 @@ fn capture_clock_takes_the_fastest_transit_and_never_passes_arrival() {
     assert_eq!(captures[2], 1_000_000_000 + 66_666_666 + 5_000_000 + crept);
 }
 
+/// With the stream's shortest latency known, every capture time is that
+/// much earlier than without it.
+#[test]
+fn capture_clock_takes_the_fastest_picture_as_late_as_the_known_minimum_latency() {
+    let mut plain = CaptureClock::new();
+    let mut known = CaptureClock::with_min_latency_ns(50_000_000);
+    for (k, transit_ms) in [120u64, 60, 90, 60, 200].into_iter().enumerate() {
+        let media_ns = k as u64 * 66_666_666;
+        let arrival = 1_000_000_000 + media_ns + transit_ms * 1_000_000;
+        let without = plain.capture_ns(k as u64 * 6000, arrival);
+        let with = known.capture_ns(k as u64 * 6000, arrival);
+        assert_eq!(without - with, 50_000_000, "picture {k}");
+    }
+}
+
 #[test]
 fn capture_clock_follows_a_slow_drift_upwards() {
     let mut clock = CaptureClock::new();

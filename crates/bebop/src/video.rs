@@ -145,6 +145,10 @@ pub struct VideoReceiverConfig {
     /// last IDR (default 1: not filtered; under 20 % loss and an IDR every
     /// 5 frames, half the pictures are over 0.4).
     pub max_damaged_fraction: f32,
+    /// The stream's shortest capture-to-arrival latency, ms: the capture
+    /// clock takes the fastest picture as this late (default 0: as captured
+    /// when it arrived; see [`CaptureClock`]).
+    pub min_latency_ms: u32,
 }
 
 impl Default for VideoReceiverConfig {
@@ -158,6 +162,7 @@ impl Default for VideoReceiverConfig {
             payload_type: PAYLOAD_TYPE_H264,
             max_concealed_fraction: DEFAULT_MAX_CONCEALED_FRACTION,
             max_damaged_fraction: 1.0,
+            min_latency_ms: 0,
         }
     }
 }
@@ -321,11 +326,22 @@ impl VideoReceiver {
                 })?
         };
         let depacketizer = Depacketizer::new(config.gap_policy, config.payload_type);
+        let capture_clock =
+            CaptureClock::with_min_latency_ns(u64::from(config.min_latency_ms) * 1_000_000);
         let socket_thread = {
             let shared = Arc::clone(&shared);
             std::thread::Builder::new()
                 .name("bebop-video-rx".into())
-                .spawn(move || socket_loop(socket, depacketizer, jobs_tx, &shared, &*now_ns))
+                .spawn(move || {
+                    socket_loop(
+                        socket,
+                        depacketizer,
+                        capture_clock,
+                        jobs_tx,
+                        &shared,
+                        &*now_ns,
+                    )
+                })
         };
         let socket_thread = match socket_thread {
             Ok(handle) => handle,
@@ -395,11 +411,11 @@ impl Drop for VideoReceiver {
 fn socket_loop(
     socket: UdpSocket,
     mut depacketizer: Depacketizer,
+    mut capture_clock: CaptureClock,
     jobs: SyncSender<Job>,
     shared: &Shared,
     now_ns: &(dyn Fn() -> u64 + Send + Sync),
 ) {
-    let mut capture_clock = CaptureClock::new();
     // The largest UDP payload: a datagram is never truncated.
     let mut buf = vec![0u8; 65_536];
     while !shared.stop.load(Ordering::Relaxed) {
