@@ -309,6 +309,11 @@ impl DaemonConfig {
         }
         mission.max_mission_s = self.backend.max_mission_s;
         mission.render_photo = self.backend.frame_every_ticks > 0;
+        // slam-lite's pose comes from the video, 0.1–0.5 s late: the
+        // position loop is tuned for it (docs/sim.md, "Late pose").
+        if self.slam.enabled {
+            mission.tuning = skyframe_sim::mission::ControlTuning::LatePose;
+        }
         Ok(SimMission { scene, mission })
     }
 

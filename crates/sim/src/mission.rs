@@ -12,6 +12,7 @@
 //! at the photo and its noise-free D^c) and the report. No wall clock: the
 //! same scene, planner, config and seed give the same report bit for bit.
 
+use std::collections::VecDeque;
 use std::ops::ControlFlow;
 
 use skyframe_composition::{CompositionError, Gmm2};
@@ -29,7 +30,8 @@ use crate::planner::PlannerKind;
 use crate::scene::Scene;
 use crate::sensors::PoseEstimate;
 pub use crate::step::{
-    MissionInputs, MissionOutputs, MissionSpec, MissionStep, StateChange, StepError, control_config,
+    ControlTuning, MissionInputs, MissionOutputs, MissionSpec, MissionStep, StateChange, StepError,
+    control_config,
 };
 use crate::truth::true_dc;
 
@@ -63,35 +65,50 @@ pub struct MissionConfig {
     /// Render a camera frame every this many ticks for the tick callback
     /// (0: never; rendering does not change the mission).
     pub frame_every_ticks: u64,
-    /// When the marker pose reaches the mission step (the simulator's is
-    /// fresh every tick; the Bebop's comes from its video, late and slower).
-    pub pose_timing: PoseTiming,
+    /// When the mission step sees the drone's samples and the drone its
+    /// commands (the simulator's link is immediate; the Bebop's is not).
+    pub link_timing: LinkTiming,
+    /// How the controller is tuned: for a pose within the tick, or for a
+    /// late one (`step::ControlTuning`).
+    pub tuning: ControlTuning,
 }
 
-/// When the mission step sees the marker pose: a pose taken at tick `k`
-/// (with `k` a multiple of `every_ticks`) is handed over at tick
-/// `k + delay_ticks`, with its own capture time.
+/// The link between the drone and the mission step, in ticks: a pose taken
+/// at tick `k` (with `k` a multiple of `pose_every_ticks`) is handed over at
+/// `k + pose_delay_ticks` with its own capture time; a telemetry sample at
+/// `telemetry_delay_ticks` later, stamped when it arrives (as the Bebop
+/// driver stamps it: the protocol carries no time); the commands of tick
+/// `k` reach the drone at tick `k + 1 + command_delay_ticks`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct PoseTiming {
-    pub every_ticks: u64,
-    pub delay_ticks: u64,
+pub struct LinkTiming {
+    pub pose_every_ticks: u64,
+    pub pose_delay_ticks: u64,
+    pub telemetry_delay_ticks: u64,
+    pub command_delay_ticks: u64,
 }
 
-impl PoseTiming {
-    /// The simulator's own pose: every tick, within the tick.
+impl LinkTiming {
+    /// The simulator's own link: every sample within its tick.
     pub const FRESH: Self = Self {
-        every_ticks: 1,
-        delay_ticks: 0,
+        pose_every_ticks: 1,
+        pose_delay_ticks: 0,
+        telemetry_delay_ticks: 0,
+        command_delay_ticks: 0,
     };
-    /// The Bebop's video pose as `bebop_run` measures it on two cores:
-    /// 10 Hz, 267 ms after capture.
-    pub const BEBOP_VIDEO: Self = Self {
-        every_ticks: 3,
-        delay_ticks: 8,
+    /// The Bebop's link as `bebop_run` sees it on two loaded cores: the
+    /// video pose at 10 Hz, 267 ms after capture; telemetry and commands
+    /// 100 ms late (the emulator renders a frame between sampling the
+    /// telemetry and sending it, and between receiving a PCMD and obeying
+    /// it; the driver sends PCMDs at 40 Hz).
+    pub const BEBOP: Self = Self {
+        pose_every_ticks: 3,
+        pose_delay_ticks: 8,
+        telemetry_delay_ticks: 3,
+        command_delay_ticks: 3,
     };
 }
 
-impl Default for PoseTiming {
+impl Default for LinkTiming {
     fn default() -> Self {
         Self::FRESH
     }
@@ -162,6 +179,7 @@ pub fn mission_spec(scene: &Scene, config: &MissionConfig) -> MissionSpec {
             scene.takeoff.position_m,
             &config.dynamics,
             &intrinsics,
+            config.tuning,
         ),
         search,
         intrinsics,
@@ -184,7 +202,8 @@ impl MissionConfig {
             faults: Faults::None,
             render_photo: true,
             frame_every_ticks: 0,
-            pose_timing: PoseTiming::FRESH,
+            link_timing: LinkTiming::FRESH,
+            tuning: ControlTuning::Fresh,
         }
     }
 }
@@ -297,9 +316,12 @@ pub fn run_mission_with(
     let mut path: Vec<PathPoint> = Vec::new();
     let mut path_length_m = 0.0;
     let mut index: u64 = 0;
-    // Poses taken but not yet handed over, oldest first: (tick index due, pose).
-    let mut poses_in_flight: std::collections::VecDeque<(u64, Pose)> = Default::default();
-    let pose_every_ticks = config.pose_timing.every_ticks.max(1);
+    // Samples and commands on their way, oldest first, with the tick they are due.
+    let timing = config.link_timing;
+    let mut poses_in_flight: VecDeque<(u64, Pose)> = VecDeque::new();
+    let mut telemetry_in_flight: VecDeque<(u64, TelemetryMsg)> = VecDeque::new();
+    let mut commands_in_flight: VecDeque<Vec<DroneCommandMsg>> = VecDeque::new();
+    let pose_every_ticks = timing.pose_every_ticks.max(1);
     loop {
         let tick = Tick::at_index(index);
         let t_s = tick.t_s();
@@ -338,14 +360,22 @@ pub fn run_mission_with(
         if let Some(telemetry) = polled.telemetry
             && !active.packet_loss
         {
-            held.telemetry = Some(TelemetryMsg::from(telemetry));
+            let mut message = TelemetryMsg::from(telemetry);
+            let delay_ns = Tick::at_index(timing.telemetry_delay_ticks).t_ns;
+            message.t_ns = message.t_ns.saturating_add(delay_ns);
+            telemetry_in_flight.push_back((index + timing.telemetry_delay_ticks, message));
+        }
+        while let Some(&(due, message)) = telemetry_in_flight.front()
+            && due <= index
+        {
+            held.telemetry = Some(message);
+            telemetry_in_flight.pop_front();
         }
         if let Some(pose) = drone.take_pose()
             && !active.pose_loss
             && index.is_multiple_of(pose_every_ticks)
         {
-            poses_in_flight
-                .push_back((index + config.pose_timing.delay_ticks, pose_message(&pose)));
+            poses_in_flight.push_back((index + timing.pose_delay_ticks, pose_message(&pose)));
         }
         while let Some(&(due, pose)) = poses_in_flight.front()
             && due <= index
@@ -416,7 +446,12 @@ pub fn run_mission_with(
             gave_up = true;
             break;
         }
-        previous = outputs.commands;
+        commands_in_flight.push_back(outputs.commands);
+        previous = if commands_in_flight.len() as u64 > timing.command_delay_ticks {
+            commands_in_flight.pop_front().unwrap_or_default()
+        } else {
+            Vec::new()
+        };
         index += 1;
     }
     let end_s = Tick::at_index(index).t_s();
@@ -508,32 +543,56 @@ mod tests {
 }
 
 #[cfg(test)]
-mod pose_timing_tests {
+mod link_timing_tests {
     use super::*;
 
-    /// The Bebop's video pose reaches the loop 267 ms after capture, at
-    /// 10 Hz ([`PoseTiming::BEBOP_VIDEO`]): the mission still takes its
-    /// photo inside the fence, and the observer's estimate stays within
-    /// 9 cm of the truth (it compares each late pose with its own past;
-    /// moving the pose on by the velocity for its age instead was up to
-    /// 9.5 cm off on seed 1).
+    /// The worst horizontal estimate error while airborne and the ticks the
+    /// drone flew faster than 0.5 m/s.
+    fn fly(
+        scene: &Scene,
+        seed: u64,
+        timing: LinkTiming,
+        tuning: ControlTuning,
+    ) -> (MissionReport, f64, u32) {
+        let mut config = MissionConfig::for_scene(scene, PlannerKind::Skyframe, seed);
+        config.render_photo = false;
+        config.max_mission_s = 90.0;
+        config.link_timing = timing;
+        config.tuning = tuning;
+        let (mut worst_error_m, mut fast_ticks) = (0.0_f64, 0);
+        let report = run_mission_with(scene, &config, &mut |r| {
+            let (e, t, v) = (
+                r.outputs.estimate_position_m,
+                r.truth.position_m,
+                r.truth.velocity_m_s,
+            );
+            if t[2] > 0.5 {
+                worst_error_m = worst_error_m.max((e[0] - t[0]).hypot(e[1] - t[1]));
+                if v[0].hypot(v[1]) > 0.5 {
+                    fast_ticks += 1;
+                }
+            }
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        (report, worst_error_m, fast_ticks)
+    }
+
+    /// The Bebop's video pose alone (10 Hz, 267 ms late): the mission takes
+    /// its photo inside the fence on the sharp tuning, and the observer's
+    /// estimate stays within 9 cm of the truth (it compares each late pose
+    /// with its own past; moving the pose on by the velocity for its age
+    /// instead was up to 9.5 cm off on seed 1).
     #[test]
     fn a_mission_on_the_bebop_s_late_video_pose_takes_its_photo_inside_the_fence() {
         let scene = Scene::builtin("three-people").unwrap();
+        let timing = LinkTiming {
+            telemetry_delay_ticks: 0,
+            command_delay_ticks: 0,
+            ..LinkTiming::BEBOP
+        };
         for seed in 1..=3 {
-            let mut config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, seed);
-            config.render_photo = false;
-            config.max_mission_s = 90.0;
-            config.pose_timing = PoseTiming::BEBOP_VIDEO;
-            let mut worst_error_m: f64 = 0.0;
-            let report = run_mission_with(&scene, &config, &mut |r| {
-                let (e, t) = (r.outputs.estimate_position_m, r.truth.position_m);
-                if t[2] > 0.5 {
-                    worst_error_m = worst_error_m.max((e[0] - t[0]).hypot(e[1] - t[1]));
-                }
-                ControlFlow::Continue(())
-            })
-            .unwrap();
+            let (report, worst_error_m, _) = fly(&scene, seed, timing, ControlTuning::Fresh);
             assert_eq!(
                 report.status, "ok",
                 "seed {seed}: {:?}",
@@ -544,6 +603,32 @@ mod pose_timing_tests {
                 worst_error_m < 0.09,
                 "seed {seed}: estimate {worst_error_m} m off"
             );
+        }
+    }
+
+    /// The whole Bebop link (late pose, telemetry and commands) and a pose
+    /// 5 cm noisy: on the fresh tuning the drone circles at full tilt and
+    /// never settles (seed 1 timed out, over 0.5 m/s on 2649 of its ~2700
+    /// airborne ticks); on the late-pose tuning each seed takes its photo,
+    /// lands at home and never leaves the fence.
+    #[test]
+    fn on_the_whole_bebop_link_the_late_pose_tuning_takes_the_photo_and_lands() {
+        let mut scene = Scene::builtin("three-people").unwrap();
+        scene.noise.pose_position_sigma_m = 0.05;
+        for seed in 1..=3 {
+            let (report, _, fast_ticks) =
+                fly(&scene, seed, LinkTiming::BEBOP, ControlTuning::LatePose);
+            assert_eq!(
+                report.status, "ok",
+                "seed {seed}: {:?}",
+                report.state_changes
+            );
+            assert_eq!(report.max_geofence_excursion_m, 0.0, "seed {seed}");
+            let landed_home = report.state_changes.iter().any(|c| {
+                c.state == FlightState::Land && c.reason == skyframe_control::Reason::Home
+            });
+            assert!(landed_home, "seed {seed}: {:?}", report.state_changes);
+            assert!(fast_ticks < 600, "seed {seed}: {fast_ticks} fast ticks");
         }
     }
 }

@@ -103,17 +103,46 @@ pub struct MissionSpec {
     pub max_mission_s: f64,
 }
 
-/// The controller's config for a search box, take-off spot, airframe and
-/// camera: the box is the search box, home is the entry point (take-off spot
-/// at the box's mid height; the controller clamps it into the box), the
-/// limits and the model are the airframe's, the servo uses the camera's focal
-/// lengths and the mission's tighter deadband and framed tolerance;
-/// everything else is `ControlConfig::default()`.
+/// How the position loop is tuned, for how late the pose is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ControlTuning {
+    /// The pose within the tick (the simulator's): `ControlConfig`'s MPC
+    /// weights and disturbance gain.
+    #[default]
+    Fresh,
+    /// A pose 0.1–0.5 s late, with telemetry and commands ~0.1 s late (a
+    /// video pose from slam-lite, as over the Bebop's link): a softer
+    /// position weight, more damping and a slow disturbance estimate. On
+    /// the fresh tuning, the lockstep mission on `mission::LinkTiming::BEBOP`
+    /// circled at full tilt and never settled, as the emulator flights did
+    /// (docs/sim.md, "Late pose"); the fresh tuning is kept where it can be,
+    /// since this one searches more slowly (40 missions: 13 % median gap
+    /// instead of 7 %).
+    LatePose,
+}
+
+/// MPC weight on the horizontal position error for a late pose (10 fresh).
+pub const LATE_POSE_WEIGHT_POSITION_XY: f64 = 2.0;
+/// MPC weight on the velocity for a late pose (1 fresh).
+pub const LATE_POSE_WEIGHT_VELOCITY: f64 = 4.0;
+/// The disturbance estimate's gain for a late pose (0.15 fresh): fed by
+/// one-tick velocity errors, which late telemetry makes large and
+/// systematic, a fast estimate turns into phantom forces.
+pub const LATE_POSE_DISTURBANCE_GAIN: f64 = 0.05;
+
+/// The controller's config for a search box, take-off spot, airframe,
+/// camera and tuning: the box is the search box, home is the entry point
+/// (take-off spot at the box's mid height; the controller clamps it into the
+/// box), the limits and the model are the airframe's, the servo uses the
+/// camera's focal lengths and the mission's tighter deadband and framed
+/// tolerance, the MPC weights follow `tuning`; everything else is
+/// `ControlConfig::default()`.
 pub fn control_config(
     search: &SearchConfig,
     takeoff_m: [f64; 2],
     airframe: &DynamicsParams,
     intrinsics: &Intrinsics,
+    tuning: ControlTuning,
 ) -> ControlConfig {
     let mut config = ControlConfig::default();
     let search_box = search.search_box;
@@ -136,6 +165,11 @@ pub fn control_config(
     // (the detector's edge jitter is ~2 px) before the photo.
     config.servo.yaw_deadband_px = YAW_DEADBAND_PX;
     config.servo.framed_tolerance_px = FRAMED_TOLERANCE_PX;
+    if tuning == ControlTuning::LatePose {
+        config.mpc.weight_position_xy = LATE_POSE_WEIGHT_POSITION_XY;
+        config.mpc.weight_velocity = LATE_POSE_WEIGHT_VELOCITY;
+        config.mpc.disturbance_gain = LATE_POSE_DISTURBANCE_GAIN;
+    }
     config
 }
 
