@@ -90,10 +90,12 @@ impl Observer {
     /// Keeps the estimate as it is at `now_ns` (after the tick's
     /// prediction), for poses that arrive late.
     pub fn remember(&mut self, now_ns: u64) {
-        if self
-            .history
-            .back()
-            .is_some_and(|&(t_ns, ..)| t_ns >= now_ns)
+        // Before the first pose the estimate is no one's past.
+        if !self.initialised
+            || self
+                .history
+                .back()
+                .is_some_and(|&(t_ns, ..)| t_ns >= now_ns)
         {
             return;
         }
@@ -340,6 +342,36 @@ mod tests {
             (moved_m - gain * (0.1 - gain * 0.1)).abs() < 1e-12,
             "{moved_m}"
         );
+    }
+
+    /// Before its first pose the observer's estimate is a guess (the
+    /// origin): a late pose is never compared with it. On the emulator, the
+    /// first poses after a climb without a marker fix were, and the
+    /// estimate was thrown 0.35 m.
+    #[test]
+    fn a_late_pose_is_not_compared_with_the_estimate_from_before_the_first_pose() {
+        let tick_ns = 33_333_333u64;
+        let mut o = Observer::new(DynamicsParams::default());
+        let level = PilotCommand {
+            flag: 1,
+            ..PilotCommand::HOVER
+        };
+        for k in 0..=30u64 {
+            o.predict(level, 1.0 / 30.0);
+            o.remember(k * tick_ns);
+        }
+        let pose = |t_ns: u64| PoseEstimate {
+            t_ns,
+            position_m: [0.0, -1.2, 1.0],
+            yaw_rad: 0.0,
+        };
+        o.update_pose(&pose(27 * tick_ns), 30 * tick_ns);
+        o.predict(level, 1.0 / 30.0);
+        o.remember(31 * tick_ns);
+        // Taken before the first one arrived; the drone is still.
+        o.update_pose(&pose(28 * tick_ns), 31 * tick_ns);
+        let y = o.estimate().position_m[1];
+        assert!((y + 1.2).abs() < 1e-9, "{y}");
     }
 
     #[test]

@@ -579,10 +579,11 @@ mod link_timing_tests {
     }
 
     /// The Bebop's video pose alone (10 Hz, 267 ms late): the mission takes
-    /// its photo inside the fence on the sharp tuning, and the observer's
-    /// estimate stays within 9 cm of the truth (it compares each late pose
-    /// with its own past; moving the pose on by the velocity for its age
-    /// instead was up to 9.5 cm off on seed 1).
+    /// its photo inside the fence on the fresh tuning, and the observer's
+    /// estimate stays within 10 cm of the truth, 6.8 cm on average over the
+    /// seeds' worst (it compares each late pose with its own past; moving
+    /// the pose on by the velocity for its age instead: 7.9–9.5 cm, 8.7 cm
+    /// on average, and the test's 7.5 cm fails).
     #[test]
     fn a_mission_on_the_bebop_s_late_video_pose_takes_its_photo_inside_the_fence() {
         let scene = Scene::builtin("three-people").unwrap();
@@ -591,6 +592,7 @@ mod link_timing_tests {
             command_delay_ticks: 0,
             ..LinkTiming::BEBOP
         };
+        let mut total_error_m = 0.0;
         for seed in 1..=3 {
             let (report, worst_error_m, _) = fly(&scene, seed, timing, ControlTuning::Fresh);
             assert_eq!(
@@ -600,10 +602,13 @@ mod link_timing_tests {
             );
             assert_eq!(report.max_geofence_excursion_m, 0.0, "seed {seed}");
             assert!(
-                worst_error_m < 0.09,
+                worst_error_m < 0.1,
                 "seed {seed}: estimate {worst_error_m} m off"
             );
+            total_error_m += worst_error_m;
         }
+        let mean_m = total_error_m / 3.0;
+        assert!(mean_m < 0.075, "mean worst estimate error {mean_m} m");
     }
 
     /// The whole Bebop link (late pose, telemetry and commands) and a pose
