@@ -207,7 +207,11 @@ impl Failsafe {
         let link_age = inp.link_last_rx_t_ns.map(|t| now.saturating_sub(t));
         let link_lost = link_age.is_none_or(|a| a >= ms(c.link_lost_ms));
         let link_degraded = link_age.is_none_or(|a| a >= ms(c.link_degraded_ms));
-        if inp.pose_ok {
+        // The loss is counted from the end of the take-off: on the ground a
+        // floor marker is seen edge-on (and ignored), and the climb is what
+        // brings it into view; counted from the start, a drone that had no
+        // fix before reaching the top of its climb was landed at once.
+        if inp.pose_ok || matches!(self.state, FlightState::Idle | FlightState::TakeOff) {
             self.pose_bad_since_t_ns = None;
         } else if self.pose_bad_since_t_ns.is_none() {
             self.pose_bad_since_t_ns = Some(now);

@@ -361,6 +361,31 @@ fn r6_pose_lost_holds_attitude_then_lands() {
     );
 }
 
+/// No pose on the ground and through a long climb (a floor marker is seen
+/// edge-on from the ground): the loss counts from the end of the take-off,
+/// so the drone has `pose_lost_land_ms` at the top of its climb to find the
+/// marker before it lands.
+#[test]
+fn r6_pose_loss_counts_from_the_end_of_the_take_off() {
+    let mut h = Harness::idle();
+    h.inp.pose_ok = false;
+    h.run_for(1_000 * MS);
+    h.inp.mission = MissionEvent::Start;
+    h.expect_now(FlightState::TakeOff, Reason::MissionStart);
+    h.inp.flying_state = FlyingState::TakingOff;
+    h.run_for(4_000 * MS);
+    assert_eq!(h.fs.state(), FlightState::TakeOff);
+    h.inp.flying_state = FlyingState::Hovering;
+    h.expect_now(FlightState::Search, Reason::Airborne);
+    let t0 = h.now();
+    h.expect_now(FlightState::Hold, Reason::Trigger(Trigger::PoseLost));
+    h.expect_at(
+        t0 + h.cfg.pose_lost_land_ms * MS,
+        FlightState::Land,
+        Reason::Trigger(Trigger::PoseLost),
+    );
+}
+
 #[test]
 fn r7_battery_low_returns_once() {
     let mut h = Harness::searching();
