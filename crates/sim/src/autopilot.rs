@@ -135,6 +135,11 @@ impl Observer {
         &self.estimate
     }
 
+    /// Whether a pose has set the estimate (before that it is the origin).
+    pub fn is_initialised(&self) -> bool {
+        self.initialised
+    }
+
     /// Predicts `dt_s` ahead under `command`.
     pub fn predict(&mut self, command: PilotCommand, dt_s: f64) {
         let p = &self.model;

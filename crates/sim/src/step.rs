@@ -491,9 +491,12 @@ impl MissionStep {
             self.observer
                 .update_telemetry(&Telemetry::try_from(message)?);
         }
-        if let Some(pose) = fresh(inputs.pose, |p: &Pose| p.t_ns, &mut self.last_pose_ns)
-            && pose.tracking() != Some(TrackingState::Lost)
-        {
+        // A lost pose is not taken, and not marked as seen either: slam-lite
+        // republishes a frame's time as `Tracking` once a fix lands on it.
+        let usable = inputs
+            .pose
+            .filter(|p| p.tracking() != Some(TrackingState::Lost));
+        if let Some(pose) = fresh(usable, |p: &Pose| p.t_ns, &mut self.last_pose_ns) {
             self.observer.update_pose(
                 &PoseEstimate {
                     t_ns: pose.t_ns,
@@ -545,9 +548,12 @@ impl MissionStep {
         let t_s = tick.t_s();
         let new_detections = self.read_inputs(inputs)?;
         let estimate: Estimate = *self.observer.estimate();
+        // Until the observer has taken a pose its estimate is a guess at the
+        // origin, which the controller must not fly on (nor arm the fence on).
         let pose = inputs
             .pose
-            .filter(|p| p.tracking() != Some(TrackingState::Lost));
+            .filter(|p| p.tracking() != Some(TrackingState::Lost))
+            .filter(|_| self.observer.is_initialised());
         let frame_dc = match &new_detections {
             Some(d) => self.perceive(d, &estimate, pose.is_some()),
             None => None,
@@ -778,6 +784,40 @@ mod tests {
             covariance_diag,
             ..Default::default()
         }
+    }
+
+    /// slam-lite publishes a frame's time as `Lost`, then the same time as
+    /// `Tracking` once a marker fix lands on it: the second is taken. Before
+    /// it the controller is given no pose (the observer's estimate is a guess
+    /// at the origin, inside the fence, and would arm it).
+    #[test]
+    fn a_tracking_pose_at_a_lost_pose_s_time_is_taken() {
+        use crate::mission::{MissionConfig, mission_spec, pose_message};
+        let scene = crate::Scene::builtin("three-people").unwrap();
+        let config = MissionConfig::for_scene(&scene, crate::planner::PlannerKind::Skyframe, 1);
+        let mut step = MissionStep::new(mission_spec(&scene, &config)).unwrap();
+        let mut pose = pose_message(&PoseEstimate {
+            t_ns: 0,
+            position_m: [0.0, -1.2, 1.0],
+            yaw_rad: 0.0,
+        });
+        pose.tracking_state = TrackingState::Lost as u8;
+        let mut inputs = MissionInputs {
+            tick: Tick::at_index(0),
+            pose: Some(pose),
+            ..MissionInputs::default()
+        };
+        let out = step.step(&inputs).unwrap();
+        assert_eq!(
+            out.estimate_position_m, [0.0; 3],
+            "a lost pose is not taken"
+        );
+        assert!(!step.observer.is_initialised());
+        pose.tracking_state = TrackingState::Tracking as u8;
+        inputs.tick = Tick::at_index(1);
+        inputs.pose = Some(pose);
+        let out = step.step(&inputs).unwrap();
+        assert_eq!(out.estimate_position_m, [0.0, -1.2, 1.0]);
     }
 
     /// A simulated mission whose pose sigma the test sets: above 2/3 of the
