@@ -113,14 +113,10 @@ impl Observer {
         if t_ns < first.0 {
             return None;
         }
-        let after = self.history.iter().position(|&(t, ..)| t >= t_ns);
-        let Some(after) = after.filter(|&i| i > 0) else {
-            let &(_, position_m, yaw_rad) = if after == Some(0) {
-                first
-            } else {
-                self.history.back()?
-            };
-            return Some((position_m, yaw_rad));
+        let after = match self.history.iter().position(|&(t, ..)| t >= t_ns) {
+            Some(0) => return Some((first.1, first.2)),
+            Some(after) => after,
+            None => return self.history.back().map(|&(_, p, yaw)| (p, yaw)),
         };
         let (t0, p0, yaw0) = self.history[after - 1];
         let (t1, p1, yaw1) = self.history[after];

@@ -269,6 +269,11 @@ fn position_sigma_m(pose: &Pose) -> f64 {
     }
 }
 
+/// The pose unless slam-lite calls it lost.
+fn not_lost(pose: Option<Pose>) -> Option<Pose> {
+    pose.filter(|p| p.tracking() != Some(TrackingState::Lost))
+}
+
 /// The sample if it is newer than the last one seen (by its own `t_ns`).
 fn fresh<T: Copy>(
     sample: Option<T>,
@@ -493,10 +498,11 @@ impl MissionStep {
         }
         // A lost pose is not taken, and not marked as seen either: slam-lite
         // republishes a frame's time as `Tracking` once a fix lands on it.
-        let usable = inputs
-            .pose
-            .filter(|p| p.tracking() != Some(TrackingState::Lost));
-        if let Some(pose) = fresh(usable, |p: &Pose| p.t_ns, &mut self.last_pose_ns) {
+        if let Some(pose) = fresh(
+            not_lost(inputs.pose),
+            |p: &Pose| p.t_ns,
+            &mut self.last_pose_ns,
+        ) {
             self.observer.update_pose(
                 &PoseEstimate {
                     t_ns: pose.t_ns,
@@ -550,10 +556,7 @@ impl MissionStep {
         let estimate: Estimate = *self.observer.estimate();
         // Until the observer has taken a pose its estimate is a guess at the
         // origin, which the controller must not fly on (nor arm the fence on).
-        let pose = inputs
-            .pose
-            .filter(|p| p.tracking() != Some(TrackingState::Lost))
-            .filter(|_| self.observer.is_initialised());
+        let pose = not_lost(inputs.pose).filter(|_| self.observer.is_initialised());
         let frame_dc = match &new_detections {
             Some(d) => self.perceive(d, &estimate, pose.is_some()),
             None => None,
