@@ -381,8 +381,12 @@ vo_position_sigma_m = 0.5
         )
         .env(
             "RUST_LOG",
-            "warn,skyframe_runtime::bebop_backend=info,skyframe_runtime::runner=info,\
-             skyframe_runtime::nodes::slam=info",
+            // SKYFRAME_BEBOP_RUN_LOG overrides, to diagnose a flight.
+            std::env::var("SKYFRAME_BEBOP_RUN_LOG").unwrap_or_else(|_| {
+                "warn,skyframe_runtime::bebop_backend=info,skyframe_runtime::runner=info,\
+                 skyframe_runtime::nodes::slam=info"
+                    .into()
+            }),
         )
         .env("NO_COLOR", "1")
         .stdout(Stdio::piped())
@@ -613,6 +617,21 @@ fn whole_photo_mission_on_the_emulator_also_with_loss() {
 fn one_clean_photo_mission_on_the_emulator_measured() {
     let clean = fly("clean", Faults::default(), true);
     report("clean", &clean);
+}
+
+/// The same with 20 % loss: the flight the photo-mission test fails most.
+#[test]
+#[ignore = "a measurement (about 2 min): prints what one photo mission at 20 % loss did"]
+fn one_lossy_photo_mission_on_the_emulator_measured() {
+    let lossy = fly(
+        "lossy",
+        Faults {
+            loss_pct: 20.0,
+            ..Faults::default()
+        },
+        true,
+    );
+    report("lossy", &lossy);
 }
 
 #[test]

@@ -9,7 +9,9 @@
 //!
 //! State `x = [p_x, p_y, p_z, v_x, v_y, v_z, δ]` (world metres, m/s, rad).
 //! The world yaw of the body is `ψ = ψ_tel + δ`, where `ψ_tel` is the newest
-//! telemetry yaw (0 before any telemetry), so a vision yaw measures δ and the
+//! telemetry yaw turned on at the rate between the two newest samples (0
+//! before any telemetry), with a variance that grows with the sample's age;
+//! so a vision yaw measures δ and the
 //! telemetry velocity (in the drone's heading frame) is `R_z(−δ) v`. Roll and
 //! pitch are not estimated: they come from the newest telemetry, or from the
 //! newest vision pose while no telemetry has arrived.
@@ -25,6 +27,15 @@ type Cov = SMatrix<f64, 7, 7>;
 const NS_PER_S: f64 = 1e9;
 /// A first estimate of δ is unknown within ±π.
 const INITIAL_YAW_OFFSET_VAR_RAD2: f64 = std::f64::consts::PI * std::f64::consts::PI;
+/// The telemetry yaw is turned on at its last rate for at most this long,
+/// and a rate is only taken from samples at most this far apart, s.
+const MAX_YAW_EXTRAPOLATION_S: f64 = 0.6;
+/// A rate beyond this between two samples is taken as this (the Bebop 2's
+/// rotation speed setting tops out at 200°/s), rad/s.
+const MAX_YAW_RATE_RAD_S: f64 = 3.5;
+/// How much older a telemetry sample may be than its stamp: the Bebop's
+/// attitude carries no time, so it is stamped on arrival, s.
+const TELEMETRY_STAMP_LAG_S: f64 = 0.1;
 /// Before any position measurement the filter knows nothing of where it is.
 const INITIAL_POSITION_VAR_M2: f64 = 100.0;
 const INITIAL_VELOCITY_VAR_M2_S2: f64 = 4.0;
@@ -37,6 +48,10 @@ pub struct FusionNoise {
     pub telemetry_velocity_sigma_m_s: f64,
     pub telemetry_altitude_sigma_m: f64,
     pub telemetry_attitude_sigma_rad: f64,
+    /// How far the telemetry yaw's rate may change from one sample to the
+    /// next, unmodelled, rad/s: the turned-on yaw's error grows by it times
+    /// the sample's age (see `telemetry_yaw_var_rad2`).
+    pub telemetry_yaw_rate_sigma_rad_s: f64,
 }
 
 /// One telemetry sample as the filter uses it (already checked finite).
@@ -96,6 +111,8 @@ pub struct FusionFilter {
     p: Cov,
     /// Newest telemetry attitude, if any.
     telemetry: Option<TelemetrySample>,
+    /// The telemetry yaw's rate between the two newest samples, rad/s.
+    telemetry_yaw_rate_rad_s: f64,
     /// Roll and pitch of the newest vision pose, used until telemetry arrives.
     vision_roll_pitch_rad: Option<(f64, f64)>,
     /// Whether a position measurement has been applied yet.
@@ -116,6 +133,7 @@ impl FusionFilter {
             x: State::zeros(),
             p,
             telemetry: None,
+            telemetry_yaw_rate_rad_s: 0.0,
             vision_roll_pitch_rad: None,
             has_position: false,
         }
@@ -161,6 +179,18 @@ impl FusionFilter {
         self.predict(sample.t_ns);
         // δ is the constant offset between the two heading references, so a
         // new telemetry yaw turns ψ with it and leaves δ alone.
+        self.telemetry_yaw_rate_rad_s = match self.telemetry {
+            Some(previous) if sample.t_ns > previous.t_ns => {
+                let dt_s = (sample.t_ns - previous.t_ns) as f64 / NS_PER_S;
+                if dt_s <= MAX_YAW_EXTRAPOLATION_S {
+                    (wrap_angle(sample.yaw_rad - previous.yaw_rad) / dt_s)
+                        .clamp(-MAX_YAW_RATE_RAD_S, MAX_YAW_RATE_RAD_S)
+                } else {
+                    0.0
+                }
+            }
+            _ => 0.0,
+        };
         self.telemetry = Some(*sample);
         let (s, c) = self.x[6].sin_cos();
         let (vx, vy) = (self.x[3], self.x[4]);
@@ -200,14 +230,15 @@ impl FusionFilter {
     ) -> VisionUpdate {
         self.predict(t_ns);
         let (roll, pitch, yaw) = vision.rotation.euler_angles();
-        let reference_yaw = self.telemetry.map_or(0.0, |t| t.yaw_rad);
+        let reference_yaw = self.telemetry_yaw_rad();
         let mut h = SMatrix::<f64, 4, 7>::zeros();
         for i in 0..3 {
             h[(i, i)] = 1.0;
         }
         h[(3, 6)] = 1.0;
         let mut r = SMatrix::<f64, 4, 4>::identity() * vision.position_sigma_m.powi(2);
-        r[(3, 3)] = vision.yaw_sigma_rad.powi(2);
+        // The yaw measures δ against the telemetry's (turned-on) yaw: both err.
+        r[(3, 3)] = vision.yaw_sigma_rad.powi(2) + self.telemetry_yaw_var_rad2();
         let innovation = SVector::<f64, 4>::new(
             vision.position_m.x - self.x[0],
             vision.position_m.y - self.x[1],
@@ -276,7 +307,7 @@ impl FusionFilter {
         gate_chi2: f64,
     ) -> VisionUpdate {
         self.predict(t_ns);
-        let psi = self.telemetry.map_or(0.0, |t| t.yaw_rad) + self.x[6];
+        let psi = self.telemetry_yaw_rad() + self.x[6];
         let (s, c) = psi.sin_cos();
         let offset_world = landmark.marker_world_m - self.position_m();
         let (ox, oy) = (offset_world.x, offset_world.y);
@@ -289,8 +320,10 @@ impl FusionFilter {
         h[(1, 1)] = -c;
         h[(2, 2)] = -1.0;
         let by_heading = Vector3::new(-s * ox + c * oy, -c * ox - s * oy, 0.0);
-        let r =
-            landmark.offset_covariance_m2 + by_heading * by_heading.transpose() * self.p[(6, 6)];
+        let r = landmark.offset_covariance_m2
+            + by_heading
+                * by_heading.transpose()
+                * (self.p[(6, 6)] + self.telemetry_yaw_var_rad2());
         let innovation = landmark.marker_from_body_level_m - predicted;
         let s_innovation = h * self.p * h.transpose() + r;
         let nis = s_innovation.try_inverse().map_or(f64::INFINITY, |s_inv| {
@@ -302,6 +335,46 @@ impl FusionFilter {
             self.has_position = true;
         }
         VisionUpdate { nis, applied }
+    }
+
+    /// The telemetry's yaw at the filter's time: the newest sample's, turned
+    /// on at the rate between the two newest for at most
+    /// [`MAX_YAW_EXTRAPOLATION_S`] (0 before any telemetry). Samples come at
+    /// 5 Hz, fewer under loss: held, a drone turning at 15°/s was 3–6° off
+    /// by the next one, and a marker 6.6 m away put it 0.47 m off.
+    fn telemetry_yaw_rad(&self) -> f64 {
+        let Some(sample) = self.telemetry else {
+            return 0.0;
+        };
+        let age_s = self
+            .t_ns
+            .map_or(0.0, |t| t.saturating_sub(sample.t_ns) as f64 / NS_PER_S)
+            .min(MAX_YAW_EXTRAPOLATION_S);
+        sample.yaw_rad + self.telemetry_yaw_rate_rad_s * age_s
+    }
+
+    /// The variance of [`Self::telemetry_yaw_rad`], rad²: the attitude's
+    /// noise, and the turned-on part's error, which grows with the age of
+    /// the sample by `telemetry_yaw_rate_sigma_rad_s` and by half the rate
+    /// (a rate from two samples is itself that far off in a turn that
+    /// starts or ends), the age counted from [`TELEMETRY_STAMP_LAG_S`]
+    /// before the stamp since a sample stamped on arrival is that much
+    /// older. Without it a marker fix seen in a turn taught δ the held
+    /// yaw's error (5° at 0.5° of sigma), and every far landmark after it
+    /// put the drone 0.3 m off at over 3 sigmas.
+    fn telemetry_yaw_var_rad2(&self) -> f64 {
+        let Some(sample) = self.telemetry else {
+            return 0.0;
+        };
+        let age_s = self
+            .t_ns
+            .map_or(0.0, |t| t.saturating_sub(sample.t_ns) as f64 / NS_PER_S)
+            .min(MAX_YAW_EXTRAPOLATION_S)
+            + TELEMETRY_STAMP_LAG_S;
+        let turned_sigma_rad = age_s
+            * (self.noise.telemetry_yaw_rate_sigma_rad_s
+                + 0.5 * self.telemetry_yaw_rate_rad_s.abs());
+        self.noise.telemetry_attitude_sigma_rad.powi(2) + turned_sigma_rad.powi(2)
     }
 
     /// The body's rotation by the telemetry's roll and pitch alone (body →
@@ -393,7 +466,7 @@ impl FusionFilter {
     /// roll + is right wing down (about +x) and pitch + is nose up, which is a
     /// negative turn about the body's +y (left) axis.
     pub fn rotation(&self) -> UnitQuaternion<f64> {
-        let yaw = wrap_angle(self.telemetry.map_or(0.0, |t| t.yaw_rad) + self.x[6]);
+        let yaw = wrap_angle(self.telemetry_yaw_rad() + self.x[6]);
         let (roll, pitch) = match (self.telemetry, self.vision_roll_pitch_rad) {
             (Some(t), _) => (t.roll_rad, -t.pitch_rad),
             (None, Some(rp)) => rp,
@@ -404,12 +477,7 @@ impl FusionFilter {
 
     /// Covariance diagonal: x, y, z (m²), roll, pitch, yaw (rad²).
     pub fn covariance_diag(&self, attitude_var_rad2: f64) -> [f64; 6] {
-        let yaw_var = self.p[(6, 6)]
-            + if self.telemetry.is_some() {
-                self.noise.telemetry_attitude_sigma_rad.powi(2)
-            } else {
-                0.0
-            };
+        let yaw_var = self.p[(6, 6)] + self.telemetry_yaw_var_rad2();
         let roll_pitch_var = if self.telemetry.is_some() {
             self.noise.telemetry_attitude_sigma_rad.powi(2)
         } else {
@@ -446,6 +514,7 @@ mod tests {
         telemetry_velocity_sigma_m_s: 0.05,
         telemetry_altitude_sigma_m: 0.05,
         telemetry_attitude_sigma_rad: 0.02,
+        telemetry_yaw_rate_sigma_rad_s: 0.1,
     };
 
     fn vision(position: [f64; 3], yaw_rad: f64) -> VisionMeasurement {
@@ -514,6 +583,41 @@ mod tests {
         );
         assert!(!far.applied && far.nis > 25.0, "{far:?}");
         assert_eq!(filter.position_m(), before);
+    }
+
+    /// A drone turning at 0.3 rad/s with telemetry at 5 Hz: between samples
+    /// the heading is turned on at that rate, and a marker's true yaw seen
+    /// there leaves δ where it was (held, the yaw lagged 0.045 rad at
+    /// 150 ms and the fix pulled δ most of the way to it).
+    #[test]
+    fn between_telemetry_samples_a_turning_heading_is_turned_on() {
+        let rate_rad_s = 0.3;
+        let mut filter = FusionFilter::new(NOISE);
+        filter.update_telemetry(&telemetry(0, 0.0, [0.0; 3], 1.0));
+        filter.update_vision(0, &vision([0.0, 0.0, 1.0], 0.0));
+        for i in 1..=5u64 {
+            let t_ns = i * 200_000_000;
+            let yaw = rate_rad_s * t_ns as f64 / 1e9;
+            filter.update_telemetry(&telemetry(t_ns, yaw, [0.0; 3], 1.0));
+            filter.update_vision(t_ns, &vision([0.0, 0.0, 1.0], yaw));
+        }
+        let delta_before = filter.x[6];
+        assert!(delta_before.abs() < 0.005, "{delta_before}");
+        let t_ns = 1_150_000_000;
+        let true_yaw = rate_rad_s * 1.15;
+        filter.predict(t_ns);
+        let (_, _, yaw) = filter.rotation().euler_angles();
+        assert!((yaw - true_yaw).abs() < 1e-6, "{yaw} against {true_yaw}");
+        filter.update_vision(t_ns, &vision([0.0, 0.0, 1.0], true_yaw));
+        assert!((filter.x[6] - delta_before).abs() < 0.005, "{filter:?}");
+        // And the turned-on part counts in the heading's variance.
+        let held_var = NOISE.telemetry_attitude_sigma_rad.powi(2) + filter.p[(6, 6)];
+        assert!(filter.covariance_diag(0.0)[5] > held_var, "{filter:?}");
+        // A sample a second after the one before gives no rate.
+        filter.update_telemetry(&telemetry(2_150_000_000, 0.5, [0.0; 3], 1.0));
+        filter.predict(2_300_000_000);
+        let (_, _, yaw) = filter.rotation().euler_angles();
+        assert!((yaw - 0.5 - filter.x[6]).abs() < 1e-9, "{yaw}");
     }
 
     #[test]

@@ -82,6 +82,9 @@ pub struct PoseTrackerConfig {
     pub telemetry_altitude_sigma_m: f64,
     /// Roll, pitch and yaw noise of the Bebop's attitude, rad.
     pub telemetry_attitude_sigma_rad: f64,
+    /// Between samples the telemetry yaw is turned on at its last rate;
+    /// that rate may change by this much unseen, rad/s.
+    pub telemetry_yaw_rate_sigma_rad_s: f64,
     pub marker_position_sigma_m: f64,
     pub marker_yaw_sigma_rad: f64,
     /// Corner noise of a marker detection, px: a fix's noise follows from it
@@ -151,6 +154,7 @@ impl Default for PoseTrackerConfig {
             telemetry_velocity_sigma_m_s: 0.1,
             telemetry_altitude_sigma_m: 0.1,
             telemetry_attitude_sigma_rad: 0.02,
+            telemetry_yaw_rate_sigma_rad_s: 0.1,
             marker_position_sigma_m: 0.02,
             marker_yaw_sigma_rad: 0.01,
             marker_corner_sigma_px: 0.5,
@@ -191,6 +195,10 @@ impl PoseTrackerConfig {
             (
                 "telemetry_attitude_sigma_rad",
                 self.telemetry_attitude_sigma_rad,
+            ),
+            (
+                "telemetry_yaw_rate_sigma_rad_s",
+                self.telemetry_yaw_rate_sigma_rad_s,
             ),
             ("marker_position_sigma_m", self.marker_position_sigma_m),
             ("marker_yaw_sigma_rad", self.marker_yaw_sigma_rad),
@@ -422,6 +430,7 @@ impl PoseTracker {
             telemetry_velocity_sigma_m_s: config.telemetry_velocity_sigma_m_s,
             telemetry_altitude_sigma_m: config.telemetry_altitude_sigma_m,
             telemetry_attitude_sigma_rad: config.telemetry_attitude_sigma_rad,
+            telemetry_yaw_rate_sigma_rad_s: config.telemetry_yaw_rate_sigma_rad_s,
         });
         Ok(PoseTracker {
             config,
@@ -743,7 +752,9 @@ impl PoseTracker {
                 return false;
             }
             let yaw_tolerance_rad = self.config.marker_max_yaw_error_deg.to_radians();
-            let yaw_sigma_rad = self.filter.covariance_diag(0.0)[5].sqrt();
+            // Known: the offset δ, whatever the turned-on telemetry yaw's
+            // error in a turn (at most a few degrees, within the tolerance).
+            let yaw_sigma_rad = self.filter.yaw_offset_sigma_rad();
             if self.filter.has_position() && yaw_sigma_rad < yaw_tolerance_rad / 3.0 {
                 let (_, _, fix_yaw) = fix.world_from_body.rotation.euler_angles();
                 let (_, _, yaw) = self.filter.rotation().euler_angles();

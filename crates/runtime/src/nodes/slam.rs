@@ -153,13 +153,23 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
                     }
                 }
             }
+            let [x, y, z] = tracked.translation_m();
+            let sigma_m = tracked.covariance_diag[..3]
+                .iter()
+                .fold(0.0_f64, |a, &v| a.max(v))
+                .sqrt();
+            // Every frame's pose, for diagnosing a flight (RUST_LOG=...slam=debug).
+            tracing::debug!(
+                t_ns = tracked.t_ns,
+                state = ?tracked.state,
+                source = ?tracked.source,
+                vo_inliers = tracked.vo_inliers,
+                vo_rejected = tracked.vo_rejected,
+                marker_rejected = tracked.marker_rejected,
+                "slam: pose ({x:.3}, {y:.3}, {z:.3}) m, sigma {sigma_m:.3} m"
+            );
             let basis = (tracked.state, tracked.source);
             if last_basis != Some(basis) {
-                let [x, y, z] = tracked.translation_m();
-                let sigma_m = tracked.covariance_diag[..3]
-                    .iter()
-                    .fold(0.0_f64, |a, &v| a.max(v))
-                    .sqrt();
                 tracing::info!(
                     t_ns = tracked.t_ns,
                     state = ?tracked.state,
