@@ -135,6 +135,10 @@ impl DroneLink for Watched {
         self.observe();
         result
     }
+
+    fn take_deferred_frame(&mut self) -> Option<skyframe_msgs::link::DeferredFrame> {
+        self.drone.take_deferred_frame()
+    }
 }
 
 /// The daemon's pose against the truth, sampled by the test while the
@@ -261,8 +265,11 @@ fn fly(name: &str, faults: Faults, record: bool) -> Flight {
     let marker = scene.marker;
     let extra_markers = scene.extra_markers.clone();
     let truth = Arc::new(Mutex::new(Truth::default()));
+    let mut drone = SimDrone::new(scene, DynamicsParams::default(), 2).unwrap();
+    // As `skyframe emulate` does: frames rendered on the video thread.
+    drone.set_deferred_rendering(true);
     let world = Watched {
-        drone: SimDrone::new(scene, DynamicsParams::default(), 2).unwrap(),
+        drone,
         fence_min_m: box_.min_m.map(|v| v - FENCE_MARGIN_M),
         fence_max_m: box_.max_m.map(|v| v + FENCE_MARGIN_M),
         truth: Arc::clone(&truth),

@@ -114,8 +114,11 @@ pub fn run(args: EmulateArgs) -> Result<()> {
     let scene = skyframe_runtime::config::load_scene(&args.scene)
         .map_err(anyhow::Error::msg)
         .with_context(|| format!("--scene {:?}", args.scene))?;
-    let world = SimDrone::new(scene, DynamicsParams::default(), args.seed)
+    let mut world = SimDrone::new(scene, DynamicsParams::default(), args.seed)
         .context("cannot build the simulated drone")?;
+    // Frames are rendered on the video thread: rendering on the radio
+    // thread held the telemetry and the commands back 40-70 ms a frame.
+    world.set_deferred_rendering(true);
     let faults = Faults {
         loss_pct: args.loss_pct,
         delay_ms: args.delay_ms,

@@ -29,7 +29,9 @@
 //!
 //! Video: with a camera switch, `VideoEnable(1)` turns the world's camera on
 //! and [`DroneCore::take_frame`] hands out its newest frame for the server to
-//! encode and stream; `VideoEnable(0)` turns it off again.
+//! encode and stream; `VideoEnable(0)` turns it off again. A world that
+//! defers its rendering ([`DroneLink::take_deferred_frame`]) hands out a
+//! [`StreamFrame::Deferred`], which the server renders on its video thread.
 //!
 //! Telemetry errors: the world's samples are the exact truth; the drone sends
 //! them with the errors of [`TelemetryErrors`] (white noise, a wandering
@@ -359,11 +361,29 @@ pub struct DroneStatus {
 /// Switches the world's camera on or off (`SimDrone::set_frame_output`).
 pub type CameraSwitch<W> = fn(&mut W, bool);
 
+/// A camera frame for the video stream: rendered by the world in its poll,
+/// or left by it to be rendered where the caller likes
+/// ([`DroneLink::take_deferred_frame`]).
+pub enum StreamFrame {
+    Rendered(Box<CameraFrame>),
+    Deferred(skyframe_msgs::link::DeferredFrame),
+}
+
+impl StreamFrame {
+    /// The picture (rendering it now if it was left unrendered).
+    pub fn into_frame(self) -> CameraFrame {
+        match self {
+            StreamFrame::Rendered(frame) => *frame,
+            StreamFrame::Deferred(render) => render(),
+        }
+    }
+}
+
 /// The emulated drone: protocol state plus the world it flies.
 pub struct DroneCore<W> {
     world: W,
     camera: Option<CameraSwitch<W>>,
-    frame: Option<CameraFrame>,
+    frame: Option<StreamFrame>,
     config: DroneConfig,
     errors: TelemetryErrorModel,
     seqs: SeqCounters,
@@ -777,8 +797,12 @@ impl<W: DroneLink> DroneCore<W> {
         if let Some(telemetry) = inputs.telemetry {
             self.on_telemetry(now, telemetry)?;
         }
-        if self.status.video_enabled && inputs.frame.is_some() {
-            self.frame = inputs.frame;
+        let frame = match (inputs.frame, self.world.take_deferred_frame()) {
+            (Some(frame), _) => Some(StreamFrame::Rendered(Box::new(frame))),
+            (None, deferred) => deferred.map(StreamFrame::Deferred),
+        };
+        if self.status.video_enabled && frame.is_some() {
+            self.frame = frame;
             self.last_frame_at = Some(now);
         }
         self.status.t = now;
@@ -864,7 +888,7 @@ impl<W: DroneLink> DroneCore<W> {
     }
 
     /// The newest camera frame since the last call, while video is enabled.
-    pub fn take_frame(&mut self) -> Option<CameraFrame> {
+    pub fn take_frame(&mut self) -> Option<StreamFrame> {
         self.frame.take()
     }
 

@@ -390,7 +390,7 @@ struct Radio<W> {
     controller: Option<SocketAddr>,
     stream_dest: Option<SocketAddr>,
     #[cfg(feature = "video")]
-    video: Option<std::sync::mpsc::SyncSender<(skyframe_msgs::link::CameraFrame, SocketAddr)>>,
+    video: Option<std::sync::mpsc::SyncSender<(crate::emulator::StreamFrame, SocketAddr)>>,
     in_flight: BinaryHeap<InFlight>,
     order: u64,
     stop: Arc<AtomicBool>,
@@ -552,7 +552,7 @@ impl<W: DroneLink> Radio<W> {
 /// The video thread: encode, packetize, fault-inject, send.
 #[cfg(feature = "video")]
 struct Streamer {
-    queue: Receiver<(skyframe_msgs::link::CameraFrame, SocketAddr)>,
+    queue: Receiver<(crate::emulator::StreamFrame, SocketAddr)>,
     bind: SocketAddr,
     idr_interval_frames: u32,
     injector: FaultInjector,
@@ -567,6 +567,9 @@ impl Streamer {
         let mut sender: Option<VideoSender> = None;
         // Ends when the radio thread (the only sender) is gone.
         while let Ok((frame, dest)) = self.queue.recv() {
+            // A world that left its frame unrendered has it rendered here,
+            // off the radio thread.
+            let frame = frame.into_frame();
             let video = match &mut sender {
                 Some(video) => {
                     video.set_dest(dest);

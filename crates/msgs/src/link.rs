@@ -114,6 +114,10 @@ pub struct LinkInputs {
     pub photo: Option<CameraFrame>,
 }
 
+/// A camera frame a simulated world left unrendered
+/// ([`DroneLink::take_deferred_frame`]): calling it renders the picture.
+pub type DeferredFrame = Box<dyn FnOnce() -> CameraFrame + Send>;
+
 /// A drone the loop can fly.
 pub trait DroneLink {
     type Error: std::error::Error + Send + Sync + 'static;
@@ -123,4 +127,13 @@ pub trait DroneLink {
 
     /// Collect what arrived up to `tick` (a simulator advances to it first).
     fn poll(&mut self, tick: Tick) -> Result<LinkInputs, Self::Error>;
+
+    /// The frame of the last `poll` that the world left for its caller to
+    /// render elsewhere (the Bebop emulator renders it on its video thread,
+    /// so that rendering never delays the telemetry and the commands on its
+    /// radio thread). `None`, the default, for a world that renders in
+    /// `poll` or had no frame.
+    fn take_deferred_frame(&mut self) -> Option<DeferredFrame> {
+        None
+    }
 }

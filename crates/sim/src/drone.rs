@@ -12,7 +12,9 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use skyframe_msgs::link::{CameraFrame, DroneCommand, DroneLink, LinkInputs, Telemetry};
+use skyframe_msgs::link::{
+    CameraFrame, DeferredFrame, DroneCommand, DroneLink, LinkInputs, Telemetry,
+};
 use skyframe_msgs::{Detections, Tick};
 
 use crate::camera::{CameraPose, Intrinsics};
@@ -58,6 +60,11 @@ pub struct SimDrone {
     pose: Option<PoseEstimate>,
     new_frame: Option<u64>,
     photo: Option<CameraFrame>,
+    /// Frames are left for `take_deferred_frame` instead of rendered in `poll`.
+    defer_rendering: bool,
+    /// The camera pose, the render time and the frame time of the frame
+    /// left unrendered.
+    deferred: Option<(CameraPose, u64, u64)>,
 }
 
 impl SimDrone {
@@ -89,6 +96,8 @@ impl SimDrone {
             pose: None,
             new_frame: None,
             photo: None,
+            defer_rendering: false,
+            deferred: None,
         })
     }
 
@@ -113,6 +122,13 @@ impl SimDrone {
     /// Switch rendered camera frames in `poll` on or off (off by default).
     pub fn set_frame_output(&mut self, on: bool) {
         self.frame_output = on;
+    }
+
+    /// With `on`, a frame due while the camera is on is not rendered in
+    /// `poll` but left for [`DroneLink::take_deferred_frame`] (the emulator
+    /// renders it on its video thread). Off by default.
+    pub fn set_deferred_rendering(&mut self, on: bool) {
+        self.defer_rendering = on;
     }
 
     /// A constant world-frame gust acceleration (fault injection).
@@ -231,6 +247,10 @@ impl DroneLink for SimDrone {
     fn poll(&mut self, tick: Tick) -> Result<LinkInputs, SimError> {
         self.advance_to(tick.t_ns)?;
         let frame = match self.new_frame.take() {
+            Some(frame_t_ns) if self.frame_output && self.defer_rendering => {
+                self.deferred = Some((self.camera_pose(), self.t_ns, frame_t_ns));
+                None
+            }
             Some(frame_t_ns) if self.frame_output => {
                 let mut frame = self.render_now();
                 frame.t_ns = frame_t_ns;
@@ -243,6 +263,17 @@ impl DroneLink for SimDrone {
             frame,
             photo: self.photo.take(),
         })
+    }
+
+    fn take_deferred_frame(&mut self) -> Option<DeferredFrame> {
+        let (pose, render_t_ns, frame_t_ns) = self.deferred.take()?;
+        let (scene, intrinsics) = (self.scene.clone(), self.intrinsics);
+        // The same picture `poll` would have rendered at the same moment.
+        Some(Box::new(move || {
+            let mut frame = render(&scene, &pose, &intrinsics, render_t_ns);
+            frame.t_ns = frame_t_ns;
+            frame
+        }))
     }
 }
 
@@ -283,6 +314,35 @@ mod tests {
             "frames are off by default"
         );
         assert_eq!(d.truth().flying_state, FlyingState::Hovering);
+    }
+
+    /// A deferred frame is the very picture `poll` renders, with its time,
+    /// and comes once; `poll` itself then carries none.
+    #[test]
+    fn a_deferred_frame_is_the_frame_poll_would_render() {
+        let frames = |deferred: bool| {
+            let mut d = drone();
+            d.set_frame_output(true);
+            d.set_deferred_rendering(deferred);
+            d.send(Tick::at_index(0), DroneCommand::TakeOff).unwrap();
+            let mut frames = Vec::new();
+            for index in 1..40 {
+                let inputs = d.poll(Tick::at_index(index)).unwrap();
+                let later = d.take_deferred_frame();
+                assert!(d.take_deferred_frame().is_none(), "once");
+                if deferred {
+                    assert!(inputs.frame.is_none());
+                    frames.extend(later.map(|render| render()));
+                } else {
+                    assert!(later.is_none());
+                    frames.extend(inputs.frame);
+                }
+            }
+            frames
+        };
+        let inline = frames(false);
+        assert!(inline.len() >= 10, "{} frames", inline.len());
+        assert_eq!(frames(true), inline);
     }
 
     #[test]
