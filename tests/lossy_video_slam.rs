@@ -291,7 +291,8 @@ fn turning_path(duration_s: f64) -> Vec<TrueState> {
 /// drone turns: a far landmark (the wall marker, 5–7 m) seen with a heading
 /// a few degrees off moves the pose by decimetres. Before the telemetry yaw
 /// was turned on between samples, with its error counted, this path gave 33
-/// poses beyond 3 sigma and a worst error of 0.56 m; after, none and 0.23 m.
+/// poses beyond 3 sigma and a worst error of 0.56 m; after, none and 0.23 m;
+/// with VO's features kept out of damaged macroblocks as well, 0.15 m.
 #[test]
 fn slam_pose_stays_honest_through_lossy_video_while_turning() {
     let compared = track_lossy(&turning_path(30.0), 0.2, 4);

@@ -27,8 +27,9 @@
 //! (reprojection, distance, view angle, damaged macroblocks, tilt and yaw
 //! against the telemetry, then the filter's gate), enters the fusion filter
 //! ([`crate::fusion`]) as a pose or, a far marker whose rotation is its weak
-//! part, as a landmark, with noise from its geometry; visual odometry (ORB,
-//! [`crate::vo`]) tracks its map, re-anchored whenever a fix was used, and
+//! part, as a landmark, with noise from its geometry; visual odometry (ORB
+//! outside the damaged macroblocks, [`crate::vo`]) tracks its map,
+//! re-anchored whenever a fix was used, and
 //! its pose enters the filter when no fix did, after the queued telemetry. A VO pose whose
 //! innovation against the filter is beyond `vision_gate_chi2` is rejected
 //! (after `vo_max_rejections` in a row VO rebuilds its map from the
@@ -641,9 +642,9 @@ impl PoseTracker {
         let prior_world_from_camera = (self.filter.has_position()
             && self.state_at(t_ns) != TrackingState::Lost)
             .then(|| self.filter_world_from_camera());
-        let vo = self
-            .vo
-            .process(&gray, marker_anchor, prior_world_from_camera)?;
+        let vo =
+            self.vo
+                .process_damaged(&gray, damaged_mbs, marker_anchor, prior_world_from_camera)?;
         self.last_vo_good = vo.quality == VoQuality::Good;
         let mut source = PoseSource::Prediction;
         let mut weak = false;

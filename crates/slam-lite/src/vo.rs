@@ -1,7 +1,9 @@
 //! ORB visual odometry in the marker's world frame, metric.
 //!
 //! Contract: [`VisualOdometry::process`] takes one 8-bit gray frame (the
-//! camera's size), the marker's `world_from_camera` if the marker is in view,
+//! camera's size; [`VisualOdometry::process_damaged`] also the macroblocks
+//! lost packets damaged, where no feature is taken), the marker's
+//! `world_from_camera` if the marker is in view,
 //! and the fusion filter's `world_from_camera` if the filter still knows
 //! where it is; it returns this frame's `world_from_camera` from PnP against
 //! its landmark map, or none. Deterministic: OpenCV's RANSAC loops seed
@@ -53,6 +55,43 @@ use serde::Deserialize;
 use crate::ba;
 use crate::error::OpenCvContext;
 use crate::{CameraModel, SlamError};
+use skyframe_msgs::DamagedMacroblocks;
+
+/// ORB's detection mask for a picture of `size`: empty (everywhere) for a
+/// whole picture, else 0 on every damaged macroblock (the last row and
+/// column of the map stand for all beyond them) and 255 elsewhere.
+fn damage_mask(size: core::Size, damaged_mbs: &DamagedMacroblocks) -> Result<Mat, SlamError> {
+    if damaged_mbs.is_whole() {
+        return Ok(Mat::default());
+    }
+    let mut mask = Mat::new_rows_cols_with_default(
+        size.height,
+        size.width,
+        core::CV_8UC1,
+        core::Scalar::all(255.0),
+    )
+    .call("Mat::new_rows_cols_with_default")?;
+    let side = DamagedMacroblocks::SIDE_PX as i32;
+    for (row, bits) in damaged_mbs.rows.iter().enumerate() {
+        for column in (0..DamagedMacroblocks::MAX_COLUMNS).filter(|c| bits & (1 << c) != 0) {
+            // Both below 64: they fit an i32.
+            let (x, y) = (column as i32 * side, row as i32 * side);
+            let last_row = row == DamagedMacroblocks::MAX_ROWS - 1;
+            let last_column = column == DamagedMacroblocks::MAX_COLUMNS - 1;
+            let width = if last_column { size.width - x } else { side };
+            let height = if last_row { size.height - y } else { side };
+            let rect = core::Rect::new(x, y, width, height)
+                & core::Rect::new(0, 0, size.width, size.height);
+            if rect.width > 0 && rect.height > 0 {
+                let mut block = Mat::roi_mut(&mut mask, rect).call("Mat::roi_mut")?;
+                block
+                    .set_to_def(&core::Scalar::all(0.0))
+                    .call("Mat::set_to")?;
+            }
+        }
+    }
+    Ok(mask)
+}
 
 /// ORB descriptors are 256 bits.
 const DESCRIPTOR_BYTES: usize = 32;
@@ -411,12 +450,41 @@ impl VisualOdometry {
         marker_world_from_camera: Option<Isometry3<f64>>,
         prior_world_from_camera: Option<Isometry3<f64>>,
     ) -> Result<VoOutput, SlamError> {
-        let frame = self.detect_frame(gray)?;
+        self.process_damaged(
+            gray,
+            &DamagedMacroblocks::default(),
+            marker_world_from_camera,
+            prior_world_from_camera,
+        )
+    }
+
+    /// [`Self::process`] on a picture of which lost video packets damaged
+    /// `damaged_mbs`: no feature is taken from a damaged macroblock.
+    pub fn process_damaged(
+        &mut self,
+        gray: &Mat,
+        damaged_mbs: &DamagedMacroblocks,
+        marker_world_from_camera: Option<Isometry3<f64>>,
+        prior_world_from_camera: Option<Isometry3<f64>>,
+    ) -> Result<VoOutput, SlamError> {
+        let frame = self.detect_frame_damaged(gray, damaged_mbs)?;
         self.process_frame(frame, marker_world_from_camera, prior_world_from_camera)
     }
 
     /// The first half of [`Self::process`]: ORB on the frame.
     pub fn detect_frame(&mut self, gray: &Mat) -> Result<DetectedFrame, SlamError> {
+        self.detect_frame_damaged(gray, &DamagedMacroblocks::default())
+    }
+
+    /// ORB on the frame outside its damaged macroblocks. Concealment fills
+    /// them with an older picture's blocks, whose features match the map
+    /// where the camera was then: on the lossy emulator path VO poses came
+    /// up to 0.7 m off at a sigma of 0.14 m with them.
+    pub fn detect_frame_damaged(
+        &mut self,
+        gray: &Mat,
+        damaged_mbs: &DamagedMacroblocks,
+    ) -> Result<DetectedFrame, SlamError> {
         let size = gray.size().call("Mat::size")?;
         if size.width != self.camera.width_px as i32 || size.height != self.camera.height_px as i32
         {
@@ -430,7 +498,8 @@ impl VisualOdometry {
         if gray.typ() != core::CV_8UC1 {
             return Err(SlamError::UnsupportedImageType(gray.typ()));
         }
-        self.detect(gray).map(DetectedFrame)
+        let mask = damage_mask(size, damaged_mbs)?;
+        self.detect(gray, &mask).map(DetectedFrame)
     }
 
     /// The second half of [`Self::process`], on a frame from [`Self::detect_frame`].
@@ -1097,11 +1166,12 @@ impl VisualOdometry {
     }
 
     /// ORB on the frame, keypoints in ideal (undistorted) pixels.
-    fn detect(&mut self, gray: &Mat) -> Result<Features, SlamError> {
+    /// ORB where `mask` is non-zero (an empty mask: everywhere).
+    fn detect(&mut self, gray: &Mat, mask: &Mat) -> Result<Features, SlamError> {
         let mut keypoints = Vector::<KeyPoint>::new();
         let mut descriptors = Mat::default();
         self.orb
-            .detect_and_compute_def(gray, &core::no_array(), &mut keypoints, &mut descriptors)
+            .detect_and_compute_def(gray, mask, &mut keypoints, &mut descriptors)
             .call("ORB::detectAndCompute")?;
         // ORB scales a level-L keypoint by s = 1.2^L, but level pixel p
         // covers full-resolution (p + 0.5)·s − 0.5: add the 0.5·(s − 1)
@@ -1543,8 +1613,8 @@ mod render_consistency_tests {
         for (blur, noise) in [(0.0, 0.0), (0.8, 3.0)] {
             let ia = scene.render(&camera, &a, blur, noise, &mut rng).unwrap();
             let ib = scene.render(&camera, &b, blur, noise, &mut rng).unwrap();
-            let fa = vo.detect(&ia).unwrap();
-            let fb = vo.detect(&ib).unwrap();
+            let fa = vo.detect(&ia, &Mat::default()).unwrap();
+            let fb = vo.detect(&ib, &Mat::default()).unwrap();
             let matches = vo
                 .match_descriptors(&fb.descriptors, &fa.descriptors)
                 .unwrap();
@@ -1577,5 +1647,58 @@ mod render_consistency_tests {
             );
             assert!(rms < 1.5, "{rms}");
         }
+    }
+}
+
+#[cfg(test)]
+mod damage_mask_tests {
+    use super::*;
+    use crate::MarkerConfig;
+    use crate::synthetic::RoomScene;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// No feature comes from a damaged macroblock, the last row and column
+    /// of the map standing for all beyond; a whole picture is unmasked.
+    #[test]
+    fn features_avoid_damaged_macroblocks() {
+        let camera = CameraModel::BEBOP2_STREAM;
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let scene = RoomScene::new(&MarkerConfig::default(), 8.0, 3.0, 0.004, &mut rng).unwrap();
+        let image = scene
+            .render(&camera, &super::tests::path_pose(0.5), 0.0, 0.0, &mut rng)
+            .unwrap();
+        let mut vo = VisualOdometry::new(VoConfig::default(), camera).unwrap();
+        let whole = vo.detect_frame(&image).unwrap().0.points_px.len();
+        // The left half (columns 0-26 of 54) and the bottom row (29).
+        let mut damaged = DamagedMacroblocks::default();
+        for row in 0..30 {
+            for column in 0..27 {
+                damaged.mark(row, column);
+            }
+        }
+        for column in 0..54 {
+            damaged.mark(29, column);
+        }
+        let DetectedFrame(features) = vo.detect_frame_damaged(&image, &damaged).unwrap();
+        assert!(whole > 200 && !features.points_px.is_empty(), "{whole}");
+        // Undistorted points move by a few pixels at most.
+        for p in &features.points_px {
+            assert!(p.x >= 27.0 * 16.0 - 4.0 && p.y < 29.0 * 16.0 + 4.0, "{p:?}");
+        }
+        // Folded: on a picture wider than the map, its last column (63)
+        // stands for every column beyond.
+        let mut edges = DamagedMacroblocks::default();
+        for row in 0..32 {
+            edges.mark(row, 63);
+            edges.mark(row, 0);
+        }
+        let mask = damage_mask(core::Size::new(1100, 600), &edges).unwrap();
+        assert_eq!(core::count_non_zero(&mask).unwrap(), (1008 - 16) * 600);
+        assert!(
+            damage_mask(core::Size::new(856, 480), &DamagedMacroblocks::default())
+                .unwrap()
+                .empty()
+        );
     }
 }
