@@ -44,6 +44,9 @@ use skyframe_msgs::{LoopStatus, Pose, Tick, TrackingState, topics};
 use skyframe_runtime::bus::Bus;
 use skyframe_sim::{DynamicsParams, Scene, SimDrone, SimError};
 
+mod common;
+use common::{marker_config, marker_map_tracker};
+
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// The controller's geofence margin around the search box
@@ -683,28 +686,6 @@ fn skyframe_run_ends_safely_across_a_link_cut() {
     assert_ended_safely(&cut_landing);
 }
 
-/// slam-lite's config for one of a sim scene's markers (floor or board).
-fn marker_config(m: &skyframe_sim::scene::Marker) -> skyframe_slam_lite::MarkerConfig {
-    use skyframe_slam_lite::nalgebra::{
-        Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3,
-    };
-    let (axes, centre) = m.world_from_marker();
-    let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
-        Vector3::from(axes[0]),
-        Vector3::from(axes[1]),
-        Vector3::from(axes[2]),
-    ]));
-    skyframe_slam_lite::MarkerConfig {
-        id: m.id as i32,
-        size_m: m.size_m,
-        world_from_marker: Isometry3::from_parts(
-            Translation3::new(centre[0], centre[1], centre[2]),
-            UnitQuaternion::from_rotation_matrix(&rotation),
-        ),
-        ..skyframe_slam_lite::MarkerConfig::default()
-    }
-}
-
 /// slam-lite's tracker (the daemon's `[slam]` settings for this scene) on
 /// rendered three-people frames at 15 Hz along a 7 m path through the
 /// search box at 0.4 m/s, with 5 Hz telemetry: low and rear (marker in
@@ -818,20 +799,6 @@ fn rendered(
     let frame =
         skyframe_sim::render::render(scene, pose, &skyframe_sim::camera::Intrinsics::BEBOP2, t_ns);
     skyframe_perception::Frame::from_bgr(frame.width_px, frame.height_px, &frame.bgr).unwrap()
-}
-
-/// slam-lite's tracker as the daemon's flights above configure it: the
-/// scene's whole marker map, `marker_max_distance_m = 8`,
-/// `vo_position_sigma_m = 0.5`.
-fn marker_map_tracker(scene: &Scene) -> skyframe_slam_lite::PoseTracker {
-    use skyframe_slam_lite::{CameraModel, MarkerConfig, PoseTracker, PoseTrackerConfig};
-    let markers: Vec<MarkerConfig> = scene.markers().map(marker_config).collect();
-    let config = PoseTrackerConfig {
-        marker_max_distance_m: 8.0,
-        vo_position_sigma_m: 0.5,
-        ..PoseTrackerConfig::default()
-    };
-    PoseTracker::with_markers(config, CameraModel::BEBOP2_STREAM, markers).unwrap()
 }
 
 /// slam-lite's tracker with the daemon's settings for three-people's marker

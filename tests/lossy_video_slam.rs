@@ -14,7 +14,10 @@ use skyframe_msgs::TelemetryMsg;
 use skyframe_msgs::link::FlyingState;
 use skyframe_sim::Scene;
 use skyframe_sim::camera::{CameraPose, Intrinsics};
-use skyframe_slam_lite::{CameraModel, MarkerConfig, PoseSource, PoseTracker, PoseTrackerConfig};
+use skyframe_slam_lite::PoseSource;
+
+mod common;
+use common::marker_map_tracker;
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -44,43 +47,11 @@ struct Compared {
     used_fixes: u64,
 }
 
-fn marker_config(m: &skyframe_sim::scene::Marker) -> MarkerConfig {
-    use skyframe_slam_lite::nalgebra::{
-        Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3,
-    };
-    let (axes, centre) = m.world_from_marker();
-    let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
-        Vector3::from(axes[0]),
-        Vector3::from(axes[1]),
-        Vector3::from(axes[2]),
-    ]));
-    MarkerConfig {
-        id: m.id as i32,
-        size_m: m.size_m,
-        world_from_marker: Isometry3::from_parts(
-            Translation3::new(centre[0], centre[1], centre[2]),
-            UnitQuaternion::from_rotation_matrix(&rotation),
-        ),
-        ..MarkerConfig::default()
-    }
-}
-
-/// The tracker as tests/bebop_run.rs configures the daemon.
-fn bebop_run_tracker(scene: &Scene) -> PoseTracker {
-    let markers: Vec<MarkerConfig> = scene.markers().map(marker_config).collect();
-    let config = PoseTrackerConfig {
-        marker_max_distance_m: 8.0,
-        vo_position_sigma_m: 0.5,
-        ..PoseTrackerConfig::default()
-    };
-    PoseTracker::with_markers(config, CameraModel::BEBOP2_STREAM, markers).unwrap()
-}
-
 /// Streams `path` (one state per picture, 15 Hz) through the lossy video
 /// link into the tracker; returns every pose compared with the truth.
 fn track_lossy(path: &[TrueState], loss: f64, seed: u64) -> Vec<Compared> {
     let scene = Scene::builtin("three-people").unwrap();
-    let mut tracker = bebop_run_tracker(&scene);
+    let mut tracker = marker_map_tracker(&scene);
     let mut encoder = H264Encoder::new(EncoderSettings {
         idr_interval_frames: 5,
         ..EncoderSettings::default()
