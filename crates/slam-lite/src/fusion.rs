@@ -343,14 +343,23 @@ impl FusionFilter {
     /// 5 Hz, fewer under loss: held, a drone turning at 15°/s was 3–6° off
     /// by the next one, and a marker 6.6 m away put it 0.47 m off.
     fn telemetry_yaw_rad(&self) -> f64 {
-        let Some(sample) = self.telemetry else {
-            return 0.0;
-        };
-        let age_s = self
-            .t_ns
-            .map_or(0.0, |t| t.saturating_sub(sample.t_ns) as f64 / NS_PER_S)
-            .min(MAX_YAW_EXTRAPOLATION_S);
-        sample.yaw_rad + self.telemetry_yaw_rate_rad_s * age_s
+        self.telemetry
+            .zip(self.telemetry_turn_s())
+            .map_or(0.0, |(sample, turn_s)| {
+                sample.yaw_rad + self.telemetry_yaw_rate_rad_s * turn_s
+            })
+    }
+
+    /// How long the newest telemetry sample's yaw is turned on at the
+    /// filter's time, s: its age, at most [`MAX_YAW_EXTRAPOLATION_S`]
+    /// (`None` before any telemetry).
+    fn telemetry_turn_s(&self) -> Option<f64> {
+        let sample = self.telemetry?;
+        Some(
+            self.t_ns
+                .map_or(0.0, |t| t.saturating_sub(sample.t_ns) as f64 / NS_PER_S)
+                .min(MAX_YAW_EXTRAPOLATION_S),
+        )
     }
 
     /// The variance of [`Self::telemetry_yaw_rad`], rad²: the attitude's
@@ -363,14 +372,10 @@ impl FusionFilter {
     /// yaw's error (5° at 0.5° of sigma), and every far landmark after it
     /// put the drone 0.3 m off at over 3 sigmas.
     fn telemetry_yaw_var_rad2(&self) -> f64 {
-        let Some(sample) = self.telemetry else {
+        let Some(turn_s) = self.telemetry_turn_s() else {
             return 0.0;
         };
-        let age_s = self
-            .t_ns
-            .map_or(0.0, |t| t.saturating_sub(sample.t_ns) as f64 / NS_PER_S)
-            .min(MAX_YAW_EXTRAPOLATION_S)
-            + TELEMETRY_STAMP_LAG_S;
+        let age_s = turn_s + TELEMETRY_STAMP_LAG_S;
         let turned_sigma_rad = age_s
             * (self.noise.telemetry_yaw_rate_sigma_rad_s
                 + 0.5 * self.telemetry_yaw_rate_rad_s.abs());
