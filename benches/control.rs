@@ -53,6 +53,7 @@ fn flight(cfg: &ControlConfig) -> Vec<(MpcState, [f64; 3], [f64; 3])> {
                     subjects: &SUBJECTS,
                     fence: cfg.geofence(),
                     disturbance_m_s2: [0.0; 3],
+                    max_speed_m_s: cfg.mpc.max_speed_m_s,
                 })
                 .expect("bench flight solves");
             state = mpc.model().step_state(&state, plan.command, [0.0; 3]);
@@ -70,6 +71,7 @@ fn request(cfg: &ControlConfig, p: &(MpcState, [f64; 3], [f64; 3])) -> MpcReques
         subjects: &SUBJECTS,
         fence: cfg.geofence(),
         disturbance_m_s2: [0.0; 3],
+        max_speed_m_s: cfg.mpc.max_speed_m_s,
     }
 }
 

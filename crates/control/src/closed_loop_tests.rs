@@ -109,6 +109,8 @@ struct RunResult {
     plans_with_slack: usize,
     /// The pose the controller saw last.
     final_estimate_m: [f64; 3],
+    /// Fastest true horizontal speed along a world axis.
+    max_axis_speed_m_s: f64,
 }
 
 /// The error of the pose the controller sees: white noise (the simulator's
@@ -175,6 +177,7 @@ fn fly(
         max_plan_violation_m: 0.0,
         plans_with_slack: 0,
         final_estimate_m: drone.pos,
+        max_axis_speed_m_s: 0.0,
     };
     for i in 0..ticks {
         let tick = Tick::at_index(i);
@@ -250,6 +253,10 @@ fn fly(
         for _ in 0..4 {
             drone.advance(out.pilot, &cfg.limits, gust, period_s / 4.0);
             res.max_fence_excursion_m = res.max_fence_excursion_m.max(fence.excursion_m(drone.pos));
+            res.max_axis_speed_m_s = res
+                .max_axis_speed_m_s
+                .max(drone.vel[0].abs())
+                .max(drone.vel[1].abs());
             let d = crate::min_subject_distance(drone.pos, &subjects).unwrap();
             res.min_keep_out_margin_m = res.min_keep_out_margin_m.min(d - cfg.mpc.keep_out_m);
         }
@@ -492,6 +499,50 @@ fn the_true_position_stays_inside_when_the_pose_is_off_by_its_sigma() {
     // The estimate stops 0.45 m short of the true position at the box wall
     // (the target is clamped into the box): 0.15 m beyond the fence per axis.
     assert!(r.max_fence_excursion_m > 0.2, "{}", r.max_fence_excursion_m);
+}
+
+/// A dead-reckoned pose lags a manoeuvre, so an uncertain one is flown
+/// slower: at σ = 0.29 m the MPC's limit is 0.44 m/s, and the same 1.8 m
+/// flight that passes 0.8 m/s on an exact pose keeps under 0.5 m/s.
+#[test]
+fn an_uncertain_pose_is_flown_slower() {
+    let cfg = ControlConfig::default();
+    let start = Airframe::hovering_at([-0.9, 0.0, 1.3], 0.0);
+    let target = [0.9, 0.0, 1.3];
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut peak_at = |sigma_m: f64| {
+        let noise = PoseNoise {
+            sigma_m,
+            ..NO_NOISE
+        };
+        let r = fly(
+            &cfg,
+            start,
+            target,
+            8.0,
+            Gust::Constant([0.0; 2]),
+            noise,
+            &mut rng,
+        );
+        println!(
+            "σ {sigma_m} m: limit {:.2} m/s, peak {:.3} m/s, final error {:.3} m",
+            cfg.max_speed_m_s(sigma_m),
+            r.max_axis_speed_m_s,
+            r.final_error_m
+        );
+        assert_eq!(r.fallbacks, 0);
+        assert_eq!(r.max_fence_excursion_m, 0.0);
+        assert!(
+            r.final_error_m <= cfg.settle.radius_m,
+            "σ {sigma_m}: {}",
+            r.final_error_m
+        );
+        r.max_axis_speed_m_s
+    };
+    assert!(peak_at(0.0) > 0.8);
+    let limit_m_s = cfg.max_speed_m_s(0.29);
+    assert!((limit_m_s - 0.44).abs() < 1e-9, "{limit_m_s}");
+    assert!(peak_at(0.29) <= limit_m_s + 0.05);
 }
 
 /// The gusty runs with a pose that reports σ = 0.15 m and is off by up to

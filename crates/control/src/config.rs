@@ -326,6 +326,14 @@ pub struct ControlConfig {
     /// A pose whose position standard deviation is above this is not usable
     /// (the failsafe's pose-lost rules take over).
     pub max_position_sigma_m: f64,
+    /// Up to this position standard deviation the MPC may fly at
+    /// `mpc.max_speed_m_s`; above it the limit falls linearly to
+    /// `speed_at_max_sigma_m_s` at `max_position_sigma_m`. A dead-reckoned
+    /// pose lags a manoeuvre by its telemetry's age, so its error grows with
+    /// the speed and the acceleration flown on it.
+    pub full_speed_sigma_m: f64,
+    /// The horizontal speed limit per world axis at `max_position_sigma_m`.
+    pub speed_at_max_sigma_m_s: f64,
     pub mpc: MpcConfig,
     pub settle: SettleConfig,
     pub servo: ServoConfig,
@@ -343,6 +351,9 @@ impl Default for ControlConfig {
             // The paper's fence is 1.6 m tall: 0.15 m tightening plus
             // 2 × 0.3 m leaves 0.1 m of it to fly in (2 × 0.35 m would leave none).
             max_position_sigma_m: 0.3,
+            // slam-lite's tracking_sigma_m: a pose that is Degraded flies slower.
+            full_speed_sigma_m: 0.15,
+            speed_at_max_sigma_m_s: 0.4,
             mpc: MpcConfig::default(),
             settle: SettleConfig::default(),
             servo: ServoConfig::default(),
@@ -369,6 +380,23 @@ impl ControlConfig {
             // No −0.0 arithmetic: a pose without uncertainty flies bit for bit as before.
             self.geofence()
         }
+    }
+
+    /// The MPC's horizontal speed limit (per world axis) for a pose whose
+    /// position standard deviation is `position_sigma_m` (see
+    /// `full_speed_sigma_m`). Exactly `mpc.max_speed_m_s` up to
+    /// `full_speed_sigma_m`, so a pose without uncertainty flies bit for bit
+    /// as before.
+    pub fn max_speed_m_s(&self, position_sigma_m: f64) -> f64 {
+        let full_m_s = self.mpc.max_speed_m_s;
+        if position_sigma_m <= self.full_speed_sigma_m {
+            return full_m_s;
+        }
+        // A non-finite sigma (an unusable pose) gets the slowest limit.
+        let fraction = ((position_sigma_m - self.full_speed_sigma_m)
+            / (self.max_position_sigma_m - self.full_speed_sigma_m))
+            .min(1.0);
+        full_m_s + fraction * (self.speed_at_max_sigma_m_s.min(full_m_s) - full_m_s)
     }
 
     /// Reject anything the controller could not fly with.
@@ -431,6 +459,18 @@ impl ControlConfig {
         non_negative("mpc.max_disturbance_m_s2", m.max_disturbance_m_s2)?;
         non_negative("geofence_sigma_factor", self.geofence_sigma_factor)?;
         positive("max_position_sigma_m", self.max_position_sigma_m)?;
+        check(
+            "full_speed_sigma_m",
+            self.full_speed_sigma_m,
+            self.full_speed_sigma_m >= 0.0 && self.full_speed_sigma_m < self.max_position_sigma_m,
+            "must be in [0, max_position_sigma_m)",
+        )?;
+        check(
+            "speed_at_max_sigma_m_s",
+            self.speed_at_max_sigma_m_s,
+            self.speed_at_max_sigma_m_s > 0.0 && self.speed_at_max_sigma_m_s <= m.max_speed_m_s,
+            "must be in (0, mpc.max_speed_m_s]",
+        )?;
         // The MPC's fence at the largest usable sigma, after its tightening,
         // must keep some room on every axis; a smaller sigma only widens it.
         let fence = self.planning_fence(self.max_position_sigma_m);
@@ -540,6 +580,44 @@ mod tests {
         c.failsafe.battery_low_pct = 5;
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("failsafe.battery_low_pct"), "{e}");
+    }
+
+    #[test]
+    fn the_speed_limit_falls_with_the_pose_sigma() {
+        let c = ControlConfig::default();
+        let full = c.mpc.max_speed_m_s;
+        for sigma_m in [0.0, 0.1, c.full_speed_sigma_m] {
+            assert_eq!(
+                c.max_speed_m_s(sigma_m).to_bits(),
+                full.to_bits(),
+                "{sigma_m}"
+            );
+        }
+        let mid = 0.5 * (c.full_speed_sigma_m + c.max_position_sigma_m);
+        assert!((c.max_speed_m_s(mid) - 0.5 * (full + c.speed_at_max_sigma_m_s)).abs() < 1e-12);
+        for sigma_m in [c.max_position_sigma_m, 1.0, f64::INFINITY, f64::NAN] {
+            assert_eq!(
+                c.max_speed_m_s(sigma_m),
+                c.speed_at_max_sigma_m_s,
+                "{sigma_m}"
+            );
+        }
+        for (full_sigma, slow, field) in [
+            (-0.1, 0.4, "control.full_speed_sigma_m"),
+            (0.3, 0.4, "control.full_speed_sigma_m"),
+            (f64::NAN, 0.4, "control.full_speed_sigma_m"),
+            (0.15, 0.0, "control.speed_at_max_sigma_m_s"),
+            (0.15, 1.5, "control.speed_at_max_sigma_m_s"),
+            (0.15, f64::NAN, "control.speed_at_max_sigma_m_s"),
+        ] {
+            let c = ControlConfig {
+                full_speed_sigma_m: full_sigma,
+                speed_at_max_sigma_m_s: slow,
+                ..ControlConfig::default()
+            };
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(field), "{e}");
+        }
     }
 
     #[test]

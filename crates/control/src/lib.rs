@@ -379,6 +379,7 @@ impl Controller {
                     subjects: &subjects,
                     fence,
                     disturbance_m_s2: self.disturbance_m_s2,
+                    max_speed_m_s: self.cfg.max_speed_m_s(p.position_sigma_m),
                 };
                 match self.mpc.solve(&req) {
                     Ok(plan) => {

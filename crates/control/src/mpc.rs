@@ -68,6 +68,9 @@ pub struct MpcRequest<'a> {
     pub fence: Aabb,
     /// Estimated unmodelled acceleration (world x, y, z), m/s², held over the horizon.
     pub disturbance_m_s2: [f64; 3],
+    /// Horizontal speed limit per world axis for this plan
+    /// (`ControlConfig::max_speed_m_s`: lower for an uncertain pose).
+    pub max_speed_m_s: f64,
 }
 
 /// The first command of the solved plan and what the solver reported.
@@ -137,6 +140,8 @@ pub enum SolverPolicy {
 pub enum MpcError {
     #[error("mpc request field {field} is not finite")]
     NonFinite { field: &'static str },
+    #[error("mpc request speed limit {max_speed_m_s} m/s is not positive")]
+    SpeedLimit { max_speed_m_s: f64 },
     #[error("clarabel setup failed: {0}")]
     Setup(String),
     #[error("clarabel data update failed: {0}")]
@@ -483,7 +488,7 @@ impl Mpc {
                 for sign in [1.0, -1.0] {
                     put(row, self.ix(k, vel_col), sign);
                     put(row, self.is(k), -1.0);
-                    b.push(self.cfg.max_speed_m_s);
+                    b.push(req.max_speed_m_s);
                     row += 1;
                 }
             }
@@ -769,7 +774,7 @@ impl Mpc {
                 for sign in [1.0, -1.0] {
                     rows.push(HardRow {
                         kind: RowKind::State { k, j, sign },
-                        rhs: self.cfg.max_speed_m_s,
+                        rhs: req.max_speed_m_s,
                     });
                 }
             }
@@ -1012,8 +1017,9 @@ struct FastBuffers {
 
 fn check_request(req: &MpcRequest) -> Result<(), MpcError> {
     let s = &req.state;
-    let groups: [(&'static str, &[f64]); 7] = [
+    let groups: [(&'static str, &[f64]); 8] = [
         ("disturbance_m_s2", &req.disturbance_m_s2),
+        ("max_speed_m_s", &[req.max_speed_m_s]),
         ("state.position_m", &s.position_m),
         ("state.velocity_m_s", &s.velocity_m_s),
         ("state.tilt_world_rad", &s.tilt_world_rad),
@@ -1030,6 +1036,11 @@ fn check_request(req: &MpcRequest) -> Result<(), MpcError> {
         if !(s.floor_position_m.iter().all(|v| v.is_finite()) && s.radius_m.is_finite()) {
             return Err(MpcError::NonFinite { field: "subjects" });
         }
+    }
+    if req.max_speed_m_s <= 0.0 {
+        return Err(MpcError::SpeedLimit {
+            max_speed_m_s: req.max_speed_m_s,
+        });
     }
     Ok(())
 }
@@ -1053,6 +1064,7 @@ mod tests {
             subjects,
             fence: ControlConfig::default().geofence(),
             disturbance_m_s2: [0.0; 3],
+            max_speed_m_s: MpcConfig::default().max_speed_m_s,
         }
     }
 

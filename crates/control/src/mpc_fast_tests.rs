@@ -88,6 +88,7 @@ fn request<'a>(case: &'a Case, fence: Aabb) -> MpcRequest<'a> {
         subjects: &case.subjects,
         fence,
         disturbance_m_s2: case.disturbance_m_s2,
+        max_speed_m_s: MpcConfig::default().max_speed_m_s,
     }
 }
 
@@ -380,6 +381,7 @@ fn closed_loop_sequence_agrees_tick_by_tick() {
             subjects: &subjects,
             fence: cfg.geofence(),
             disturbance_m_s2: [0.3, -0.2, 0.1],
+            max_speed_m_s: MpcConfig::default().max_speed_m_s,
         };
         let (fast, reference) = both(&mut mpc, &req);
         let plan = mpc.solve(&req).unwrap();
@@ -440,6 +442,7 @@ fn outside_the_fence_falls_back_to_clarabel() {
         subjects: &[],
         fence,
         disturbance_m_s2: [0.0; 3],
+        max_speed_m_s: MpcConfig::default().max_speed_m_s,
     };
     assert_falls_back(&req);
 }
@@ -462,6 +465,7 @@ fn inside_a_keep_out_falls_back_to_clarabel() {
         subjects: &subjects,
         fence: cfg.geofence(),
         disturbance_m_s2: [0.0; 3],
+        max_speed_m_s: MpcConfig::default().max_speed_m_s,
     };
     assert_falls_back(&req);
 }
@@ -500,6 +504,7 @@ proptest! {
             subjects: &subjects,
             fence: cfg.geofence(),
             disturbance_m_s2: dist,
+            max_speed_m_s: MpcConfig::default().max_speed_m_s,
         };
         for _ in 0..2 {
             if let Ok(plan) = mpc.solve(&req) {

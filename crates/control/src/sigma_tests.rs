@@ -149,6 +149,7 @@ fn sigma_zero_plans_exactly_against_the_geofence() {
                     subjects: &subjects,
                     fence,
                     disturbance_m_s2: [0.0; 3],
+                    max_speed_m_s: cfg.max_speed_m_s(sigma_m),
                 })
                 .unwrap();
             let w = d.world_command;
