@@ -17,7 +17,10 @@
 //! newest vision pose while no telemetry has arrived.
 //!
 //! Process model: constant velocity driven by white acceleration noise of
-//! spectral density `accel_noise_m_s2²`, δ a random walk.
+//! spectral density `accel_noise_m_s2²`, δ a random walk. Beside the state,
+//! the filter integrates the telemetry's own velocity ([`DeadReckoning`]),
+//! which no vision measurement moves, for the tracker to check VO's motion
+//! against.
 
 use nalgebra::{SMatrix, SVector, UnitQuaternion, Vector3};
 
@@ -36,6 +39,10 @@ const MAX_YAW_RATE_RAD_S: f64 = 3.5;
 /// How much older a telemetry sample may be than its stamp: the Bebop's
 /// attitude carries no time, so it is stamped on arrival, s.
 const TELEMETRY_STAMP_LAG_S: f64 = 0.1;
+/// A telemetry sample this old still gives the dead reckoning its velocity
+/// at `telemetry_velocity_sigma_m_s`; beyond it the acceleration noise
+/// counts too, s.
+const DEAD_RECKONING_FRESH_S: f64 = 0.4;
 /// Before any position measurement the filter knows nothing of where it is.
 const INITIAL_POSITION_VAR_M2: f64 = 100.0;
 const INITIAL_VELOCITY_VAR_M2_S2: f64 = 4.0;
@@ -102,6 +109,40 @@ pub struct VisionUpdate {
     pub applied: bool,
 }
 
+/// The telemetry's own dead reckoning, which no vision measurement moves:
+/// the newest telemetry velocity, turned into the world by δ, integrated
+/// over the filter's predictions. Two of them, taken at two times, give the
+/// path the telemetry says the drone flew in between, to check a vision
+/// source's motion against (see `PoseTracker`'s VO motion check).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DeadReckoning {
+    /// The integrated displacement, m (from wherever the filter started).
+    pub displacement_m: Vector3<f64>,
+    /// A bound on its error's growth, m: the velocity's error is correlated
+    /// from sample to sample, so it adds up linearly — σ_v per second, plus
+    /// the acceleration noise times a lost sample's age.
+    pub sigma_m: f64,
+    /// The newest sample's velocity in the world, m/s, and how old that
+    /// sample was at the filter's time, s.
+    pub velocity_m_s: Vector3<f64>,
+    pub sample_age_s: f64,
+}
+
+impl DeadReckoning {
+    /// The standard deviation of the horizontal path from `from` to
+    /// `self` (per axis): the growth of `sigma_m`, and the lag of a held,
+    /// late-stamped sample behind a change of velocity — a sample is
+    /// `TELEMETRY_STAMP_LAG_S` older than its stamp and is held up to its
+    /// age, so the path lags the true one by about that time times the
+    /// velocity change in between.
+    pub fn horizontal_sigma_since_m(&self, from: &DeadReckoning) -> f64 {
+        let lag_s = TELEMETRY_STAMP_LAG_S + self.sample_age_s.max(from.sample_age_s);
+        let change_m_s = self.velocity_m_s - from.velocity_m_s;
+        let lag_m = lag_s * change_m_s.x.hypot(change_m_s.y);
+        ((self.sigma_m - from.sigma_m).powi(2) + lag_m * lag_m).sqrt()
+    }
+}
+
 /// The filter.
 #[derive(Debug, Clone)]
 pub struct FusionFilter {
@@ -117,6 +158,7 @@ pub struct FusionFilter {
     vision_roll_pitch_rad: Option<(f64, f64)>,
     /// Whether a position measurement has been applied yet.
     has_position: bool,
+    dead_reckoning: DeadReckoning,
 }
 
 impl FusionFilter {
@@ -136,6 +178,7 @@ impl FusionFilter {
             telemetry_yaw_rate_rad_s: 0.0,
             vision_roll_pitch_rad: None,
             has_position: false,
+            dead_reckoning: DeadReckoning::default(),
         }
     }
 
@@ -155,6 +198,21 @@ impl FusionFilter {
         }
         let dt = (t_ns - from_ns) as f64 / NS_PER_S;
         self.t_ns = Some(t_ns);
+        if let Some(sample) = self.telemetry {
+            let world_velocity_m_s = self.world_from_heading() * sample.velocity_m_s;
+            // Samples come every 0.2 s; one older than two of those (lost
+            // ones) may be a manoeuvre behind: its age beyond that counts.
+            let stale_s = (from_ns.saturating_sub(sample.t_ns) as f64 / NS_PER_S + 0.5 * dt
+                - DEAD_RECKONING_FRESH_S)
+                .clamp(0.0, 1.0);
+            let d = &mut self.dead_reckoning;
+            d.velocity_m_s = world_velocity_m_s;
+            d.sample_age_s = t_ns.saturating_sub(sample.t_ns) as f64 / NS_PER_S;
+            d.displacement_m += world_velocity_m_s * dt;
+            d.sigma_m += (self.noise.telemetry_velocity_sigma_m_s
+                + self.noise.accel_noise_m_s2 * stale_s)
+                * dt;
+        }
         let mut f = Cov::identity();
         for i in 0..3 {
             f[(i, i + 3)] = dt;
@@ -192,6 +250,9 @@ impl FusionFilter {
             _ => 0.0,
         };
         self.telemetry = Some(*sample);
+        self.dead_reckoning.velocity_m_s = self.world_from_heading() * sample.velocity_m_s;
+        self.dead_reckoning.sample_age_s =
+            self.t_ns.map_or(0, |t| t.saturating_sub(sample.t_ns)) as f64 / NS_PER_S;
         let (s, c) = self.x[6].sin_cos();
         let (vx, vy) = (self.x[3], self.x[4]);
         // h(x) = R_z(−δ) v
@@ -417,6 +478,16 @@ impl FusionFilter {
         s.try_inverse().map_or(f64::INFINITY, |s_inv| {
             (innovation.transpose() * s_inv * innovation)[0]
         })
+    }
+
+    /// The turn from the drone's own heading frame into the world (δ).
+    fn world_from_heading(&self) -> UnitQuaternion<f64> {
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.x[6])
+    }
+
+    /// The telemetry's dead reckoning up to the filter's time.
+    pub fn dead_reckoning(&self) -> DeadReckoning {
+        self.dead_reckoning
     }
 
     /// Whether telemetry (the drone's own attitude) has arrived.

@@ -31,7 +31,9 @@
 //! outside the damaged macroblocks, [`crate::vo`]) tracks its map,
 //! re-anchored whenever a fix was used, and
 //! its pose enters the filter when no fix did, after the queued telemetry. A VO pose whose
-//! innovation against the filter is beyond `vision_gate_chi2` is rejected
+//! innovation against the filter is beyond `vision_gate_chi2`, or whose
+//! horizontal path since its map began (or was re-anchored) disagrees with
+//! the telemetry's dead reckoning ([`crate::fusion::DeadReckoning`]), is rejected
 //! (after `vo_max_rejections` in a row VO rebuilds its map from the
 //! filter's pose); an accepted one counts its drift, `vo_drift_fraction` of
 //! the path since the marker anchored it, in its noise and as a floor under
@@ -58,10 +60,16 @@ use skyframe_msgs::{DamagedMacroblocks, Pose, TelemetryMsg, TrackingState};
 
 use crate::error::OpenCvContext;
 use crate::fusion::{
-    FusionFilter, FusionNoise, MarkerLandmark, TelemetrySample, VisionMeasurement,
+    DeadReckoning, FusionFilter, FusionNoise, MarkerLandmark, TelemetrySample, VisionMeasurement,
+    VisionUpdate,
 };
 use crate::vo::{VisualOdometry, VoConfig, VoQuality};
 use crate::{CameraModel, MarkerConfig, MarkerLocator, SlamError};
+
+/// VO's horizontal motion against the telemetry's dead reckoning is refused
+/// beyond this normalised squared difference (the 99.7 % point of χ²₂, as
+/// `vision_gate_chi2` is of χ²₃).
+const VO_MOTION_GATE_CHI2: f64 = 11.6;
 
 /// Telemetry samples waiting for a frame; the oldest go first beyond this.
 pub const MAX_QUEUED_TELEMETRY: usize = 64;
@@ -367,6 +375,9 @@ pub struct MarkerCounts {
     /// Detections fused as a full pose, and as a landmark.
     pub used_pose: u64,
     pub used_landmark: u64,
+    /// VO poses whose motion disagreed with the telemetry's dead reckoning
+    /// (not a marker count: the tracker's one tally of refusals).
+    pub vo_rejected_motion: u64,
 }
 
 /// Marker + visual odometry + telemetry fusion for one camera.
@@ -387,6 +398,10 @@ pub struct PoseTracker {
     vo_path_m: f64,
     last_vo_position_m: Option<Vector3<f64>>,
     vo_rejections_in_row: u32,
+    /// Where VO's motion is checked from: its body position when its map
+    /// began or the marker last anchored it, and the telemetry's dead
+    /// reckoning then (see [`PoseTracker::vo_motion_agrees`]).
+    vo_motion_from: Option<(Vector3<f64>, DeadReckoning)>,
     marker_counts: MarkerCounts,
     /// The camera model's tilt: the mount's, with the gimbal at 0.
     mount_tilt_down_deg: f64,
@@ -446,6 +461,7 @@ impl PoseTracker {
             vo_path_m: 0.0,
             last_vo_position_m: None,
             vo_rejections_in_row: 0,
+            vo_motion_from: None,
             marker_counts: MarkerCounts::default(),
             mount_tilt_down_deg: camera.tilt_down_deg,
             camera_tilt_changes: VecDeque::new(),
@@ -642,6 +658,7 @@ impl PoseTracker {
         let prior_world_from_camera = (self.filter.has_position()
             && self.state_at(t_ns) != TrackingState::Lost)
             .then(|| self.filter_world_from_camera());
+        let vo_was_tracking = self.vo.is_tracking();
         let vo =
             self.vo
                 .process_damaged(&gray, damaged_mbs, marker_anchor, prior_world_from_camera)?;
@@ -657,6 +674,9 @@ impl PoseTracker {
             self.last_vo_position_m = vo
                 .world_from_camera
                 .map(|w| (w * body_from_camera.inverse()).translation.vector);
+            self.vo_motion_from = self
+                .last_vo_position_m
+                .map(|p| (p, self.filter.dead_reckoning()));
             self.vo_rejections_in_row = 0;
         } else if let Some(world_from_camera) = vo.world_from_camera {
             let world_from_body = world_from_camera * body_from_camera.inverse();
@@ -673,8 +693,19 @@ impl PoseTracker {
                 4.0
             };
             let position_sigma_m = scale * self.config.vo_position_sigma_m + drift_m;
-            // With telemetry the heading is the drone's: VO gives position only.
-            let update = if self.filter.has_telemetry() {
+            self.filter.predict(t_ns);
+            if !vo_was_tracking || self.vo_motion_from.is_none() {
+                // A new map: its motion is checked from here.
+                self.vo_motion_from = Some((position_m, self.filter.dead_reckoning()));
+            }
+            let update = if !self.vo_motion_agrees(&position_m) {
+                self.marker_counts.vo_rejected_motion += 1;
+                VisionUpdate {
+                    nis: f64::INFINITY,
+                    applied: false,
+                }
+            } else if self.filter.has_telemetry() {
+                // With telemetry the heading is the drone's: VO gives position only.
                 self.filter.update_position_gated(
                     t_ns,
                     &position_m,
@@ -712,6 +743,7 @@ impl PoseTracker {
                     // one is built from the filter's pose.
                     self.vo.reset();
                     self.last_vo_position_m = None;
+                    self.vo_motion_from = None;
                     self.vo_rejections_in_row = 0;
                 }
             }
@@ -734,6 +766,37 @@ impl PoseTracker {
             vo_rejected,
             marker_rejected,
         })
+    }
+
+    /// Whether VO's motion since [`Self::vo_motion_from`] agrees with the
+    /// telemetry's dead reckoning over the same time (the filter predicted
+    /// to this frame): the normalised squared difference of the two
+    /// horizontal paths at most [`VO_MOTION_GATE_CHI2`], with the dead reckoning's error
+    /// bound, VO's relative noise (`vo_position_sigma_m` at both ends) and
+    /// its drift along the path. VO's absolute gate cannot see a map that
+    /// holds still or under-reports the motion while the drone flies (an
+    /// initialisation on a lagging dead-reckoned baseline, concealed video):
+    /// its poses stay within the filter's growing sigma, and each pulls the
+    /// estimate back. On the Bebop emulator at 20 % loss VO held a pose
+    /// still, at 150–250 inliers, while the drone flew 0.8 m (6 sigmas).
+    /// True without telemetry (no independent motion to check against).
+    fn vo_motion_agrees(&self, position_m: &Vector3<f64>) -> bool {
+        let Some((from_m, from)) = self.vo_motion_from else {
+            return true;
+        };
+        if !self.filter.has_telemetry() {
+            return true;
+        }
+        let now = self.filter.dead_reckoning();
+        let vo_path_m = position_m - from_m;
+        let mismatch_m = vo_path_m - (now.displacement_m - from.displacement_m);
+        let variance_m2 = now.horizontal_sigma_since_m(&from).powi(2)
+            + 2.0 * self.config.vo_position_sigma_m.powi(2)
+            + (self.config.vo_drift_fraction * vo_path_m.norm()).powi(2);
+        // Horizontal only: the telemetry's altitude measures the height
+        // directly, and a height sway is what a held vertical speed
+        // follows worst.
+        (mismatch_m.x.powi(2) + mismatch_m.y.powi(2)) / variance_m2 <= VO_MOTION_GATE_CHI2
     }
 
     /// A marker fix's rotation agrees with the telemetry's roll and pitch
@@ -1599,6 +1662,121 @@ mod path_tests {
         assert!(worst_vo_error_m < 0.15, "{worst_vo_error_m}");
         assert!(error_m < 0.03, "{error_m}");
         assert_eq!(pose.state, TrackingState::Tracking);
+    }
+
+    /// The video freezes (the same picture again and again, as a stalled
+    /// or concealed stream gives) while the telemetry says the drone flies
+    /// on at 1.5 m/s: VO's map holds its pose still, and only its motion
+    /// against the telemetry's dead reckoning shows it. Its poses are
+    /// refused, and the estimate follows the telemetry. (Without the check,
+    /// a 1 m freeze at 0.5 m/s left the estimate behind at `Tracking`,
+    /// 1.05 m off at a sigma of 0.025 m.) The check's power is limited: it counts the dead
+    /// reckoning's error as fully correlated (0.1 m/s), and a held sample's
+    /// lag behind every change of velocity, so a map that under-reports
+    /// slow flight by a few decimetres per second passes it.
+    #[test]
+    fn a_vo_map_that_holds_still_while_the_telemetry_flies_is_refused() {
+        let camera = CameraModel {
+            stabilised: false,
+            ..CameraModel::BEBOP2_STREAM
+        };
+        let marker = MarkerConfig::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let scene = RoomScene::new(&marker, 10.0, 3.0, 0.004, &mut rng).unwrap();
+        let config = PoseTrackerConfig {
+            marker_max_distance_m: 2.2,
+            ..PoseTrackerConfig::default()
+        };
+        let mut tracker = PoseTracker::new(config, camera, marker).unwrap();
+        let body_from_camera = camera.body_from_camera();
+        // 0.05 m per frame (1.5 m/s) out along the path (VO takes over
+        // from the marker), then on with the picture frozen.
+        let flown_steps = 50;
+        let frozen_steps = 30;
+        let step_m = 0.05;
+        let frozen_step_m = step_m;
+        let mut frozen_image = None;
+        let mut previous_truth = path_pose(0.0);
+        let (mut vo_before, mut refused_frozen, mut used_frozen) = (0, 0, 0);
+        let mut last = None;
+        for frame in 0..flown_steps + frozen_steps {
+            let t_ns = frame as u64 * FRAME_NS;
+            let s_m = if frame < flown_steps {
+                f64::from(frame) * step_m
+            } else {
+                f64::from(flown_steps) * step_m + f64::from(frame - flown_steps + 1) * frozen_step_m
+            };
+            let world_from_camera = path_pose(s_m);
+            let truth = world_from_camera * body_from_camera.inverse();
+            if frame % 6 == 0 {
+                let velocity = (world_from_camera.translation.vector
+                    - previous_truth.translation.vector)
+                    / (FRAME_NS as f64 / 1e9);
+                let (roll, pitch, yaw) = truth.rotation.euler_angles();
+                tracker
+                    .push_telemetry(&TelemetryMsg {
+                        t_ns,
+                        roll_rad: roll as f32,
+                        pitch_rad: -pitch as f32,
+                        yaw_rad: yaw as f32,
+                        velocity_world_m_s: [
+                            velocity.x as f32,
+                            velocity.y as f32,
+                            velocity.z as f32,
+                        ],
+                        altitude_m: truth.translation.z as f32,
+                        flying_state: 3,
+                        ..Default::default()
+                    })
+                    .unwrap();
+            }
+            previous_truth = world_from_camera;
+            let image = if frame < flown_steps {
+                let image = scene
+                    .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
+                    .unwrap();
+                frozen_image = Some(image.clone());
+                image
+            } else {
+                frozen_image.clone().unwrap()
+            };
+            let pose = tracker.track(t_ns, &image).unwrap();
+            if frame < flown_steps {
+                if pose.source == PoseSource::VisualOdometry {
+                    vo_before += 1;
+                }
+            } else if pose.vo_rejected {
+                refused_frozen += 1;
+            } else if pose.source == PoseSource::VisualOdometry {
+                used_frozen += 1;
+            }
+            let error_m =
+                (pose.world_from_body.translation.vector - truth.translation.vector).norm();
+            last = Some((error_m, pose, tracker.marker_counts().vo_rejected_motion));
+        }
+        let (error_m, pose, motion_refusals) = last.unwrap();
+        let sigma_m = pose.covariance_diag[..3]
+            .iter()
+            .fold(0.0_f64, |a, &v| a.max(v))
+            .sqrt();
+        eprintln!(
+            "{vo_before} VO poses before the freeze; frozen: {used_frozen} used, \
+             {refused_frozen} refused ({motion_refusals} on their motion); after {:.2} m frozen: \
+             error {error_m:.3} m at sigma {sigma_m:.3} m, {:?}",
+            f64::from(frozen_steps) * frozen_step_m,
+            pose.state
+        );
+        assert!(
+            vo_before >= 10,
+            "VO carried the pose before the freeze: {vo_before}"
+        );
+        assert!(motion_refusals >= 3, "{motion_refusals}");
+        assert!(used_frozen <= 15, "{used_frozen} frozen VO poses used");
+        assert!(
+            error_m < 3.0 * sigma_m,
+            "error {error_m} m at sigma {sigma_m} m"
+        );
+        assert!(error_m < 0.3, "{error_m}");
     }
 
     /// With `marker_search_interval_frames = 3` and VO good, the marker
