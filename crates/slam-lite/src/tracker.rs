@@ -1562,11 +1562,10 @@ mod path_tests {
 
     const FRAME_NS: u64 = 33_333_333;
 
-    /// Out along the VO test path until the marker is far out of use, and
-    /// back: VO carries the pose in between, the marker re-anchors it on return.
-    #[test]
-    fn vo_carries_the_pose_without_the_marker_and_the_marker_re_anchors_it() {
-        // Fixed to the airframe: the views pitch the body to see the floor.
+    /// The VO path tests' room (seeded), the camera fixed to the airframe
+    /// (the views pitch the body to see the floor) and a tracker that
+    /// leaves the marker from 2.2 m.
+    fn path_setup() -> (CameraModel, RoomScene, PoseTracker, ChaCha8Rng) {
         let camera = CameraModel {
             stabilised: false,
             ..CameraModel::BEBOP2_STREAM
@@ -1578,7 +1577,40 @@ mod path_tests {
             marker_max_distance_m: 2.2,
             ..PoseTrackerConfig::default()
         };
-        let mut tracker = PoseTracker::new(config, camera, marker).unwrap();
+        let tracker = PoseTracker::new(config, camera, marker).unwrap();
+        (camera, scene, tracker, rng)
+    }
+
+    /// Telemetry of the true path at `t_ns`: the world velocity from the
+    /// camera's last frame step (heading frame = world frame here), the
+    /// body's height and attitude.
+    fn path_telemetry(
+        t_ns: u64,
+        world_from_camera: &Isometry3<f64>,
+        previous_world_from_camera: &Isometry3<f64>,
+        world_from_body: &Isometry3<f64>,
+    ) -> TelemetryMsg {
+        let velocity = (world_from_camera.translation.vector
+            - previous_world_from_camera.translation.vector)
+            / (FRAME_NS as f64 / 1e9);
+        let (roll, pitch, yaw) = world_from_body.rotation.euler_angles();
+        TelemetryMsg {
+            t_ns,
+            roll_rad: roll as f32,
+            pitch_rad: -pitch as f32,
+            yaw_rad: yaw as f32,
+            velocity_world_m_s: [velocity.x as f32, velocity.y as f32, velocity.z as f32],
+            altitude_m: world_from_body.translation.z as f32,
+            flying_state: 3,
+            ..Default::default()
+        }
+    }
+
+    /// Out along the VO test path until the marker is far out of use, and
+    /// back: VO carries the pose in between, the marker re-anchors it on return.
+    #[test]
+    fn vo_carries_the_pose_without_the_marker_and_the_marker_re_anchors_it() {
+        let (camera, scene, mut tracker, mut rng) = path_setup();
         let body_from_camera = camera.body_from_camera();
         let step_m = 0.05;
         let out_steps = 56;
@@ -1600,22 +1632,8 @@ mod path_tests {
             let world_from_camera = path_pose(s_m);
             let truth = world_from_camera * body_from_camera.inverse();
             if frame % 6 == 0 {
-                // 5 Hz telemetry: the true world velocity (heading frame = world
-                // frame here) and height, attitude from the true pose.
-                let velocity = (world_from_camera.translation.vector
-                    - previous_truth.translation.vector)
-                    / (FRAME_NS as f64 / 1e9);
-                let (roll, pitch, yaw) = truth.rotation.euler_angles();
-                let msg = TelemetryMsg {
-                    t_ns,
-                    roll_rad: roll as f32,
-                    pitch_rad: -pitch as f32,
-                    yaw_rad: yaw as f32,
-                    velocity_world_m_s: [velocity.x as f32, velocity.y as f32, velocity.z as f32],
-                    altitude_m: truth.translation.z as f32,
-                    flying_state: 3,
-                    ..Default::default()
-                };
+                // 5 Hz telemetry.
+                let msg = path_telemetry(t_ns, &world_from_camera, &previous_truth, &truth);
                 tracker.push_telemetry(&msg).unwrap();
             }
             previous_truth = world_from_camera;
@@ -1676,59 +1694,24 @@ mod path_tests {
     /// slow flight by a few decimetres per second passes it.
     #[test]
     fn a_vo_map_that_holds_still_while_the_telemetry_flies_is_refused() {
-        let camera = CameraModel {
-            stabilised: false,
-            ..CameraModel::BEBOP2_STREAM
-        };
-        let marker = MarkerConfig::default();
-        let mut rng = ChaCha8Rng::seed_from_u64(21);
-        let scene = RoomScene::new(&marker, 10.0, 3.0, 0.004, &mut rng).unwrap();
-        let config = PoseTrackerConfig {
-            marker_max_distance_m: 2.2,
-            ..PoseTrackerConfig::default()
-        };
-        let mut tracker = PoseTracker::new(config, camera, marker).unwrap();
+        let (camera, scene, mut tracker, mut rng) = path_setup();
         let body_from_camera = camera.body_from_camera();
-        // 0.05 m per frame (1.5 m/s) out along the path (VO takes over
+        // 0.05 m per frame (1.5 m/s) along the path: out (VO takes over
         // from the marker), then on with the picture frozen.
         let flown_steps = 50;
         let frozen_steps = 30;
         let step_m = 0.05;
-        let frozen_step_m = step_m;
         let mut frozen_image = None;
         let mut previous_truth = path_pose(0.0);
         let (mut vo_before, mut refused_frozen, mut used_frozen) = (0, 0, 0);
         let mut last = None;
         for frame in 0..flown_steps + frozen_steps {
             let t_ns = frame as u64 * FRAME_NS;
-            let s_m = if frame < flown_steps {
-                f64::from(frame) * step_m
-            } else {
-                f64::from(flown_steps) * step_m + f64::from(frame - flown_steps + 1) * frozen_step_m
-            };
-            let world_from_camera = path_pose(s_m);
+            let world_from_camera = path_pose(f64::from(frame) * step_m);
             let truth = world_from_camera * body_from_camera.inverse();
             if frame % 6 == 0 {
-                let velocity = (world_from_camera.translation.vector
-                    - previous_truth.translation.vector)
-                    / (FRAME_NS as f64 / 1e9);
-                let (roll, pitch, yaw) = truth.rotation.euler_angles();
-                tracker
-                    .push_telemetry(&TelemetryMsg {
-                        t_ns,
-                        roll_rad: roll as f32,
-                        pitch_rad: -pitch as f32,
-                        yaw_rad: yaw as f32,
-                        velocity_world_m_s: [
-                            velocity.x as f32,
-                            velocity.y as f32,
-                            velocity.z as f32,
-                        ],
-                        altitude_m: truth.translation.z as f32,
-                        flying_state: 3,
-                        ..Default::default()
-                    })
-                    .unwrap();
+                let msg = path_telemetry(t_ns, &world_from_camera, &previous_truth, &truth);
+                tracker.push_telemetry(&msg).unwrap();
             }
             previous_truth = world_from_camera;
             let image = if frame < flown_steps {
@@ -1763,7 +1746,7 @@ mod path_tests {
             "{vo_before} VO poses before the freeze; frozen: {used_frozen} used, \
              {refused_frozen} refused ({motion_refusals} on their motion); after {:.2} m frozen: \
              error {error_m:.3} m at sigma {sigma_m:.3} m, {:?}",
-            f64::from(frozen_steps) * frozen_step_m,
+            f64::from(frozen_steps) * step_m,
             pose.state
         );
         assert!(
