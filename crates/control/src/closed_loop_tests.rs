@@ -502,8 +502,8 @@ fn the_true_position_stays_inside_when_the_pose_is_off_by_its_sigma() {
 }
 
 /// A dead-reckoned pose lags a manoeuvre, so an uncertain one is flown
-/// slower: at σ = 0.29 m the MPC's limit is 0.44 m/s, and the same 1.8 m
-/// flight that passes 0.8 m/s on an exact pose keeps under 0.5 m/s.
+/// slower: at σ = 0.29 m the MPC's limit is 0.29 m/s, and the same 1.8 m
+/// flight that passes 0.8 m/s on an exact pose keeps under 0.34 m/s.
 #[test]
 fn an_uncertain_pose_is_flown_slower() {
     let cfg = ControlConfig::default();
@@ -541,7 +541,7 @@ fn an_uncertain_pose_is_flown_slower() {
     };
     assert!(peak_at(0.0) > 0.8);
     let limit_m_s = cfg.max_speed_m_s(0.29);
-    assert!((limit_m_s - 0.44).abs() < 1e-9, "{limit_m_s}");
+    assert!((limit_m_s - 0.2875).abs() < 1e-9, "{limit_m_s}");
     assert!(peak_at(0.29) <= limit_m_s + 0.05);
 }
 

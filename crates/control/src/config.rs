@@ -351,9 +351,11 @@ impl Default for ControlConfig {
             // The paper's fence is 1.6 m tall: 0.15 m tightening plus
             // 2 × 0.3 m leaves 0.1 m of it to fly in (2 × 0.35 m would leave none).
             max_position_sigma_m: 0.3,
-            // slam-lite's tracking_sigma_m: a pose that is Degraded flies slower.
-            full_speed_sigma_m: 0.15,
-            speed_at_max_sigma_m_s: 0.4,
+            // Below slam-lite's tracking_sigma_m (0.15 m): on the Bebop
+            // emulator at 20 % loss, poses at σ 0.15–0.3 m were up to 4σ
+            // off, and 0.4 m/s at the limit still left the fence once.
+            full_speed_sigma_m: 0.1,
+            speed_at_max_sigma_m_s: 0.25,
             mpc: MpcConfig::default(),
             settle: SettleConfig::default(),
             servo: ServoConfig::default(),
