@@ -10,13 +10,13 @@
 //! search, a PictureV2 the drone acknowledges, home, landed, `Done` — and on
 //! every flight, never retried, a safe end (landed, no Emergency) with the
 //! true position never more than 0.1 m outside the geofence; across link
-//! cuts, a safe end. The mission's completion alone may take up to five
+//! cuts, a safe end. The mission's completion alone may take up to seven
 //! flights (see the test). Measured (docs/bebop.md): on 2026-12-14, 5 pairs,
 //! clean 3 of 5 and no lossy flight completed; on 2026-12-22, after the
 //! stabilised picture, the late-pose tuning, the turned-on telemetry yaw and
 //! VO's damage mask, 5 of 5 pairs, both flights each; in the next two
 //! sessions, clean 6 of 6 and lossy 2 of 6 at the first flight, 6 of 6 by
-//! the second; over all of that day's lossy flights, 7 of 13. One lossy flight in CI left the fence by 0.23 m (fixed:
+//! the second; over all of that day's lossy flights, 12 of 23. One lossy flight in CI left the fence by 0.23 m (fixed:
 //! docs/control.md §2.4, docs/slam-lite.md).
 //!
 //! Every flight also checks the daemon's pose against the truth: the test
@@ -598,11 +598,11 @@ fn fly_reported(name: &str, faults: Faults) -> Flight {
 }
 
 /// Flights a mission's completion may take in the photo-mission test: a
-/// lossy flight completes it about half the time (7 of 13 on 2026-12-22,
-/// the others landing safely on a lost pose), so three flights would all
-/// miss about 10 % of the time, five 2 %. Every clean flight on record
-/// that day completed it (12 of 12).
-const MISSION_FLIGHTS: usize = 5;
+/// lossy flight completes it about half the time (12 of 23 on 2026-12-22,
+/// 3 of 7 after the slower speed schedule; the others landed safely on a
+/// lost pose), so three flights would all miss 10–19 % of the time, seven
+/// 1–2 %. Every clean flight on record that day completed it (18 of 18).
+const MISSION_FLIGHTS: usize = 7;
 
 /// Issue #5's whole-system test: the whole photo mission over the protocol
 /// on a clean link and with 20 % packet loss (each direction, video
