@@ -52,6 +52,8 @@ struct Pilot {
     start: Instant,
     index: u64,
     telemetry: Option<Telemetry>,
+    /// Every telemetry sample polled, in order.
+    samples: Vec<Telemetry>,
 }
 
 impl Pilot {
@@ -61,6 +63,7 @@ impl Pilot {
             start: Instant::now(),
             index: 0,
             telemetry: None,
+            samples: Vec::new(),
         }
     }
 
@@ -74,6 +77,7 @@ impl Pilot {
         }
         if let Some(t) = self.link.poll(tick).unwrap().telemetry {
             self.telemetry = Some(t);
+            self.samples.push(t);
         }
     }
 
@@ -177,6 +181,48 @@ fn the_flight_survives_twenty_percent_packet_loss() {
     let status = emu.status();
     assert!(status.datagrams_dropped > 0);
     assert!(status.drone.duplicates > 0, "duplicates were filtered");
+    // Attitude, speed and altitude come in their own datagrams: a lost one
+    // leaves its field held, with its own older time, while the others move on.
+    let mut samples_holding_a_field = 0;
+    for pair in p.samples.windows(2) {
+        let (before, after) = (pair[0], pair[1]);
+        let times = |t: &Telemetry| [t.attitude_t_ns, t.velocity_t_ns, t.altitude_t_ns];
+        assert!(
+            times(&after).iter().all(|&t_ns| t_ns <= after.t_ns),
+            "{after:?}"
+        );
+        // A held field keeps its time exactly; a changed value has a new one.
+        if after.velocity_world_m_s != before.velocity_world_m_s {
+            assert!(
+                after.velocity_t_ns > before.velocity_t_ns,
+                "{before:?} {after:?}"
+            );
+        }
+        if after.altitude_m != before.altitude_m {
+            assert!(
+                after.altitude_t_ns > before.altitude_t_ns,
+                "{before:?} {after:?}"
+            );
+        }
+        let held = times(&after)
+            .iter()
+            .zip(times(&before))
+            .filter(|&(&t_after, t_before)| t_after == t_before)
+            .count();
+        if (1..3).contains(&held) {
+            samples_holding_a_field += 1;
+        }
+    }
+    // About half the samples at 20 % loss; none would be one in 10¹¹ over 40.
+    assert!(
+        samples_holding_a_field > 0,
+        "no sample held a field over {} samples",
+        p.samples.len()
+    );
+    println!(
+        "{samples_holding_a_field} of {} samples held one or two fields",
+        p.samples.len()
+    );
     assert_eq!(status.drone.emergencies, 0);
     emu.stop().unwrap();
 }

@@ -17,7 +17,9 @@
 //! VO's damage mask, 5 of 5 pairs, both flights each; in the next two
 //! sessions, clean 6 of 6 and lossy 2 of 6 at the first flight, 6 of 6 by
 //! the second; over all of that day's lossy flights, 12 of 23. One lossy flight in CI left the fence by 0.23 m (fixed:
-//! docs/control.md §2.4, docs/slam-lite.md).
+//! docs/control.md §2.4, docs/slam-lite.md), and a later one by 0.135 m: a
+//! telemetry field held under loss was measured again as new (fixed: each
+//! field carries its own time, docs/slam-lite.md).
 //!
 //! Every flight also checks the daemon's pose against the truth: the test
 //! subscribes to the daemon's pose topic on its iceoryx2 bus and, while the
@@ -755,13 +757,12 @@ fn slam_pose_holds_out_of_marker_view_on_rendered_frames() {
             if k.is_multiple_of(telemetry_every) {
                 tracker
                     .push_telemetry(&TelemetryMsg {
-                        t_ns,
                         yaw_rad: yaw_rad as f32,
                         velocity_world_m_s: velocity_m_s.map(|v| v as f32),
                         altitude_m: position_m[2] as f32,
                         flying_state: FlyingState::Flying as u8,
                         battery_pct: 80,
-                        ..TelemetryMsg::default()
+                        ..TelemetryMsg::measured_at(t_ns)
                     })
                     .unwrap();
             }
@@ -847,13 +848,12 @@ fn slam_pose_is_trusted_at_the_top_of_the_climb_on_the_marker_map() {
         if k.is_multiple_of(3) {
             tracker
                 .push_telemetry(&TelemetryMsg {
-                    t_ns,
                     yaw_rad: yaw_rad as f32,
                     velocity_world_m_s: [0.0, 0.0, vz_m_s as f32],
                     altitude_m: z_m as f32,
                     flying_state: FlyingState::Flying as u8,
                     battery_pct: 80,
-                    ..TelemetryMsg::default()
+                    ..TelemetryMsg::measured_at(t_ns)
                 })
                 .unwrap();
         }
@@ -919,13 +919,12 @@ fn slam_pose_follows_the_camera_tilt_the_drone_reports() {
         if k % 3 == 0 || k % 15 == 0 {
             tracker
                 .push_telemetry(&TelemetryMsg {
-                    t_ns,
                     yaw_rad: yaw_rad as f32,
                     altitude_m: here_m[2] as f32,
                     camera_tilt_deg: tilt_deg as f32,
                     flying_state: FlyingState::Hovering as u8,
                     battery_pct: 80,
-                    ..TelemetryMsg::default()
+                    ..TelemetryMsg::measured_at(t_ns)
                 })
                 .unwrap();
         }

@@ -79,13 +79,12 @@ fn track_lossy(path: &[TrueState], loss: f64, seed: u64) -> Vec<Compared> {
         if k % 3 == 0 && !rng.random_bool(loss) {
             tracker
                 .push_telemetry(&TelemetryMsg {
-                    t_ns,
                     yaw_rad: state.yaw_rad as f32,
                     velocity_world_m_s: state.velocity_m_s.map(|v| v as f32),
                     altitude_m: state.position_m[2] as f32,
                     flying_state: FlyingState::Flying as u8,
                     battery_pct: 80,
-                    ..TelemetryMsg::default()
+                    ..TelemetryMsg::measured_at(t_ns)
                 })
                 .unwrap();
         }

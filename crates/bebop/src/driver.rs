@@ -278,11 +278,16 @@ fn start_video(session: &mut Session, now: Duration) -> Result<(), SessionError>
     session.send(now, Command::VideoEnable { enable: true })
 }
 
-/// The newest values of each telemetry field and when they last changed.
+/// The newest values of each telemetry field and when they last arrived:
+/// any field (`updated`), and the attitude, velocity and altitude each, as
+/// the Bebop sends them in separate messages that a lossy link loses apart.
 #[derive(Debug, Clone, Copy, Default)]
 struct TelemetryState {
     sample: Telemetry,
     updated: Option<Instant>,
+    attitude_updated: Option<Instant>,
+    velocity_updated: Option<Instant>,
+    altitude_updated: Option<Instant>,
 }
 
 /// What the loop and the timer thread exchange.
@@ -308,10 +313,39 @@ pub struct Bebop2 {
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
     local_port: u16,
+    /// Each telemetry arrival (any field, attitude, velocity, altitude) as
+    /// last moved onto the loop clock: a held field keeps the time it was
+    /// given, to the nanosecond, however the loop's tick jitters.
+    telemetry_stamps: [Option<(Instant, u64)>; 4],
     #[cfg(feature = "video")]
     epoch: Instant,
     #[cfg(feature = "video")]
     video: Option<crate::video::VideoReceiver>,
+}
+
+/// `arrival` on the loop clock at `tick`: moved back from the tick by its
+/// age the first time it is seen, the same time after that (`stamp` keeps
+/// it), and a new arrival never at or before the previous one's time.
+fn stamp_on_loop_clock(
+    stamp: &mut Option<(Instant, u64)>,
+    arrival: Option<Instant>,
+    tick: Tick,
+) -> u64 {
+    let Some(at) = arrival else {
+        return tick.t_ns;
+    };
+    match *stamp {
+        Some((seen, t_ns)) if seen == at => t_ns,
+        previous => {
+            let age_ns = u64::try_from(at.elapsed().as_nanos()).unwrap_or(u64::MAX);
+            let mut t_ns = tick.t_ns.saturating_sub(age_ns);
+            if let Some((_, previous_ns)) = previous {
+                t_ns = t_ns.max(previous_ns.saturating_add(1));
+            }
+            *stamp = Some((at, t_ns));
+            t_ns
+        }
+    }
 }
 
 fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
@@ -400,6 +434,7 @@ impl Bebop2 {
             stop,
             thread: Some(thread),
             local_port,
+            telemetry_stamps: [None; 4],
             #[cfg(feature = "video")]
             epoch,
             #[cfg(feature = "video")]
@@ -518,13 +553,23 @@ impl DroneLink for Bebop2 {
         }
         let telemetry = if shared.telemetry_fresh {
             shared.telemetry_fresh = false;
-            let TelemetryState { sample, updated } = shared.telemetry;
-            let age_ns = updated
-                .map(|at| u64::try_from(at.elapsed().as_nanos()).unwrap_or(u64::MAX))
-                .unwrap_or(0);
+            let state = shared.telemetry;
+            // A field that never arrived is as old as the newest one.
+            let arrivals = [
+                state.updated,
+                state.attitude_updated.or(state.updated),
+                state.velocity_updated.or(state.updated),
+                state.altitude_updated.or(state.updated),
+            ];
+            let [t_ns, attitude_t_ns, velocity_t_ns, altitude_t_ns] = std::array::from_fn(|i| {
+                stamp_on_loop_clock(&mut self.telemetry_stamps[i], arrivals[i], tick)
+            });
             Some(Telemetry {
-                t_ns: tick.t_ns.saturating_sub(age_ns),
-                ..sample
+                t_ns,
+                attitude_t_ns: attitude_t_ns.min(t_ns),
+                velocity_t_ns: velocity_t_ns.min(t_ns),
+                altitude_t_ns: altitude_t_ns.min(t_ns),
+                ..state.sample
             })
         } else {
             None
@@ -645,7 +690,8 @@ impl Timer {
         let mut shared = lock(&self.shared);
         for (at, event) in events {
             let at = self.epoch + at;
-            let t = &mut shared.telemetry.sample;
+            let state = &mut shared.telemetry;
+            let t = &mut state.sample;
             let updated = match event {
                 Event::FlyingStateChanged { state } => {
                     t.flying_state = state;
@@ -660,6 +706,7 @@ impl Timer {
                     t.pitch_rad = pitch_rad;
                     // The drone's yaw is clockwise (NED); the world's is not.
                     t.yaw_rad = -yaw_rad;
+                    state.attitude_updated = Some(at);
                     true
                 }
                 Event::SpeedChanged {
@@ -668,10 +715,12 @@ impl Timer {
                     speed_down_m_s,
                 } => {
                     t.velocity_world_m_s = [speed_north_m_s, -speed_east_m_s, -speed_down_m_s];
+                    state.velocity_updated = Some(at);
                     true
                 }
                 Event::AltitudeChanged { altitude_m } => {
                     t.altitude_m = altitude_m as f32;
+                    state.altitude_updated = Some(at);
                     true
                 }
                 Event::CameraOrientationV2 { tilt_deg, .. } => {

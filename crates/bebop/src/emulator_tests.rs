@@ -195,7 +195,6 @@ fn telemetry_becomes_navdata_in_north_east_down() {
         ..DroneConfig::default()
     });
     c.world_mut().next_telemetry = Some(Telemetry {
-        t_ns: 0,
         flying_state: FlyingState::Flying,
         roll_rad: 0.1,
         pitch_rad: -0.2,
@@ -204,6 +203,7 @@ fn telemetry_becomes_navdata_in_north_east_down() {
         altitude_m: 1.25,
         camera_tilt_deg: 0.0,
         battery_pct: 87,
+        ..Telemetry::measured_at(0)
     });
     let frames = decoded(&c.step(MS).unwrap());
     let navdata: Vec<Event> = events_on(&frames, buffer::D2C_NAVDATA)
@@ -353,7 +353,6 @@ const SAMPLE_NS: u64 = 200_000_000;
 fn truth_at(t_ns: u64) -> Telemetry {
     let t_s = t_ns as f32 * 1e-9;
     Telemetry {
-        t_ns,
         flying_state: FlyingState::Flying,
         roll_rad: 0.05 * t_s.sin(),
         pitch_rad: -0.04 * t_s.cos(),
@@ -362,6 +361,7 @@ fn truth_at(t_ns: u64) -> Telemetry {
         altitude_m: 1.2 + 0.1 * t_s.sin(),
         camera_tilt_deg: 0.0,
         battery_pct: 80,
+        ..Telemetry::measured_at(t_ns)
     }
 }
 
@@ -752,7 +752,6 @@ fn any_truth() -> impl Strategy<Value = Telemetry> {
     )
         .prop_map(
             |(t_ns, state, (roll, pitch, yaw), (vx, vy, vz), altitude)| Telemetry {
-                t_ns,
                 flying_state: state,
                 roll_rad: roll,
                 pitch_rad: pitch,
@@ -761,6 +760,7 @@ fn any_truth() -> impl Strategy<Value = Telemetry> {
                 altitude_m: altitude,
                 camera_tilt_deg: 0.0,
                 battery_pct: 50,
+                ..Telemetry::measured_at(t_ns)
             },
         )
 }

@@ -192,7 +192,13 @@ impl Pose {
 )]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct TelemetryMsg {
+    /// `link::Telemetry::t_ns`: when the newest field arrived.
     pub t_ns: u64,
+    /// `link::Telemetry::attitude_t_ns` and the others: when each field
+    /// arrived, at most `t_ns`.
+    pub attitude_t_ns: u64,
+    pub velocity_t_ns: u64,
+    pub altitude_t_ns: u64,
     pub roll_rad: f32,
     pub pitch_rad: f32,
     pub yaw_rad: f32,
@@ -207,6 +213,13 @@ pub struct TelemetryMsg {
     pub _reserved: [u8; 6],
 }
 
+impl TelemetryMsg {
+    /// A sample whose every field was measured at `t_ns`.
+    pub fn measured_at(t_ns: u64) -> Self {
+        Self::from(link::Telemetry::measured_at(t_ns))
+    }
+}
+
 /// A flying-state code no Bebop 2 firmware sends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[error("telemetry field `flying_state` has unknown code {0}")]
@@ -216,6 +229,9 @@ impl From<link::Telemetry> for TelemetryMsg {
     fn from(value: link::Telemetry) -> Self {
         Self {
             t_ns: value.t_ns,
+            attitude_t_ns: value.attitude_t_ns,
+            velocity_t_ns: value.velocity_t_ns,
+            altitude_t_ns: value.altitude_t_ns,
             roll_rad: value.roll_rad,
             pitch_rad: value.pitch_rad,
             yaw_rad: value.yaw_rad,
@@ -248,6 +264,9 @@ impl TryFrom<TelemetryMsg> for link::Telemetry {
         };
         Ok(Self {
             t_ns: value.t_ns,
+            attitude_t_ns: value.attitude_t_ns,
+            velocity_t_ns: value.velocity_t_ns,
+            altitude_t_ns: value.altitude_t_ns,
             flying_state,
             roll_rad: value.roll_rad,
             pitch_rad: value.pitch_rad,
@@ -647,6 +666,9 @@ mod tests {
         ] {
             let telemetry = link::Telemetry {
                 t_ns: 7,
+                attitude_t_ns: 5,
+                velocity_t_ns: 6,
+                altitude_t_ns: 4,
                 flying_state: state,
                 roll_rad: 0.1,
                 pitch_rad: -0.2,

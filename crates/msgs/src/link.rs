@@ -72,8 +72,17 @@ pub enum FlyingState {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Telemetry {
-    /// When the sample was taken, on the loop clock.
+    /// When the newest of its fields arrived, on the loop clock (the link's
+    /// sign of life).
     pub t_ns: u64,
+    /// When the attitude, the velocity and the altitude each arrived, on the
+    /// loop clock: the Bebop sends them as separate messages, and a lossy link
+    /// loses one without the others, so a field may be older than `t_ns`
+    /// (held from an earlier sample). A consumer takes a field as a new
+    /// measurement only when its own time has moved on.
+    pub attitude_t_ns: u64,
+    pub velocity_t_ns: u64,
+    pub altitude_t_ns: u64,
     pub flying_state: FlyingState,
     /// Attitude, radians: roll + right wing down, pitch + nose up, yaw + from
     /// north/world x towards world y (right-handed about z up).
@@ -89,6 +98,20 @@ pub struct Telemetry {
     /// Marker and VO poses need it whenever the camera is tilted.
     pub camera_tilt_deg: f32,
     pub battery_pct: u8,
+}
+
+impl Telemetry {
+    /// A sample whose every field was measured at `t_ns` (the simulator's,
+    /// and any source that sends them together).
+    pub fn measured_at(t_ns: u64) -> Self {
+        Self {
+            t_ns,
+            attitude_t_ns: t_ns,
+            velocity_t_ns: t_ns,
+            altitude_t_ns: t_ns,
+            ..Self::default()
+        }
+    }
 }
 
 /// One camera frame, 8-bit BGR, row-major, top-left origin.

@@ -24,7 +24,8 @@ pub use reader::{ReadError, RecordedMessage, RecordingReader};
 pub use writer::{Compression, NodeKind, Recorder, RecorderOptions, WriteError};
 
 /// The format version of the exact loop channels; a reader refuses others.
-pub const LOOP_FORMAT_VERSION: &str = "1";
+/// 2: telemetry carries the time of each of its fields.
+pub const LOOP_FORMAT_VERSION: &str = "2";
 
 /// Topic names in the recording.
 pub mod channels {

@@ -210,13 +210,12 @@ fn slam_thread_tracks_a_flight_past_the_marker_then_degrades_and_is_lost_on_blan
     let publish_telemetry = |t_ns: u64| {
         telemetry
             .publish(TelemetryMsg {
-                t_ns,
                 yaw_rad: yaw_rad as f32,
                 velocity_world_m_s: [speed_m_s as f32, 0.0, 0.0],
                 altitude_m: 1.5,
                 flying_state: skyframe_msgs::link::FlyingState::Flying as u8,
                 battery_pct: 80,
-                ..TelemetryMsg::default()
+                ..TelemetryMsg::measured_at(t_ns)
             })
             .expect("publish telemetry");
     };

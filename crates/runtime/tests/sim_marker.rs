@@ -190,13 +190,12 @@ fn slam_node_tracks_sim_frames_along_a_path_in_the_search_box() {
             // Bebop telemetry at 5 Hz: attitude, world velocity, altitude.
             telemetry
                 .publish(TelemetryMsg {
-                    t_ns: tick.t_ns,
                     yaw_rad: yaw_rad as f32,
                     velocity_world_m_s: velocity_m_s.map(|v| v as f32),
                     altitude_m: position_m[2] as f32,
                     flying_state: skyframe_msgs::link::FlyingState::Flying as u8,
                     battery_pct: 80,
-                    ..TelemetryMsg::default()
+                    ..TelemetryMsg::measured_at(tick.t_ns)
                 })
                 .expect("publish telemetry");
         }

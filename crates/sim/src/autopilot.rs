@@ -67,8 +67,10 @@ pub struct Observer {
     hover_anchor_m: Option<[f64; 2]>,
     /// World yaw minus telemetry yaw, once a pose and a sample have paired.
     heading_offset_rad: Option<f64>,
-    /// The newest telemetry sample's time and yaw.
+    /// The newest telemetry attitude's time and yaw.
     last_telemetry: Option<(u64, f64)>,
+    /// The newest telemetry velocity's time.
+    last_velocity_ns: Option<u64>,
     /// The estimate's position and yaw at the last ticks, oldest first.
     history: std::collections::VecDeque<(u64, [f64; 3], f64)>,
 }
@@ -83,6 +85,7 @@ impl Observer {
             hover_anchor_m: None,
             heading_offset_rad: None,
             last_telemetry: None,
+            last_velocity_ns: None,
             history: std::collections::VecDeque::with_capacity(HISTORY_TICKS),
         }
     }
@@ -242,17 +245,32 @@ impl Observer {
     }
 
     /// Takes velocity (turned into the world by the heading offset, once
-    /// known) and attitude from a telemetry sample.
+    /// known) and attitude from a telemetry sample, each only when it is
+    /// newer than the last one taken: a sample whose velocity was held
+    /// from an earlier one (its own message lost) leaves the predicted
+    /// velocity alone. Taking the held value as new pinned the estimate to
+    /// a velocity 0.6 s old while the drone sped up to 1 m/s, and the
+    /// controller flew it 0.135 m past the fence (emulator, 20 % loss).
     pub fn update_telemetry(&mut self, telemetry: &Telemetry) {
-        self.last_telemetry = Some((telemetry.t_ns, f64::from(telemetry.yaw_rad)));
-        let [vx, vy, vz] = telemetry.velocity_world_m_s.map(f64::from);
-        let (sin, cos) = self.heading_offset_rad.unwrap_or(0.0).sin_cos();
-        let e = &mut self.estimate;
-        e.velocity_m_s = [cos * vx - sin * vy, sin * vx + cos * vy, vz];
-        e.tilt_rad = [
-            -f64::from(telemetry.pitch_rad),
-            f64::from(telemetry.roll_rad),
-        ];
+        let attitude_is_new = self
+            .last_telemetry
+            .is_none_or(|(t_ns, _)| telemetry.attitude_t_ns > t_ns);
+        if attitude_is_new {
+            self.last_telemetry = Some((telemetry.attitude_t_ns, f64::from(telemetry.yaw_rad)));
+            self.estimate.tilt_rad = [
+                -f64::from(telemetry.pitch_rad),
+                f64::from(telemetry.roll_rad),
+            ];
+        }
+        if self
+            .last_velocity_ns
+            .is_none_or(|t_ns| telemetry.velocity_t_ns > t_ns)
+        {
+            self.last_velocity_ns = Some(telemetry.velocity_t_ns);
+            let [vx, vy, vz] = telemetry.velocity_world_m_s.map(f64::from);
+            let (sin, cos) = self.heading_offset_rad.unwrap_or(0.0).sin_cos();
+            self.estimate.velocity_m_s = [cos * vx - sin * vy, sin * vx + cos * vy, vz];
+        }
     }
 }
 
@@ -276,9 +294,8 @@ mod tests {
             };
             o.update_pose(&pose(0, 0.0), 0);
             o.update_telemetry(&Telemetry {
-                t_ns: 1_000_000_000,
                 velocity_world_m_s: [1.0, 0.0, 0.0],
-                ..Telemetry::default()
+                ..Telemetry::measured_at(1_000_000_000)
             });
             o.update_pose(&pose(1_000_000_000, 1.0), now_ns);
             o.estimate().position_m[0]
@@ -315,9 +332,8 @@ mod tests {
             if k == 15 {
                 // Still until 0.5 s, then 1 m/s along x.
                 o.update_telemetry(&Telemetry {
-                    t_ns: k * tick_ns,
                     velocity_world_m_s: [1.0, 0.0, 0.0],
-                    ..Telemetry::default()
+                    ..Telemetry::measured_at(k * tick_ns)
                 });
             }
             o.predict(level, 1.0 / 30.0);
@@ -432,10 +448,9 @@ mod tests {
         for k in 0..5u64 {
             let t_ns = k * 200_000_000;
             o.update_telemetry(&Telemetry {
-                t_ns,
                 yaw_rad: wrap_angle(world_yaw - offset) as f32,
                 velocity_world_m_s: in_drone_frame.map(|v| v as f32),
-                ..Telemetry::default()
+                ..Telemetry::measured_at(t_ns)
             });
             o.update_pose(
                 &PoseEstimate {
@@ -449,10 +464,9 @@ mod tests {
         let learnt = o.heading_offset_rad().unwrap();
         assert!((learnt - offset).abs() < 1e-6, "{learnt}");
         o.update_telemetry(&Telemetry {
-            t_ns: 1_000_000_000,
             yaw_rad: wrap_angle(world_yaw - offset) as f32,
             velocity_world_m_s: in_drone_frame.map(|v| v as f32),
-            ..Telemetry::default()
+            ..Telemetry::measured_at(1_000_000_000)
         });
         let v = o.estimate().velocity_m_s;
         for axis in 0..3 {
@@ -468,5 +482,36 @@ mod tests {
             2_000_000_000,
         );
         assert_eq!(o.heading_offset_rad(), Some(learnt));
+    }
+
+    /// A sample whose velocity is held from an earlier one (its message was
+    /// lost, the attitude's came) keeps the predicted velocity; a new
+    /// velocity replaces it.
+    #[test]
+    fn a_held_telemetry_velocity_is_not_taken_again() {
+        let mut o = Observer::new(DynamicsParams::default());
+        o.update_telemetry(&Telemetry::measured_at(0));
+        let forward = PilotCommand {
+            pitch_pct: 50,
+            flag: 1,
+            ..PilotCommand::HOVER
+        };
+        for _ in 0..12 {
+            o.predict(forward, 1.0 / 30.0);
+        }
+        let predicted_m_s = o.estimate().velocity_m_s;
+        assert!(predicted_m_s[0] > 0.2, "{predicted_m_s:?}");
+        // The attitude is new, the velocity (still 0) is the one from t = 0.
+        o.update_telemetry(&Telemetry {
+            t_ns: 400_000_000,
+            attitude_t_ns: 400_000_000,
+            ..Telemetry::measured_at(0)
+        });
+        assert_eq!(o.estimate().velocity_m_s, predicted_m_s);
+        o.update_telemetry(&Telemetry {
+            velocity_world_m_s: [0.8, 0.0, 0.0],
+            ..Telemetry::measured_at(600_000_000)
+        });
+        assert_eq!(o.estimate().velocity_m_s, [0.8_f32 as f64, 0.0, 0.0]);
     }
 }

@@ -407,7 +407,6 @@ impl Dynamics {
     pub fn telemetry(&self, t_ns: u64) -> Telemetry {
         let s = &self.state;
         Telemetry {
-            t_ns,
             flying_state: s.flying_state,
             roll_rad: s.tilt_right_rad as f32,
             // Telemetry pitch is + nose up; a forward tilt is nose down.
@@ -418,6 +417,7 @@ impl Dynamics {
             // The camera is the drone's (`SimDrone`), not the airframe's.
             camera_tilt_deg: 0.0,
             battery_pct: s.battery_pct.ceil().clamp(0.0, 100.0) as u8,
+            ..Telemetry::measured_at(t_ns)
         }
     }
 }

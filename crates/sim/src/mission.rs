@@ -362,7 +362,15 @@ pub fn run_mission_with(
         {
             let mut message = TelemetryMsg::from(telemetry);
             let delay_ns = Tick::at_index(timing.telemetry_delay_ticks).t_ns;
-            message.t_ns = message.t_ns.saturating_add(delay_ns);
+            // Each field arrives with the sample (the Bebop stamps on arrival).
+            for t_ns in [
+                &mut message.t_ns,
+                &mut message.attitude_t_ns,
+                &mut message.velocity_t_ns,
+                &mut message.altitude_t_ns,
+            ] {
+                *t_ns = t_ns.saturating_add(delay_ns);
+            }
             telemetry_in_flight.push_back((index + timing.telemetry_delay_ticks, message));
         }
         while let Some(&(due, message)) = telemetry_in_flight.front()

@@ -47,10 +47,14 @@ const DEAD_RECKONING_FRESH_S: f64 = 0.4;
 const INITIAL_POSITION_VAR_M2: f64 = 100.0;
 const INITIAL_VELOCITY_VAR_M2_S2: f64 = 4.0;
 
-/// Noise figures of the filter (all standard deviations).
+/// Noise figures of the filter (all standard deviations), and the one
+/// airframe figure its prediction needs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FusionNoise {
     pub accel_noise_m_s2: f64,
+    /// The airframe's linear drag, 1/s: while the telemetry's attitude is
+    /// fresh the horizontal acceleration is `g·tan(tilt) − drag·v`.
+    pub drag_per_s: f64,
     pub yaw_offset_noise_rad_s: f64,
     pub telemetry_velocity_sigma_m_s: f64,
     pub telemetry_altitude_sigma_m: f64,
@@ -62,9 +66,16 @@ pub struct FusionNoise {
 }
 
 /// One telemetry sample as the filter uses it (already checked finite).
+/// Its attitude, velocity and altitude each carry the time they arrived
+/// (the Bebop sends them apart, and loss holds one while another is new):
+/// the filter takes each only when its time has moved on.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TelemetrySample {
+    /// When the newest field arrived.
     pub t_ns: u64,
+    pub attitude_t_ns: u64,
+    pub velocity_t_ns: u64,
+    pub altitude_t_ns: u64,
     pub roll_rad: f64,
     pub pitch_rad: f64,
     pub yaw_rad: f64,
@@ -202,12 +213,13 @@ impl FusionFilter {
             let world_velocity_m_s = self.world_from_heading() * sample.velocity_m_s;
             // Samples come every 0.2 s; one older than two of those (lost
             // ones) may be a manoeuvre behind: its age beyond that counts.
-            let stale_s = (from_ns.saturating_sub(sample.t_ns) as f64 / NS_PER_S + 0.5 * dt
+            let stale_s = (from_ns.saturating_sub(sample.velocity_t_ns) as f64 / NS_PER_S
+                + 0.5 * dt
                 - DEAD_RECKONING_FRESH_S)
                 .clamp(0.0, 1.0);
             let d = &mut self.dead_reckoning;
             d.velocity_m_s = world_velocity_m_s;
-            d.sample_age_s = t_ns.saturating_sub(sample.t_ns) as f64 / NS_PER_S;
+            d.sample_age_s = t_ns.saturating_sub(sample.velocity_t_ns) as f64 / NS_PER_S;
             d.displacement_m += world_velocity_m_s * dt;
             d.sigma_m += (self.noise.telemetry_velocity_sigma_m_s
                 + self.noise.accel_noise_m_s2 * stale_s)
@@ -217,7 +229,22 @@ impl FusionFilter {
         for i in 0..3 {
             f[(i, i + 3)] = dt;
         }
-        self.x = f * self.x;
+        let mut input = State::zeros();
+        if let Some(accel_m_s2) = self.tilt_acceleration_m_s2(from_ns) {
+            // Exact over dt for v̇ = a − k·v (a held): the attitude says where
+            // the drone accelerates between velocity samples, which the
+            // Bebop sends at 5 Hz and a lossy link thins out.
+            let k = self.noise.drag_per_s;
+            let decay = (-k * dt).exp();
+            let gain_s = (1.0 - decay) / k;
+            for i in 0..2 {
+                f[(i, i + 3)] = gain_s;
+                f[(i + 3, i + 3)] = decay;
+                input[i] = accel_m_s2[i] / k * (dt - gain_s);
+                input[i + 3] = accel_m_s2[i] * gain_s;
+            }
+        }
+        self.x = f * self.x + input;
         // Discrete white-acceleration noise per axis: q·[dt³/3 dt²/2; dt²/2 dt].
         let q_a = self.noise.accel_noise_m_s2.powi(2);
         let mut q = Cov::zeros();
@@ -235,24 +262,49 @@ impl FusionFilter {
     /// its attitude for the output.
     pub fn update_telemetry(&mut self, sample: &TelemetrySample) {
         self.predict(sample.t_ns);
+        let previous = self.telemetry;
+        let is_new = |time: fn(&TelemetrySample) -> u64| {
+            previous.is_none_or(|previous| time(sample) > time(&previous))
+        };
+        let attitude_is_new = is_new(|t| t.attitude_t_ns);
+        let velocity_is_new = is_new(|t| t.velocity_t_ns);
+        let altitude_is_new = is_new(|t| t.altitude_t_ns);
         // δ is the constant offset between the two heading references, so a
         // new telemetry yaw turns ψ with it and leaves δ alone.
-        self.telemetry_yaw_rate_rad_s = match self.telemetry {
-            Some(previous) if sample.t_ns > previous.t_ns => {
-                let dt_s = (sample.t_ns - previous.t_ns) as f64 / NS_PER_S;
-                if dt_s <= MAX_YAW_EXTRAPOLATION_S {
-                    (wrap_angle(sample.yaw_rad - previous.yaw_rad) / dt_s)
-                        .clamp(-MAX_YAW_RATE_RAD_S, MAX_YAW_RATE_RAD_S)
-                } else {
-                    0.0
+        if attitude_is_new {
+            self.telemetry_yaw_rate_rad_s = match previous {
+                Some(previous) => {
+                    let dt_s = (sample.attitude_t_ns - previous.attitude_t_ns) as f64 / NS_PER_S;
+                    if dt_s <= MAX_YAW_EXTRAPOLATION_S {
+                        (wrap_angle(sample.yaw_rad - previous.yaw_rad) / dt_s)
+                            .clamp(-MAX_YAW_RATE_RAD_S, MAX_YAW_RATE_RAD_S)
+                    } else {
+                        0.0
+                    }
                 }
-            }
-            _ => 0.0,
-        };
+                None => 0.0,
+            };
+        }
+        // A held field keeps its own time, so its age stays honest.
         self.telemetry = Some(*sample);
+        if velocity_is_new {
+            self.update_telemetry_velocity(sample);
+        }
+        if altitude_is_new {
+            self.update_telemetry_altitude(sample);
+        }
+    }
+
+    /// The velocity measurement, `sample_age` older than the filter: its
+    /// noise grows by the acceleration noise over that age (the state has
+    /// no acceleration to take it back with).
+    fn update_telemetry_velocity(&mut self, sample: &TelemetrySample) {
+        let age_s = self
+            .t_ns
+            .map_or(0, |t| t.saturating_sub(sample.velocity_t_ns)) as f64
+            / NS_PER_S;
         self.dead_reckoning.velocity_m_s = self.world_from_heading() * sample.velocity_m_s;
-        self.dead_reckoning.sample_age_s =
-            self.t_ns.map_or(0, |t| t.saturating_sub(sample.t_ns)) as f64 / NS_PER_S;
+        self.dead_reckoning.sample_age_s = age_s;
         let (s, c) = self.x[6].sin_cos();
         let (vx, vy) = (self.x[3], self.x[4]);
         // h(x) = R_z(−δ) v
@@ -265,12 +317,25 @@ impl FusionFilter {
         h[(2, 5)] = 1.0;
         h[(0, 6)] = -s * vx + c * vy;
         h[(1, 6)] = -c * vx - s * vy;
-        let r = SMatrix::<f64, 3, 3>::identity() * self.noise.telemetry_velocity_sigma_m_s.powi(2);
+        let r = SMatrix::<f64, 3, 3>::identity()
+            * (self.noise.telemetry_velocity_sigma_m_s.powi(2)
+                + self.noise.accel_noise_m_s2.powi(2) * age_s);
         self.update(sample.velocity_m_s - predicted, &h, &r);
+    }
+
+    /// The altitude measurement, taken back to its own time along the
+    /// filter's vertical velocity: `h(x) = p_z − v_z·age`.
+    fn update_telemetry_altitude(&mut self, sample: &TelemetrySample) {
+        let age_s = self
+            .t_ns
+            .map_or(0, |t| t.saturating_sub(sample.altitude_t_ns)) as f64
+            / NS_PER_S;
         let mut h_alt = SMatrix::<f64, 1, 7>::zeros();
         h_alt[(0, 2)] = 1.0;
+        h_alt[(0, 5)] = -age_s;
         let r_alt = SMatrix::<f64, 1, 1>::new(self.noise.telemetry_altitude_sigma_m.powi(2));
-        let innovation = SVector::<f64, 1>::new(sample.altitude_m - self.x[2]);
+        let innovation =
+            SVector::<f64, 1>::new(sample.altitude_m - (self.x[2] - self.x[5] * age_s));
         self.update(innovation, &h_alt, &r_alt);
     }
 
@@ -418,7 +483,9 @@ impl FusionFilter {
         let sample = self.telemetry?;
         Some(
             self.t_ns
-                .map_or(0.0, |t| t.saturating_sub(sample.t_ns) as f64 / NS_PER_S)
+                .map_or(0.0, |t| {
+                    t.saturating_sub(sample.attitude_t_ns) as f64 / NS_PER_S
+                })
                 .min(MAX_YAW_EXTRAPOLATION_S),
         )
     }
@@ -441,6 +508,25 @@ impl FusionFilter {
             * (self.noise.telemetry_yaw_rate_sigma_rad_s
                 + 0.5 * self.telemetry_yaw_rate_rad_s.abs());
         self.noise.telemetry_attitude_sigma_rad.powi(2) + turned_sigma_rad.powi(2)
+    }
+
+    /// The horizontal world acceleration the telemetry's attitude (at most
+    /// [`MAX_YAW_EXTRAPOLATION_S`] old at `t_ns`) asks of the airframe, m/s²:
+    /// forward `g·tan(−pitch)`, left `−g·tan(roll)`, turned by the world yaw.
+    /// `None` without a fresh attitude: the model is then constant velocity.
+    /// (δ's effect on it is left out of the Jacobian: at a tilt of 15° a yaw
+    /// error of 0.1 rad moves the acceleration by 0.26 m/s².)
+    fn tilt_acceleration_m_s2(&self, t_ns: u64) -> Option<[f64; 2]> {
+        const GRAVITY_M_S2: f64 = 9.81;
+        let sample = self.telemetry?;
+        let age_s = t_ns.saturating_sub(sample.attitude_t_ns) as f64 / NS_PER_S;
+        if age_s > MAX_YAW_EXTRAPOLATION_S || self.noise.drag_per_s <= 0.0 {
+            return None;
+        }
+        let forward = -GRAVITY_M_S2 * sample.pitch_rad.tan();
+        let left = -GRAVITY_M_S2 * sample.roll_rad.tan();
+        let (s, c) = (self.telemetry_yaw_rad() + self.x[6]).sin_cos();
+        Some([c * forward - s * left, s * forward + c * left])
     }
 
     /// The body's rotation by the telemetry's roll and pitch alone (body →
@@ -586,6 +672,7 @@ mod tests {
 
     const NOISE: FusionNoise = FusionNoise {
         accel_noise_m_s2: 1.0,
+        drag_per_s: 0.6,
         yaw_offset_noise_rad_s: 0.005,
         telemetry_velocity_sigma_m_s: 0.05,
         telemetry_altitude_sigma_m: 0.05,
@@ -721,12 +808,51 @@ mod tests {
     fn telemetry(t_ns: u64, yaw_rad: f64, velocity: [f64; 3], altitude_m: f64) -> TelemetrySample {
         TelemetrySample {
             t_ns,
+            attitude_t_ns: t_ns,
+            velocity_t_ns: t_ns,
+            altitude_t_ns: t_ns,
             roll_rad: 0.0,
             pitch_rad: 0.0,
             yaw_rad,
             velocity_m_s: Vector3::from(velocity),
             altitude_m,
         }
+    }
+
+    /// A sample whose velocity is held from an earlier one (its message was
+    /// lost, the attitude's came) is not a new velocity measurement: the
+    /// velocity follows the new attitude's tilt instead of being pinned to
+    /// the held value, and a new velocity sample is then taken.
+    #[test]
+    fn a_held_velocity_is_not_measured_again_and_the_tilt_drives_the_prediction() {
+        let mut filter = FusionFilter::new(NOISE);
+        filter.update_vision(0, &vision([0.0, 0.0, 1.0], 0.0));
+        filter.update_telemetry(&telemetry(0, 0.0, [0.0; 3], 1.0));
+        let variance_after_sample = filter.covariance_diag(0.0)[0];
+        // Pitched 5° forward (nose down) from 0.2 s; the velocity stays the
+        // one measured at t = 0.
+        let pitch_rad = -5f64.to_radians();
+        for k in 1..=3u64 {
+            let t_ns = k * 200_000_000;
+            filter.update_telemetry(&TelemetrySample {
+                velocity_t_ns: 0,
+                pitch_rad,
+                ..telemetry(t_ns, 0.0, [0.0; 3], 1.0)
+            });
+            assert_eq!(filter.telemetry.map(|t| t.velocity_t_ns), Some(0));
+        }
+        // v̇ = g·tan 5° − 0.6·v from 0.2 s: 0.41 m/s at 0.6 s.
+        let accel = 9.81 * 5f64.to_radians().tan();
+        let expected = accel * (1.0 - (-0.6f64 * 0.4).exp()) / 0.6;
+        let vx = filter.velocity_m_s().x;
+        assert!((vx - expected).abs() < 1e-9, "{vx} against {expected}");
+        assert!(filter.covariance_diag(0.0)[0] > variance_after_sample);
+        // A new velocity sample is measured.
+        filter.update_telemetry(&TelemetrySample {
+            pitch_rad,
+            ..telemetry(800_000_000, 0.0, [0.7, 0.0, 0.0], 1.0)
+        });
+        assert!((filter.velocity_m_s().x - 0.7).abs() < 0.1);
     }
 
     #[test]
@@ -742,7 +868,17 @@ mod tests {
             t_ns = step * 33_333_333;
             let position = world_velocity * (t_ns as f64 / 1e9) + Vector3::new(0.0, 0.0, 1.0);
             if step.is_multiple_of(6) {
-                filter.update_telemetry(&telemetry(t_ns, 0.3, [1.0, 0.0, 0.0], 1.0));
+                // Steady flight: tilted against the drag, k·v along the
+                // velocity, 0.3 rad right of the nose (world yaw 0.8).
+                let (forward, left) = (
+                    NOISE.drag_per_s * (-0.3f64).cos(),
+                    NOISE.drag_per_s * (-0.3f64).sin(),
+                );
+                filter.update_telemetry(&TelemetrySample {
+                    pitch_rad: (-forward / 9.81).atan(),
+                    roll_rad: (-left / 9.81).atan(),
+                    ..telemetry(t_ns, 0.3, [1.0, 0.0, 0.0], 1.0)
+                });
             }
             if step < 30 {
                 filter.update_vision(t_ns, &vision(position.into(), 0.3 + offset));

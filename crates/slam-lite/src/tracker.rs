@@ -83,8 +83,12 @@ const NS_PER_MS: u64 = 1_000_000;
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PoseTrackerConfig {
-    /// White acceleration noise of the constant-velocity model, m/s².
+    /// White acceleration noise of the motion model, m/s²: what the
+    /// telemetry's attitude does not explain (constant velocity without it).
     pub accel_noise_m_s2: f64,
+    /// The airframe's linear drag, 1/s (`ControlConfig`'s `k_drag_per_s`):
+    /// with the attitude it gives the acceleration between velocity samples.
+    pub drag_per_s: f64,
     /// Random walk of the telemetry-to-world yaw offset, rad/√s.
     pub yaw_offset_noise_rad_s: f64,
     pub telemetry_velocity_sigma_m_s: f64,
@@ -158,7 +162,8 @@ pub struct PoseTrackerConfig {
 impl Default for PoseTrackerConfig {
     fn default() -> Self {
         PoseTrackerConfig {
-            accel_noise_m_s2: 2.0,
+            accel_noise_m_s2: 1.0,
+            drag_per_s: 0.6,
             yaw_offset_noise_rad_s: 0.005,
             telemetry_velocity_sigma_m_s: 0.1,
             telemetry_altitude_sigma_m: 0.1,
@@ -192,6 +197,7 @@ impl PoseTrackerConfig {
     pub fn validate(&self) -> Result<(), SlamError> {
         let positive = [
             ("accel_noise_m_s2", self.accel_noise_m_s2),
+            ("drag_per_s", self.drag_per_s),
             ("yaw_offset_noise_rad_s", self.yaw_offset_noise_rad_s),
             (
                 "telemetry_velocity_sigma_m_s",
@@ -442,6 +448,7 @@ impl PoseTracker {
         let vo = VisualOdometry::new(config.vo, camera)?;
         let filter = FusionFilter::new(FusionNoise {
             accel_noise_m_s2: config.accel_noise_m_s2,
+            drag_per_s: config.drag_per_s,
             yaw_offset_noise_rad_s: config.yaw_offset_noise_rad_s,
             telemetry_velocity_sigma_m_s: config.telemetry_velocity_sigma_m_s,
             telemetry_altitude_sigma_m: config.telemetry_altitude_sigma_m,
@@ -496,6 +503,11 @@ impl PoseTracker {
         let [vx, vy, vz] = telemetry.velocity_world_m_s.map(f64::from);
         let sample = TelemetrySample {
             t_ns: telemetry.t_ns,
+            // A field's time is at most the sample's (the link's promise;
+            // a sender that breaks it must not move a field ahead).
+            attitude_t_ns: telemetry.attitude_t_ns.min(telemetry.t_ns),
+            velocity_t_ns: telemetry.velocity_t_ns.min(telemetry.t_ns),
+            altitude_t_ns: telemetry.altitude_t_ns.min(telemetry.t_ns),
             roll_rad: f64::from(telemetry.roll_rad),
             pitch_rad: f64::from(telemetry.pitch_rad),
             yaw_rad: f64::from(telemetry.yaw_rad),
@@ -1120,10 +1132,9 @@ mod tests {
 
     fn hover_telemetry(t_ns: u64, altitude_m: f32) -> TelemetryMsg {
         TelemetryMsg {
-            t_ns,
             altitude_m,
             flying_state: 2,
-            ..Default::default()
+            ..TelemetryMsg::measured_at(t_ns)
         }
     }
 
@@ -1262,7 +1273,11 @@ mod tests {
             let error_m = (predicted.world_from_body.translation.vector
                 - truth_body.translation.vector)
                 .norm();
-            assert!(error_m < 0.05, "prediction {k}: {error_m}");
+            // The body is pitched 40° to see the floor, which a flying drone
+            // could not hold still: the motion model reads that tilt as
+            // acceleration, which each zero-velocity sample takes back, and
+            // the predictions drift by about 5 mm per sample.
+            assert!(error_m < 0.08, "prediction {k}: {error_m}");
             last = predicted;
         }
         assert_eq!(last.state, TrackingState::Degraded);
@@ -1595,14 +1610,13 @@ mod path_tests {
             / (FRAME_NS as f64 / 1e9);
         let (roll, pitch, yaw) = world_from_body.rotation.euler_angles();
         TelemetryMsg {
-            t_ns,
             roll_rad: roll as f32,
             pitch_rad: -pitch as f32,
             yaw_rad: yaw as f32,
             velocity_world_m_s: [velocity.x as f32, velocity.y as f32, velocity.z as f32],
             altitude_m: world_from_body.translation.z as f32,
             flying_state: 3,
-            ..Default::default()
+            ..TelemetryMsg::measured_at(t_ns)
         }
     }
 
@@ -1853,13 +1867,12 @@ mod path_tests {
             for (kind, dt, angle, speed) in steps {
                 t_ns += dt;
                 let telemetry = TelemetryMsg {
-                    t_ns,
                     roll_rad: angle / 10.0,
                     pitch_rad: -angle / 10.0,
                     yaw_rad: angle,
                     velocity_world_m_s: [speed, -speed, speed / 4.0],
                     altitude_m: speed.abs(),
-                    ..Default::default()
+                    ..TelemetryMsg::measured_at(t_ns)
                 };
                 tracker.push_telemetry(&telemetry).unwrap();
                 let image = match kind {
