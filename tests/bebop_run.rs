@@ -17,9 +17,7 @@
 //! VO's damage mask, 5 of 5 pairs, both flights each; in the next two
 //! sessions, clean 6 of 6 and lossy 2 of 6 at the first flight, 6 of 6 by
 //! the second; over all of that day's lossy flights, 12 of 23. One lossy flight in CI left the fence by 0.23 m (fixed:
-//! docs/control.md §2.4, docs/slam-lite.md), and a later one by 0.135 m: a
-//! telemetry field held under loss was measured again as new (fixed: each
-//! field carries its own time, docs/slam-lite.md).
+//! docs/control.md §2.4, docs/slam-lite.md).
 //!
 //! Every flight also checks the daemon's pose against the truth: the test
 //! subscribes to the daemon's pose topic on its iceoryx2 bus and, while the
@@ -934,9 +932,9 @@ fn slam_pose_follows_the_camera_tilt_the_drone_reports() {
             tilt_rad: tilt_deg.to_radians(),
         };
         let image = rendered(&scene, &pose, t_ns);
-        let used_before = tracker.marker_counts().used_pose + tracker.marker_counts().used_landmark;
+        let used_before = tracker.counts().used_pose + tracker.counts().used_landmark;
         let tracked = tracker.track(t_ns, image.mat()).unwrap();
-        let counts = tracker.marker_counts();
+        let counts = tracker.counts();
         if counts.used_pose + counts.used_landmark > used_before {
             measured_frames += 1;
         }
@@ -949,7 +947,7 @@ fn slam_pose_follows_the_camera_tilt_the_drone_reports() {
             worst_error_m = worst_error_m.max(error_m);
         }
     }
-    let counts = tracker.marker_counts();
+    let counts = tracker.counts();
     println!("tilting camera: {counts:?}, worst error {worst_error_m:.3} m");
     // Each change costs the frames within 100 ms of it (one or two at 15 Hz).
     assert!(counts.frames_tilting >= 5, "{counts:?}");

@@ -124,11 +124,11 @@ fn track_lossy(path: &[TrueState], loss: f64, seed: u64) -> Vec<Compared> {
             let image =
                 skyframe_perception::Frame::from_bgr(frame.width_px, frame.height_px, &frame.bgr)
                     .unwrap();
-            let before = tracker.marker_counts();
+            let before = tracker.counts();
             let tracked = tracker
                 .track_damaged(frame.t_ns, image.mat(), &frame.damaged_mbs)
                 .unwrap();
-            let after = tracker.marker_counts();
+            let after = tracker.counts();
             let t_s = tracked.t_ns as f64 / 1e9;
             let (truth_m, truth_yaw_rad) = truth_at(t_s);
             let position_m = tracked.translation_m();

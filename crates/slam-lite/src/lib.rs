@@ -31,6 +31,6 @@ pub use marker::{ArucoDictionary, MarkerConfig, MarkerFix, MarkerLocator, read_i
 pub use nalgebra;
 pub use skyframe_msgs::TrackingState;
 pub use tracker::{
-    MAX_QUEUED_TELEMETRY, MarkerCounts, PoseSource, PoseTracker, PoseTrackerConfig, TrackedPose,
+    MAX_QUEUED_TELEMETRY, PoseSource, PoseTracker, PoseTrackerConfig, TrackedPose, TrackerCounts,
 };
 pub use vo::{DetectedFrame, VisualOdometry, VoConfig, VoOutput, VoQuality};

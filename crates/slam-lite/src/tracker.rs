@@ -361,10 +361,11 @@ enum MarkerUse {
     Inconsistent,
 }
 
-/// What became of the marker detections since the tracker was made, for
-/// the post-flight log: every detection lands in exactly one count.
+/// What became of the frames, the marker detections and VO's motion
+/// checks since the tracker was made, for the post-flight log: every marker
+/// detection lands in exactly one of its counts.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct MarkerCounts {
+pub struct TrackerCounts {
     /// Frames given to `track`, those searched for markers, and those not
     /// used because the camera tilted about when they were taken.
     pub frames: u64,
@@ -381,8 +382,7 @@ pub struct MarkerCounts {
     /// Detections fused as a full pose, and as a landmark.
     pub used_pose: u64,
     pub used_landmark: u64,
-    /// VO poses whose motion disagreed with the telemetry's dead reckoning
-    /// (not a marker count: the tracker's one tally of refusals).
+    /// VO poses whose motion disagreed with the telemetry's dead reckoning.
     pub vo_rejected_motion: u64,
 }
 
@@ -403,12 +403,17 @@ pub struct PoseTracker {
     /// previous body position (None right after an anchoring or a reset).
     vo_path_m: f64,
     last_vo_position_m: Option<Vector3<f64>>,
+    /// The position sigma of what VO's map stands on, m: the filter's right
+    /// after the marker anchored it, or the filter's pose a new map was
+    /// built from. Every pose of that map carries it: its error is the
+    /// anchor's, not new information.
+    vo_anchor_sigma_m: f64,
     vo_rejections_in_row: u32,
     /// Where VO's motion is checked from: its body position when its map
     /// began or the marker last anchored it, and the telemetry's dead
     /// reckoning then (see [`PoseTracker::vo_motion_agrees`]).
     vo_motion_from: Option<(Vector3<f64>, DeadReckoning)>,
-    marker_counts: MarkerCounts,
+    counts: TrackerCounts,
     /// The camera model's tilt: the mount's, with the gimbal at 0.
     mount_tilt_down_deg: f64,
     /// The reported gimbal tilt's changes, (t_ns, degrees + up), in time
@@ -466,10 +471,11 @@ impl PoseTracker {
             frames_since_marker_search: 0,
             last_vo_good: false,
             vo_path_m: 0.0,
+            vo_anchor_sigma_m: 0.0,
             last_vo_position_m: None,
             vo_rejections_in_row: 0,
             vo_motion_from: None,
-            marker_counts: MarkerCounts::default(),
+            counts: TrackerCounts::default(),
             mount_tilt_down_deg: camera.tilt_down_deg,
             camera_tilt_changes: VecDeque::new(),
         })
@@ -559,9 +565,9 @@ impl PoseTracker {
         })
     }
 
-    /// What became of the marker detections so far.
-    pub fn marker_counts(&self) -> MarkerCounts {
-        self.marker_counts
+    /// What became of the frames, marker detections and VO motion checks so far.
+    pub fn counts(&self) -> TrackerCounts {
+        self.counts
     }
 
     /// [`Self::push_telemetry`] for the link's value type.
@@ -589,12 +595,12 @@ impl PoseTracker {
         damaged_mbs: &DamagedMacroblocks,
     ) -> Result<TrackedPose, SlamError> {
         let gray = to_gray(image)?;
-        self.marker_counts.frames += 1;
+        self.counts.frames += 1;
         // The camera may be tilted (a servo, an operator): fixes and VO
         // poses need the tilt the picture was taken with. Near a change that is not known,
         // and the frame gives no measurement.
         if self.camera_tilting_near(t_ns) {
-            self.marker_counts.frames_tilting += 1;
+            self.counts.frames_tilting += 1;
             return Ok(self.predict_pose(t_ns));
         }
         let tilt_down_deg = self.mount_tilt_down_deg - self.camera_tilt_at(t_ns);
@@ -608,10 +614,10 @@ impl PoseTracker {
             || self.frames_since_marker_search >= self.config.marker_search_interval_frames;
         let fixes = if search {
             self.frames_since_marker_search = 0;
-            self.marker_counts.searched_frames += 1;
+            self.counts.searched_frames += 1;
             let mut fixes = self.locator.locate_all(&gray)?;
             let min_view_cos = self.config.marker_max_view_angle_deg.to_radians().cos();
-            let counts = &mut self.marker_counts;
+            let counts = &mut self.counts;
             fixes.retain(|fix| {
                 let usable_geometry = fix.reprojection_rms_px
                     <= self.config.marker_max_reprojection_px
@@ -650,14 +656,14 @@ impl PoseTracker {
         let mut landmark_used = false;
         for fix in &fixes {
             match self.apply_marker_fix(t_ns, fix) {
-                MarkerUse::Inconsistent => self.marker_counts.rejected_attitude += 1,
-                MarkerUse::Refused => self.marker_counts.rejected_gate += 1,
+                MarkerUse::Inconsistent => self.counts.rejected_attitude += 1,
+                MarkerUse::Refused => self.counts.rejected_gate += 1,
                 MarkerUse::Pose => {
-                    self.marker_counts.used_pose += 1;
+                    self.counts.used_pose += 1;
                     pose_anchor = pose_anchor.or(Some(fix.world_from_camera));
                 }
                 MarkerUse::Landmark => {
-                    self.marker_counts.used_landmark += 1;
+                    self.counts.used_landmark += 1;
                     landmark_used = true;
                 }
             }
@@ -683,6 +689,7 @@ impl PoseTracker {
             source = PoseSource::Marker;
             // The marker re-anchored VO's map: its drift starts again.
             self.vo_path_m = 0.0;
+            self.vo_anchor_sigma_m = self.filter.position_sigma_m();
             self.last_vo_position_m = vo
                 .world_from_camera
                 .map(|w| (w * body_from_camera.inverse()).translation.vector);
@@ -704,14 +711,21 @@ impl PoseTracker {
             } else {
                 4.0
             };
-            let position_sigma_m = scale * self.config.vo_position_sigma_m + drift_m;
             self.filter.predict(t_ns);
             if !vo_was_tracking || self.vo_motion_from.is_none() {
-                // A new map: its motion is checked from here.
+                // A new map: its motion is checked from here, and it stands
+                // on the filter's pose, as uncertain as that is.
                 self.vo_motion_from = Some((position_m, self.filter.dead_reckoning()));
+                self.vo_anchor_sigma_m = self.filter.position_sigma_m();
             }
+            // Without the anchor's sigma a map built from a dead-reckoned
+            // pose 0.4 m off at sigma 0.25 m shrank the sigma to 0.15 m and
+            // held the error: 7.6 sigmas on the emulator at 20 % loss.
+            let anchor_m = self.vo_anchor_sigma_m;
+            let position_sigma_m =
+                (scale * self.config.vo_position_sigma_m + drift_m).hypot(anchor_m);
             let update = if !self.vo_motion_agrees(&position_m) {
-                self.marker_counts.vo_rejected_motion += 1;
+                self.counts.vo_rejected_motion += 1;
                 VisionUpdate {
                     nis: f64::INFINITY,
                     applied: false,
@@ -740,7 +754,8 @@ impl PoseTracker {
                 self.vo_path_m = path_m;
                 self.last_vo_position_m = Some(position_m);
                 self.vo_rejections_in_row = 0;
-                self.filter.floor_position_variance(drift_m * drift_m);
+                self.filter
+                    .floor_position_variance(drift_m * drift_m + anchor_m * anchor_m);
                 if vo.quality == VoQuality::Good {
                     self.last_good_fix_ns = Some(t_ns);
                 } else {
@@ -1749,7 +1764,7 @@ mod path_tests {
             }
             let error_m =
                 (pose.world_from_body.translation.vector - truth.translation.vector).norm();
-            last = Some((error_m, pose, tracker.marker_counts().vo_rejected_motion));
+            last = Some((error_m, pose, tracker.counts().vo_rejected_motion));
         }
         let (error_m, pose, motion_refusals) = last.unwrap();
         let sigma_m = pose.covariance_diag[..3]
@@ -1774,6 +1789,67 @@ mod path_tests {
             "error {error_m} m at sigma {sigma_m} m"
         );
         assert!(error_m < 0.3, "{error_m}");
+    }
+
+    /// The picture goes blank for a second while the drone flies on past
+    /// the marker's reach (VO loses its map, the filter dead-reckons), then
+    /// comes back: VO builds a new map on the dead-reckoned pose, and that
+    /// map's poses keep the sigma the pose had, never shrinking it below
+    /// (they measure the map, not where it stands in the world).
+    #[test]
+    fn a_vo_map_built_on_a_dead_reckoned_pose_keeps_that_pose_s_sigma() {
+        let (camera, scene, mut tracker, mut rng) = path_setup();
+        let body_from_camera = camera.body_from_camera();
+        let blank_image = blank(&camera);
+        let (flown_steps, blank_steps, after_steps) = (40, 60, 60);
+        let step_m = 0.03;
+        let mut previous_truth = path_pose(0.0);
+        let sigma = |pose: &TrackedPose| {
+            pose.covariance_diag[..3]
+                .iter()
+                .fold(0.0_f64, |a, &v| a.max(v))
+                .sqrt()
+        };
+        let mut last_dead_reckoned_sigma_m = None;
+        let (mut new_map_poses, mut lowest_new_map_sigma_m) = (0, f64::INFINITY);
+        for frame in 0..flown_steps + blank_steps + after_steps {
+            let t_ns = frame as u64 * FRAME_NS;
+            let world_from_camera = path_pose(f64::from(frame) * step_m);
+            let truth = world_from_camera * body_from_camera.inverse();
+            if frame % 6 == 0 {
+                let msg = path_telemetry(t_ns, &world_from_camera, &previous_truth, &truth);
+                tracker.push_telemetry(&msg).unwrap();
+            }
+            previous_truth = world_from_camera;
+            let blanked = (flown_steps..flown_steps + blank_steps).contains(&frame);
+            let image = if blanked {
+                blank_image.clone()
+            } else {
+                scene
+                    .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
+                    .unwrap()
+            };
+            let pose = tracker.track(t_ns, &image).unwrap();
+            if blanked {
+                last_dead_reckoned_sigma_m = Some(sigma(&pose));
+            } else if frame >= flown_steps + blank_steps
+                && pose.source == PoseSource::VisualOdometry
+            {
+                new_map_poses += 1;
+                lowest_new_map_sigma_m = lowest_new_map_sigma_m.min(sigma(&pose));
+            }
+        }
+        let dead_reckoned_m = last_dead_reckoned_sigma_m.unwrap();
+        eprintln!(
+            "sigma {dead_reckoned_m:.3} m after the blank; {new_map_poses} poses of the new map, \
+             lowest sigma {lowest_new_map_sigma_m:.3} m"
+        );
+        assert!(new_map_poses >= 10, "{new_map_poses}");
+        assert!(dead_reckoned_m > 0.1, "{dead_reckoned_m}");
+        assert!(
+            lowest_new_map_sigma_m >= dead_reckoned_m,
+            "the new map shrank the sigma from {dead_reckoned_m} to {lowest_new_map_sigma_m}"
+        );
     }
 
     /// With `marker_search_interval_frames = 3` and VO good, the marker

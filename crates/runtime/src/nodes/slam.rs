@@ -83,7 +83,7 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
             let mut slot = lock(shared);
             loop {
                 if slot.stop {
-                    let c = tracker.marker_counts();
+                    let c = tracker.counts();
                     tracing::info!(
                         "slam: closing: {} frames tracked ({} searched for markers, {} not used: \
                          the camera tilted then); marker \
