@@ -17,7 +17,11 @@
 //! VO's damage mask, 5 of 5 pairs, both flights each; in the next two
 //! sessions, clean 6 of 6 and lossy 2 of 6 at the first flight, 6 of 6 by
 //! the second; over all of that day's lossy flights, 12 of 23. One lossy flight in CI left the fence by 0.23 m (fixed:
-//! docs/control.md §2.4, docs/slam-lite.md).
+//! docs/control.md §2.4, docs/slam-lite.md), and a later one by 0.135 m: a
+//! telemetry field held under loss was measured again as new (fixed: each
+//! field carries its own time, docs/slam-lite.md). After that fix 6 of 11
+//! lossy flights completed, and 4 of 4 after the VO anchor's sigma
+//! (docs/slam-lite.md); none left the fence.
 //!
 //! Every flight also checks the daemon's pose against the truth: the test
 //! subscribes to the daemon's pose topic on its iceoryx2 bus and, while the
@@ -598,10 +602,13 @@ fn fly_reported(name: &str, faults: Faults) -> Flight {
 }
 
 /// Flights a mission's completion may take in the photo-mission test: a
-/// lossy flight completes it about half the time (12 of 23 on 2026-12-22,
+/// lossy flight completed it about half the time (12 of 23 on 2026-12-22,
 /// 3 of 7 after the slower speed schedule; the others landed safely on a
 /// lost pose), so three flights would all miss 10–19 % of the time, seven
 /// 1–2 %. Every clean flight on record that day completed it (18 of 18).
+/// After the telemetry's per-field times (a later session that day) 6 of 11
+/// lossy flights completed, and 4 of 4 after the VO anchor's sigma: seven
+/// is kept until more flights say otherwise.
 const MISSION_FLIGHTS: usize = 7;
 
 /// Issue #5's whole-system test: the whole photo mission over the protocol
