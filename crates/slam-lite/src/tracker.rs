@@ -1128,6 +1128,14 @@ mod tests {
         .unwrap()
     }
 
+    /// A pose's position sigma, its largest axis, m.
+    pub(super) fn position_sigma_m(pose: &TrackedPose) -> f64 {
+        pose.covariance_diag[..3]
+            .iter()
+            .fold(0.0_f64, |a, &v| a.max(v))
+            .sqrt()
+    }
+
     pub(super) fn bgr(gray: &Mat) -> Mat {
         let mut out = Mat::default();
         imgproc::cvt_color(gray, &mut out, imgproc::COLOR_GRAY2BGR, 0).unwrap();
@@ -1225,10 +1233,7 @@ mod tests {
             let pose = step(&mut tracker, &blank);
             assert_eq!(pose.source, PoseSource::Prediction);
             let age_ms = (pose.t_ns - (blank_start_ns - FRAME_NS)) / NS_PER_MS;
-            let sigma_m = pose.covariance_diag[..3]
-                .iter()
-                .fold(0.0_f64, |a, &v| a.max(v))
-                .sqrt();
+            let sigma_m = position_sigma_m(&pose);
             let expected = if sigma_m > config.lost_sigma_m || age_ms > config.lost_after_ms {
                 TrackingState::Lost
             } else if age_ms > config.degraded_after_ms || sigma_m > config.tracking_sigma_m {
@@ -1582,7 +1587,7 @@ mod tests {
 
 #[cfg(test)]
 mod path_tests {
-    use super::tests::{bgr, blank};
+    use super::tests::{bgr, blank, position_sigma_m};
     use super::*;
     use crate::synthetic::{RoomScene, look_at};
     use crate::vo::tests::path_pose;
@@ -1767,10 +1772,7 @@ mod path_tests {
             last = Some((error_m, pose, tracker.counts().vo_rejected_motion));
         }
         let (error_m, pose, motion_refusals) = last.unwrap();
-        let sigma_m = pose.covariance_diag[..3]
-            .iter()
-            .fold(0.0_f64, |a, &v| a.max(v))
-            .sqrt();
+        let sigma_m = position_sigma_m(&pose);
         eprintln!(
             "{vo_before} VO poses before the freeze; frozen: {used_frozen} used, \
              {refused_frozen} refused ({motion_refusals} on their motion); after {:.2} m frozen: \
@@ -1804,12 +1806,6 @@ mod path_tests {
         let (flown_steps, blank_steps, after_steps) = (40, 60, 60);
         let step_m = 0.03;
         let mut previous_truth = path_pose(0.0);
-        let sigma = |pose: &TrackedPose| {
-            pose.covariance_diag[..3]
-                .iter()
-                .fold(0.0_f64, |a, &v| a.max(v))
-                .sqrt()
-        };
         let mut last_dead_reckoned_sigma_m = None;
         let (mut new_map_poses, mut lowest_new_map_sigma_m) = (0, f64::INFINITY);
         for frame in 0..flown_steps + blank_steps + after_steps {
@@ -1831,12 +1827,12 @@ mod path_tests {
             };
             let pose = tracker.track(t_ns, &image).unwrap();
             if blanked {
-                last_dead_reckoned_sigma_m = Some(sigma(&pose));
+                last_dead_reckoned_sigma_m = Some(position_sigma_m(&pose));
             } else if frame >= flown_steps + blank_steps
                 && pose.source == PoseSource::VisualOdometry
             {
                 new_map_poses += 1;
-                lowest_new_map_sigma_m = lowest_new_map_sigma_m.min(sigma(&pose));
+                lowest_new_map_sigma_m = lowest_new_map_sigma_m.min(position_sigma_m(&pose));
             }
         }
         let dead_reckoned_m = last_dead_reckoned_sigma_m.unwrap();
