@@ -16,8 +16,14 @@
 //! pitch are not estimated: they come from the newest telemetry, or from the
 //! newest vision pose while no telemetry has arrived.
 //!
-//! Process model: constant velocity driven by white acceleration noise of
-//! spectral density `accel_noise_m_s2²`, δ a random walk. Beside the state,
+//! Telemetry fields carry their own times; each is measured only when its
+//! time has moved on (a field held from an earlier sample is not new).
+//!
+//! Process model: horizontally, while the telemetry attitude is fresh, the
+//! acceleration its tilt asks for minus the airframe's drag
+//! (`g·tan(tilt) − drag_per_s·v`); otherwise, and vertically, constant
+//! velocity; white acceleration noise of spectral density
+//! `accel_noise_m_s2²` on top, δ a random walk. Beside the state,
 //! the filter integrates the telemetry's own velocity ([`DeadReckoning`]),
 //! which no vision measurement moves, for the tracker to check VO's motion
 //! against.

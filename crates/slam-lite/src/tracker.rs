@@ -36,8 +36,9 @@
 //! the telemetry's dead reckoning ([`crate::fusion::DeadReckoning`]), is rejected
 //! (after `vo_max_rejections` in a row VO rebuilds its map from the
 //! filter's pose); an accepted one counts its drift, `vo_drift_fraction` of
-//! the path since the marker anchored it, in its noise and as a floor under
-//! the filter's position sigma. Between fixes the filter dead-reckons on the
+//! the path since the marker anchored it, and the sigma of what its map
+//! stands on (the filter's after that marker fix, or the pose a new map was
+//! built on), in its noise and as a floor under the filter's position sigma. Between fixes the filter dead-reckons on the
 //! telemetry velocity and its covariance grows; [`PoseTracker::predict_pose`]
 //! gives that pose when no frame comes. State, the worse of two rules:
 //! `Tracking` while the position sigma is at most `tracking_sigma_m` and a
