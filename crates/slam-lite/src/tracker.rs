@@ -1617,6 +1617,33 @@ mod path_tests {
         (camera, scene, tracker, rng)
     }
 
+    /// Frame `frame` of a path test, at arclength `s_m`: its time, the
+    /// camera's and the body's true poses; the true path's telemetry is
+    /// pushed on every sixth frame (5 Hz). `previous_world_from_camera` is
+    /// the camera's pose a frame before, and becomes this one's.
+    fn path_frame(
+        tracker: &mut PoseTracker,
+        camera: &CameraModel,
+        frame: u64,
+        s_m: f64,
+        previous_world_from_camera: &mut Isometry3<f64>,
+    ) -> (u64, Isometry3<f64>, Isometry3<f64>) {
+        let t_ns = frame * FRAME_NS;
+        let world_from_camera = path_pose(s_m);
+        let world_from_body = world_from_camera * camera.body_from_camera().inverse();
+        if frame.is_multiple_of(6) {
+            let msg = path_telemetry(
+                t_ns,
+                &world_from_camera,
+                previous_world_from_camera,
+                &world_from_body,
+            );
+            tracker.push_telemetry(&msg).unwrap();
+        }
+        *previous_world_from_camera = world_from_camera;
+        (t_ns, world_from_camera, world_from_body)
+    }
+
     /// Telemetry of the true path at `t_ns`: the world velocity from the
     /// camera's last frame step (heading frame = world frame here), the
     /// body's height and attitude.
@@ -1663,15 +1690,13 @@ mod path_tests {
             .translation
             .vector;
         for (frame, &s_m) in arclength.iter().enumerate() {
-            let t_ns = frame as u64 * FRAME_NS;
-            let world_from_camera = path_pose(s_m);
-            let truth = world_from_camera * body_from_camera.inverse();
-            if frame % 6 == 0 {
-                // 5 Hz telemetry.
-                let msg = path_telemetry(t_ns, &world_from_camera, &previous_truth, &truth);
-                tracker.push_telemetry(&msg).unwrap();
-            }
-            previous_truth = world_from_camera;
+            let (t_ns, world_from_camera, truth) = path_frame(
+                &mut tracker,
+                &camera,
+                frame as u64,
+                s_m,
+                &mut previous_truth,
+            );
             let image = scene
                 .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
                 .unwrap();
@@ -1730,7 +1755,6 @@ mod path_tests {
     #[test]
     fn a_vo_map_that_holds_still_while_the_telemetry_flies_is_refused() {
         let (camera, scene, mut tracker, mut rng) = path_setup();
-        let body_from_camera = camera.body_from_camera();
         // 0.05 m per frame (1.5 m/s) along the path: out (VO takes over
         // from the marker), then on with the picture frozen.
         let flown_steps = 50;
@@ -1741,14 +1765,13 @@ mod path_tests {
         let (mut vo_before, mut refused_frozen, mut used_frozen) = (0, 0, 0);
         let mut last = None;
         for frame in 0..flown_steps + frozen_steps {
-            let t_ns = frame as u64 * FRAME_NS;
-            let world_from_camera = path_pose(f64::from(frame) * step_m);
-            let truth = world_from_camera * body_from_camera.inverse();
-            if frame % 6 == 0 {
-                let msg = path_telemetry(t_ns, &world_from_camera, &previous_truth, &truth);
-                tracker.push_telemetry(&msg).unwrap();
-            }
-            previous_truth = world_from_camera;
+            let (t_ns, world_from_camera, truth) = path_frame(
+                &mut tracker,
+                &camera,
+                frame as u64,
+                f64::from(frame) * step_m,
+                &mut previous_truth,
+            );
             let image = if frame < flown_steps {
                 let image = scene
                     .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
@@ -1802,7 +1825,6 @@ mod path_tests {
     #[test]
     fn a_vo_map_built_on_a_dead_reckoned_pose_keeps_that_pose_s_sigma() {
         let (camera, scene, mut tracker, mut rng) = path_setup();
-        let body_from_camera = camera.body_from_camera();
         let blank_image = blank(&camera);
         let (flown_steps, blank_steps, after_steps) = (40, 60, 60);
         let step_m = 0.03;
@@ -1810,14 +1832,13 @@ mod path_tests {
         let mut last_dead_reckoned_sigma_m = None;
         let (mut new_map_poses, mut lowest_new_map_sigma_m) = (0, f64::INFINITY);
         for frame in 0..flown_steps + blank_steps + after_steps {
-            let t_ns = frame as u64 * FRAME_NS;
-            let world_from_camera = path_pose(f64::from(frame) * step_m);
-            let truth = world_from_camera * body_from_camera.inverse();
-            if frame % 6 == 0 {
-                let msg = path_telemetry(t_ns, &world_from_camera, &previous_truth, &truth);
-                tracker.push_telemetry(&msg).unwrap();
-            }
-            previous_truth = world_from_camera;
+            let (t_ns, world_from_camera, _) = path_frame(
+                &mut tracker,
+                &camera,
+                frame as u64,
+                f64::from(frame) * step_m,
+                &mut previous_truth,
+            );
             let blanked = (flown_steps..flown_steps + blank_steps).contains(&frame);
             let image = if blanked {
                 blank_image.clone()
