@@ -16,22 +16,34 @@
 //!   ray geometry (depth along the ray, bearing across it); measurements are fused per
 //!   subject in information form (their errors are independent frame to frame), and the
 //!   reported uncertainty adds `systematic_sigma_m` (what the cylinder model misses).
-//! - association: within one frame, boxes are matched greedily (closest pair first) to
-//!   subjects within [`GATE_M`] on the floor; an unmatched box starts a new subject. A
-//!   subject counts its hits and its chances (frames from whose pose its box would have
-//!   been at least half in the image); it is confirmed while hits ≥ half its chances, so a
-//!   one-frame false positive fades and a person missed once stays.
+//! - association: within one frame, boxes are matched greedily (most likely pair first) to
+//!   subjects within the [`GATE_CHI2`] Mahalanobis gate of their combined floor covariance
+//!   and [`GATE_M`] on the floor; an unmatched box starts a new subject. Two subjects
+//!   within the gate of each other are one person whose first boxes landed apart (depth
+//!   noise grows with range): they are merged.
+//! - a subject counts its hits and its chances: frames in which, had the detector seen it,
+//!   its box would have placed it — in the image clear of the border, neither merged into
+//!   nor hiding behind the confirmed subjects nearer the camera (the detector's occlusion
+//!   rule, [`crate::people::occlude`]). It is confirmed while hits ≥ half its chances, so a
+//!   one-frame false positive fades, a person missed once stays, and a person hidden
+//!   behind another from most viewpoints is not dropped for it.
 //! - at most [`MAX_SUBJECTS`] subjects are kept. Pure and deterministic.
 
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{CameraPose, Intrinsics};
-use crate::people::{StandingPerson, person_box, visible_fraction};
+use crate::people::{DetectorGeometry, StandingPerson, occlude, person_box};
 
 /// Feet further than this (horizontally) from the camera are not trusted, m.
 pub const MAX_RANGE_M: f64 = 15.0;
-/// A measurement this close (floor distance) to a subject belongs to it, m.
-pub const GATE_M: f64 = 0.6;
+/// A measurement never belongs to a subject further than this on the floor, m.
+pub const GATE_M: f64 = 1.2;
+/// … and belongs to it only within this squared Mahalanobis distance (χ², 2 degrees of
+/// freedom, 99 %) of their combined floor covariance.
+pub const GATE_CHI2: f64 = 9.21;
+/// A predicted box must clear the image border by this much to count as a chance, px (the
+/// detector's edge noise can push a box onto the border, where it places no one).
+const CHANCE_MARGIN_PX: f64 = 8.0;
 /// At most this many subjects are kept.
 pub const MAX_SUBJECTS: usize = 32;
 /// Boxes within this many pixels of the image border are cut off by it.
@@ -155,6 +167,27 @@ impl Track {
         self.hits += 1;
     }
 
+    /// Hits ≥ half the chances.
+    fn confirmed(&self) -> bool {
+        2 * u64::from(self.hits) >= u64::from(self.chances)
+    }
+
+    /// Folds another track of the same person in: information adds; the frames in which
+    /// both were seen or could have been count once.
+    fn absorb(&mut self, other: &Track) {
+        for (a, b) in self.info.iter_mut().zip(other.info) {
+            *a += b;
+        }
+        for (a, b) in self.info_vec.iter_mut().zip(other.info_vec) {
+            *a += b;
+        }
+        self.height_info += other.height_info;
+        self.height_info_sum += other.height_info_sum;
+        self.radius_sum_m += other.radius_sum_m;
+        self.hits = self.hits.saturating_add(other.hits);
+        self.chances = self.chances.max(other.chances).max(self.hits);
+    }
+
     fn covariance_m2(&self) -> [f64; 3] {
         let [a, b, c] = self.info;
         let det = a * c - b * b;
@@ -191,15 +224,17 @@ impl Track {
 pub struct SubjectMap {
     intrinsics: Intrinsics,
     tuning: MapTuning,
+    detector: DetectorGeometry,
     tracks: Vec<Track>,
     frames: u32,
 }
 
 impl SubjectMap {
-    pub fn new(intrinsics: Intrinsics, tuning: MapTuning) -> Self {
+    pub fn new(intrinsics: Intrinsics, tuning: MapTuning, detector: DetectorGeometry) -> Self {
         Self {
             intrinsics,
             tuning,
+            detector,
             tracks: Vec::new(),
             frames: 0,
         }
@@ -282,14 +317,74 @@ impl SubjectMap {
         })
     }
 
+    /// Whether subject `j`'s box, had the detector seen it from `camera`, would have placed
+    /// it: inside the image clear of the border and untouched by the occlusion rule among
+    /// the confirmed subjects.
+    fn measurable(&self, camera: &CameraPose, j: usize, confirmed: &[bool]) -> bool {
+        let k = &self.intrinsics;
+        let mut boxes = Vec::new();
+        let mut distances = Vec::new();
+        let mut slot = None;
+        for (i, track) in self.tracks.iter().enumerate() {
+            if i != j && !confirmed[i] {
+                continue;
+            }
+            let person = track.person();
+            let Some(b) = person_box(&person, camera, k) else {
+                if i == j {
+                    return false;
+                }
+                continue;
+            };
+            if i == j {
+                slot = Some(boxes.len());
+            }
+            boxes.push(b);
+            distances.push(
+                (person.floor_m[0] - camera.position_world_m[0])
+                    .hypot(person.floor_m[1] - camera.position_world_m[1]),
+            );
+        }
+        let Some(slot) = slot else { return false };
+        let own = boxes[slot];
+        let margin = EDGE_PX + CHANCE_MARGIN_PX;
+        let inside = own[0] > margin
+            && own[2] < f64::from(k.width_px) - margin
+            && own[3] < f64::from(k.height_px) - margin
+            && own[3] > 0.0;
+        // Seen unmerged: its slot kept its own box, and no nearer box swallowed it.
+        let seen = occlude(&boxes, &distances, &self.detector);
+        inside && seen[slot] == Some(own)
+    }
+
+    /// Squared Mahalanobis distance between a floor point with covariance `cov_m2` and a
+    /// track's estimate (their covariances add, with the model's systematic error).
+    fn mahalanobis2(&self, track: &Track, floor_m: [f64; 2], cov_m2: [f64; 3]) -> f64 {
+        let sys2 = self.tuning.systematic_sigma_m.powi(2);
+        let t = track.covariance_m2();
+        let f = track.floor_m();
+        let (a, b, c) = (
+            t[0] + cov_m2[0] + sys2,
+            t[1] + cov_m2[1],
+            t[2] + cov_m2[2] + sys2,
+        );
+        let det = a * c - b * b;
+        let (dx, dy) = (floor_m[0] - f[0], floor_m[1] - f[1]);
+        if det <= 0.0 {
+            return f64::INFINITY;
+        }
+        (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
+    }
+
     /// Folds one frame's boxes, seen from `camera`, into the map.
     pub fn update(&mut self, camera: &CameraPose, boxes: &[[f64; 4]]) {
         self.frames = self.frames.saturating_add(1);
-        // Chances: every subject whose box would have been mostly in this frame.
-        for track in &mut self.tracks {
-            if let Some(b) = person_box(&track.person(), camera, &self.intrinsics)
-                && visible_fraction(b, &self.intrinsics) >= 0.5
-            {
+        let confirmed: Vec<bool> = self.tracks.iter().map(Track::confirmed).collect();
+        let chances: Vec<bool> = (0..self.tracks.len())
+            .map(|j| self.measurable(camera, j, &confirmed))
+            .collect();
+        for (track, chance) in self.tracks.iter_mut().zip(chances) {
+            if chance {
                 track.chances = track.chances.saturating_add(1);
             }
         }
@@ -297,14 +392,14 @@ impl SubjectMap {
             .iter()
             .filter_map(|b| self.measure(camera, *b))
             .collect();
-        // Greedy association, closest pair first; one box per subject per frame.
+        // Greedy association, most likely pair first; one box per subject per frame.
         let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
         for (i, m) in measurements.iter().enumerate() {
             for (j, t) in self.tracks.iter().enumerate() {
                 let f = t.floor_m();
-                let d = (f[0] - m.floor_m[0]).hypot(f[1] - m.floor_m[1]);
-                if d <= GATE_M {
-                    pairs.push((d, i, j));
+                let d2 = self.mahalanobis2(t, m.floor_m, m.cov_m2);
+                if d2 <= GATE_CHI2 && (f[0] - m.floor_m[0]).hypot(f[1] - m.floor_m[1]) <= GATE_M {
+                    pairs.push((d2, i, j));
                 }
             }
         }
@@ -324,6 +419,27 @@ impl SubjectMap {
                 self.tracks.push(Track::new(m));
             }
         }
+        self.merge_duplicates();
+    }
+
+    /// Merges subjects within the gate of each other, older first (see the contract).
+    fn merge_duplicates(&mut self) {
+        let mut i = 0;
+        while i < self.tracks.len() {
+            let mut j = i + 1;
+            while j < self.tracks.len() {
+                let (a, b) = (&self.tracks[i], &self.tracks[j]);
+                let d2 = self.mahalanobis2(a, b.floor_m(), b.covariance_m2());
+                let (fa, fb) = (a.floor_m(), b.floor_m());
+                if d2 <= GATE_CHI2 && (fa[0] - fb[0]).hypot(fa[1] - fb[1]) <= GATE_M {
+                    let b = self.tracks.remove(j);
+                    self.tracks[i].absorb(&b);
+                } else {
+                    j += 1;
+                }
+            }
+            i += 1;
+        }
     }
 
     /// The confirmed subjects (hits ≥ half their chances), in the order first seen.
@@ -331,7 +447,7 @@ impl SubjectMap {
         let sys2 = self.tuning.systematic_sigma_m.powi(2);
         self.tracks
             .iter()
-            .filter(|t| 2 * t.hits >= t.chances)
+            .filter(|t| t.confirmed())
             .map(|t| {
                 let [a, b, c] = t.covariance_m2();
                 SubjectEstimate {
@@ -387,7 +503,7 @@ mod tests {
     fn noise_free_boxes_place_each_person_within_a_few_centimetres() {
         let k = Intrinsics::BEBOP2;
         let people = row();
-        let mut map = SubjectMap::new(k, MapTuning::default());
+        let mut map = SubjectMap::new(k, MapTuning::default(), DetectorGeometry::default());
         let cam = camera(0.0, -0.5, 1.0, std::f64::consts::FRAC_PI_2);
         map.update(
             &cam,
@@ -412,11 +528,11 @@ mod tests {
         let k = Intrinsics::BEBOP2;
         let people = row();
         let g = DetectorGeometry::default();
-        let mut map = SubjectMap::new(k, MapTuning::default());
+        let mut map = SubjectMap::new(k, MapTuning::default(), DetectorGeometry::default());
         let cam = camera(0.0, -0.5, 1.0, std::f64::consts::FRAC_PI_2);
         let mut boxes = visible_boxes(&people, &cam, &k, &g);
         // A ghost person box far from everyone, in the first frame only.
-        boxes.push([600.0, 150.0, 640.0, 300.0]);
+        boxes.push([60.0, 150.0, 100.0, 300.0]);
         map.update(&cam, &boxes);
         assert_eq!(map.subjects().len(), 4);
         for _ in 0..2 {
@@ -433,7 +549,7 @@ mod tests {
     #[test]
     fn cut_off_and_degenerate_boxes_place_no_one() {
         let k = Intrinsics::BEBOP2;
-        let mut map = SubjectMap::new(k, MapTuning::default());
+        let mut map = SubjectMap::new(k, MapTuning::default(), DetectorGeometry::default());
         let cam = camera(0.0, -0.5, 1.0, std::f64::consts::FRAC_PI_2);
         map.update(
             &cam,

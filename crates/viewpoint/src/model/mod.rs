@@ -139,7 +139,7 @@ impl ModelEngine {
         search_box: &SearchBox,
     ) -> Self {
         Self {
-            map: SubjectMap::new(context.intrinsics, tuning.map),
+            map: SubjectMap::new(context.intrinsics, tuning.map, tuning.detector),
             context,
             tuning: tuning.clone(),
             costs: costs.clone(),
