@@ -22,7 +22,8 @@
 //!   within the gate of each other are one person whose first boxes landed apart (depth
 //!   noise grows with range): they are merged.
 //! - a subject counts its hits and its chances: frames in which, had the detector seen it,
-//!   its box would have placed it — in the image clear of the border, neither merged into
+//!   its box would have placed it — in the image clear of the border by twice the edge
+//!   noise, neither merged into
 //!   nor hiding behind the confirmed subjects nearer the camera (the detector's occlusion
 //!   rule, [`crate::people::occlude`]). It is confirmed while hits ≥ half its chances, so a
 //!   one-frame false positive fades, a person missed once stays, and a person hidden
@@ -41,9 +42,10 @@ pub const GATE_M: f64 = 1.2;
 /// … and belongs to it only within this squared Mahalanobis distance (χ², 2 degrees of
 /// freedom, 99 %) of their combined floor covariance.
 pub const GATE_CHI2: f64 = 9.21;
-/// A predicted box must clear the image border by this much to count as a chance, px (the
-/// detector's edge noise can push a box onto the border, where it places no one).
-const CHANCE_MARGIN_PX: f64 = 8.0;
+/// A predicted box must clear the image border by this many standard deviations of the
+/// detector's edge noise to count as a chance (the noise can push a box onto the border,
+/// where it places no one).
+const CHANCE_MARGIN_SIGMAS: f64 = 2.0;
 /// At most this many subjects are kept.
 pub const MAX_SUBJECTS: usize = 32;
 /// Boxes within this many pixels of the image border are cut off by it.
@@ -347,10 +349,15 @@ impl SubjectMap {
         }
         let Some(slot) = slot else { return false };
         let own = boxes[slot];
-        let margin = EDGE_PX + CHANCE_MARGIN_PX;
-        let inside = own[0] > margin
-            && own[2] < f64::from(k.width_px) - margin
-            && own[3] < f64::from(k.height_px) - margin
+        let margin = |size: f64| {
+            EDGE_PX
+                + CHANCE_MARGIN_SIGMAS
+                    * (self.tuning.box_edge_sigma_px + self.tuning.box_edge_sigma_fraction * size)
+        };
+        let (w, h) = (own[2] - own[0], own[3] - own[1]);
+        let inside = own[0] > margin(w)
+            && own[2] < f64::from(k.width_px) - margin(w)
+            && own[3] < f64::from(k.height_px) - margin(h)
             && own[3] > 0.0;
         // Seen unmerged: its slot kept its own box, and no nearer box swallowed it.
         let seen = occlude(&boxes, &distances, &self.detector);
