@@ -553,6 +553,84 @@ mod tests {
         assert_eq!(map.subjects().len(), 3);
     }
 
+    /// The detector's box-edge noise, σ = 2 px + 3 % of the box's size, on every edge.
+    fn jitter(boxes: &[[f64; 4]], rng: &mut rand_chacha::ChaCha8Rng) -> Vec<[f64; 4]> {
+        use rand::RngExt;
+        boxes
+            .iter()
+            .map(|b| {
+                let (w, h) = (b[2] - b[0], b[3] - b[1]);
+                let mut n = |size: f64| -> f64 {
+                    let z: f64 = rng.sample(rand_distr::StandardNormal);
+                    z * (2.0 + 0.03 * size)
+                };
+                [b[0] + n(w), b[1] + n(h), b[2] + n(w), b[3] + n(h)]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn noisy_boxes_of_a_row_seen_from_a_path_stay_one_subject_per_person() {
+        use rand::SeedableRng;
+        let k = Intrinsics::BEBOP2;
+        let people = row();
+        let g = DetectorGeometry::default();
+        // Depth noise at 4 m is ~0.25 m a frame: the gate must follow the ray's covariance.
+        for seed in 0..20 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut map = SubjectMap::new(k, MapTuning::default(), g);
+            for i in 0..12 {
+                let x = -1.0 + 2.0 * f64::from(i) / 11.0;
+                let cam = camera(x, -0.5, 1.2, std::f64::consts::FRAC_PI_2 + 0.1 * (0.5 - x));
+                map.update(
+                    &cam,
+                    &jitter(&visible_boxes(&people, &cam, &k, &g), &mut rng),
+                );
+            }
+            let subjects = map.subjects();
+            assert_eq!(subjects.len(), 3, "seed {seed}: {subjects:?}");
+            for p in &people {
+                let d = subjects
+                    .iter()
+                    .map(|s| {
+                        (s.person.floor_m[0] - p.floor_m[0])
+                            .hypot(s.person.floor_m[1] - p.floor_m[1])
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                assert!(d < 0.25, "seed {seed}: {p:?} placed {d} m off");
+            }
+        }
+    }
+
+    #[test]
+    fn a_person_hidden_behind_another_from_most_viewpoints_stays() {
+        let k = Intrinsics::BEBOP2;
+        let g = DetectorGeometry::default();
+        let front = StandingPerson {
+            floor_m: [0.0, 3.0],
+            radius_m: 0.22,
+            height_m: 1.7,
+        };
+        let back = StandingPerson {
+            floor_m: [0.6, 4.2],
+            radius_m: 0.22,
+            height_m: 1.6,
+        };
+        let people = [front, back];
+        let mut map = SubjectMap::new(k, MapTuning::default(), g);
+        // Seen apart once, from the side …
+        let side = camera(1.2, -0.5, 1.2, (4.1f64).atan2(-0.9));
+        assert_eq!(visible_boxes(&people, &side, &k, &g).len(), 2);
+        map.update(&side, &visible_boxes(&people, &side, &k, &g));
+        // … then five times from where the front person hides (or swallows) the back one.
+        let behind = camera(-1.75, -0.5, 1.2, (3.5f64).atan2(1.75));
+        assert_eq!(visible_boxes(&people, &behind, &k, &g).len(), 1);
+        for _ in 0..5 {
+            map.update(&behind, &visible_boxes(&people, &behind, &k, &g));
+        }
+        assert_eq!(map.subjects().len(), 2, "{:?}", map.subjects());
+    }
+
     #[test]
     fn cut_off_and_degenerate_boxes_place_no_one() {
         let k = Intrinsics::BEBOP2;
