@@ -27,7 +27,10 @@
 //!   nor hiding behind the confirmed subjects nearer the camera (the detector's occlusion
 //!   rule, [`crate::people::occlude`]). It is confirmed while hits ≥ half its chances, so a
 //!   one-frame false positive fades, a person missed once stays, and a person hidden
-//!   behind another from most viewpoints is not dropped for it.
+//!   behind another from most viewpoints is not dropped for it. A subject placed by fewer
+//!   than [`MIN_HIT_SHARE`] of the best-seen subject's frames is not confirmed either: a
+//!   false positive that landed where no later frame can refute it (hidden behind the
+//!   group) fades as the real people keep being seen.
 //! - at most [`MAX_SUBJECTS`] subjects are kept. Pure and deterministic.
 
 use serde::{Deserialize, Serialize};
@@ -50,6 +53,10 @@ const CHANCE_MARGIN_SIGMAS: f64 = 2.0;
 pub const MAX_SUBJECTS: usize = 32;
 /// Boxes within this many pixels of the image border are cut off by it.
 pub const EDGE_PX: f64 = 1.5;
+/// A subject placed by fewer frames than this share of the best-seen subject's is a false
+/// positive that happened to land where it cannot be checked (hidden behind the group, or
+/// out of view from where the drone went since).
+const MIN_HIT_SHARE: f64 = 0.1;
 /// The height assumed before a subject's head was seen, m, and its standard deviation.
 const DEFAULT_HEIGHT_M: f64 = 1.7;
 const DEFAULT_HEIGHT_SIGMA_M: f64 = 0.15;
@@ -169,9 +176,10 @@ impl Track {
         self.hits += 1;
     }
 
-    /// Hits ≥ half the chances.
-    fn confirmed(&self) -> bool {
+    /// Hits ≥ half the chances and ≥ [`MIN_HIT_SHARE`] of `max_hits`.
+    fn confirmed(&self, max_hits: u32) -> bool {
         2 * u64::from(self.hits) >= u64::from(self.chances)
+            && f64::from(self.hits) >= MIN_HIT_SHARE * f64::from(max_hits)
     }
 
     /// Folds another track of the same person in: information adds; the frames in which
@@ -240,6 +248,11 @@ impl SubjectMap {
             tracks: Vec::new(),
             frames: 0,
         }
+    }
+
+    /// The most frames any subject was placed by.
+    fn max_hits(&self) -> u32 {
+        self.tracks.iter().map(|t| t.hits).max().unwrap_or(0)
     }
 
     /// Frames folded in so far.
@@ -386,7 +399,8 @@ impl SubjectMap {
     /// Folds one frame's boxes, seen from `camera`, into the map.
     pub fn update(&mut self, camera: &CameraPose, boxes: &[[f64; 4]]) {
         self.frames = self.frames.saturating_add(1);
-        let confirmed: Vec<bool> = self.tracks.iter().map(Track::confirmed).collect();
+        let max_hits = self.max_hits();
+        let confirmed: Vec<bool> = self.tracks.iter().map(|t| t.confirmed(max_hits)).collect();
         let chances: Vec<bool> = (0..self.tracks.len())
             .map(|j| self.measurable(camera, j, &confirmed))
             .collect();
@@ -454,7 +468,7 @@ impl SubjectMap {
         let sys2 = self.tuning.systematic_sigma_m.powi(2);
         self.tracks
             .iter()
-            .filter(|t| t.confirmed())
+            .filter(|t| t.confirmed(self.max_hits()))
             .map(|t| {
                 let [a, b, c] = t.covariance_m2();
                 SubjectEstimate {
@@ -629,6 +643,31 @@ mod tests {
             map.update(&behind, &visible_boxes(&people, &behind, &k, &g));
         }
         assert_eq!(map.subjects().len(), 2, "{:?}", map.subjects());
+    }
+
+    #[test]
+    fn a_ghost_where_it_cannot_be_checked_fades_as_the_others_are_seen_again() {
+        let k = Intrinsics::BEBOP2;
+        let people = row();
+        let g = DetectorGeometry::default();
+        let mut map = SubjectMap::new(k, MapTuning::default(), g);
+        let cam = camera(0.0, -0.5, 1.0, std::f64::consts::FRAC_PI_2);
+        // A false positive inside the right-hand person's box: it back-projects far behind
+        // them, where a real person would be hidden from here, so no frame can refute it.
+        let mut boxes = visible_boxes(&people, &cam, &k, &g);
+        boxes.push([600.0, 150.0, 640.0, 300.0]);
+        map.update(&cam, &boxes);
+        assert_eq!(map.subjects().len(), 4);
+        for _ in 0..9 {
+            map.update(&cam, &visible_boxes(&people, &cam, &k, &g));
+        }
+        assert_eq!(
+            map.subjects().len(),
+            4,
+            "seen once in ten frames is a tenth"
+        );
+        map.update(&cam, &visible_boxes(&people, &cam, &k, &g));
+        assert_eq!(map.subjects().len(), 3, "{:?}", map.subjects());
     }
 
     #[test]
