@@ -74,24 +74,30 @@ fn bench_steps(c: &mut Criterion) {
     let (search, _) = search_at(Method::Skyframe, 20);
     group.bench_function("skyframe_map_20", |b| b.iter(|| black_box(search.map())));
 
-    let (search, observation) = model_search_at(30);
-    group.bench_function("model_step_30", |b| {
-        b.iter_batched(
-            || (search.clone(), observation.clone()),
-            |(mut s, o)| {
-                s.observe(o).expect("valid observation");
-                black_box(s.next_target())
-            },
-            BatchSize::SmallInput,
-        )
-    });
+    // Three people score by the direct mixture, five by the VB clustering (the costlier).
+    for (name, scene) in [
+        ("model_step_30", "three-people"),
+        ("model_step_30_five", "five-people"),
+    ] {
+        let (search, observation) = model_search_at(scene, 30);
+        group.bench_function(name, |b| {
+            b.iter_batched(
+                || (search.clone(), observation.clone()),
+                |(mut s, o)| {
+                    s.observe(o).expect("valid observation");
+                    black_box(s.next_target())
+                },
+                BatchSize::SmallInput,
+            )
+        });
+    }
     group.finish();
 }
 
-/// A model-based search on the three-people scene's noisy objective that has taken `n - 1`
+/// A model-based search on a built-in scene's noisy objective that has taken `n - 1`
 /// single-frame observations with boxes (stop rule off), and the `n`-th one.
-fn model_search_at(n: usize) -> (Search, Observation) {
-    let scene = Scene::builtin("three-people").expect("built-in scene");
+fn model_search_at(scene: &str, n: usize) -> (Search, Observation) {
+    let scene = Scene::builtin(scene).expect("built-in scene");
     let objective = Objective::new(&scene, true);
     let mut config = SearchConfig {
         search_box: scene.search_box,

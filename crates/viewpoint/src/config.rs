@@ -131,6 +131,9 @@ pub struct ModelTuning {
     pub hold_margin_m: f64,
     /// Model-guided steps before the stop rule may fire, ≥ 1.
     pub min_model_steps: usize,
+    /// Threads that share a step's predictions, in [1, 16]; the results do not depend on
+    /// it (each prediction is a pure function, collected in order).
+    pub threads: usize,
 }
 
 impl Default for ModelTuning {
@@ -150,6 +153,7 @@ impl Default for ModelTuning {
             residual_cap: 0.5,
             hold_margin_m: 0.05,
             min_model_steps: 1,
+            threads: 2,
         }
     }
 }
@@ -175,6 +179,7 @@ impl ModelTuning {
         in_range("model.refine_starts", self.refine_starts, 1, 64)?;
         in_range("model.top_candidates", self.top_candidates, 1, 4096)?;
         in_range("model.min_model_steps", self.min_model_steps, 1, 1000)?;
+        in_range("model.threads", self.threads, 1, 16)?;
         positive(
             "model.residual_signal_variance",
             self.residual_signal_variance,

@@ -127,6 +127,41 @@ fn median(values: &mut [f64]) -> Option<f64> {
     values.get(values.len() / 2).copied()
 }
 
+/// Items per thread below which a thread costs more than it saves: single predictions, and
+/// pattern searches (dozens of predictions each).
+const PREDICTIONS_PER_THREAD: usize = 16;
+const SEARCHES_PER_THREAD: usize = 1;
+
+/// `f` over `items` on up to `threads` scoped threads, at least `per_thread` items each, in
+/// order: the same result as a sequential map whatever the thread count (each call is pure).
+fn par_map<T: Sync, R: Send>(
+    items: &[T],
+    threads: usize,
+    per_thread: usize,
+    f: &(dyn Fn(&T) -> R + Sync),
+) -> Vec<R> {
+    let threads = threads.min(items.len() / per_thread.max(1)).max(1);
+    if threads == 1 {
+        return items.iter().map(f).collect();
+    }
+    let chunk = items.len().div_ceil(threads);
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = items
+            .chunks(chunk)
+            .map(|part| scope.spawn(move || part.iter().map(f).collect::<Vec<R>>()))
+            .collect();
+        let mut out = Vec::with_capacity(items.len());
+        for handle in handles {
+            match handle.join() {
+                Ok(part) => out.extend(part),
+                // A panicking prediction is a bug; surface it where it happened.
+                Err(panic) => std::panic::resume_unwind(panic),
+            }
+        }
+        out
+    })
+}
+
 fn wrap(angle: f64) -> f64 {
     (angle + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
@@ -396,10 +431,11 @@ impl ModelEngine {
         rule: HeadingRule,
     ) -> Result<(Posterior, Vec<[f64; 3]>), ViewpointError> {
         let t = &self.tuning;
-        let (points, counts): (Vec<GpPoint>, Vec<usize>) = self
-            .records
-            .iter()
-            .map(|r| self.point(people, maps, r.position_m, rule))
+        let (points, counts): (Vec<GpPoint>, Vec<usize>) =
+            par_map(&self.records, t.threads, PREDICTIONS_PER_THREAD, &|r| {
+                self.point(people, maps, r.position_m, rule)
+            })
+            .into_iter()
             .unzip();
         let values = self.observation_values(&counts);
         // A residual beyond the cap is a cliff the model misplaced by centimetres (a subject
@@ -506,14 +542,14 @@ impl ModelEngine {
 
         // Screening: the grid nodes on the GP without the sample term.
         let grid = self.search_box.grid(t.grid);
-        let screened: Vec<(usize, f64, f64)> = grid
-            .iter()
-            .enumerate()
-            .map(|(i, p)| {
+        let screened: Vec<(usize, f64, f64)> =
+            par_map(&grid, t.threads, PREDICTIONS_PER_THREAD, &|p| {
                 let (point, _) = self.point(&people, &[], *p, rule);
-                let (mean, std) = posterior.marginal(&point);
-                (i, mean, mean - std)
+                posterior.marginal(&point)
             })
+            .into_iter()
+            .enumerate()
+            .map(|(i, (mean, std))| (i, mean, mean - std))
             .collect();
         let mut by_mean = screened.clone();
         by_mean.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
@@ -522,14 +558,16 @@ impl ModelEngine {
         let extent = self.search_box.extent_m();
         let spacing: [f64; 3] = std::array::from_fn(|d| extent[d] / (t.grid[d].max(2) - 1) as f64);
         let mean_at = |p: [f64; 3]| posterior.marginal(&self.point(&people, &[], p, rule).0).0;
-        let mut candidates: Vec<[f64; 3]> = Vec::new();
-        for &(i, _, _) in by_mean
+        let starts: Vec<[f64; 3]> = by_mean
             .iter()
             .take(t.refine_starts)
             .chain(by_bound.iter().take(t.refine_starts))
-        {
-            candidates.push(self.refine(grid[i], spacing, &mean_at));
-        }
+            .map(|&(i, _, _)| grid[i])
+            .collect();
+        let mut candidates: Vec<[f64; 3]> =
+            par_map(&starts, t.threads, SEARCHES_PER_THREAD, &|s| {
+                self.refine(*s, spacing, &mean_at)
+            });
         candidates.extend(by_bound.iter().take(t.top_candidates).map(|c| grid[c.0]));
         if let Some(r) = &self.recommendation {
             candidates.push(r.position_m);
@@ -547,10 +585,9 @@ impl ModelEngine {
         }
 
         // The joint posterior on the candidates.
-        let points: Vec<GpPoint> = unique
-            .iter()
-            .map(|p| self.point(&people, &maps, *p, rule).0)
-            .collect();
+        let points: Vec<GpPoint> = par_map(&unique, t.threads, PREDICTIONS_PER_THREAD, &|p| {
+            self.point(&people, &maps, *p, rule).0
+        });
         let (means, cov) = posterior.joint(&points);
         let beliefs: Vec<Belief> = unique
             .iter()

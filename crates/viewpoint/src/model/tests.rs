@@ -131,6 +131,20 @@ fn the_same_seed_and_views_give_the_same_targets_bit_for_bit() {
 }
 
 #[test]
+fn the_thread_count_does_not_change_a_single_bit() {
+    let run = |threads: usize| {
+        let mut config = SearchConfig::default();
+        config.model.threads = threads;
+        let s = Search::with_context(config, Some(context()), 9).unwrap();
+        let (n, o, s) = fly(s, true);
+        (n, o, s.history().to_vec(), s.map())
+    };
+    let one = run(1);
+    assert_eq!(one, run(2));
+    assert_eq!(one, run(5));
+}
+
+#[test]
 fn without_views_the_search_is_the_black_box_one() {
     let a = fly(Search::new(SearchConfig::default(), 5).unwrap(), false);
     let b = fly(
