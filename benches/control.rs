@@ -5,6 +5,8 @@
 //! active set, clarabel only when it cannot certify), with the fraction of
 //! problems the fast path solved.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::hint::black_box;
 use std::time::Instant;
 

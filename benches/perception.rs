@@ -5,6 +5,8 @@
 //! The frame is vtest.avi frame 600 from Debian's opencv-doc (pedestrians),
 //! enlarged to 856 px wide and cropped to 480 rows.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
 

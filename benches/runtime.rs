@@ -5,6 +5,8 @@
 //! Run: `cargo bench --bench runtime -- --warm-up-time 1 --measurement-time 3`.
 //! Each bench also prints its percentiles (criterion reports means).
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::hint::black_box;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};

@@ -5,6 +5,8 @@
 //! Each test waits for conditions with a generous overall limit (a hang
 //! fails the test) and checks what the drone did, never how fast it was.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::net::IpAddr;
 use std::time::{Duration, Instant};
 

@@ -5,6 +5,8 @@
 //! node-bebop reads only the first frame of each datagram, so this also
 //! checks that the emulator sends one frame per datagram.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::net::{IpAddr, UdpSocket};
 use std::path::PathBuf;
 use std::process::Command;

@@ -37,6 +37,8 @@
 //! frames along a path that leaves the marker's view, which is what the
 //! missions' pose rests on.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::io::Write;
 use std::net::IpAddr;
 use std::process::{Command, Stdio};

@@ -8,6 +8,8 @@
 //! truth at its own time, in units of its own sigma: deterministic, so a
 //! wrong fix can be found frame by frame.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use skyframe_bebop::h264::{EncoderSettings, H264Decoder, H264Encoder};
 use skyframe_bebop::rtp::{Depacketizer, GapPolicy, PAYLOAD_TYPE_H264, Packetizer};
 use skyframe_msgs::TelemetryMsg;

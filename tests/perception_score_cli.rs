@@ -4,6 +4,8 @@
 //! non-zero with a reason. The media path is checked against the `--boxes`
 //! path: the same boxes must give the same D^c.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 

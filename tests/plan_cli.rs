@@ -2,6 +2,8 @@
 //! objective, and its failure modes (malformed lines, bad observations, early EOF, bad
 //! config) each ending with a non-zero exit and a one-line reason.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};

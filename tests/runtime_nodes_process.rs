@@ -8,6 +8,8 @@
 //! The detector is the Haar full-body cascade: OpenCV's HOG finds none of
 //! the sim renderer's cylinder people (see crates/runtime/tests/runtime_nodes.rs).
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::io::Read;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};

@@ -6,6 +6,8 @@
 //! SIGKILL mid-flight leaves a file readable up to its last complete chunk;
 //! bad configs are rejected listing every error.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 

@@ -4,6 +4,8 @@
 //! algorithm change is intended, regenerate with the command in the
 //! recording's .toml and commit the new file.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::process::Command;
 
 #[test]

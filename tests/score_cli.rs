@@ -2,6 +2,8 @@
 //! input's own reference, and bad input (malformed JSON, NaN, unknown keys,
 //! negative sizes, unknown references) exiting non-zero with a one-line reason.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::path::PathBuf;
 use std::process::{Command, Output};
 

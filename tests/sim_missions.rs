@@ -3,6 +3,8 @@
 //! timing thresholds), with and without injected faults; the recorded
 //! `flight.mcap` agrees with `summary.json`.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -4,6 +4,8 @@
 //! outputs of the lockstep `run_mission`, and `skyframe sim --out` records a
 //! `flight.mcap` that replays bit for bit.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::ops::ControlFlow;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};

@@ -4,6 +4,8 @@
 //! and their sources never reach for the clock, the file system or the network. The
 //! shells that do own the outside world are held by `clippy.toml`'s `disallowed-methods`.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::path::{Path, PathBuf};
 
 /// Crates that hold algorithms: pure, deterministic functions of plain values.

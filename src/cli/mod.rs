@@ -1,6 +1,8 @@
 //! One module per subcommand. Each declares its clap arguments and a `run`
 //! that wires library crates; none holds algorithm code.
 
+#![allow(clippy::disallowed_methods)] // the CLI is a shell: it owns the files, the terminal and the clock it reports with
+
 pub mod emulate;
 pub mod locate;
 pub mod node;

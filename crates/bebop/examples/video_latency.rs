@@ -10,6 +10,8 @@
 //! pictures survive under each gap policy. Prints the receiver's summaries
 //! over the last 256 frames and the sender's encode time.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 

@@ -201,6 +201,10 @@ fn resolve(address: &str, port: u16) -> Result<SocketAddr, DriverError> {
 }
 
 /// One TCP handshake: request out, reply (up to its NUL) in.
+#[expect(
+    clippy::disallowed_methods,
+    reason = "the Bebop driver owns the drone's link: its sockets and the wall-clock times it stamps on it"
+)]
 pub fn handshake(
     drone: SocketAddr,
     request: &HandshakeRequest,
@@ -358,6 +362,10 @@ fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
 
 impl Bebop2 {
     /// Connect with the wall-clock date and time for the start-up sequence.
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the Bebop driver owns the drone's link: its sockets and the wall-clock times it stamps on it"
+    )]
     pub fn connect(config: &Bebop2Config) -> Result<Self, DriverError> {
         let unix_s = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -367,6 +375,10 @@ impl Bebop2 {
     }
 
     /// Connect, sending `startup` as the drone's date and time.
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the Bebop driver owns the drone's link: its sockets and the wall-clock times it stamps on it"
+    )]
     pub fn connect_with(config: &Bebop2Config, startup: Startup) -> Result<Self, DriverError> {
         config.validate()?;
         let drone_ip: IpAddr = resolve(&config.address, config.discovery_port)?.ip();
@@ -516,6 +528,10 @@ impl Drop for Bebop2 {
 impl DroneLink for Bebop2 {
     type Error = DriverError;
 
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the Bebop driver owns the drone's link: its sockets and the wall-clock times it stamps on it"
+    )]
     fn send(&mut self, _tick: Tick, command: DroneCommand) -> Result<(), DriverError> {
         match command {
             DroneCommand::TakeOff => self.push(Command::TakeOff),
@@ -747,6 +763,10 @@ impl Timer {
         shared.startup_complete = self.session.startup_complete();
     }
 
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the Bebop driver owns the drone's link: its sockets and the wall-clock times it stamps on it"
+    )]
     fn reconnect_if_lost(&mut self) -> Result<(), DriverError> {
         let now = self.now();
         if let Some(attempt) = &self.reconnect

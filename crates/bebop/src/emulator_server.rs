@@ -130,6 +130,10 @@ impl Emulator {
     /// world's frames are streamed as RTP H.264 to the controller's
     /// `arstream2_client_stream_port` while it has video enabled (builds
     /// with the `video` feature; without it, no frames are streamed).
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the emulator's servers own their sockets and their clock"
+    )]
     pub fn start<W>(
         world: W,
         options: &EmulatorOptions,

@@ -300,6 +300,10 @@ impl std::fmt::Debug for VideoReceiver {
 
 impl VideoReceiver {
     /// Binds the socket and starts the socket and decoder threads.
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the video receiver owns its RTP socket"
+    )]
     pub fn spawn(config: VideoReceiverConfig, now_ns: NowNs) -> Result<Self, VideoError> {
         config.validate()?;
         let addr = SocketAddr::new(config.bind, config.port);
@@ -576,6 +580,10 @@ impl std::fmt::Debug for VideoSender {
 }
 
 impl VideoSender {
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the video receiver owns its RTP socket"
+    )]
     pub fn new(dest: SocketAddr, config: VideoSenderConfig) -> Result<Self, VideoError> {
         let packetizer =
             Packetizer::new(config.ssrc, config.payload_type, config.max_payload_len, 0)?;

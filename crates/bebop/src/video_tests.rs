@@ -1,5 +1,7 @@
 //! Encoded test pictures → RTP over loopback UDP → decoded frames.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use super::*;
 use crate::h264::test_pattern;
 use crate::h264::tests::psnr_db;

@@ -17,6 +17,8 @@
 //! probing, its parser waiting for the next access unit, frame threading).
 //! Run: `cargo bench -p skyframe-perception --bench h264_decode -- --warm-up-time 1 --measurement-time 3`.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::hint::black_box;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};

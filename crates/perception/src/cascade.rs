@@ -94,6 +94,10 @@ pub struct CascadeDetector {
 }
 
 impl CascadeDetector {
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the model loaders read the files the user names"
+    )]
     pub fn new(config: CascadeConfig) -> Result<Self, PerceptionError> {
         config.validate()?;
         std::fs::metadata(&config.path).map_err(|source| PerceptionError::Io {

@@ -264,6 +264,10 @@ impl DarknetCfg {
     }
 
     /// Reads and parses a cfg file.
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the model loaders read the files the user names"
+    )]
     pub fn read(path: &Path) -> Result<Self, PerceptionError> {
         let text = std::fs::read_to_string(path).map_err(|source| PerceptionError::Io {
             path: path.to_owned(),
@@ -291,6 +295,10 @@ pub fn header_len(major: i32, minor: i32) -> u64 {
 }
 
 /// Checks that `weights_path` holds exactly the parameters `cfg` needs.
+#[expect(
+    clippy::disallowed_methods,
+    reason = "the model loaders read the files the user names"
+)]
 pub fn validate_weights(
     cfg: &DarknetCfg,
     cfg_path: &Path,

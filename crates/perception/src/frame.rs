@@ -75,6 +75,10 @@ impl Frame {
 
     /// Reads and decodes an image file (anything OpenCV's imgcodecs reads:
     /// JPEG, PNG, BMP, …). Grey and 4-channel images are converted to BGR.
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the image loaders read and write the files the user names"
+    )]
     pub fn read_image(path: &Path) -> Result<Self, PerceptionError> {
         let bytes = std::fs::read(path).map_err(|source| PerceptionError::Io {
             path: path.to_owned(),
@@ -193,6 +197,10 @@ impl Frame {
     }
 
     /// Encodes the frame by `path`'s extension (`.png`, `.jpg`, …) and writes it.
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the image loaders read and write the files the user names"
+    )]
     pub fn write_image(&self, path: &Path) -> Result<(), PerceptionError> {
         let ext = path
             .extension()
@@ -229,6 +237,10 @@ pub struct VideoReader {
 
 impl VideoReader {
     /// Opens a video; fails if the file is missing, not a video, or has no frames.
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the image loaders read and write the files the user names"
+    )]
     pub fn open(path: &Path) -> Result<Self, PerceptionError> {
         // videoio reports a missing file only as "not opened"; say which it is.
         std::fs::metadata(path).map_err(|source| PerceptionError::Io {

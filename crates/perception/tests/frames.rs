@@ -1,6 +1,8 @@
 //! Frame sources and writers on real files: round trips through PNG, JPEG and
 //! AVI, and every kind of bad input the issue names, each a typed error.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::path::PathBuf;
 
 use proptest::prelude::*;

@@ -3,6 +3,8 @@
 //! hand-labelled boxes in tests/data/perception/people_ground_truth.json.
 //! Run with `--nocapture` to see the figures docs/perception.md reports.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::path::{Path, PathBuf};
 
 use skyframe_perception::eval::{self, MatchCounts};

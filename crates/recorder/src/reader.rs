@@ -127,6 +127,10 @@ pub struct RecordingReader<R> {
 
 impl RecordingReader<std::io::BufReader<std::fs::File>> {
     /// Opens a recording file.
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the recorder owns the MCAP files"
+    )]
     pub fn open(path: &Path) -> Result<Self, ReadError> {
         let open_error = |source| ReadError::Open {
             path: path.display().to_string(),

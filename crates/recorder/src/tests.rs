@@ -1,6 +1,8 @@
 //! Round trips through real files: exact loop channels, metadata, Foxglove
 //! channels, a writer killed before `finish`, and cut or damaged bytes.
 
+#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+
 use std::path::Path;
 
 use proptest::prelude::*;

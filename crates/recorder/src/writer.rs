@@ -126,6 +126,10 @@ pub struct Recorder {
 impl Recorder {
     /// Creates `path` and writes the header and metadata: the resolved config
     /// (as TOML text) and the recording's format version.
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the recorder owns the MCAP files"
+    )]
     pub fn create(
         path: &Path,
         options: &RecorderOptions,

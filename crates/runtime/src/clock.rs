@@ -50,6 +50,10 @@ impl RealClock {
     }
 
     /// A clock that spins for the last `spin` before each deadline.
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "the daemon's clock is the loop's one wall clock"
+    )]
     pub fn with_spin(spin: Duration) -> Self {
         Self {
             start: Instant::now(),

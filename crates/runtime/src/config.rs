@@ -324,6 +324,10 @@ impl DaemonConfig {
 }
 
 /// A built-in scene by name, or a scene file.
+#[expect(
+    clippy::disallowed_methods,
+    reason = "the daemon reads the config file it is started with"
+)]
 pub fn load_scene(name_or_path: &str) -> Result<Scene, String> {
     if let Some(seed) = skyframe_sim::study::random_scene_seed(name_or_path) {
         return skyframe_sim::study::random_scene(seed).map_err(|error| error.to_string());

@@ -65,6 +65,10 @@ pub enum PlotError {
 static FONT: OnceLock<Result<(), String>> = OnceLock::new();
 
 /// Registers the label font with plotters (once per process).
+#[expect(
+    clippy::disallowed_methods,
+    reason = "the report's plots are files in the run's folder"
+)]
 fn ensure_font() -> Result<(), PlotError> {
     let result = FONT.get_or_init(|| {
         let bytes = std::fs::read(FONT_PATH).map_err(|e| e.to_string())?;
@@ -86,6 +90,10 @@ fn draw_err(file: &Path) -> impl Fn(String) -> PlotError + '_ {
     }
 }
 
+#[expect(
+    clippy::disallowed_methods,
+    reason = "the report's plots are files in the run's folder"
+)]
 fn write_png(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<(), PlotError> {
     let file = std::fs::File::create(path).map_err(|source| PlotError::Io {
         file: path.display().to_string(),

@@ -319,6 +319,10 @@ impl SlamSection {
 
     /// The camera the node sees through: the `camera` file, or the Bebop 2
     /// stream when it is empty.
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "a node reads the camera file its config names"
+    )]
     pub fn camera_model(&self) -> Result<CameraModel, NodeRunError> {
         if self.camera.is_empty() {
             return Ok(CameraModel::BEBOP2_STREAM);
