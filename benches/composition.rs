@@ -2,6 +2,8 @@
 //! 5 subjects (VB clustering + variational KL; target ≤ 50 µs), and VB alone
 //! for 5 and 20 subjects.
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};

@@ -5,7 +5,7 @@
 //! active set, clarabel only when it cannot certify), with the fraction of
 //! problems the fast path solved.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::hint::black_box;
 use std::time::Instant;

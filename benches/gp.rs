@@ -3,6 +3,8 @@
 //! batched prediction over the 10×10×10 grid at 10/50/100 observations; a single-point
 //! prediction at 100; a hyperparameter fit at 30.
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use std::hint::black_box;
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};

@@ -5,7 +5,7 @@
 //! The frame is vtest.avi frame 600 from Debian's opencv-doc (pedestrians),
 //! enlarged to 856 px wide and cropped to 480 rows.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::hint::black_box;
 use std::path::{Path, PathBuf};

@@ -1,6 +1,8 @@
 //! PSO benches (issue 2, item 10): a 30-particle × 30-iteration minimisation of a cheap
 //! function over the paper's box, and one eq. (19) step.
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};

@@ -5,7 +5,7 @@
 //! Run: `cargo bench --bench runtime -- --warm-up-time 1 --measurement-time 3`.
 //! Each bench also prints its percentiles (criterion reports means).
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::hint::black_box;
 use std::sync::atomic::{AtomicU64, Ordering};

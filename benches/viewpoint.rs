@@ -10,6 +10,8 @@
 //! `skyframe sim --runs N --scene random --objective` prints): every planner on
 //! `SKYFRAME_STUDY_SCENES` (default 100) random scenes, noise-free and single-frame noisy.
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use std::hint::black_box;
 
 use criterion::{BatchSize, Criterion, criterion_group, criterion_main};

@@ -5,7 +5,7 @@
 //! Each test waits for conditions with a generous overall limit (a hang
 //! fails the test) and checks what the drone did, never how fast it was.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::net::IpAddr;
 use std::time::{Duration, Instant};

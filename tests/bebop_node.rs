@@ -5,7 +5,7 @@
 //! node-bebop reads only the first frame of each datagram, so this also
 //! checks that the emulator sends one frame per datagram.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::net::{IpAddr, UdpSocket};
 use std::path::PathBuf;

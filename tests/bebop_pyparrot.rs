@@ -3,6 +3,8 @@
 //! `tests/bebop/pyparrot_flight.py` against the emulator on loopback. It
 //! needs the fixed ports pyparrot uses (TCP 44444, UDP 43210) free.
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use std::net::IpAddr;
 use std::process::Command;
 

@@ -37,7 +37,7 @@
 //! frames along a path that leaves the marker's view, which is what the
 //! missions' pose rests on.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::io::Write;
 use std::net::IpAddr;

@@ -2,6 +2,8 @@
 //! textured floor from a known camera pose (slam-lite's synthetic scene),
 //! writes it as PNG, runs the binary and checks its JSON lines.
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use std::process::Command;
 
 use rand::SeedableRng;

@@ -8,7 +8,7 @@
 //! truth at its own time, in units of its own sigma: deterministic, so a
 //! wrong fix can be found frame by frame.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use skyframe_bebop::h264::{EncoderSettings, H264Decoder, H264Encoder};
 use skyframe_bebop::rtp::{Depacketizer, GapPolicy, PAYLOAD_TYPE_H264, Packetizer};

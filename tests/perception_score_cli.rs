@@ -4,7 +4,7 @@
 //! non-zero with a reason. The media path is checked against the `--boxes`
 //! path: the same boxes must give the same D^c.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -2,7 +2,7 @@
 //! objective, and its failure modes (malformed lines, bad observations, early EOF, bad
 //! config) each ending with a non-zero exit and a one-line reason.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;

@@ -2,6 +2,8 @@
 //! missions recorded twice (byte-identical outputs), record == replay, a
 //! replay that must fail naming its tick and field, and bad configs.
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 

@@ -8,7 +8,7 @@
 //! The detector is the Haar full-body cascade: OpenCV's HOG finds none of
 //! the sim renderer's cylinder people (see crates/runtime/tests/runtime_nodes.rs).
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::io::Read;
 use std::path::Path;

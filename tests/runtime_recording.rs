@@ -6,7 +6,7 @@
 //! SIGKILL mid-flight leaves a file readable up to its last complete chunk;
 //! bad configs are rejected listing every error.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};

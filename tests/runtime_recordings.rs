@@ -4,7 +4,7 @@
 //! algorithm change is intended, regenerate with the command in the
 //! recording's .toml and commit the new file.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::process::Command;
 

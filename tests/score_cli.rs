@@ -2,7 +2,7 @@
 //! input's own reference, and bad input (malformed JSON, NaN, unknown keys,
 //! negative sizes, unknown references) exiting non-zero with a one-line reason.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::path::PathBuf;
 use std::process::{Command, Output};

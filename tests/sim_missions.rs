@@ -3,7 +3,7 @@
 //! timing thresholds), with and without injected faults; the recorded
 //! `flight.mcap` agrees with `summary.json`.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -4,7 +4,7 @@
 //! outputs of the lockstep `run_mission`, and `skyframe sim --out` records a
 //! `flight.mcap` that replays bit for bit.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::ops::ControlFlow;
 use std::path::Path;

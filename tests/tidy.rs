@@ -4,7 +4,7 @@
 //! and their sources never reach for the clock, the file system or the network. The
 //! shells that do own the outside world are held by `clippy.toml`'s `disallowed-methods`.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::path::{Path, PathBuf};
 

@@ -5,6 +5,8 @@
 //! emulator would. `session_pcmd_tick` times one 25 ms tick of the whole
 //! controller session (a datagram in, the due frames out).
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use criterion::{Criterion, criterion_group, criterion_main};
 use skyframe_bebop::session::{Session, SessionConfig, Startup};
 use skyframe_bebop::{Command, Event, frames};

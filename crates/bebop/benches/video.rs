@@ -3,6 +3,8 @@
 //! datagram-to-decoded-frame p50 ≤ 30 ms; see examples/video_latency.rs for
 //! the loopback measurement).
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use skyframe_bebop::h264::{EncoderSettings, H264Decoder, H264Encoder, test_pattern};
 use skyframe_bebop::rtp::{

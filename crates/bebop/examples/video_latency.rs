@@ -10,7 +10,7 @@
 //! pictures survive under each gap policy. Prints the receiver's summaries
 //! over the last 256 frames and the sender's encode time.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};

@@ -17,7 +17,7 @@
 //! probing, its parser waiting for the next access unit, frame threading).
 //! Run: `cargo bench -p skyframe-perception --bench h264_decode -- --warm-up-time 1 --measurement-time 3`.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::hint::black_box;
 use std::path::PathBuf;

@@ -1,7 +1,7 @@
 //! Frame sources and writers on real files: round trips through PNG, JPEG and
 //! AVI, and every kind of bad input the issue names, each a typed error.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::path::PathBuf;
 

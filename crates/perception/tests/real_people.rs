@@ -3,7 +3,7 @@
 //! hand-labelled boxes in tests/data/perception/people_ground_truth.json.
 //! Run with `--nocapture` to see the figures docs/perception.md reports.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::path::{Path, PathBuf};
 

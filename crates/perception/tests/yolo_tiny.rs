@@ -9,7 +9,7 @@
 //! objectness = σ(20·(R+G+B) − 10), class 0 ("person") = σ(20·G − 10) and
 //! class 1 = σ(20·R − 10): a green patch is a person, a red one is not.
 
-#![allow(clippy::disallowed_methods)] // tests, benches and examples own their files, sockets and clocks
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use std::path::{Path, PathBuf};
 

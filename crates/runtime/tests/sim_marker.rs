@@ -6,6 +6,8 @@
 //! on sim frames along a path inside the three-people search box tracks the
 //! sim's true pose.
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 

@@ -11,6 +11,8 @@
 //! keyframes is the adjustment's share. Run:
 //! `cargo bench -p skyframe-slam-lite --bench track -- --warm-up-time 1 --measurement-time 3`.
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use criterion::{Criterion, criterion_group, criterion_main};
 use opencv::core::Mat;
 use opencv::imgproc;
