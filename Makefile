@@ -8,7 +8,7 @@ CARGO ?= cargo
 setup:
 	./scripts/setup.sh
 
-## The main job: a simulated photo mission (a scoring demo until the simulator lands).
+## The main job: a simulated photo mission (scripts/demo.sh).
 demo: setup
 	./scripts/demo.sh
 
