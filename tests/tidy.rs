@@ -160,6 +160,40 @@ fn algorithm_sources_use_no_clock_file_or_network() {
     assert!(violations.is_empty(), "{}", violations.join("\n"));
 }
 
+/// A file a person can read in one sitting; longer ones are split by phase.
+const MAX_PRODUCTION_LINES: usize = 1_000;
+
+/// Whether a source file is a test module (`tests.rs`, `*_tests.rs`) rather than
+/// production code.
+fn is_test_file(path: &Path) -> bool {
+    path.file_stem()
+        .and_then(|s| s.to_str())
+        .is_some_and(|s| s == "tests" || s.ends_with("_tests"))
+}
+
+#[test]
+fn production_files_stay_under_a_thousand_lines() {
+    let root = workspace();
+    let mut files = Vec::new();
+    rust_files(&root.join("src"), &mut files);
+    let crates = std::fs::read_dir(root.join("crates")).unwrap();
+    let mut crate_dirs: Vec<PathBuf> = crates.flatten().map(|e| e.path().join("src")).collect();
+    crate_dirs.sort();
+    for dir in crate_dirs {
+        rust_files(&dir, &mut files);
+    }
+    assert!(files.len() > 100, "found only {} files", files.len());
+    let long: Vec<String> = files
+        .iter()
+        .filter(|f| !is_test_file(f))
+        .filter_map(|f| {
+            let lines = std::fs::read_to_string(f).unwrap().lines().count();
+            (lines > MAX_PRODUCTION_LINES).then(|| format!("{}: {lines} lines", f.display()))
+        })
+        .collect();
+    assert!(long.is_empty(), "split by phase:\n{}", long.join("\n"));
+}
+
 #[test]
 fn the_checks_catch_what_they_are_for() {
     let bad: toml::Table = r#"
@@ -180,4 +214,7 @@ fn the_checks_catch_what_they_are_for() {
     let text = "let t = std::time::Instant::now();\n// std::fs in a comment is fine\nstd::fs::write(p, b)?;";
     let found = source_violations(Path::new("x.rs"), text);
     assert_eq!(found, ["x.rs:1: Instant::now", "x.rs:3: std::fs"]);
+    assert!(is_test_file(Path::new("crates/a/src/vo/tests.rs")));
+    assert!(is_test_file(Path::new("crates/a/src/mpc_fast_tests.rs")));
+    assert!(!is_test_file(Path::new("crates/a/src/testsuite.rs")));
 }
