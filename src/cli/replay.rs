@@ -27,16 +27,23 @@ pub struct ReplayArgs {
     /// Fail unless every output matches the recording bit for bit.
     #[arg(long)]
     check: bool,
-    /// Pace the replay at this multiple of real time.
+    /// Pace the replay at this multiple of real time, in [1e-6, 1e6].
     #[arg(long)]
     speed: Option<f64>,
 }
 
+/// The `--speed` range. A tick time is a `u64` of nanoseconds (at most 1.8e10 s), so at
+/// 1e-6 the pacing delay stays below 1.8e16 s, within `Duration` (1.8e19 s); slower than
+/// 1e-6 (11.6 days of waiting per flight second) or faster than 1e6 (no pacing at all at
+/// 30 ticks a second) is not a replay anyone means.
+const MIN_SPEED: f64 = 1e-6;
+const MAX_SPEED: f64 = 1e6;
+
 pub fn run(args: ReplayArgs) -> Result<()> {
     if let Some(speed) = args.speed
-        && !(speed.is_finite() && speed > 0.0)
+        && !(MIN_SPEED..=MAX_SPEED).contains(&speed)
     {
-        bail!("--speed must be a positive number, got {speed}");
+        bail!("--speed must be in [{MIN_SPEED:e}, {MAX_SPEED:e}], got {speed:?}");
     }
     let reader = RecordingReader::open(&args.file)?;
     let length = std::fs::metadata(&args.file).map(|m| m.len()).unwrap_or(0);

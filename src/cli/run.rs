@@ -31,10 +31,14 @@ pub struct RunArgs {
     /// Stop after this many ticks (30 a second).
     #[arg(long)]
     max_ticks: Option<u64>,
-    /// Run this many seconds in real time and print timing percentiles.
+    /// Run this many seconds (1 to 86400) in real time and print timing percentiles.
     #[arg(long, value_name = "SECONDS")]
     measure_jitter: Option<u64>,
 }
+
+/// The longest `--measure-jitter`, seconds: a day, far beyond any timing run, and small
+/// enough that its tick count (× 30) cannot overflow.
+const MAX_MEASURE_JITTER_S: u64 = 86_400;
 
 /// The `p`-th percentile (0–100) of `values`, by nearest rank.
 fn percentile(values: &mut [f64], p: f64) -> f64 {
@@ -47,6 +51,11 @@ fn percentile(values: &mut [f64], p: f64) -> f64 {
 }
 
 pub fn run(args: RunArgs) -> Result<()> {
+    if let Some(seconds) = args.measure_jitter
+        && !(1..=MAX_MEASURE_JITTER_S).contains(&seconds)
+    {
+        bail!("--measure-jitter must be in 1..={MAX_MEASURE_JITTER_S} seconds, got {seconds}");
+    }
     let text = std::fs::read_to_string(&args.config)
         .with_context(|| format!("cannot read config {}", args.config.display()))?;
     let config = DaemonConfig::from_toml_str(&text)
