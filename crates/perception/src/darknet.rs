@@ -16,6 +16,11 @@ use std::path::{Path, PathBuf};
 
 use crate::error::PerceptionError;
 
+/// The most float32 parameters a cfg may declare: YOLOv3 has 62 M, so 2³² (a 16 GiB
+/// weights file) is far above any real network, and it keeps every byte count derived
+/// from a parsed cfg (`20 + 4 · parameters`) from overflowing.
+pub const MAX_PARAMETERS: u64 = 1 << 32;
+
 /// One `[convolutional]` layer's parameter shapes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ConvShape {
@@ -37,6 +42,17 @@ impl ConvShape {
     pub fn parameter_count(&self) -> usize {
         let per_filter = if self.batch_normalize { 4 } else { 1 };
         self.filters * per_filter + self.kernel_len()
+    }
+
+    /// [`Self::parameter_count`], or `None` where it overflows (shapes from an untrusted cfg).
+    fn checked_parameter_count(&self) -> Option<usize> {
+        let per_filter = if self.batch_normalize { 4 } else { 1 };
+        let kernel = self
+            .filters
+            .checked_mul(self.in_channels / self.groups)?
+            .checked_mul(self.size)?
+            .checked_mul(self.size)?;
+        self.filters.checked_mul(per_filter)?.checked_add(kernel)
     }
 }
 
@@ -152,6 +168,7 @@ impl DarknetCfg {
         // Output channels of every layer so far, for [route] and [shortcut].
         let mut out_channels: Vec<usize> = Vec::with_capacity(layers.len());
         let mut convolutions = Vec::new();
+        let mut parameters: u64 = 0;
         let mut classes: Option<usize> = None;
         for (index, s) in layers.iter().enumerate() {
             let prev = out_channels.last().copied().unwrap_or(input_channels);
@@ -184,20 +201,40 @@ impl DarknetCfg {
                             ),
                         ));
                     }
-                    convolutions.push(ConvShape {
+                    let shape = ConvShape {
                         layer: index,
                         filters,
                         in_channels: prev,
                         size,
                         groups,
                         batch_normalize: s.usize_or("batch_normalize", 0, path)? != 0,
-                    });
+                    };
+                    parameters = shape
+                        .checked_parameter_count()
+                        .and_then(|n| parameters.checked_add(n as u64))
+                        .filter(|&total| total <= MAX_PARAMETERS)
+                        .ok_or_else(|| {
+                            err(
+                                s.line,
+                                format!(
+                                    "[convolutional] filters={filters} size={size} groups={groups} on {prev} channels: the network would exceed {MAX_PARAMETERS} parameters"
+                                ),
+                            )
+                        })?;
+                    convolutions.push(shape);
                     filters
                 }
                 "maxpool" | "upsample" | "dropout" | "softmax" | "reorg" => {
                     if s.kind == "reorg" {
                         let stride = s.usize_or("stride", 2, path)?;
-                        prev * stride * stride
+                        prev.checked_mul(stride)
+                            .and_then(|c| c.checked_mul(stride))
+                            .ok_or_else(|| {
+                                err(
+                                    s.line,
+                                    format!("[reorg] stride={stride} on {prev} channels overflows"),
+                                )
+                            })?
                     } else {
                         prev
                     }
@@ -232,12 +269,16 @@ impl DarknetCfg {
                     let (raw, line) = s
                         .get("layers")
                         .ok_or_else(|| err(s.line, "[route] needs `layers`".to_owned()))?;
-                    let mut sum = 0;
+                    let mut sum: usize = 0;
                     for part in raw.split(',') {
-                        sum += out_channels[resolve(part, line)?];
+                        sum = sum
+                            .checked_add(out_channels[resolve(part, line)?])
+                            .ok_or_else(|| {
+                                err(line, format!("[route] layers={raw}: channels overflow"))
+                            })?;
                     }
                     let groups = s.usize_or("groups", 1, path)?;
-                    if groups == 0 || sum % groups != 0 {
+                    if groups == 0 || !sum.is_multiple_of(groups) {
                         return Err(err(
                             s.line,
                             format!("[route] groups={groups} does not divide {sum} channels"),
@@ -272,7 +313,8 @@ impl DarknetCfg {
         Self::parse(&text, path)
     }
 
-    /// float32 parameters a matching weights file holds after its header.
+    /// float32 parameters a matching weights file holds after its header; at most
+    /// [`MAX_PARAMETERS`] for a parsed cfg.
     pub fn parameter_count(&self) -> u64 {
         self.convolutions
             .iter()
@@ -283,7 +325,8 @@ impl DarknetCfg {
 
 /// Header length in bytes for a weights file starting with `major`, `minor`.
 pub fn header_len(major: i32, minor: i32) -> u64 {
-    if major * 10 + minor >= 2 && major < 1000 && minor < 1000 {
+    // In i64: the header's version numbers are untrusted and `major * 10` overflows i32.
+    if i64::from(major) * 10 + i64::from(minor) >= 2 && major < 1000 && minor < 1000 {
         20
     } else {
         16
@@ -313,7 +356,9 @@ pub fn validate_weights(
         // Too short for a header: report against the usual 20-byte one.
         Err(_) => 20,
     };
-    let expected_bytes = header_bytes + 4 * parameters;
+    // At most 20 + 4 · MAX_PARAMETERS for a parsed cfg; saturating all the same (no file has
+    // u64::MAX bytes, so a saturated size still fails the check).
+    let expected_bytes = parameters.saturating_mul(4).saturating_add(header_bytes);
     if actual_bytes != expected_bytes {
         return Err(PerceptionError::WeightsSize {
             weights_path: weights_path.to_owned(),
@@ -349,7 +394,18 @@ pub fn encode_weights(
             given: layers.len(),
         });
     }
-    let mut out = Vec::with_capacity(20 + 4 * cfg.parameter_count() as usize);
+    // Sized from the arrays given (already in memory), not from the cfg's counts.
+    let floats: usize = layers
+        .iter()
+        .map(|w| {
+            let batch_norm = w
+                .batch_norm
+                .as_ref()
+                .map_or(0, |(s, m, v)| s.len() + m.len() + v.len());
+            w.biases.len() + batch_norm + w.kernel.len()
+        })
+        .sum();
+    let mut out = Vec::with_capacity(20 + 4 * floats);
     for v in [0i32, 2, 0] {
         out.extend_from_slice(&v.to_le_bytes());
     }
@@ -502,5 +558,61 @@ mod tests {
         assert_eq!(header_len(0, 1), 16);
         assert_eq!(header_len(1, 0), 20);
         assert_eq!(header_len(1000, 0), 16);
+    }
+
+    #[test]
+    fn extreme_header_versions_do_not_overflow() {
+        // `major * 10` overflowed i32 for these.
+        assert_eq!(header_len(i32::MAX, 0), 16);
+        assert_eq!(header_len(i32::MIN, 2), 16);
+        assert_eq!(header_len(0, i32::MAX), 16);
+
+        // The same through a weights file's bytes: major = i32::MAX gives the 16-byte header.
+        let cfg = DarknetCfg::parse(TINY, Path::new("tiny.cfg")).unwrap();
+        let mut bytes = Vec::new();
+        for v in [i32::MAX, 0, 0, 0] {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        bytes.resize(16 + 4 * cfg.parameter_count() as usize, 0);
+        let path = std::env::temp_dir().join(format!(
+            "skyframe-darknet-header-{}.weights",
+            std::process::id()
+        ));
+        std::fs::write(&path, &bytes).unwrap();
+        let result = validate_weights(&cfg, Path::new("tiny.cfg"), &path);
+        std::fs::remove_file(&path).unwrap();
+        result.unwrap();
+    }
+
+    #[test]
+    fn oversized_cfgs_are_errors_not_overflows() {
+        let cases = [
+            // filters · in_channels · size² overflows usize.
+            (
+                format!("[net]\n[convolutional]\nfilters={}\nsize=3\n", usize::MAX),
+                2,
+            ),
+            // Each layer fits; together they exceed MAX_PARAMETERS (2 · (46341² + 1) > 2³²).
+            (
+                "[net]\nchannels=1\n[convolutional]\nfilters=1\nsize=46341\n[convolutional]\nfilters=1\nsize=46341\n"
+                    .to_owned(),
+                6,
+            ),
+            // [reorg]: channels · stride² overflows usize.
+            (format!("[net]\n[reorg]\nstride={}\n", 1u64 << 32), 2),
+            // [route]: 3 · 2⁶² channels twice overflows usize.
+            (
+                format!("[net]\n[reorg]\nstride={}\n[route]\nlayers=0,0\n", 1u64 << 31),
+                5,
+            ),
+        ];
+        for (text, line) in cases {
+            match DarknetCfg::parse(&text, Path::new("x.cfg")) {
+                Err(PerceptionError::DarknetCfg { line: l, .. }) => {
+                    assert_eq!(l, line, "{text:?}")
+                }
+                other => panic!("{text:?}: {other:?}"),
+            }
+        }
     }
 }
