@@ -157,17 +157,6 @@ impl Default for ModelTuning {
 impl ModelTuning {
     /// Checks every number; the error names the first offending key.
     pub fn validate(&self) -> Result<(), ViewpointError> {
-        let in_range = |field: &'static str, value: usize, lo: usize, hi: usize| {
-            if (lo..=hi).contains(&value) {
-                Ok(())
-            } else {
-                Err(ViewpointError::InvalidConfig {
-                    field,
-                    value: value as f64,
-                    reason: "is outside its allowed range (see docs/viewpoint.md)",
-                })
-            }
-        };
         in_range("model.samples", self.samples, 2, 256)?;
         for n in self.grid {
             in_range("model.grid", n, 2, 64)?;
@@ -440,6 +429,21 @@ fn at_least_one(field: &'static str, value: usize) -> Result<(), ViewpointError>
     }
 }
 
+/// A count in `lo..=hi`. The upper bounds of the counts that size an allocation or bound a
+/// loop are far above any sane use; they exist so a typo'd or hostile config is an error
+/// naming the key, not an out-of-memory abort or a search that never returns.
+fn in_range(field: &'static str, value: usize, lo: usize, hi: usize) -> Result<(), ViewpointError> {
+    if (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        Err(ViewpointError::InvalidConfig {
+            field,
+            value: value as f64,
+            reason: "is outside its allowed range (see docs/viewpoint.md)",
+        })
+    }
+}
+
 fn ordered_positive(field: &'static str, bounds: [f64; 2]) -> Result<(), ViewpointError> {
     positive(field, bounds[0])?;
     positive(field, bounds[1])?;
@@ -468,8 +472,10 @@ impl SearchConfig {
         self.search_box
             .validate()
             .map_err(ViewpointError::SearchBox)?;
-        at_least_one("max_observations", self.max_observations)?;
-        at_least_one("initial_observations", self.initial_observations)?;
+        // The GP is cubic in the observations, and a flight makes well under 100.
+        in_range("max_observations", self.max_observations, 1, 10_000)?;
+        // Collected up front as the paper's random design (the paper: 6).
+        in_range("initial_observations", self.initial_observations, 1, 1000)?;
         positive("timeout_s", self.timeout_s)?;
         positive("arrival_radius_m", self.arrival_radius_m)?;
         if let Some(p) = self.start_position_m {
@@ -503,11 +509,15 @@ impl PaperTuning {
 impl SkyframeTuning {
     /// Checks every number; the error names the first offending key.
     pub fn validate(&self) -> Result<(), ViewpointError> {
-        at_least_one(
+        // Frames are buffered per observation; 1000 is 33 s of hover at 30 Hz (default 15).
+        in_range(
             "skyframe.frames_per_observation",
             self.frames_per_observation,
+            1,
+            1000,
         )?;
-        at_least_one("skyframe.design_points", self.design_points)?;
+        // The maximin design is quadratic in its points (default 4).
+        in_range("skyframe.design_points", self.design_points, 1, 1000)?;
         non_negative("skyframe.design_margin", self.design_margin)?;
         if self.design_margin >= 0.5 {
             return Err(ViewpointError::InvalidConfig {
@@ -516,7 +526,8 @@ impl SkyframeTuning {
                 reason: "must be < 0.5",
             });
         }
-        at_least_one("skyframe.fit_starts", self.fit_starts)?;
+        // Each start is a whole hyperparameter optimisation (default 2).
+        in_range("skyframe.fit_starts", self.fit_starts, 1, 1000)?;
         ordered_positive("skyframe.length_scale_bounds", self.length_scale_bounds)?;
         ordered_positive(
             "skyframe.signal_variance_bounds",
@@ -524,8 +535,14 @@ impl SkyframeTuning {
         )?;
         ordered_positive("skyframe.noise_variance_bounds", self.noise_variance_bounds)?;
         positive("skyframe.min_noise_variance", self.min_noise_variance)?;
-        at_least_one("skyframe.swarm_particles", self.swarm_particles)?;
-        at_least_one("skyframe.swarm_iterations", self.swarm_iterations)?;
+        // The swarm allocates its particles and steps them every iteration (defaults 16, 12).
+        in_range("skyframe.swarm_particles", self.swarm_particles, 1, 10_000)?;
+        in_range(
+            "skyframe.swarm_iterations",
+            self.swarm_iterations,
+            1,
+            10_000,
+        )?;
         positive("skyframe.travel_speed_m_s", self.travel_speed_m_s)?;
         positive(
             "skyframe.observation_overhead_s",
@@ -567,5 +584,48 @@ impl SkyframeTuning {
             });
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn huge_counts_are_errors_naming_the_key() {
+        type Set = fn(&mut SearchConfig, usize);
+        let cases: [(&str, usize, Set); 7] = [
+            ("max_observations", 10_000, |c, n| c.max_observations = n),
+            ("initial_observations", 1000, |c, n| {
+                c.initial_observations = n
+            }),
+            ("skyframe.frames_per_observation", 1000, |c, n| {
+                c.skyframe.frames_per_observation = n
+            }),
+            ("skyframe.design_points", 1000, |c, n| {
+                c.skyframe.design_points = n
+            }),
+            ("skyframe.fit_starts", 1000, |c, n| {
+                c.skyframe.fit_starts = n
+            }),
+            ("skyframe.swarm_particles", 10_000, |c, n| {
+                c.skyframe.swarm_particles = n
+            }),
+            ("skyframe.swarm_iterations", 10_000, |c, n| {
+                c.skyframe.swarm_iterations = n
+            }),
+        ];
+        for (key, max, set) in cases {
+            let mut c = SearchConfig::default();
+            set(&mut c, max);
+            c.validate()
+                .unwrap_or_else(|e| panic!("{key} = {max} is allowed: {e}"));
+            for n in [0, max + 1, usize::MAX] {
+                let mut c = SearchConfig::default();
+                set(&mut c, n);
+                let e = c.validate().unwrap_err().to_string();
+                assert!(e.starts_with(&format!("{key} = ")), "{key} = {n}: {e}");
+            }
+        }
     }
 }
