@@ -2,6 +2,8 @@
 //! now rejected with a one-line reason naming the flag and its range, before
 //! anything is flown or replayed.
 
+#![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
+
 use std::process::{Command, Output};
 
 fn skyframe(args: &[&str]) -> Output {

@@ -456,6 +456,7 @@ pub fn encode_weights(
 }
 
 #[cfg(test)]
+#[allow(clippy::disallowed_methods)] // tests own their files
 mod tests {
     use super::*;
     use proptest::prelude::*;
