@@ -227,11 +227,8 @@ impl DaemonConfig {
             if let Err(error) = backend.bebop.validate() {
                 errors.push(error.to_string());
             }
-            if backend.planner.parse::<PlannerKind>().is_err() {
-                errors.push(format!(
-                    "[backend] planner = {:?}: must be paper, skyframe, pso or grid",
-                    backend.planner
-                ));
+            if let Err(error) = backend.planner.parse::<PlannerKind>() {
+                errors.push(format!("[backend] planner: {error}"));
             }
             if !(backend.max_mission_s.is_finite() && backend.max_mission_s > 0.0) {
                 errors.push(format!(

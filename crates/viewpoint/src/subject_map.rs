@@ -16,11 +16,14 @@
 //!   ray geometry (depth along the ray, bearing across it); measurements are fused per
 //!   subject in information form (their errors are independent frame to frame), and the
 //!   reported uncertainty adds `systematic_sigma_m` (what the cylinder model misses).
-//! - association: within one frame, boxes are matched greedily (most likely pair first) to
+//! - association: within one frame, boxes are matched greedily (closest pair first) to
 //!   subjects within the [`GATE_CHI2`] Mahalanobis gate of their combined floor covariance
 //!   and [`GATE_M`] on the floor; an unmatched box starts a new subject. Two subjects
 //!   within the gate of each other are one person whose first boxes landed apart (depth
-//!   noise grows with range): they are merged.
+//!   noise grows with range): they are merged. So are a measurement and a subject, or two
+//!   subjects, whose cylinders overlap by more than [`OVERLAP_FRACTION`] of their radii:
+//!   no two people stand that close, and a late camera pose shifts a frame's boxes by more
+//!   than their pixel noise.
 //! - a subject counts its hits and its chances: frames in which, had the detector seen it,
 //!   its box would have placed it — in the image clear of the border by twice the edge
 //!   noise, neither merged into
@@ -45,6 +48,11 @@ pub const GATE_M: f64 = 1.2;
 /// … and belongs to it only within this squared Mahalanobis distance (χ², 2 degrees of
 /// freedom, 99 %) of their combined floor covariance.
 pub const GATE_CHI2: f64 = 9.21;
+/// Two cylinders whose axes are closer than this fraction of their radii's sum overlap
+/// far more than two people can stand: they are one person, whatever the covariances say
+/// (a late or biased camera pose shifts a whole frame's boxes by more than their pixel
+/// noise, and the fused tracks grow too confident to gate it).
+const OVERLAP_FRACTION: f64 = 0.8;
 /// A predicted box must clear the image border by this many standard deviations of the
 /// detector's edge noise to count as a chance (the noise can push a box onto the border,
 /// where it places no one).
@@ -378,9 +386,11 @@ impl SubjectMap {
     }
 
     /// Squared Mahalanobis distance between a floor point with covariance `cov_m2` and a
-    /// track's estimate (their covariances add, with the model's systematic error).
+    /// track's estimate: their covariances add, each with the systematic error (the
+    /// cylinder model's and the camera pose's, shared by all boxes of a frame, so fusing
+    /// frames does not shrink it).
     fn mahalanobis2(&self, track: &Track, floor_m: [f64; 2], cov_m2: [f64; 3]) -> f64 {
-        let sys2 = self.tuning.systematic_sigma_m.powi(2);
+        let sys2 = 2.0 * self.tuning.systematic_sigma_m.powi(2);
         let t = track.covariance_m2();
         let f = track.floor_m();
         let (a, b, c) = (
@@ -413,14 +423,18 @@ impl SubjectMap {
             .iter()
             .filter_map(|b| self.measure(camera, *b))
             .collect();
-        // Greedy association, most likely pair first; one box per subject per frame.
+        // Greedy association, closest pair first; one box per subject per frame.
         let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
         for (i, m) in measurements.iter().enumerate() {
             for (j, t) in self.tracks.iter().enumerate() {
                 let f = t.floor_m();
                 let d2 = self.mahalanobis2(t, m.floor_m, m.cov_m2);
-                if d2 <= GATE_CHI2 && (f[0] - m.floor_m[0]).hypot(f[1] - m.floor_m[1]) <= GATE_M {
-                    pairs.push((d2, i, j));
+                let d = (f[0] - m.floor_m[0]).hypot(f[1] - m.floor_m[1]);
+                let overlap = d < OVERLAP_FRACTION * (t.person().radius_m + m.radius_m);
+                // Ranked by floor distance: by Mahalanobis distance a young, uncertain
+                // track would win the boxes of an established one and split the person.
+                if (d2 <= GATE_CHI2 || overlap) && d <= GATE_M {
+                    pairs.push((d, i, j));
                 }
             }
         }
@@ -452,7 +466,9 @@ impl SubjectMap {
                 let (a, b) = (&self.tracks[i], &self.tracks[j]);
                 let d2 = self.mahalanobis2(a, b.floor_m(), b.covariance_m2());
                 let (fa, fb) = (a.floor_m(), b.floor_m());
-                if d2 <= GATE_CHI2 && (fa[0] - fb[0]).hypot(fa[1] - fb[1]) <= GATE_M {
+                let d = (fa[0] - fb[0]).hypot(fa[1] - fb[1]);
+                let overlap = d < OVERLAP_FRACTION * (a.person().radius_m + b.person().radius_m);
+                if (d2 <= GATE_CHI2 || overlap) && d <= GATE_M {
                     let b = self.tracks.remove(j);
                     self.tracks[i].absorb(&b);
                 } else {
@@ -613,6 +629,34 @@ mod tests {
                     .fold(f64::INFINITY, f64::min);
                 assert!(d < 0.25, "seed {seed}: {p:?} placed {d} m off");
             }
+        }
+    }
+
+    #[test]
+    fn frames_seen_from_a_late_camera_pose_stay_one_subject_per_person() {
+        use rand::{RngExt, SeedableRng};
+        let k = Intrinsics::BEBOP2;
+        let people = row();
+        let g = DetectorGeometry::default();
+        // Hovering at five viewpoints, 15 frames each, with the pose the map is told off
+        // by up to ±6 cm per viewpoint (a video pose a quarter second late while the
+        // drone settles): every box of the viewpoint shifts together.
+        for seed in 0..20 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let mut map = SubjectMap::new(k, MapTuning::default(), g);
+            for i in 0..5 {
+                let x = -1.0 + 0.5 * f64::from(i);
+                let truth = camera(x, -0.5, 1.2, std::f64::consts::FRAC_PI_2 + 0.1 * (0.5 - x));
+                let mut told = truth;
+                told.position_world_m[0] += rng.random_range(-0.06..0.06);
+                told.position_world_m[1] += rng.random_range(-0.06..0.06);
+                for _ in 0..15 {
+                    let boxes = jitter(&visible_boxes(&people, &truth, &k, &g), &mut rng);
+                    map.update(&told, &boxes);
+                }
+            }
+            let subjects = map.subjects();
+            assert_eq!(subjects.len(), 3, "seed {seed}: {subjects:?}");
         }
     }
 
