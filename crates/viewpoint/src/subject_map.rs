@@ -5,10 +5,13 @@
 //! - one box is one measurement of a standing person (a vertical cylinder, `people`): its
 //!   bottom edge's centre back-projected onto the floor (z = 0) is the near rim of the
 //!   person's base, so the axis lies one radius further along the horizontal ray; the radius
-//!   comes from the box width at that depth; the top edge's ray at the axis' distance (±
-//!   the radius, the rim point that tops the box) gives the height. A box whose bottom or
-//!   side touches the image border within [`EDGE_PX`] places no one (its feet or width are
-//!   cut off); a box whose top touches it gives no height. Boxes whose feet lie at or above
+//!   comes from the box width at that depth (a box cut by one side of the image keeps its
+//!   inner edge, whose ray grazes the cylinder: the axis lies [`ASSUMED_RADIUS_M`] further
+//!   towards the cut side, with that radius's spread in the covariance); the top edge's ray
+//!   at the axis' distance (± the radius, the rim point that tops the box) gives the
+//!   height. A box whose bottom, or both sides, touch the image border within [`EDGE_PX`]
+//!   places no one (its feet or both edges are cut off); a box whose top touches it gives
+//!   no height. Boxes whose feet lie at or above
 //!   the horizon, further than [`MAX_RANGE_M`], or whose radius is outside
 //!   `[min_radius_m, max_radius_m]` (a merged group is wider) are skipped.
 //! - each measurement carries a covariance from the box-edge noise
@@ -48,6 +51,9 @@ pub const GATE_M: f64 = 1.2;
 /// … and belongs to it only within this squared Mahalanobis distance (χ², 2 degrees of
 /// freedom, 99 %) of their combined floor covariance.
 pub const GATE_CHI2: f64 = 9.21;
+/// The radius assumed for a person whose box a border cut, and its standard deviation, m.
+const ASSUMED_RADIUS_M: f64 = 0.22;
+const ASSUMED_RADIUS_SIGMA_M: f64 = 0.06;
 /// Two cylinders whose axes are closer than this fraction of their radii's sum overlap
 /// far more than two people can stand: they are one person, whatever the covariances say
 /// (a late or biased camera pose shifts a whole frame's boxes by more than their pixel
@@ -130,7 +136,8 @@ struct Measurement {
     floor_m: [f64; 2],
     /// Floor covariance (xx, xy, yy), m².
     cov_m2: [f64; 3],
-    radius_m: f64,
+    /// The radius the box width gave (`None`: a side was cut by the border).
+    radius_m: Option<f64>,
     /// Height and its variance, when the top edge is in the image.
     height: Option<(f64, f64)>,
 }
@@ -144,6 +151,7 @@ struct Track {
     height_info: f64,
     height_info_sum: f64,
     radius_sum_m: f64,
+    radius_count: u32,
     hits: u32,
     chances: u32,
 }
@@ -156,6 +164,7 @@ impl Track {
             height_info: 0.0,
             height_info_sum: 0.0,
             radius_sum_m: 0.0,
+            radius_count: 0,
             hits: 0,
             chances: 1,
         };
@@ -180,7 +189,10 @@ impl Track {
             self.height_info += 1.0 / var;
             self.height_info_sum += h / var;
         }
-        self.radius_sum_m += m.radius_m;
+        if let Some(r) = m.radius_m {
+            self.radius_sum_m += r;
+            self.radius_count += 1;
+        }
         self.hits += 1;
     }
 
@@ -202,6 +214,7 @@ impl Track {
         self.height_info += other.height_info;
         self.height_info_sum += other.height_info_sum;
         self.radius_sum_m += other.radius_sum_m;
+        self.radius_count = self.radius_count.saturating_add(other.radius_count);
         self.hits = self.hits.saturating_add(other.hits);
         self.chances = self.chances.max(other.chances).max(self.hits);
     }
@@ -227,7 +240,11 @@ impl Track {
     fn person(&self) -> StandingPerson {
         StandingPerson {
             floor_m: self.floor_m(),
-            radius_m: self.radius_sum_m / f64::from(self.hits.max(1)),
+            radius_m: if self.radius_count > 0 {
+                self.radius_sum_m / f64::from(self.radius_count)
+            } else {
+                ASSUMED_RADIUS_M
+            },
             height_m: if self.height_info > 0.0 {
                 self.height_info_sum / self.height_info
             } else {
@@ -277,11 +294,21 @@ impl SubjectMap {
         }
         let width_px = f64::from(k.width_px);
         let height_px = f64::from(k.height_px);
-        if v1 >= height_px - EDGE_PX || u0 <= EDGE_PX || u1 >= width_px - EDGE_PX {
+        let (cut_left, cut_right) = (u0 <= EDGE_PX, u1 >= width_px - EDGE_PX);
+        if v1 >= height_px - EDGE_PX || (cut_left && cut_right) {
             return None;
         }
+        // A box cut at one side keeps its inner edge: the ray through it grazes the
+        // cylinder, whose axis lies an (assumed) radius further towards the cut side.
+        let cut = cut_left || cut_right;
         let cam = camera.position_world_m;
-        let uc = 0.5 * (u0 + u1);
+        let uc = if cut_left {
+            u1
+        } else if cut_right {
+            u0
+        } else {
+            0.5 * (u0 + u1)
+        };
         let foot_dir = camera.world_from_camera_dir(k.ray_camera(uc, v1));
         if foot_dir[2] >= -1e-6 || !(cam[2].is_finite() && cam[2] > 0.0) {
             return None;
@@ -294,13 +321,33 @@ impl SubjectMap {
             return None;
         }
         let depth_m = t * (k.ray_camera(uc, v1)[2]);
-        let radius_m = 0.5 * (u1 - u0) * depth_m / k.fx_px;
-        if !(self.tuning.min_radius_m..=self.tuning.max_radius_m).contains(&radius_m) {
+        let measured_radius_m = (!cut).then(|| 0.5 * (u1 - u0) * depth_m / k.fx_px);
+        if let Some(r) = measured_radius_m
+            && !(self.tuning.min_radius_m..=self.tuning.max_radius_m).contains(&r)
+        {
             return None;
         }
+        let radius_m = measured_radius_m.unwrap_or(ASSUMED_RADIUS_M);
         let (ux, uy) = (dx / range_m, dy / range_m);
         let axis_range_m = range_m + radius_m;
-        let floor_m = [cam[0] + axis_range_m * ux, cam[1] + axis_range_m * uy];
+        // Towards the cut side across the ray: the camera's left (−u) is the ray turned
+        // anticlockwise seen from above.
+        let side = if cut_left {
+            1.0
+        } else if cut_right {
+            -1.0
+        } else {
+            0.0
+        };
+        let mut floor_m = [
+            cam[0] + axis_range_m * ux - side * radius_m * uy,
+            cam[1] + axis_range_m * uy + side * radius_m * ux,
+        ];
+        if cut {
+            // Off the optical axis the grazing ray and the lowest rim point part ways:
+            // solve for the axis whose cylinder's box has this inner edge and bottom.
+            floor_m = self.solve_cut_axis(camera, floor_m, radius_m, cut_left, uc, v1)?;
+        }
         // Pixel noise through the ray geometry: the foot's depth changes with v1 as
         // d(range)/dθ = (range² + h²)/h per radian of depression; across the ray the bearing
         // changes with u by range per radian.
@@ -311,7 +358,16 @@ impl SubjectMap {
         let h = cam[2];
         let sigma_along = (range_m * range_m + h * h) / h * sigma_v / k.fy_px;
         let sigma_across = axis_range_m * sigma_u / k.fx_px;
-        let (sa2, sc2) = (sigma_along * sigma_along, sigma_across * sigma_across);
+        // An assumed radius adds its own spread along and across the ray.
+        let radius_var = if cut {
+            ASSUMED_RADIUS_SIGMA_M.powi(2)
+        } else {
+            0.0
+        };
+        let (sa2, sc2) = (
+            sigma_along * sigma_along + radius_var,
+            sigma_across * sigma_across + radius_var,
+        );
         let cov_m2 = [
             sa2 * ux * ux + sc2 * uy * uy,
             (sa2 - sc2) * ux * uy,
@@ -335,9 +391,59 @@ impl SubjectMap {
         Some(Measurement {
             floor_m,
             cov_m2,
-            radius_m,
+            radius_m: measured_radius_m,
             height: height.filter(|(h, _)| (0.3..=2.5).contains(h)),
         })
+    }
+
+    /// The floor position of a cylinder of `radius_m` whose box from `camera` has its
+    /// inner edge at column `u_px` (the right edge when `cut_left`) and its bottom at row
+    /// `v_px`: Newton's method on the box from `guess_m`, `None` if it does not settle.
+    fn solve_cut_axis(
+        &self,
+        camera: &CameraPose,
+        guess_m: [f64; 2],
+        radius_m: f64,
+        cut_left: bool,
+        u_px: f64,
+        v_px: f64,
+    ) -> Option<[f64; 2]> {
+        let k = &self.intrinsics;
+        let residual = |floor_m: [f64; 2]| -> Option<[f64; 2]> {
+            let person = StandingPerson {
+                floor_m,
+                radius_m,
+                height_m: DEFAULT_HEIGHT_M,
+            };
+            let b = person_box(&person, camera, k)?;
+            let inner = if cut_left { b[2] } else { b[0] };
+            Some([inner - u_px, b[3] - v_px])
+        };
+        const STEP_M: f64 = 0.01;
+        let mut a = guess_m;
+        for _ in 0..8 {
+            let r = residual(a)?;
+            if r[0].abs() < 0.05 && r[1].abs() < 0.05 {
+                return Some(a);
+            }
+            let rx = residual([a[0] + STEP_M, a[1]])?;
+            let ry = residual([a[0], a[1] + STEP_M])?;
+            let j = [
+                [(rx[0] - r[0]) / STEP_M, (ry[0] - r[0]) / STEP_M],
+                [(rx[1] - r[1]) / STEP_M, (ry[1] - r[1]) / STEP_M],
+            ];
+            let det = j[0][0] * j[1][1] - j[0][1] * j[1][0];
+            if !(det.is_finite() && det.abs() > 1e-9) {
+                return None;
+            }
+            let dx = (j[1][1] * r[0] - j[0][1] * r[1]) / det;
+            let dy = (-j[1][0] * r[0] + j[0][0] * r[1]) / det;
+            // At most half a metre a step: far from the guess the box model has no say.
+            let scale = (0.5 / dx.hypot(dy)).min(1.0);
+            a = [a[0] - scale * dx, a[1] - scale * dy];
+        }
+        let r = residual(a)?;
+        (r[0].abs() < 0.5 && r[1].abs() < 0.5).then_some(a)
     }
 
     /// Whether subject `j`'s box, had the detector seen it from `camera`, would have placed
@@ -430,7 +536,8 @@ impl SubjectMap {
                 let f = t.floor_m();
                 let d2 = self.mahalanobis2(t, m.floor_m, m.cov_m2);
                 let d = (f[0] - m.floor_m[0]).hypot(f[1] - m.floor_m[1]);
-                let overlap = d < OVERLAP_FRACTION * (t.person().radius_m + m.radius_m);
+                let overlap = d < OVERLAP_FRACTION
+                    * (t.person().radius_m + m.radius_m.unwrap_or(ASSUMED_RADIUS_M));
                 // Ranked by floor distance: by Mahalanobis distance a young, uncertain
                 // track would win the boxes of an established one and split the person.
                 if (d2 <= GATE_CHI2 || overlap) && d <= GATE_M {
@@ -722,7 +829,8 @@ mod tests {
         map.update(
             &cam,
             &[
-                [0.0, 100.0, 50.0, 300.0],
+                // Cut at both sides, and at the bottom (feet unseen).
+                [0.0, 100.0, 856.0, 300.0],
                 [100.0, 100.0, 150.0, 480.0],
                 [300.0, 100.0, 290.0, 300.0],
                 [f64::NAN, 0.0, 1.0, 1.0],
@@ -731,5 +839,37 @@ mod tests {
             ],
         );
         assert!(map.subjects().is_empty());
+    }
+
+    #[test]
+    fn a_person_cut_by_the_image_side_is_placed_from_the_inner_edge() {
+        let k = Intrinsics::BEBOP2;
+        let g = DetectorGeometry::default();
+        for (x, cut_left) in [(-3.2, true), (3.2, false)] {
+            let person = StandingPerson {
+                floor_m: [x, 3.6],
+                radius_m: 0.25,
+                height_m: 1.7,
+            };
+            let cam = camera(0.0, -0.5, 1.2, std::f64::consts::FRAC_PI_2);
+            let boxes = visible_boxes(&[person], &cam, &k, &g);
+            assert_eq!(boxes.len(), 1);
+            let cut = if cut_left {
+                boxes[0][0] <= EDGE_PX
+            } else {
+                boxes[0][2] >= f64::from(k.width_px) - EDGE_PX
+            };
+            assert!(cut, "{boxes:?}");
+            let mut map = SubjectMap::new(k, MapTuning::default(), g);
+            map.update(&cam, &boxes);
+            let subjects = map.subjects();
+            assert_eq!(subjects.len(), 1, "{boxes:?}");
+            let s = subjects[0];
+            let d = (s.person.floor_m[0] - x).hypot(s.person.floor_m[1] - 3.6);
+            // The radius is assumed (0.22 m against 0.25 m): a few centimetres off, within
+            // the reported uncertainty.
+            assert!(d < 0.1, "{s:?}: {d} m");
+            assert!(d < 3.0 * s.floor_sigma_m(), "{s:?}: {d} m");
+        }
     }
 }
