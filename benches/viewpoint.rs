@@ -54,6 +54,25 @@ fn search_at(method: Method, n: usize) -> (Search, Observation) {
     (search, last)
 }
 
+/// One observation folded into a copy of `search`, then its next target.
+fn bench_step(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    search: &Search,
+    observation: &Observation,
+) {
+    group.bench_function(name, |b| {
+        b.iter_batched(
+            || (search.clone(), observation.clone()),
+            |(mut s, o)| {
+                s.observe(o).expect("valid observation");
+                black_box(s.next_target())
+            },
+            BatchSize::SmallInput,
+        )
+    });
+}
+
 fn bench_steps(c: &mut Criterion) {
     let mut group = c.benchmark_group("viewpoint");
     group.sample_size(30);
@@ -62,16 +81,7 @@ fn bench_steps(c: &mut Criterion) {
         ("paper_step_20", Method::Paper),
     ] {
         let (search, observation) = search_at(method, 20);
-        group.bench_function(name, |b| {
-            b.iter_batched(
-                || (search.clone(), observation.clone()),
-                |(mut s, o)| {
-                    s.observe(o).expect("valid observation");
-                    black_box(s.next_target())
-                },
-                BatchSize::SmallInput,
-            )
-        });
+        bench_step(&mut group, name, &search, &observation);
     }
     let (search, _) = search_at(Method::Skyframe, 20);
     group.bench_function("skyframe_map_20", |b| b.iter(|| black_box(search.map())));
@@ -82,16 +92,7 @@ fn bench_steps(c: &mut Criterion) {
         ("model_step_30_five", "five-people"),
     ] {
         let (search, observation) = model_search_at(scene, 30);
-        group.bench_function(name, |b| {
-            b.iter_batched(
-                || (search.clone(), observation.clone()),
-                |(mut s, o)| {
-                    s.observe(o).expect("valid observation");
-                    black_box(s.next_target())
-                },
-                BatchSize::SmallInput,
-            )
-        });
+        bench_step(&mut group, name, &search, &observation);
     }
     group.finish();
 }

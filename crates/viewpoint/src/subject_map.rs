@@ -512,6 +512,23 @@ impl SubjectMap {
         (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det
     }
 
+    /// The floor distance between `track` and a point with covariance `cov_m2` and radius
+    /// `radius_m`, when they are one person (see the contract): within the Mahalanobis gate
+    /// or overlapping, and within [`GATE_M`].
+    fn same_person(
+        &self,
+        track: &Track,
+        floor_m: [f64; 2],
+        cov_m2: [f64; 3],
+        radius_m: f64,
+    ) -> Option<f64> {
+        let f = track.floor_m();
+        let d = (f[0] - floor_m[0]).hypot(f[1] - floor_m[1]);
+        let overlap = d < OVERLAP_FRACTION * (track.person().radius_m + radius_m);
+        ((overlap || self.mahalanobis2(track, floor_m, cov_m2) <= GATE_CHI2) && d <= GATE_M)
+            .then_some(d)
+    }
+
     /// Folds one frame's boxes, seen from `camera`, into the map.
     pub fn update(&mut self, camera: &CameraPose, boxes: &[[f64; 4]]) {
         self.frames = self.frames.saturating_add(1);
@@ -533,14 +550,10 @@ impl SubjectMap {
         let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
         for (i, m) in measurements.iter().enumerate() {
             for (j, t) in self.tracks.iter().enumerate() {
-                let f = t.floor_m();
-                let d2 = self.mahalanobis2(t, m.floor_m, m.cov_m2);
-                let d = (f[0] - m.floor_m[0]).hypot(f[1] - m.floor_m[1]);
-                let overlap = d < OVERLAP_FRACTION
-                    * (t.person().radius_m + m.radius_m.unwrap_or(ASSUMED_RADIUS_M));
                 // Ranked by floor distance: by Mahalanobis distance a young, uncertain
                 // track would win the boxes of an established one and split the person.
-                if (d2 <= GATE_CHI2 || overlap) && d <= GATE_M {
+                let radius_m = m.radius_m.unwrap_or(ASSUMED_RADIUS_M);
+                if let Some(d) = self.same_person(t, m.floor_m, m.cov_m2, radius_m) {
                     pairs.push((d, i, j));
                 }
             }
@@ -571,11 +584,11 @@ impl SubjectMap {
             let mut j = i + 1;
             while j < self.tracks.len() {
                 let (a, b) = (&self.tracks[i], &self.tracks[j]);
-                let d2 = self.mahalanobis2(a, b.floor_m(), b.covariance_m2());
-                let (fa, fb) = (a.floor_m(), b.floor_m());
-                let d = (fa[0] - fb[0]).hypot(fa[1] - fb[1]);
-                let overlap = d < OVERLAP_FRACTION * (a.person().radius_m + b.person().radius_m);
-                if (d2 <= GATE_CHI2 || overlap) && d <= GATE_M {
+                let b_person = b.person();
+                if self
+                    .same_person(a, b_person.floor_m, b.covariance_m2(), b_person.radius_m)
+                    .is_some()
+                {
                     let b = self.tracks.remove(j);
                     self.tracks[i].absorb(&b);
                 } else {
