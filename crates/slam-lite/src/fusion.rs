@@ -49,6 +49,13 @@ const TELEMETRY_STAMP_LAG_S: f64 = 0.1;
 /// at `telemetry_velocity_sigma_m_s`; beyond it the acceleration noise
 /// counts too, s.
 const DEAD_RECKONING_FRESH_S: f64 = 0.4;
+/// The most a drone accelerates horizontally, m/s²: the Bebop 2 at its
+/// default 15° maximum tilt gives g·tan 15° ≈ 2.6. Between two velocity
+/// samples the dead reckoning cannot see a change of speed faster than it.
+const MAX_HORIZONTAL_ACCEL_M_S2: f64 = 3.0;
+/// The Bebop sends its speed at 5 Hz: a sample's own noise is held this
+/// long in the dead reckoning, s.
+const TELEMETRY_INTERVAL_S: f64 = 0.2;
 /// Before any position measurement the filter knows nothing of where it is.
 const INITIAL_POSITION_VAR_M2: f64 = 100.0;
 const INITIAL_VELOCITY_VAR_M2_S2: f64 = 4.0;
@@ -62,7 +69,12 @@ pub struct FusionNoise {
     /// fresh the horizontal acceleration is `g·tan(tilt) − drag·v`.
     pub drag_per_s: f64,
     pub yaw_offset_noise_rad_s: f64,
+    /// Each velocity sample's own noise, m/s.
     pub telemetry_velocity_sigma_m_s: f64,
+    /// The part of the velocity's error that persists from sample to
+    /// sample (the drone's optical-flow bias), m/s: the dead reckoning's
+    /// error grows by it per second.
+    pub telemetry_velocity_bias_m_s: f64,
     pub telemetry_altitude_sigma_m: f64,
     pub telemetry_attitude_sigma_rad: f64,
     /// How far the telemetry yaw's rate may change from one sample to the
@@ -135,10 +147,14 @@ pub struct VisionUpdate {
 pub struct DeadReckoning {
     /// The integrated displacement, m (from wherever the filter started).
     pub displacement_m: Vector3<f64>,
-    /// A bound on its error's growth, m: the velocity's error is correlated
-    /// from sample to sample, so it adds up linearly — σ_v per second, plus
-    /// the acceleration noise times a lost sample's age.
+    /// The correlated part of its error, m, which adds up linearly: the
+    /// velocity's bias (`telemetry_velocity_bias_m_s` per second), plus the
+    /// acceleration noise times a lost sample's age.
     pub sigma_m: f64,
+    /// The white part of its error, m²: each sample's own noise
+    /// (`telemetry_velocity_sigma_m_s`) held for a sample interval, so it
+    /// grows with the square root of the time.
+    pub white_variance_m2: f64,
     /// The newest sample's velocity in the world, m/s, and how old that
     /// sample was at the filter's time, s.
     pub velocity_m_s: Vector3<f64>,
@@ -147,16 +163,31 @@ pub struct DeadReckoning {
 
 impl DeadReckoning {
     /// The standard deviation of the horizontal path from `from` to
-    /// `self` (per axis): the growth of `sigma_m`, and the lag of a held,
-    /// late-stamped sample behind a change of velocity — a sample is
+    /// `self` (per axis): the growth of its correlated and white errors, a
+    /// heading error of `heading_sigma_rad` turning the path, the lag of a
+    /// held, late-stamped sample behind a change of velocity — a sample is
     /// `TELEMETRY_STAMP_LAG_S` older than its stamp and is held up to its
     /// age, so the path lags the true one by about that time times the
-    /// velocity change in between.
-    pub fn horizontal_sigma_since_m(&self, from: &DeadReckoning) -> f64 {
+    /// velocity change in between — and, at each end, a change since the
+    /// newest sample that no sample has shown yet (at most
+    /// `MAX_HORIZONTAL_ACCEL_M_S2` over that time).
+    pub fn horizontal_sigma_since_m(&self, from: &DeadReckoning, heading_sigma_rad: f64) -> f64 {
         let lag_s = TELEMETRY_STAMP_LAG_S + self.sample_age_s.max(from.sample_age_s);
         let change_m_s = self.velocity_m_s - from.velocity_m_s;
         let lag_m = lag_s * change_m_s.x.hypot(change_m_s.y);
-        ((self.sigma_m - from.sigma_m).powi(2) + lag_m * lag_m).sqrt()
+        let path_m = self.displacement_m - from.displacement_m;
+        let turned_m = heading_sigma_rad * path_m.x.hypot(path_m.y);
+        // At each end the velocity may have changed since its sample, unseen.
+        let unseen_m = |d: &DeadReckoning| {
+            0.5 * MAX_HORIZONTAL_ACCEL_M_S2 * (TELEMETRY_STAMP_LAG_S + d.sample_age_s).powi(2)
+        };
+        ((self.sigma_m - from.sigma_m).powi(2)
+            + (self.white_variance_m2 - from.white_variance_m2).max(0.0)
+            + lag_m * lag_m
+            + turned_m * turned_m
+            + unseen_m(self).powi(2)
+            + unseen_m(from).powi(2))
+        .sqrt()
     }
 }
 
@@ -227,9 +258,11 @@ impl FusionFilter {
             d.velocity_m_s = world_velocity_m_s;
             d.sample_age_s = t_ns.saturating_sub(sample.velocity_t_ns) as f64 / NS_PER_S;
             d.displacement_m += world_velocity_m_s * dt;
-            d.sigma_m += (self.noise.telemetry_velocity_sigma_m_s
+            d.sigma_m += (self.noise.telemetry_velocity_bias_m_s
                 + self.noise.accel_noise_m_s2 * stale_s)
                 * dt;
+            d.white_variance_m2 +=
+                self.noise.telemetry_velocity_sigma_m_s.powi(2) * TELEMETRY_INTERVAL_S * dt;
         }
         let mut f = Cov::identity();
         for i in 0..3 {
@@ -469,6 +502,28 @@ impl FusionFilter {
         VisionUpdate { nis, applied }
     }
 
+    /// Where a marker seen as a landmark alone puts the body, at the
+    /// filter's time (call after the landmark's update was tried): the
+    /// marker's centre less its offset turned into the world by the
+    /// heading, and the covariance of that position (the offset's and the
+    /// heading's).
+    pub fn landmark_body_position(
+        &self,
+        landmark: &MarkerLandmark,
+    ) -> (Vector3<f64>, SMatrix<f64, 3, 3>) {
+        let psi = self.telemetry_yaw_rad() + self.x[6];
+        let (s, c) = psi.sin_cos();
+        let o = landmark.marker_from_body_level_m;
+        let world_from_level = SMatrix::<f64, 3, 3>::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
+        let by_heading = Vector3::new(-s * o.x - c * o.y, c * o.x - s * o.y, 0.0);
+        let covariance =
+            world_from_level * landmark.offset_covariance_m2 * world_from_level.transpose()
+                + by_heading
+                    * by_heading.transpose()
+                    * (self.p[(6, 6)] + self.telemetry_yaw_var_rad2());
+        (landmark.marker_world_m - world_from_level * o, covariance)
+    }
+
     /// The telemetry's yaw at the filter's time: the newest sample's, turned
     /// on at the rate between the two newest for at most
     /// [`MAX_YAW_EXTRAPOLATION_S`] (0 before any telemetry). Samples come at
@@ -557,6 +612,26 @@ impl FusionFilter {
         }
         for i in 0..3 {
             self.p[(i, i)] = self.p[(i, i)].max(variance_m2);
+        }
+    }
+
+    /// Puts the horizontal position at `position_m` (x, y) with standard
+    /// deviation `sigma_m` on each axis, forgetting what the filter knew of
+    /// it: for when the measurements that placed it are found wrong (a VO
+    /// map whose motion left the telemetry's), so their pull must go too.
+    /// Height, velocity and δ are kept; their correlation with x and y is
+    /// dropped. A non-finite or non-positive `sigma_m` changes nothing.
+    pub fn reset_horizontal_position(&mut self, position_m: [f64; 2], sigma_m: f64) {
+        if !(sigma_m.is_finite() && sigma_m > 0.0 && position_m.iter().all(|v| v.is_finite())) {
+            return;
+        }
+        for i in 0..2 {
+            self.x[i] = position_m[i];
+            for j in 0..7 {
+                self.p[(i, j)] = 0.0;
+                self.p[(j, i)] = 0.0;
+            }
+            self.p[(i, i)] = sigma_m * sigma_m;
         }
     }
 

@@ -27,18 +27,23 @@
 //! (reprojection, distance, view angle, damaged macroblocks, tilt and yaw
 //! against the telemetry, then the filter's gate), enters the fusion filter
 //! ([`crate::fusion`]) as a pose or, a far marker whose rotation is its weak
-//! part, as a landmark, with noise from its geometry; visual odometry (ORB
+//! part, as a landmark, with noise from its geometry; fixes the gate refused
+//! that agree with each other bring a filter that ran off back
+//! ([`PoseTracker::recover_from_refused_fixes`]). Visual odometry (ORB
 //! outside the damaged macroblocks, [`crate::vo`]) tracks its map,
-//! re-anchored whenever a fix was used, and
-//! its pose enters the filter when no fix did, after the queued telemetry. A VO pose whose
-//! innovation against the filter is beyond `vision_gate_chi2`, or whose
-//! horizontal path since its map began (or was re-anchored) disagrees with
-//! the telemetry's dead reckoning ([`crate::fusion::DeadReckoning`]), is rejected
-//! (after `vo_max_rejections` in a row VO rebuilds its map from the
-//! filter's pose); an accepted one counts its drift, `vo_drift_fraction` of
-//! the path since the marker anchored it, and the sigma of what its map
-//! stands on (the filter's after that marker fix, or the pose a new map was
-//! built on), in its noise and as a floor under the filter's position sigma. Between fixes the filter dead-reckons on the
+//! re-anchored whenever a fix was used, and its pose enters the filter when
+//! no fix did, after the queued telemetry. A VO pose whose innovation
+//! against the filter is beyond `vision_gate_chi2` is rejected (after
+//! `vo_max_rejections` in a row VO rebuilds its map from the filter's
+//! pose); one whose horizontal path disagrees with the telemetry's dead
+//! reckoning ([`crate::fusion::DeadReckoning`]) since its map began or over
+//! its last seconds drops the map and puts the position back on the dead
+//! reckoning from the map's start. An accepted one counts its drift,
+//! `vo_drift_fraction` of the path since the marker anchored it, the sigma
+//! of what its map stands on (the filter's after that marker fix, or the
+//! pose a new map was built on) and the most its path has exceeded the
+//! dead reckoning's error by, in its noise and as a floor under the
+//! filter's position sigma. Between fixes the filter dead-reckons on the
 //! telemetry velocity and its covariance grows; [`PoseTracker::predict_pose`]
 //! gives that pose when no frame comes. State, the worse of two rules:
 //! `Tracking` while the position sigma is at most `tracking_sigma_m` and a
@@ -79,6 +84,69 @@ const NS_PER_MS: u64 = 1_000_000;
 
 mod config;
 pub use config::PoseTrackerConfig;
+
+/// Marker fixes the filter's gate refused are kept this long, ns ...
+const REFUSED_FIX_WINDOW_NS: u64 = 2_000 * NS_PER_MS;
+/// ... and this many of them that agree with each other put the filter
+/// where they say: then the filter, not the markers, is wrong ...
+const REFUSED_FIXES_TO_RECOVER: usize = 3;
+/// ... agreeing when each one's squared Mahalanobis distance from their
+/// mean is at most this (χ²₃ at 99 %).
+const REFUSED_FIX_AGREEMENT_CHI2: f64 = 11.3;
+
+/// A marker fix the gate refused: when, where it alone put the body and
+/// that position's covariance, and the telemetry's dead reckoning then
+/// (to bring it to a later time).
+#[derive(Debug, Clone, Copy)]
+struct RefusedFix {
+    t_ns: u64,
+    position_m: Vector3<f64>,
+    covariance_m2: nalgebra::Matrix3<f64>,
+    dead_reckoning: DeadReckoning,
+}
+
+/// VO's noise from one pose of a map to another, m, its drift counted
+/// apart (`vo_drift_fraction`): the motion check's, whatever weight
+/// `vo_position_sigma_m` gives VO's poses in the filter (a flight that
+/// weighs VO down must not blind the check).
+const VO_RELATIVE_SIGMA_M: f64 = 0.03;
+/// VO's motion is checked against the dead reckoning from the map's start
+/// and from points of its recent path, one at most this often, ns ...
+const VO_MOTION_SAMPLE_NS: u64 = 250 * NS_PER_MS;
+/// ... where the telemetry's newest velocity is at most this old, s ...
+const VO_MOTION_FRESH_SAMPLE_S: f64 = 0.05;
+/// ... at least this old (but the map's start), ns ...
+const VO_MOTION_MIN_WINDOW_NS: u64 = 500 * NS_PER_MS;
+/// ... and kept this long, ns: a window that began before a change of speed
+/// carries the held telemetry's lag at that change for good, and a short
+/// one shows a map that under-reports slow flight sooner.
+const VO_MOTION_WINDOW_NS: u64 = 4_000 * NS_PER_MS;
+
+/// A point VO's motion is checked from: when, VO's body position, that
+/// position's sigma (the anchor's; meaningful for the map's start), and
+/// the telemetry's dead reckoning then.
+#[derive(Debug, Clone, Copy)]
+struct MotionFrom {
+    t_ns: u64,
+    position_m: Vector3<f64>,
+    sigma_m: f64,
+    dead_reckoning: DeadReckoning,
+}
+
+/// What [`PoseTracker::vo_motion_check`] found.
+#[derive(Debug, Clone, Copy)]
+enum MotionCheck {
+    /// Within the gate over every window; by how much VO's path exceeds
+    /// the dead reckoning's own error over the worst of them, m (a floor
+    /// under the sigma: one of the two is that far off).
+    Agrees { excess_m: f64 },
+    /// VO's path left the telemetry's: where the dead reckoning from VO's
+    /// map start puts the body (x, y), and that position's sigma.
+    Disagrees {
+        dead_reckoned_m: [f64; 2],
+        sigma_m: f64,
+    },
+}
 
 /// What the pose of one frame rests on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -142,14 +210,15 @@ impl TrackedPose {
 const LANDMARK_PITCH_LAG_SIGMA_RAD: f64 = 0.1;
 
 /// How a marker fix entered the filter.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 enum MarkerUse {
     /// As a landmark: the bearing and range of its centre.
     Landmark,
     /// As a full pose (no telemetry yet, or the heading still unknown).
     Pose,
-    /// Not at all: its NIS was above the gate.
-    Refused,
+    /// Not at all: its NIS was above the gate. Where it alone puts the
+    /// body and that position's covariance, when it could tell.
+    Refused(Option<(Vector3<f64>, nalgebra::Matrix3<f64>)>),
     /// Not at all: its rotation disagreed with the telemetry's.
     Inconsistent,
 }
@@ -175,6 +244,9 @@ pub struct TrackerCounts {
     /// Detections fused as a full pose, and as a landmark.
     pub used_pose: u64,
     pub used_landmark: u64,
+    /// Times gated-out detections agreed with each other and the filter
+    /// was put where they said ([`REFUSED_FIXES_TO_RECOVER`]).
+    pub marker_recoveries: u64,
     /// VO poses whose motion disagreed with the telemetry's dead reckoning.
     pub vo_rejected_motion: u64,
 }
@@ -202,10 +274,18 @@ pub struct PoseTracker {
     /// anchor's, not new information.
     vo_anchor_sigma_m: f64,
     vo_rejections_in_row: u32,
-    /// Where VO's motion is checked from: its body position when its map
-    /// began or the marker last anchored it, and the telemetry's dead
-    /// reckoning then (see [`PoseTracker::vo_motion_agrees`]).
-    vo_motion_from: Option<(Vector3<f64>, DeadReckoning)>,
+    /// Where VO's motion is checked from (see [`PoseTracker::vo_motion_check`]):
+    /// its map's start (or the marker's last anchoring) first, then points
+    /// of its last [`VO_MOTION_WINDOW_NS`], one per [`VO_MOTION_SAMPLE_NS`].
+    vo_motion_from: VecDeque<MotionFrom>,
+    /// The most VO's path has exceeded the dead reckoning's error by since
+    /// those points began, m: a floor under the sigma while this map holds
+    /// the pose (one of the two is that far off, and later poses of the
+    /// same map do not make it less so).
+    vo_motion_excess_m: f64,
+    /// Marker fixes the gate refused, the newest [`REFUSED_FIX_WINDOW_NS`]
+    /// (see [`PoseTracker::recover_from_refused_fixes`]).
+    refused_fixes: VecDeque<RefusedFix>,
     counts: TrackerCounts,
     /// The camera model's tilt: the mount's, with the gimbal at 0.
     mount_tilt_down_deg: f64,
@@ -249,6 +329,7 @@ impl PoseTracker {
             drag_per_s: config.drag_per_s,
             yaw_offset_noise_rad_s: config.yaw_offset_noise_rad_s,
             telemetry_velocity_sigma_m_s: config.telemetry_velocity_sigma_m_s,
+            telemetry_velocity_bias_m_s: config.telemetry_velocity_bias_m_s,
             telemetry_altitude_sigma_m: config.telemetry_altitude_sigma_m,
             telemetry_attitude_sigma_rad: config.telemetry_attitude_sigma_rad,
             telemetry_yaw_rate_sigma_rad_s: config.telemetry_yaw_rate_sigma_rad_s,
@@ -267,7 +348,9 @@ impl PoseTracker {
             vo_anchor_sigma_m: 0.0,
             last_vo_position_m: None,
             vo_rejections_in_row: 0,
-            vo_motion_from: None,
+            vo_motion_from: VecDeque::new(),
+            vo_motion_excess_m: 0.0,
+            refused_fixes: VecDeque::new(),
             counts: TrackerCounts::default(),
             mount_tilt_down_deg: camera.tilt_down_deg,
             camera_tilt_changes: VecDeque::new(),
@@ -450,7 +533,17 @@ impl PoseTracker {
         for fix in &fixes {
             match self.apply_marker_fix(t_ns, fix) {
                 MarkerUse::Inconsistent => self.counts.rejected_attitude += 1,
-                MarkerUse::Refused => self.counts.rejected_gate += 1,
+                MarkerUse::Refused(placed) => {
+                    self.counts.rejected_gate += 1;
+                    if let Some((position_m, covariance_m2)) = placed {
+                        self.refused_fixes.push_back(RefusedFix {
+                            t_ns,
+                            position_m,
+                            covariance_m2,
+                            dead_reckoning: self.filter.dead_reckoning(),
+                        });
+                    }
+                }
                 MarkerUse::Pose => {
                     self.counts.used_pose += 1;
                     pose_anchor = pose_anchor.or(Some(fix.world_from_camera));
@@ -460,6 +553,11 @@ impl PoseTracker {
                     landmark_used = true;
                 }
             }
+        }
+        if pose_anchor.is_some() || landmark_used {
+            self.refused_fixes.clear();
+        } else if self.recover_from_refused_fixes(t_ns) {
+            landmark_used = true;
         }
         let marker_anchor =
             pose_anchor.or_else(|| landmark_used.then(|| self.filter_world_from_camera()));
@@ -486,9 +584,15 @@ impl PoseTracker {
             self.last_vo_position_m = vo
                 .world_from_camera
                 .map(|w| (w * body_from_camera.inverse()).translation.vector);
-            self.vo_motion_from = self
-                .last_vo_position_m
-                .map(|p| (p, self.filter.dead_reckoning()));
+            self.restart_vo_motion();
+            if let Some(position_m) = self.last_vo_position_m {
+                self.vo_motion_from.push_back(MotionFrom {
+                    t_ns,
+                    position_m,
+                    sigma_m: self.vo_anchor_sigma_m,
+                    dead_reckoning: self.filter.dead_reckoning(),
+                });
+            }
             self.vo_rejections_in_row = 0;
         } else if let Some(world_from_camera) = vo.world_from_camera {
             let world_from_body = world_from_camera * body_from_camera.inverse();
@@ -505,11 +609,17 @@ impl PoseTracker {
                 4.0
             };
             self.filter.predict(t_ns);
-            if !vo_was_tracking || self.vo_motion_from.is_none() {
+            if !vo_was_tracking || self.vo_motion_from.is_empty() {
                 // A new map: its motion is checked from here, and it stands
                 // on the filter's pose, as uncertain as that is.
-                self.vo_motion_from = Some((position_m, self.filter.dead_reckoning()));
                 self.vo_anchor_sigma_m = self.filter.position_sigma_m();
+                self.restart_vo_motion();
+                self.vo_motion_from.push_back(MotionFrom {
+                    t_ns,
+                    position_m,
+                    sigma_m: self.vo_anchor_sigma_m,
+                    dead_reckoning: self.filter.dead_reckoning(),
+                });
             }
             // Without the anchor's sigma a map built from a dead-reckoned
             // pose 0.4 m off at sigma 0.25 m shrank the sigma to 0.15 m and
@@ -517,8 +627,22 @@ impl PoseTracker {
             let anchor_m = self.vo_anchor_sigma_m;
             let position_sigma_m =
                 (scale * self.config.vo_position_sigma_m + drift_m).hypot(anchor_m);
-            let update = if !self.vo_motion_agrees(&position_m) {
+            let motion = self.vo_motion_check(&position_m);
+            let update = if let MotionCheck::Disagrees {
+                dead_reckoned_m,
+                sigma_m,
+            } = motion
+            {
+                // The map's poses since it began pulled the filter along
+                // its wrong path: that pull goes too. From the map's start
+                // the telemetry's path is the best left, at its own sigma.
                 self.counts.vo_rejected_motion += 1;
+                self.filter
+                    .reset_horizontal_position(dead_reckoned_m, sigma_m);
+                self.vo.reset();
+                self.last_vo_position_m = None;
+                self.restart_vo_motion();
+                self.vo_rejections_in_row = 0;
                 VisionUpdate {
                     nis: f64::INFINITY,
                     applied: false,
@@ -547,14 +671,22 @@ impl PoseTracker {
                 self.vo_path_m = path_m;
                 self.last_vo_position_m = Some(position_m);
                 self.vo_rejections_in_row = 0;
-                self.filter
-                    .floor_position_variance(drift_m * drift_m + anchor_m * anchor_m);
+                if let MotionCheck::Agrees { excess_m } = motion {
+                    self.vo_motion_excess_m = self.vo_motion_excess_m.max(excess_m);
+                }
+                let excess_m = self.vo_motion_excess_m;
+                self.filter.floor_position_variance(
+                    drift_m * drift_m + anchor_m * anchor_m + excess_m * excess_m,
+                );
+                self.record_vo_motion(t_ns, position_m);
                 if vo.quality == VoQuality::Good {
                     self.last_good_fix_ns = Some(t_ns);
                 } else {
                     weak = true;
                 }
                 source = PoseSource::VisualOdometry;
+            } else if matches!(motion, MotionCheck::Disagrees { .. }) {
+                vo_rejected = true;
             } else {
                 vo_rejected = true;
                 self.vo_rejections_in_row += 1;
@@ -563,7 +695,7 @@ impl PoseTracker {
                     // one is built from the filter's pose.
                     self.vo.reset();
                     self.last_vo_position_m = None;
-                    self.vo_motion_from = None;
+                    self.restart_vo_motion();
                     self.vo_rejections_in_row = 0;
                 }
             }
@@ -591,32 +723,173 @@ impl PoseTracker {
     /// Whether VO's motion since [`Self::vo_motion_from`] agrees with the
     /// telemetry's dead reckoning over the same time (the filter predicted
     /// to this frame): the normalised squared difference of the two
-    /// horizontal paths at most [`VO_MOTION_GATE_CHI2`], with the dead reckoning's error
-    /// bound, VO's relative noise (`vo_position_sigma_m` at both ends) and
-    /// its drift along the path. VO's absolute gate cannot see a map that
-    /// holds still or under-reports the motion while the drone flies (an
-    /// initialisation on a lagging dead-reckoned baseline, concealed video):
-    /// its poses stay within the filter's growing sigma, and each pulls the
-    /// estimate back. On the Bebop emulator at 20 % loss VO held a pose
-    /// still, at 150–250 inliers, while the drone flew 0.8 m (6 sigmas).
-    /// True without telemetry (no independent motion to check against).
-    fn vo_motion_agrees(&self, position_m: &Vector3<f64>) -> bool {
-        let Some((from_m, from)) = self.vo_motion_from else {
-            return true;
+    /// horizontal paths at most [`VO_MOTION_GATE_CHI2`], with the dead
+    /// reckoning's error (its bias and white noise, δ's sigma turning the
+    /// path, a held sample's lag), VO's relative noise
+    /// ([`VO_RELATIVE_SIGMA_M`] at both ends) and its drift along the path. VO's absolute gate cannot
+    /// see a map that holds still or under-reports the motion while the
+    /// drone flies (an initialisation on a lagging dead-reckoned baseline,
+    /// concealed video): its poses stay within the filter's growing sigma,
+    /// and each pulls the estimate back. On the Bebop emulator at 20 % loss
+    /// VO held a pose still, at 150–250 inliers, while the drone flew 0.8 m
+    /// (6 sigmas); in another flight a map under-reported 0.2 m/s for 14 s
+    /// and the drone flew 1.1 m past the fence at 7 sigmas. When they
+    /// disagree, also where the dead reckoning from VO's starting point puts
+    /// the body, at that point's sigma and the dead reckoning's.
+    /// Agrees without telemetry (no independent motion to check against).
+    fn vo_motion_check(&self, position_m: &Vector3<f64>) -> MotionCheck {
+        let Some(start) = self.vo_motion_from.front().copied() else {
+            return MotionCheck::Agrees { excess_m: 0.0 };
         };
         if !self.filter.has_telemetry() {
-            return true;
+            return MotionCheck::Agrees { excess_m: 0.0 };
         }
         let now = self.filter.dead_reckoning();
-        let vo_path_m = position_m - from_m;
-        let mismatch_m = vo_path_m - (now.displacement_m - from.displacement_m);
-        let variance_m2 = now.horizontal_sigma_since_m(&from).powi(2)
-            + 2.0 * self.config.vo_position_sigma_m.powi(2)
-            + (self.config.vo_drift_fraction * vo_path_m.norm()).powi(2);
-        // Horizontal only: the telemetry's altitude measures the height
-        // directly, and a height sway is what a held vertical speed
-        // follows worst.
-        (mismatch_m.x.powi(2) + mismatch_m.y.powi(2)) / variance_m2 <= VO_MOTION_GATE_CHI2
+        let heading_sigma_rad = self.filter.yaw_offset_sigma_rad();
+        let mut excess_m: f64 = 0.0;
+        let t_ns = self.filter.t_ns().unwrap_or(start.t_ns);
+        for (index, from) in self.vo_motion_from.iter().enumerate() {
+            // A short window sees VO's frame-to-frame noise, not its map.
+            if index > 0 && from.t_ns.saturating_add(VO_MOTION_MIN_WINDOW_NS) > t_ns {
+                continue;
+            }
+            let dead_reckoned_path_m = now.displacement_m - from.dead_reckoning.displacement_m;
+            let vo_path_m = position_m - from.position_m;
+            let mismatch_m = vo_path_m - dead_reckoned_path_m;
+            let dead_reckoning_sigma_m =
+                now.horizontal_sigma_since_m(&from.dead_reckoning, heading_sigma_rad);
+            let variance_m2 = dead_reckoning_sigma_m.powi(2)
+                + 2.0 * VO_RELATIVE_SIGMA_M.powi(2)
+                + (self.config.vo_drift_fraction * vo_path_m.norm()).powi(2);
+            // Horizontal only: the telemetry's altitude measures the height
+            // directly, and a height sway is what a held vertical speed
+            // follows worst.
+            let mismatch_m2 = mismatch_m.x.powi(2) + mismatch_m.y.powi(2);
+            if mismatch_m2 / variance_m2 > VO_MOTION_GATE_CHI2 {
+                let dead_reckoned_m =
+                    start.position_m + (now.displacement_m - start.dead_reckoning.displacement_m);
+                let since_start_m =
+                    now.horizontal_sigma_since_m(&start.dead_reckoning, heading_sigma_rad);
+                return MotionCheck::Disagrees {
+                    dead_reckoned_m: [dead_reckoned_m.x, dead_reckoned_m.y],
+                    sigma_m: start.sigma_m.hypot(since_start_m),
+                };
+            }
+            excess_m = excess_m.max((mismatch_m2 - variance_m2).max(0.0).sqrt());
+        }
+        MotionCheck::Agrees { excess_m }
+    }
+
+    /// The filter's recovery from its own divergence: an estimate that has
+    /// run off (a VO map that pulled it, a dead reckoning on a wrong
+    /// heading) and grown confident refuses every marker fix that would
+    /// bring it back. When the fixes of the last [`REFUSED_FIX_WINDOW_NS`],
+    /// at least [`REFUSED_FIXES_TO_RECOVER`] of them (each carried to this
+    /// frame on the telemetry's dead reckoning), agree with each other, the
+    /// filter's horizontal position is put at their mean, with the sigma of
+    /// the best of them (they share the heading's error, so together they
+    /// are no better), VO's map is dropped, and the frame counts as
+    /// anchored. A wrong fix (a mirrored pose, a concealed slice) rarely
+    /// agrees with two others from other frames. On the Bebop emulator at
+    /// 20 % loss the estimate held 2 m off at a sigma of 0.2 m while the
+    /// wall marker said where the drone was, frame after frame.
+    fn recover_from_refused_fixes(&mut self, t_ns: u64) -> bool {
+        while self
+            .refused_fixes
+            .front()
+            .is_some_and(|fix| fix.t_ns.saturating_add(REFUSED_FIX_WINDOW_NS) < t_ns)
+        {
+            self.refused_fixes.pop_front();
+        }
+        if self.refused_fixes.len() < REFUSED_FIXES_TO_RECOVER {
+            return false;
+        }
+        let now = self.filter.dead_reckoning();
+        let heading_sigma_rad = self.filter.yaw_offset_sigma_rad();
+        let carried: Vec<(Vector3<f64>, nalgebra::Matrix3<f64>)> = self
+            .refused_fixes
+            .iter()
+            .map(|fix| {
+                let since_m = now.horizontal_sigma_since_m(&fix.dead_reckoning, heading_sigma_rad);
+                (
+                    fix.position_m + (now.displacement_m - fix.dead_reckoning.displacement_m),
+                    fix.covariance_m2 + nalgebra::Matrix3::identity() * since_m.powi(2),
+                )
+            })
+            .collect();
+        let mut information = nalgebra::Matrix3::zeros();
+        let mut weighted = Vector3::zeros();
+        for (position_m, covariance_m2) in &carried {
+            let Some(inverse) = covariance_m2.try_inverse() else {
+                return false;
+            };
+            information += inverse;
+            weighted += inverse * position_m;
+        }
+        let Some(mean_covariance) = information.try_inverse() else {
+            return false;
+        };
+        let mean_m = mean_covariance * weighted;
+        let agree = carried.iter().all(|(position_m, covariance_m2)| {
+            covariance_m2.try_inverse().is_some_and(|inverse| {
+                let d = position_m - mean_m;
+                (d.transpose() * inverse * d)[0] <= REFUSED_FIX_AGREEMENT_CHI2
+            })
+        });
+        if !agree {
+            return false;
+        }
+        let sigma_m = carried
+            .iter()
+            .map(|(_, c)| c[(0, 0)].max(c[(1, 1)]).sqrt())
+            .fold(f64::INFINITY, f64::min);
+        self.filter
+            .reset_horizontal_position([mean_m.x, mean_m.y], sigma_m);
+        self.refused_fixes.clear();
+        self.vo.reset();
+        self.last_vo_position_m = None;
+        self.restart_vo_motion();
+        self.vo_rejections_in_row = 0;
+        self.counts.marker_recoveries += 1;
+        true
+    }
+
+    /// Forgets where VO's motion was checked from, and what it found: for a
+    /// new map or an anchoring.
+    fn restart_vo_motion(&mut self) {
+        self.vo_motion_from.clear();
+        self.vo_motion_excess_m = 0.0;
+    }
+
+    /// Keeps a point of VO's path to check its motion from: one per
+    /// [`VO_MOTION_SAMPLE_NS`], on a frame right after a velocity sample,
+    /// those older than [`VO_MOTION_WINDOW_NS`] dropped (the map's start
+    /// stays).
+    fn record_vo_motion(&mut self, t_ns: u64, position_m: Vector3<f64>) {
+        let Some(newest) = self.vo_motion_from.back() else {
+            return;
+        };
+        let dead_reckoning = self.filter.dead_reckoning();
+        // Right after a velocity sample the dead reckoning has no change
+        // of speed left unseen: a window starts best there.
+        if t_ns >= newest.t_ns.saturating_add(VO_MOTION_SAMPLE_NS)
+            && dead_reckoning.sample_age_s <= VO_MOTION_FRESH_SAMPLE_S
+        {
+            self.vo_motion_from.push_back(MotionFrom {
+                t_ns,
+                position_m,
+                sigma_m: self.vo_anchor_sigma_m,
+                dead_reckoning,
+            });
+        }
+        while self.vo_motion_from.len() > 1
+            && self.vo_motion_from[1]
+                .t_ns
+                .saturating_add(VO_MOTION_WINDOW_NS)
+                < t_ns
+        {
+            self.vo_motion_from.remove(1);
+        }
     }
 
     /// A marker fix's rotation agrees with the telemetry's roll and pitch
@@ -689,7 +962,7 @@ impl PoseTracker {
         let corner_sigma_px = self.config.marker_corner_sigma_px;
         let focal_px = self.camera.fx_px;
         let Some(marker) = self.locator.markers().get(fix.marker_index) else {
-            return MarkerUse::Refused;
+            return MarkerUse::Refused(None);
         };
         let side_m = marker.size_m;
         let range_m = fix.camera_from_marker.translation.vector.norm();
@@ -714,7 +987,7 @@ impl PoseTracker {
         let bearing_sigma_rad =
             corner_sigma_px / focal_px + self.config.telemetry_attitude_sigma_rad;
         let landmark_is_better = geometric_yaw_sigma_rad > bearing_sigma_rad;
-        let (update, used_as) = match level_from_body {
+        let (update, used_as, refused) = match level_from_body {
             Some(level_from_body)
                 if self.filter.has_position() && heading_known && landmark_is_better =>
             {
@@ -743,36 +1016,41 @@ impl PoseTracker {
                     offset_covariance_m2[(2, 2)] +=
                         (range_m * LANDMARK_PITCH_LAG_SIGMA_RAD).powi(2);
                 }
-                let update = self.filter.update_marker_landmark_gated(
-                    t_ns,
-                    &MarkerLandmark {
-                        marker_world_m: marker.world_from_marker.translation.vector,
-                        marker_from_body_level_m: level_from_body * marker_body_m.coords,
-                        offset_covariance_m2,
-                    },
-                    gate_chi2,
-                );
-                (update, MarkerUse::Landmark)
+                let landmark = MarkerLandmark {
+                    marker_world_m: marker.world_from_marker.translation.vector,
+                    marker_from_body_level_m: level_from_body * marker_body_m.coords,
+                    offset_covariance_m2,
+                };
+                let update = self
+                    .filter
+                    .update_marker_landmark_gated(t_ns, &landmark, gate_chi2);
+                let refused = self.filter.landmark_body_position(&landmark);
+                (update, MarkerUse::Landmark, refused)
             }
             _ => {
+                let position_sigma_m =
+                    self.config.marker_position_sigma_m + range_m * geometric_yaw_sigma_rad;
                 let update = self.filter.update_vision_gated(
                     t_ns,
                     &VisionMeasurement {
                         position_m: fix.world_from_body.translation.vector,
                         rotation: fix.world_from_body.rotation,
-                        position_sigma_m: self.config.marker_position_sigma_m
-                            + range_m * geometric_yaw_sigma_rad,
+                        position_sigma_m,
                         yaw_sigma_rad,
                     },
                     gate_chi2,
                 );
-                (update, MarkerUse::Pose)
+                let refused = (
+                    fix.world_from_body.translation.vector,
+                    nalgebra::Matrix3::identity() * position_sigma_m.powi(2),
+                );
+                (update, MarkerUse::Pose, refused)
             }
         };
         if update.applied {
             used_as
         } else {
-            MarkerUse::Refused
+            MarkerUse::Refused(Some(refused))
         }
     }
 

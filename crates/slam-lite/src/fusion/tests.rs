@@ -5,6 +5,7 @@ const NOISE: FusionNoise = FusionNoise {
     drag_per_s: 0.6,
     yaw_offset_noise_rad_s: 0.005,
     telemetry_velocity_sigma_m_s: 0.05,
+    telemetry_velocity_bias_m_s: 0.02,
     telemetry_altitude_sigma_m: 0.05,
     telemetry_attitude_sigma_rad: 0.02,
     telemetry_yaw_rate_sigma_rad_s: 0.1,

@@ -17,7 +17,12 @@ pub struct PoseTrackerConfig {
     pub drag_per_s: f64,
     /// Random walk of the telemetry-to-world yaw offset, rad/√s.
     pub yaw_offset_noise_rad_s: f64,
+    /// Each telemetry velocity sample's noise, m/s.
     pub telemetry_velocity_sigma_m_s: f64,
+    /// The part of the telemetry velocity's error that persists (the
+    /// Bebop's optical-flow bias), m/s: the dead reckoning VO's motion is
+    /// checked against drifts by it per second.
+    pub telemetry_velocity_bias_m_s: f64,
     pub telemetry_altitude_sigma_m: f64,
     /// Roll, pitch and yaw noise of the Bebop's attitude, rad.
     pub telemetry_attitude_sigma_rad: f64,
@@ -92,6 +97,7 @@ impl Default for PoseTrackerConfig {
             drag_per_s: 0.6,
             yaw_offset_noise_rad_s: 0.005,
             telemetry_velocity_sigma_m_s: 0.1,
+            telemetry_velocity_bias_m_s: 0.05,
             telemetry_altitude_sigma_m: 0.1,
             telemetry_attitude_sigma_rad: 0.02,
             telemetry_yaw_rate_sigma_rad_s: 0.1,
@@ -128,6 +134,10 @@ impl PoseTrackerConfig {
             (
                 "telemetry_velocity_sigma_m_s",
                 self.telemetry_velocity_sigma_m_s,
+            ),
+            (
+                "telemetry_velocity_bias_m_s",
+                self.telemetry_velocity_bias_m_s,
             ),
             (
                 "telemetry_altitude_sigma_m",

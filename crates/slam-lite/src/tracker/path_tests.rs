@@ -157,10 +157,8 @@ fn vo_carries_the_pose_without_the_marker_and_the_marker_re_anchors_it() {
 /// against the telemetry's dead reckoning shows it. Its poses are
 /// refused, and the estimate follows the telemetry. (Without the check,
 /// a 1 m freeze at 0.5 m/s left the estimate behind at `Tracking`,
-/// 1.05 m off at a sigma of 0.025 m.) The check's power is limited: it counts the dead
-/// reckoning's error as fully correlated (0.1 m/s), and a held sample's
-/// lag behind every change of velocity, so a map that under-reports
-/// slow flight by a few decimetres per second passes it.
+/// 1.05 m off at a sigma of 0.025 m.) The slow version is the test
+/// after this one.
 #[test]
 fn a_vo_map_that_holds_still_while_the_telemetry_flies_is_refused() {
     let (camera, scene, mut tracker, mut rng) = path_setup();
@@ -216,13 +214,79 @@ fn a_vo_map_that_holds_still_while_the_telemetry_flies_is_refused() {
         vo_before >= 10,
         "VO carried the pose before the freeze: {vo_before}"
     );
-    assert!(motion_refusals >= 3, "{motion_refusals}");
+    // One refusal undoes the map; a frozen picture builds no new one.
+    assert!(motion_refusals >= 1, "{motion_refusals}");
     assert!(used_frozen <= 15, "{used_frozen} frozen VO poses used");
     assert!(
         error_m < 3.0 * sigma_m,
         "error {error_m} m at sigma {sigma_m} m"
     );
     assert!(error_m < 0.3, "{error_m}");
+}
+
+/// The slow version of the freeze above, as a lossy Bebop flight showed
+/// it: VO's map holds still while the drone creeps on at 0.2 m/s for 10 s
+/// (the controller, flying on the held estimate, pushed the real drone
+/// 1.1 m past the fence at 7 sigmas). Each frame's step is far inside
+/// every gate; only the path since the map began shows it, against the
+/// dead reckoning's bias and white noise. Once refused, the estimate goes
+/// back to where the telemetry's path from the map's start puts it, and
+/// at every frame of the freeze the error stays within 3 sigmas.
+#[test]
+fn a_vo_map_that_holds_still_while_the_drone_creeps_on_is_refused_and_undone() {
+    let (camera, scene, mut tracker, mut rng) = path_setup();
+    let flown_steps = 50;
+    let frozen_steps = 300;
+    let fast_step_m = 0.05;
+    let slow_step_m = 0.2 * FRAME_NS as f64 / 1e9;
+    let mut frozen_image = None;
+    let mut previous_truth = path_pose(0.0);
+    let mut worst = (0.0_f64, 0.0_f64, 0.0_f64); // (error / sigma, error, sigma)
+    let mut last = None;
+    for frame in 0..flown_steps + frozen_steps {
+        let s_m = if frame < flown_steps {
+            f64::from(frame) * fast_step_m
+        } else {
+            f64::from(flown_steps) * fast_step_m + f64::from(frame - flown_steps) * slow_step_m
+        };
+        let (t_ns, world_from_camera, truth) = path_frame(
+            &mut tracker,
+            &camera,
+            frame as u64,
+            s_m,
+            &mut previous_truth,
+        );
+        let image = if frame < flown_steps {
+            let image = scene
+                .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
+                .unwrap();
+            frozen_image = Some(image.clone());
+            image
+        } else {
+            frozen_image.clone().unwrap()
+        };
+        let pose = tracker.track(t_ns, &image).unwrap();
+        let error = pose.world_from_body.translation.vector - truth.translation.vector;
+        let error_m = error.x.hypot(error.y);
+        let sigma_m = position_sigma_m(&pose);
+        if frame >= flown_steps && error_m / sigma_m > worst.0 {
+            worst = (error_m / sigma_m, error_m, sigma_m);
+        }
+        last = Some((error_m, sigma_m));
+    }
+    let (error_m, sigma_m) = last.unwrap();
+    let motion_refusals = tracker.counts().vo_rejected_motion;
+    eprintln!(
+        "{motion_refusals} poses refused on their motion; worst {:.2} sigmas ({:.3} m at {:.3} m); \
+         after {:.1} m frozen: error {error_m:.3} m at sigma {sigma_m:.3} m",
+        worst.0,
+        worst.1,
+        worst.2,
+        f64::from(frozen_steps) * slow_step_m
+    );
+    assert!(motion_refusals >= 1, "{motion_refusals}");
+    assert!(worst.0 < 3.0, "worst {worst:?}");
+    assert!(error_m < 0.5, "{error_m}");
 }
 
 /// The picture goes blank for a second while the drone flies on past

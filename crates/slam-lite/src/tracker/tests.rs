@@ -465,3 +465,65 @@ fn telemetry_queue_is_bounded_and_time_ordered() {
     tracker.track(50_000, &blank(&camera)).unwrap();
     assert!(tracker.queued_telemetry.iter().all(|s| s.t_ns > 50_000));
 }
+
+/// A filter that has run off and grown confident refuses the marker fix
+/// that would bring it back, frame after frame (on the Bebop emulator a
+/// VO-held estimate stayed 2 m off at sigma 0.2 m with the wall marker in
+/// view). Three refused fixes that agree put it back where they say.
+#[test]
+fn refused_marker_fixes_that_agree_bring_a_run_off_filter_back() {
+    let camera = CameraModel {
+        stabilised: false,
+        ..CameraModel::BEBOP2_STREAM
+    };
+    let marker = MarkerConfig::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let scene = RoomScene::new(&marker, 6.0, 2.5, 0.004, &mut rng).unwrap();
+    let world_from_camera = look_at(Point3::new(0.3, -1.5, 1.3), Point3::origin(), 0.0);
+    let truth_body = world_from_camera * camera.body_from_camera().inverse();
+    let view = bgr(&scene
+        .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
+        .unwrap());
+    let mut tracker = PoseTracker::new(PoseTrackerConfig::default(), camera, marker).unwrap();
+    let error_of = |pose: &TrackedPose| {
+        let d = pose.world_from_body.translation.vector - truth_body.translation.vector;
+        d.x.hypot(d.y)
+    };
+    let mut frame = 0u64;
+    let mut step = |tracker: &mut PoseTracker| {
+        let t_ns = frame * FRAME_NS;
+        if frame.is_multiple_of(6) {
+            tracker
+                .push_telemetry(&attitude_telemetry(t_ns, &truth_body))
+                .unwrap();
+        }
+        frame += 1;
+        tracker.track(t_ns, &view).unwrap()
+    };
+    for _ in 0..10 {
+        step(&mut tracker);
+    }
+    // The estimate runs off 1 m, as confident as a marker fix.
+    let t = truth_body.translation.vector;
+    tracker
+        .filter
+        .reset_horizontal_position([t.x + 1.0, t.y], 0.02);
+    let mut errors = Vec::new();
+    for _ in 0..6 {
+        let pose = step(&mut tracker);
+        errors.push((error_of(&pose), pose.marker_rejected, pose.source));
+    }
+    let counts = tracker.counts();
+    eprintln!(
+        "after the run-off: {errors:?}; {} gated out, {} recoveries",
+        counts.rejected_gate, counts.marker_recoveries
+    );
+    // Refused until three agree, then back, and the marker is used again.
+    assert!(errors[0].1 && errors[1].1, "{errors:?}");
+    assert!(errors[0].0 > 0.9, "{errors:?}");
+    assert_eq!(counts.marker_recoveries, 1);
+    let (last_error_m, last_rejected, last_source) = errors[5];
+    assert!(last_error_m < 0.05, "{errors:?}");
+    assert!(!last_rejected);
+    assert_eq!(last_source, PoseSource::Marker);
+}
