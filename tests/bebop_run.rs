@@ -245,6 +245,8 @@ struct Flight {
     /// The daemon's log (warnings, and the Bebop backend's closing counters).
     stderr: String,
     truth: Truth,
+    /// `skyframe run` exited with success.
+    exit_ok: bool,
 }
 
 /// The daemon's `[[slam.extra_markers]]` for the scene's extra markers: the
@@ -266,6 +268,18 @@ fn extra_markers_toml(markers: &[skyframe_sim::scene::Marker]) -> String {
 /// daemon records the flight to `recording_path(name)` for a post-mortem
 /// (`skyframe replay`, Foxglove).
 fn fly(name: &str, faults: Faults, record: bool) -> Flight {
+    let flight = fly_with(name, faults, record, true);
+    assert!(
+        flight.exit_ok,
+        "skyframe run failed\n{}\n{}",
+        flight.stdout, flight.stderr
+    );
+    flight
+}
+
+/// [`fly`] with the drone's video on or off (`video`), whatever the run's
+/// exit.
+fn fly_with(name: &str, faults: Faults, record: bool, video: bool) -> Flight {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
     let box_ = scene.search_box;
@@ -301,7 +315,7 @@ fn fly(name: &str, faults: Faults, record: bool) -> Flight {
                 ..DroneConfig::default()
             },
         },
-        Some(Watched::set_frame_output),
+        video.then_some(Watched::set_frame_output as fn(&mut Watched, bool)),
     )
     .unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -437,10 +451,6 @@ vo_position_sigma_m = 0.5
     }
     let stderr = std::fs::read_to_string(&stderr_path).unwrap_or_default();
     std::fs::write(trace_path(name), trace).unwrap();
-    assert!(
-        exit.success(),
-        "skyframe run failed: {exit}\n{stdout}\n{stderr}"
-    );
     // Let the last telemetry sample reach the status.
     std::thread::sleep(Duration::from_millis(500));
     let status = emu.status();
@@ -452,6 +462,7 @@ vo_position_sigma_m = 0.5
         stdout,
         stderr,
         truth,
+        exit_ok: exit.success(),
     }
 }
 
@@ -714,6 +725,32 @@ fn skyframe_run_ends_safely_across_a_link_cut() {
     );
     report("cut-landing", &cut_landing);
     assert_ended_safely(&cut_landing);
+}
+
+/// A Bebop 2 that streams no video (as a drone written from pyparrot's
+/// protocol XML did): before the pre-flight check, `skyframe run` sent
+/// TakeOff 2 s after connecting and the failsafe landed the drone 4 s
+/// later. Now it never leaves the ground: after the pre-flight timeout the
+/// run ends with an error that says why.
+#[test]
+fn skyframe_run_does_not_take_off_without_a_camera_pose() {
+    let started = Instant::now();
+    let flight = fly_with("no-video", Faults::default(), false, false);
+    report("no-video", &flight);
+    assert!(!flight.exit_ok, "the run must fail: {}", flight.stdout);
+    assert!(
+        flight.stderr.contains("pre-flight check failed")
+            && flight.stderr.contains("no pose from the camera"),
+        "{}",
+        flight.stderr
+    );
+    assert_eq!(flight.status.drone.takeoffs, 0, "{:?}", flight.status);
+    assert_eq!(flight.status.video_frames_sent, 0);
+    assert!(flight.truth.max_altitude_m < 0.01, "{:?}", flight.truth);
+    println!(
+        "no-video: ended after {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
 }
 
 /// slam-lite's tracker (the daemon's `[slam]` settings for this scene) on

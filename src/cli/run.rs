@@ -122,6 +122,9 @@ pub fn run(args: RunArgs) -> Result<()> {
             }
         );
     }
+    if let Some(why) = summary.failed_to_start {
+        bail!("{why}");
+    }
     Ok(())
 }
 

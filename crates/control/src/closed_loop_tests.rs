@@ -208,6 +208,7 @@ fn fly(
             framing: None,
             detections_t_ns: Some(tick.t_ns),
             link_last_rx_t_ns: Some(tick.t_ns),
+            camera_pose_t_ns: Some(tick.t_ns),
             telemetry: Some(Telemetry {
                 t_ns: tick.t_ns,
                 flying_state,

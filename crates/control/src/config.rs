@@ -280,6 +280,13 @@ pub struct FailsafeConfig {
     /// A hold ends once its causes have been clear this long.
     pub recovery_ms: u64,
     pub takeoff_timeout_ms: u64,
+    /// A mission start waits this long for the pre-flight checks to pass
+    /// (`Preflight`), then gives up on the ground.
+    pub preflight_timeout_ms: u64,
+    /// The pre-flight check wants a pose from the camera (any tracking
+    /// state: the marker may come into view only in the climb) at most
+    /// this old: the video and the pose node are running.
+    pub preflight_pose_age_ms: u64,
     pub frame_timeout_ms: u64,
     pub shoot_timeout_ms: u64,
     /// TakeOff / Land are re-sent this often until the drone's state confirms.
@@ -302,6 +309,8 @@ impl Default for FailsafeConfig {
             geofence_land_excursion_m: 0.5,
             recovery_ms: 1_000,
             takeoff_timeout_ms: 10_000,
+            preflight_timeout_ms: 15_000,
+            preflight_pose_age_ms: 1_000,
             frame_timeout_ms: 8_000,
             shoot_timeout_ms: 3_000,
             resend_ms: 1_000,

@@ -51,11 +51,33 @@ pub enum Trigger {
     DroneEmergency,
 }
 
+/// A pre-flight check that kept the drone on the ground (M0), in the
+/// order they are checked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Preflight {
+    #[error("no telemetry from the drone (is the link up?)")]
+    NoLink,
+    #[error("the drone does not report that it is landed")]
+    NotLanded,
+    #[error("no battery level from the drone, or it is at or below the low threshold")]
+    Battery,
+    #[error(
+        "no pose from the camera (is the video streaming, and the [slam] node enabled?): \
+         the drone does not take off blind"
+    )]
+    NoCameraPose,
+    #[error("an abort or a stop was asked for")]
+    Aborted,
+}
+
 /// Why the state changed on this tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Reason {
     Trigger(Trigger),
     MissionStart,
+    /// The pre-flight checks did not pass within `preflight_timeout_ms`:
+    /// the mission ends on the ground.
+    PreflightFailed(Preflight),
     Airborne,
     TakeOffTimeout,
     SearchConverged,
@@ -111,6 +133,10 @@ pub struct FailsafeInputs {
     pub battery_pct: Option<u8>,
     /// Whether this tick's pose is usable (fresh, tracking, finite).
     pub pose_ok: bool,
+    /// The newest pose message's time from the pose source, whatever its
+    /// tracking state (the pre-flight check: the camera and the pose node
+    /// are running).
+    pub camera_pose_t_ns: Option<u64>,
     /// Capture time of the newest detection frame.
     pub detections_t_ns: Option<u64>,
     /// Distance outside the geofence, when the fence is armed and the pose known.
@@ -135,6 +161,9 @@ pub struct FailsafeOutput {
     pub reason: Option<Reason>,
     /// SIGTERM received and the drone is on the ground: the daemon may exit.
     pub ready_to_exit: bool,
+    /// The pre-flight check that kept the mission on the ground, once it
+    /// has given up (the mission is over).
+    pub preflight_failed: Option<Preflight>,
 }
 
 /// The state machine.
@@ -150,6 +179,9 @@ pub struct Failsafe {
     hold_clear_since_t_ns: Option<u64>,
     /// Start of the current perception watch (entry into a mission state).
     perception_watch_t_ns: u64,
+    /// When the mission start was first asked for while `Idle`.
+    start_asked_t_ns: Option<u64>,
+    preflight_failed: Option<Preflight>,
 }
 
 fn ms(v: u64) -> u64 {
@@ -167,6 +199,8 @@ impl Failsafe {
             pose_bad_since_t_ns: None,
             hold_clear_since_t_ns: None,
             perception_watch_t_ns: 0,
+            start_asked_t_ns: None,
+            preflight_failed: None,
         }
     }
 
@@ -325,14 +359,37 @@ impl Failsafe {
                 }
             }
         } else if self.state == FlightState::Idle {
-            let healthy = !link_degraded
-                && !battery_low
-                && !inp.operator_abort
-                && !inp.sigterm
-                && inp.flying_state == FlyingState::Landed;
-            if inp.mission == MissionEvent::Start && healthy {
-                self.enter(now, FlightState::TakeOff);
-                reason = Some(Reason::MissionStart);
+            // Pre-flight (M0, M1): the first check that fails keeps the
+            // drone on the ground.
+            let camera_pose_fresh = inp
+                .camera_pose_t_ns
+                .is_some_and(|t| now.saturating_sub(t) <= ms(c.preflight_pose_age_ms));
+            let failed = if link_degraded {
+                Some(Preflight::NoLink)
+            } else if inp.flying_state != FlyingState::Landed {
+                Some(Preflight::NotLanded)
+            } else if battery.is_none() || battery_low {
+                Some(Preflight::Battery)
+            } else if !camera_pose_fresh {
+                Some(Preflight::NoCameraPose)
+            } else if inp.operator_abort || inp.sigterm {
+                Some(Preflight::Aborted)
+            } else {
+                None
+            };
+            if inp.mission == MissionEvent::Start && self.preflight_failed.is_none() {
+                let asked = *self.start_asked_t_ns.get_or_insert(now);
+                match failed {
+                    None => {
+                        self.enter(now, FlightState::TakeOff);
+                        reason = Some(Reason::MissionStart);
+                    }
+                    Some(check) if now.saturating_sub(asked) >= ms(c.preflight_timeout_ms) => {
+                        self.preflight_failed = Some(check);
+                        reason = Some(Reason::PreflightFailed(check));
+                    }
+                    Some(_) => {}
+                }
             }
         } else if inp.flying_state == FlyingState::Landed {
             // Land or Emergency, and the drone is down.
@@ -379,6 +436,7 @@ impl Failsafe {
             command,
             reason,
             ready_to_exit: inp.sigterm && self.state == FlightState::Idle,
+            preflight_failed: self.preflight_failed,
         }
     }
 

@@ -9,7 +9,8 @@ use skyframe_msgs::link::{DroneCommand, FlyingState};
 
 use crate::config::FailsafeConfig;
 use crate::failsafe::{
-    Action, Failsafe, FailsafeInputs, FailsafeOutput, FlightState, MissionEvent, Reason, Trigger,
+    Action, Failsafe, FailsafeInputs, FailsafeOutput, FlightState, MissionEvent, Preflight, Reason,
+    Trigger,
 };
 
 const MS: u64 = 1_000_000;
@@ -21,6 +22,7 @@ struct Harness {
     inp: FailsafeInputs,
     link_alive: bool,
     perception_alive: bool,
+    camera_alive: bool,
 }
 
 impl Harness {
@@ -38,6 +40,7 @@ impl Harness {
             },
             link_alive: true,
             perception_alive: true,
+            camera_alive: true,
         }
     }
 
@@ -64,6 +67,9 @@ impl Harness {
         }
         if self.perception_alive {
             self.inp.detections_t_ns = Some(now);
+        }
+        if self.camera_alive {
+            self.inp.camera_pose_t_ns = Some(now);
         }
         let out = self.fs.step(now, &self.inp);
         self.inp.mission = MissionEvent::None;
@@ -153,11 +159,14 @@ fn m1_start_takes_off_and_resends_until_the_drone_moves() {
 
 #[test]
 fn m1_start_is_refused_when_unhealthy() {
-    let cases: [fn(&mut Harness); 4] = [
+    let cases: [fn(&mut Harness); 7] = [
         |h| h.inp.battery_pct = Some(15),
+        |h| h.inp.battery_pct = None,
         |h| h.inp.operator_abort = true,
         |h| h.inp.sigterm = true,
         |h| h.link_alive = false,
+        |h| h.camera_alive = false,
+        |h| h.inp.flying_state = FlyingState::Hovering,
     ];
     for make_unhealthy in cases {
         let mut h = Harness::idle();
@@ -167,6 +176,51 @@ fn m1_start_is_refused_when_unhealthy() {
         h.inp.mission = MissionEvent::Start;
         assert_eq!(h.tick().state, FlightState::Idle);
     }
+}
+
+/// M0: without a pose from the camera (a drone that streams no video, the
+/// pose node off) the mission waits on the ground for
+/// `preflight_timeout_ms`, then gives up there, saying why; a pose that
+/// comes in time lets it take off.
+#[test]
+fn m0_no_camera_pose_keeps_the_drone_on_the_ground_then_gives_up() {
+    let mut h = Harness::idle();
+    h.camera_alive = false;
+    let t0 = h.now();
+    let timeout_ns = h.cfg.preflight_timeout_ms * MS;
+    let mut gave_up = None;
+    while h.now() <= t0 + timeout_ns + Tick::PERIOD_NS {
+        let t = h.now();
+        h.inp.mission = MissionEvent::Start;
+        let out = h.tick();
+        assert_eq!(out.state, FlightState::Idle);
+        assert_eq!(out.command, None, "no take-off sent");
+        if gave_up.is_none() && out.preflight_failed.is_some() {
+            assert_eq!(
+                out.reason,
+                Some(Reason::PreflightFailed(Preflight::NoCameraPose))
+            );
+            gave_up = Some(t);
+        }
+    }
+    let t = gave_up.expect("the pre-flight check gave up");
+    assert!(
+        t >= t0 + timeout_ns && t < t0 + timeout_ns + Tick::PERIOD_NS,
+        "{t}"
+    );
+    // Once given up, a pose coming after does not take off.
+    h.camera_alive = true;
+    h.inp.mission = MissionEvent::Start;
+    assert_eq!(h.tick().state, FlightState::Idle);
+
+    // A pose (of any tracking state) that comes before the timeout does.
+    let mut h = Harness::idle();
+    h.camera_alive = false;
+    h.inp.mission = MissionEvent::Start;
+    assert_eq!(h.tick().state, FlightState::Idle);
+    h.camera_alive = true;
+    h.inp.mission = MissionEvent::Start;
+    h.expect_now(FlightState::TakeOff, Reason::MissionStart);
 }
 
 #[test]

@@ -33,7 +33,7 @@ use skyframe_msgs::Tick;
 use skyframe_msgs::link::{DroneCommand, FlyingState, PilotCommand, Telemetry};
 
 pub use config::{Aabb, ConfigError, ControlConfig};
-pub use failsafe::{Action, FlightState, MissionEvent, Reason, Trigger};
+pub use failsafe::{Action, FlightState, MissionEvent, Preflight, Reason, Trigger};
 pub use mpc::{FastPathMiss, MpcError, MpcSolver, Subject};
 pub use servo::FramingMeasurement;
 
@@ -82,6 +82,9 @@ pub struct ControlInputs<'a> {
     pub detections_t_ns: Option<u64>,
     /// Time anything was last received from the drone.
     pub link_last_rx_t_ns: Option<u64>,
+    /// The newest pose message's time, whatever its tracking state (the
+    /// pre-flight check: the camera and the pose source run).
+    pub camera_pose_t_ns: Option<u64>,
     /// The newest telemetry sample (flying state, battery).
     pub telemetry: Option<Telemetry>,
     pub mission: MissionEvent,
@@ -148,6 +151,9 @@ pub struct ControlOutput {
     pub settled: bool,
     /// SIGTERM received and on the ground: the daemon may exit.
     pub ready_to_exit: bool,
+    /// The pre-flight check that kept the mission on the ground, once it
+    /// gave up (the mission is over).
+    pub preflight_failed: Option<Preflight>,
     pub diagnostics: Diagnostics,
 }
 
@@ -277,6 +283,7 @@ impl Controller {
             flying_state: telemetry.map_or(FlyingState::Landed, |t| t.flying_state),
             battery_pct: telemetry.map(|t| t.battery_pct),
             pose_ok: pose.is_some(),
+            camera_pose_t_ns: inputs.camera_pose_t_ns,
             detections_t_ns: inputs.detections_t_ns,
             geofence_excursion_m: if self.fence_armed { excursion } else { None },
             settled: self.settled,
@@ -448,6 +455,7 @@ impl Controller {
             reason: decision.reason,
             settled: self.settled,
             ready_to_exit: decision.ready_to_exit,
+            preflight_failed: decision.preflight_failed,
             diagnostics,
         }
     }

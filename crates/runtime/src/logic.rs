@@ -74,4 +74,11 @@ pub trait LoopLogic {
     fn events(&mut self) -> Vec<String> {
         Vec::new()
     }
+
+    /// Why the mission ended without flying it, for the person who started
+    /// it (a pre-flight check that kept the drone on the ground); none by
+    /// default.
+    fn failed_to_start(&self) -> Option<String> {
+        None
+    }
 }

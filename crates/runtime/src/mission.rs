@@ -187,6 +187,12 @@ impl LoopLogic for MissionLogic {
         self.view.view(&self.step, inputs.tick, outputs)
     }
 
+    fn failed_to_start(&self) -> Option<String> {
+        self.step.preflight_failed().map(|check| {
+            format!("pre-flight check failed, the drone stayed on the ground: {check}")
+        })
+    }
+
     fn events(&mut self) -> Vec<String> {
         let changes = self.step.state_changes();
         let new = changes.get(self.state_changes_told..).unwrap_or_default();

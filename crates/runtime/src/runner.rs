@@ -89,6 +89,8 @@ pub struct RunSummary {
     pub final_phase: MissionPhase,
     pub finished: bool,
     pub stop_requested: bool,
+    /// The logic's [`LoopLogic::failed_to_start`] at the end.
+    pub failed_to_start: Option<String>,
     /// Clock time at each tick's wake, ns since start (for jitter figures).
     pub wake_ns: Vec<u64>,
     /// Loop-logic compute time of each tick, ns.
@@ -183,6 +185,7 @@ where
             final_phase: MissionPhase::Idle,
             finished: false,
             stop_requested: false,
+            failed_to_start: None,
             wake_ns: Vec::new(),
             compute_ns: Vec::new(),
         };
@@ -295,6 +298,7 @@ where
                 break;
             }
         }
+        summary.failed_to_start = self.logic.failed_to_start();
         Ok(summary)
     }
 }

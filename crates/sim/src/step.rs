@@ -52,7 +52,7 @@ use serde::{Deserialize, Serialize};
 use skyframe_composition::{CompositionError, Gmm2, Reference};
 use skyframe_control::{
     ConfigError, ControlConfig, ControlInputs, Controller, FlightState, FramingMeasurement,
-    MissionEvent, PoseEstimate as ControlPose, Reason, Subject,
+    MissionEvent, PoseEstimate as ControlPose, Preflight, Reason, Subject,
 };
 use skyframe_msgs::link::{DroneCommand, PilotCommand, Telemetry};
 use skyframe_msgs::{
@@ -310,6 +310,8 @@ enum Ending {
     NoRecommendation,
     TimedOut,
     Stopped,
+    /// The pre-flight checks kept the drone on the ground.
+    PreflightFailed(Preflight),
 }
 
 /// A state change of the controller, for the report.
@@ -485,14 +487,24 @@ impl MissionStep {
         self.photo_detections.as_ref()
     }
 
-    /// `ok`, `no recommendation`, `timeout` (landed at `max_mission_s`) or
-    /// `stopped` (a stop request), as `summary.json` reports it.
+    /// `ok`, `no recommendation`, `timeout` (landed at `max_mission_s`),
+    /// `stopped` (a stop request) or `preflight failed` (never took off),
+    /// as `summary.json` reports it.
     pub fn status(&self) -> &'static str {
         match self.ending {
             Ending::Normal => "ok",
             Ending::NoRecommendation => "no recommendation",
             Ending::TimedOut => "timeout",
             Ending::Stopped => "stopped",
+            Ending::PreflightFailed(_) => "preflight failed",
+        }
+    }
+
+    /// The pre-flight check that kept the drone on the ground, when one did.
+    pub fn preflight_failed(&self) -> Option<Preflight> {
+        match self.ending {
+            Ending::PreflightFailed(check) => Some(check),
+            _ => None,
         }
     }
 
@@ -666,6 +678,7 @@ impl MissionStep {
                 framing: self.framing,
                 detections_t_ns: inputs.detections.map(|d| d.t_ns),
                 link_last_rx_t_ns: inputs.telemetry.map(|t| t.t_ns),
+                camera_pose_t_ns: inputs.pose.map(|p| p.t_ns),
                 telemetry,
                 mission,
                 operator_abort: matches!(self.ending, Ending::TimedOut | Ending::NoRecommendation),
@@ -776,7 +789,12 @@ impl MissionStep {
             }
         }
 
-        let finished = out.ready_to_exit || (self.launched && out.state == FlightState::Idle);
+        if let Some(check) = out.preflight_failed {
+            self.ending = Ending::PreflightFailed(check);
+        }
+        let finished = out.ready_to_exit
+            || out.preflight_failed.is_some()
+            || (self.launched && out.state == FlightState::Idle);
         let phase = match out.state {
             FlightState::Idle if finished => MissionPhase::Done,
             FlightState::Idle => MissionPhase::Idle,
