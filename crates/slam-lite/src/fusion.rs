@@ -502,28 +502,6 @@ impl FusionFilter {
         VisionUpdate { nis, applied }
     }
 
-    /// Where a marker seen as a landmark alone puts the body, at the
-    /// filter's time (call after the landmark's update was tried): the
-    /// marker's centre less its offset turned into the world by the
-    /// heading, and the covariance of that position (the offset's and the
-    /// heading's).
-    pub fn landmark_body_position(
-        &self,
-        landmark: &MarkerLandmark,
-    ) -> (Vector3<f64>, SMatrix<f64, 3, 3>) {
-        let psi = self.telemetry_yaw_rad() + self.x[6];
-        let (s, c) = psi.sin_cos();
-        let o = landmark.marker_from_body_level_m;
-        let world_from_level = SMatrix::<f64, 3, 3>::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
-        let by_heading = Vector3::new(-s * o.x - c * o.y, c * o.x - s * o.y, 0.0);
-        let covariance =
-            world_from_level * landmark.offset_covariance_m2 * world_from_level.transpose()
-                + by_heading
-                    * by_heading.transpose()
-                    * (self.p[(6, 6)] + self.telemetry_yaw_var_rad2());
-        (landmark.marker_world_m - world_from_level * o, covariance)
-    }
-
     /// The telemetry's yaw at the filter's time: the newest sample's, turned
     /// on at the rate between the two newest for at most
     /// [`MAX_YAW_EXTRAPOLATION_S`] (0 before any telemetry). Samples come at

@@ -27,9 +27,7 @@
 //! (reprojection, distance, view angle, damaged macroblocks, tilt and yaw
 //! against the telemetry, then the filter's gate), enters the fusion filter
 //! ([`crate::fusion`]) as a pose or, a far marker whose rotation is its weak
-//! part, as a landmark, with noise from its geometry; fixes the gate refused
-//! that agree with each other bring a filter that ran off back
-//! ([`PoseTracker::recover_from_refused_fixes`]). Visual odometry (ORB
+//! part, as a landmark, with noise from its geometry. Visual odometry (ORB
 //! outside the damaged macroblocks, [`crate::vo`]) tracks its map,
 //! re-anchored whenever a fix was used, and its pose enters the filter when
 //! no fix did, after the queued telemetry. A VO pose whose innovation
@@ -84,26 +82,6 @@ const NS_PER_MS: u64 = 1_000_000;
 
 mod config;
 pub use config::PoseTrackerConfig;
-
-/// Marker fixes the filter's gate refused are kept this long, ns ...
-const REFUSED_FIX_WINDOW_NS: u64 = 2_000 * NS_PER_MS;
-/// ... and this many of them that agree with each other put the filter
-/// where they say: then the filter, not the markers, is wrong ...
-const REFUSED_FIXES_TO_RECOVER: usize = 3;
-/// ... agreeing when each one's squared Mahalanobis distance from their
-/// mean is at most this (χ²₃ at 99 %).
-const REFUSED_FIX_AGREEMENT_CHI2: f64 = 11.3;
-
-/// A marker fix the gate refused: when, where it alone put the body and
-/// that position's covariance, and the telemetry's dead reckoning then
-/// (to bring it to a later time).
-#[derive(Debug, Clone, Copy)]
-struct RefusedFix {
-    t_ns: u64,
-    position_m: Vector3<f64>,
-    covariance_m2: nalgebra::Matrix3<f64>,
-    dead_reckoning: DeadReckoning,
-}
 
 /// VO's noise from one pose of a map to another, m, its drift counted
 /// apart (`vo_drift_fraction`): the motion check's, whatever weight
@@ -216,9 +194,8 @@ enum MarkerUse {
     Landmark,
     /// As a full pose (no telemetry yet, or the heading still unknown).
     Pose,
-    /// Not at all: its NIS was above the gate. Where it alone puts the
-    /// body and that position's covariance, when it could tell.
-    Refused(Option<(Vector3<f64>, nalgebra::Matrix3<f64>)>),
+    /// Not at all: its NIS was above the gate.
+    Refused,
     /// Not at all: its rotation disagreed with the telemetry's.
     Inconsistent,
 }
@@ -244,9 +221,6 @@ pub struct TrackerCounts {
     /// Detections fused as a full pose, and as a landmark.
     pub used_pose: u64,
     pub used_landmark: u64,
-    /// Times gated-out detections agreed with each other and the filter
-    /// was put where they said ([`REFUSED_FIXES_TO_RECOVER`]).
-    pub marker_recoveries: u64,
     /// VO poses whose motion disagreed with the telemetry's dead reckoning.
     pub vo_rejected_motion: u64,
 }
@@ -283,9 +257,6 @@ pub struct PoseTracker {
     /// the pose (one of the two is that far off, and later poses of the
     /// same map do not make it less so).
     vo_motion_excess_m: f64,
-    /// Marker fixes the gate refused, the newest [`REFUSED_FIX_WINDOW_NS`]
-    /// (see [`PoseTracker::recover_from_refused_fixes`]).
-    refused_fixes: VecDeque<RefusedFix>,
     counts: TrackerCounts,
     /// The camera model's tilt: the mount's, with the gimbal at 0.
     mount_tilt_down_deg: f64,
@@ -350,7 +321,6 @@ impl PoseTracker {
             vo_rejections_in_row: 0,
             vo_motion_from: VecDeque::new(),
             vo_motion_excess_m: 0.0,
-            refused_fixes: VecDeque::new(),
             counts: TrackerCounts::default(),
             mount_tilt_down_deg: camera.tilt_down_deg,
             camera_tilt_changes: VecDeque::new(),
@@ -533,17 +503,7 @@ impl PoseTracker {
         for fix in &fixes {
             match self.apply_marker_fix(t_ns, fix) {
                 MarkerUse::Inconsistent => self.counts.rejected_attitude += 1,
-                MarkerUse::Refused(placed) => {
-                    self.counts.rejected_gate += 1;
-                    if let Some((position_m, covariance_m2)) = placed {
-                        self.refused_fixes.push_back(RefusedFix {
-                            t_ns,
-                            position_m,
-                            covariance_m2,
-                            dead_reckoning: self.filter.dead_reckoning(),
-                        });
-                    }
-                }
+                MarkerUse::Refused => self.counts.rejected_gate += 1,
                 MarkerUse::Pose => {
                     self.counts.used_pose += 1;
                     pose_anchor = pose_anchor.or(Some(fix.world_from_camera));
@@ -553,11 +513,6 @@ impl PoseTracker {
                     landmark_used = true;
                 }
             }
-        }
-        if pose_anchor.is_some() || landmark_used {
-            self.refused_fixes.clear();
-        } else if self.recover_from_refused_fixes(t_ns) {
-            landmark_used = true;
         }
         let marker_anchor =
             pose_anchor.or_else(|| landmark_used.then(|| self.filter_world_from_camera()));
@@ -780,80 +735,6 @@ impl PoseTracker {
         MotionCheck::Agrees { excess_m }
     }
 
-    /// The filter's recovery from its own divergence: an estimate that has
-    /// run off (a VO map that pulled it, a dead reckoning on a wrong
-    /// heading) and grown confident refuses every marker fix that would
-    /// bring it back. When the fixes of the last [`REFUSED_FIX_WINDOW_NS`],
-    /// at least [`REFUSED_FIXES_TO_RECOVER`] of them (each carried to this
-    /// frame on the telemetry's dead reckoning), agree with each other, the
-    /// filter's horizontal position is put at their mean, with the sigma of
-    /// the best of them (they share the heading's error, so together they
-    /// are no better), VO's map is dropped, and the frame counts as
-    /// anchored. A wrong fix (a mirrored pose, a concealed slice) rarely
-    /// agrees with two others from other frames. On the Bebop emulator at
-    /// 20 % loss the estimate held 2 m off at a sigma of 0.2 m while the
-    /// wall marker said where the drone was, frame after frame.
-    fn recover_from_refused_fixes(&mut self, t_ns: u64) -> bool {
-        while self
-            .refused_fixes
-            .front()
-            .is_some_and(|fix| fix.t_ns.saturating_add(REFUSED_FIX_WINDOW_NS) < t_ns)
-        {
-            self.refused_fixes.pop_front();
-        }
-        if self.refused_fixes.len() < REFUSED_FIXES_TO_RECOVER {
-            return false;
-        }
-        let now = self.filter.dead_reckoning();
-        let heading_sigma_rad = self.filter.yaw_offset_sigma_rad();
-        let carried: Vec<(Vector3<f64>, nalgebra::Matrix3<f64>)> = self
-            .refused_fixes
-            .iter()
-            .map(|fix| {
-                let since_m = now.horizontal_sigma_since_m(&fix.dead_reckoning, heading_sigma_rad);
-                (
-                    fix.position_m + (now.displacement_m - fix.dead_reckoning.displacement_m),
-                    fix.covariance_m2 + nalgebra::Matrix3::identity() * since_m.powi(2),
-                )
-            })
-            .collect();
-        let mut information = nalgebra::Matrix3::zeros();
-        let mut weighted = Vector3::zeros();
-        for (position_m, covariance_m2) in &carried {
-            let Some(inverse) = covariance_m2.try_inverse() else {
-                return false;
-            };
-            information += inverse;
-            weighted += inverse * position_m;
-        }
-        let Some(mean_covariance) = information.try_inverse() else {
-            return false;
-        };
-        let mean_m = mean_covariance * weighted;
-        let agree = carried.iter().all(|(position_m, covariance_m2)| {
-            covariance_m2.try_inverse().is_some_and(|inverse| {
-                let d = position_m - mean_m;
-                (d.transpose() * inverse * d)[0] <= REFUSED_FIX_AGREEMENT_CHI2
-            })
-        });
-        if !agree {
-            return false;
-        }
-        let sigma_m = carried
-            .iter()
-            .map(|(_, c)| c[(0, 0)].max(c[(1, 1)]).sqrt())
-            .fold(f64::INFINITY, f64::min);
-        self.filter
-            .reset_horizontal_position([mean_m.x, mean_m.y], sigma_m);
-        self.refused_fixes.clear();
-        self.vo.reset();
-        self.last_vo_position_m = None;
-        self.restart_vo_motion();
-        self.vo_rejections_in_row = 0;
-        self.counts.marker_recoveries += 1;
-        true
-    }
-
     /// Forgets where VO's motion was checked from, and what it found: for a
     /// new map or an anchoring.
     fn restart_vo_motion(&mut self) {
@@ -962,7 +843,7 @@ impl PoseTracker {
         let corner_sigma_px = self.config.marker_corner_sigma_px;
         let focal_px = self.camera.fx_px;
         let Some(marker) = self.locator.markers().get(fix.marker_index) else {
-            return MarkerUse::Refused(None);
+            return MarkerUse::Refused;
         };
         let side_m = marker.size_m;
         let range_m = fix.camera_from_marker.translation.vector.norm();
@@ -987,7 +868,7 @@ impl PoseTracker {
         let bearing_sigma_rad =
             corner_sigma_px / focal_px + self.config.telemetry_attitude_sigma_rad;
         let landmark_is_better = geometric_yaw_sigma_rad > bearing_sigma_rad;
-        let (update, used_as, refused) = match level_from_body {
+        let (update, used_as) = match level_from_body {
             Some(level_from_body)
                 if self.filter.has_position() && heading_known && landmark_is_better =>
             {
@@ -1016,41 +897,36 @@ impl PoseTracker {
                     offset_covariance_m2[(2, 2)] +=
                         (range_m * LANDMARK_PITCH_LAG_SIGMA_RAD).powi(2);
                 }
-                let landmark = MarkerLandmark {
-                    marker_world_m: marker.world_from_marker.translation.vector,
-                    marker_from_body_level_m: level_from_body * marker_body_m.coords,
-                    offset_covariance_m2,
-                };
-                let update = self
-                    .filter
-                    .update_marker_landmark_gated(t_ns, &landmark, gate_chi2);
-                let refused = self.filter.landmark_body_position(&landmark);
-                (update, MarkerUse::Landmark, refused)
+                let update = self.filter.update_marker_landmark_gated(
+                    t_ns,
+                    &MarkerLandmark {
+                        marker_world_m: marker.world_from_marker.translation.vector,
+                        marker_from_body_level_m: level_from_body * marker_body_m.coords,
+                        offset_covariance_m2,
+                    },
+                    gate_chi2,
+                );
+                (update, MarkerUse::Landmark)
             }
             _ => {
-                let position_sigma_m =
-                    self.config.marker_position_sigma_m + range_m * geometric_yaw_sigma_rad;
                 let update = self.filter.update_vision_gated(
                     t_ns,
                     &VisionMeasurement {
                         position_m: fix.world_from_body.translation.vector,
                         rotation: fix.world_from_body.rotation,
-                        position_sigma_m,
+                        position_sigma_m: self.config.marker_position_sigma_m
+                            + range_m * geometric_yaw_sigma_rad,
                         yaw_sigma_rad,
                     },
                     gate_chi2,
                 );
-                let refused = (
-                    fix.world_from_body.translation.vector,
-                    nalgebra::Matrix3::identity() * position_sigma_m.powi(2),
-                );
-                (update, MarkerUse::Pose, refused)
+                (update, MarkerUse::Pose)
             }
         };
         if update.applied {
             used_as
         } else {
-            MarkerUse::Refused(Some(refused))
+            MarkerUse::Refused
         }
     }
 

@@ -89,8 +89,7 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
                          the camera tilted then); marker \
                          detections: {} used as a pose, {} as a landmark, {} gated out, {} \
                          against the telemetry's attitude, {} in damaged macroblocks, {} too far, \
-                         oblique or badly reprojected; {} times the gated-out ones agreed and put \
-                         the filter where they said; {} VO poses refused on their motion against \
+                         oblique or badly reprojected; {} VO poses refused on their motion against \
                          the telemetry's; {} frames dropped for newer ones",
                         c.frames,
                         c.searched_frames,
@@ -101,7 +100,6 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
                         c.rejected_attitude,
                         c.ignored_damaged,
                         c.ignored_geometry,
-                        c.marker_recoveries,
                         c.vo_rejected_motion,
                         slot.dropped_frames,
                     );
