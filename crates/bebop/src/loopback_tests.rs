@@ -138,19 +138,16 @@ fn the_same_seed_gives_the_same_flight() {
 }
 
 proptest! {
-    // A fixed seed: the property below can fail by chance, and CI must not.
-    #![proptest_config(ProptestConfig {
-        rng_seed: proptest::test_runner::RngSeed::Fixed(5),
-        ..ProptestConfig::with_cases(12)
-    })]
+    #![proptest_config(ProptestConfig::with_cases(12))]
 
     /// Under loss, duplication and reordering every acknowledged command
     /// still gets through exactly once and the controller ends up knowing
-    /// the drone landed; nothing raises an Emergency. By chance it may not:
-    /// the drone gives an event up after five resends, as a Bebop does, and
-    /// when all six copies of its `Landed` are lost the controller still
-    /// believes it hovers (one CI run drew such a case: seed
-    /// 16395150506646428977 at 16.3 % loss; at 25 % it is one in 4000).
+    /// the drone landed; nothing raises an Emergency. The drone gives an
+    /// event up after five resends, as a Bebop does, so all six copies of
+    /// its `Landed` can be lost (one CI run drew such a case: seed
+    /// 16395150506646428977 at 16.3 % loss); the session then asks
+    /// AllStates again 3 s after the landing
+    /// (`an_end_state_given_up_by_the_drone_is_asked_for_again`).
     #[test]
     fn lossy_links_still_fly_take_off_and_landing(
         seed in any::<u64>(),

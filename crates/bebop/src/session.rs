@@ -22,7 +22,10 @@
 //!
 //! Failsafe contract (docs/bebop.md): while the link is not `Connected`, and
 //! for `resume_after_ms` after it is again, the PCMD is hover (and after a
-//! `Lost` spell AllStates is asked again, as events may have been lost); when the
+//! `Lost` spell AllStates is asked again, as events may have been lost, and
+//! so it is when a take-off's or landing's end state has not come 3 s after
+//! the command, every 3 s, at most 5 times: the drone gives a state event up
+//! after five resends); when the
 //! battery turns critical (≤ `battery_critical_pct`, or the drone's
 //! critical-battery alert) in the air, the session lands once by itself and
 //! refuses take-off from then on; Emergency is sent only when the caller
@@ -41,6 +44,30 @@ use crate::wire::EncodeError;
 
 /// How often one session asks AllStates again for a missing state.
 const MAX_ALL_STATES_REASKS: u32 = 5;
+/// A take-off or landing whose end state has not come this long after
+/// it was asked for (or after the last ask) asks AllStates again ...
+const STATE_CHECK_AFTER: Duration = Duration::from_secs(3);
+/// ... at most this many times per command.
+const MAX_STATE_CHECKS: u32 = 5;
+
+/// The flying state a take-off or a landing ends in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum EndState {
+    /// Hovering or Flying.
+    Airborne,
+    Landed,
+}
+
+/// A take-off or landing sent whose end state the drone has not reported
+/// (a Bebop gives a state event up after five resends, so at 20 % loss
+/// about one in 15 000 is lost for good): when to ask AllStates, and how
+/// many asks are left.
+#[derive(Debug, Clone, Copy)]
+struct AwaitedState {
+    end: EndState,
+    next_ask: Duration,
+    asks_left: u32,
+}
 
 /// The session's timing and failsafe thresholds (`[backend.bebop]`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -165,6 +192,9 @@ pub struct SessionStats {
     pub pcmds_sent: u64,
     pub hover_pcmds_sent: u64,
     pub failsafe_landings: u64,
+    /// AllStates asked because a take-off's or landing's end state did not
+    /// come ([`STATE_CHECK_AFTER`]).
+    pub state_checks: u64,
 }
 
 /// The controller side of one connection.
@@ -200,6 +230,7 @@ pub struct Session {
     states_done: bool,
     /// AllStates asked again because its answer lacked a state.
     all_states_reasked: u32,
+    awaited_state: Option<AwaitedState>,
     events: Vec<(Duration, Event)>,
     stats: SessionStats,
 }
@@ -270,6 +301,7 @@ impl Session {
             settings_done: false,
             states_done: false,
             all_states_reasked: 0,
+            awaited_state: None,
             events: Vec::new(),
             stats: SessionStats::default(),
         };
@@ -317,13 +349,27 @@ impl Session {
                 Ok(())
             }
             Command::TakeOff if self.battery_critical => Err(SessionError::TakeOffRefused),
+            Command::TakeOff => {
+                self.await_state(now, EndState::Airborne);
+                self.queue(Command::TakeOff)
+            }
             Command::Landing => {
                 // Positive gaz cancels a landing (doc §6.2): centre the sticks.
                 self.set_pilot(now, PilotCommand::HOVER);
+                self.await_state(now, EndState::Landed);
                 self.queue(Command::Landing)
             }
             other => self.queue(other),
         }
+    }
+
+    /// Watches for `end` after a take-off or landing sent at `now`.
+    fn await_state(&mut self, now: Duration, end: EndState) {
+        self.awaited_state = Some(AwaitedState {
+            end,
+            next_ask: now + STATE_CHECK_AFTER,
+            asks_left: MAX_STATE_CHECKS,
+        });
     }
 
     /// The newest pilot command, stamped `now`.
@@ -417,7 +463,17 @@ impl Session {
 
     fn on_event(&mut self, now: Duration, event: Event) {
         match &event {
-            Event::FlyingStateChanged { state } => self.flying_state = Some(*state),
+            Event::FlyingStateChanged { state } => {
+                self.flying_state = Some(*state);
+                let end = match state {
+                    FlyingState::Hovering | FlyingState::Flying => Some(EndState::Airborne),
+                    FlyingState::Landed => Some(EndState::Landed),
+                    _ => None,
+                };
+                if self.awaited_state.is_some_and(|a| Some(a.end) == end) {
+                    self.awaited_state = None;
+                }
+            }
             Event::BatteryStateChanged { percent } => {
                 self.battery_pct = Some(*percent);
                 if *percent <= self.battery_critical_pct {
@@ -453,6 +509,7 @@ impl Session {
         if self.battery_critical && airborne(self.flying_state) && !self.landing_queued() {
             self.stats.failsafe_landings += 1;
             self.set_pilot(now, PilotCommand::HOVER);
+            self.await_state(now, EndState::Landed);
             // Landing encodes to a fixed 4-byte payload, so it cannot fail.
             let _ = self.queue(Command::Landing);
         }
@@ -506,6 +563,20 @@ impl Session {
     /// Everything due at `now`, one frame per datagram.
     pub fn poll(&mut self, now: Duration) -> Vec<Vec<u8>> {
         self.update_link(now);
+        if let Some(awaited) = self.awaited_state.as_mut()
+            && now >= awaited.next_ask
+        {
+            // The end state's event may have been given up by the drone:
+            // ask for every state again. AllStates has a fixed 4-byte
+            // payload, so queueing cannot fail.
+            awaited.asks_left = awaited.asks_left.saturating_sub(1);
+            awaited.next_ask = now + STATE_CHECK_AFTER;
+            if awaited.asks_left == 0 {
+                self.awaited_state = None;
+            }
+            self.stats.state_checks += 1;
+            let _ = self.queue(Command::AllStates);
+        }
         let mut out: Vec<Frame> = std::mem::take(&mut self.outbox);
         let mut outcomes = Vec::new();
         self.emergency_channel
@@ -590,6 +661,9 @@ impl Session {
         };
         if let Some(t) = watchdog {
             deadline = deadline.min(t);
+        }
+        if let Some(awaited) = self.awaited_state {
+            deadline = deadline.min(awaited.next_ask);
         }
         deadline
     }

@@ -486,3 +486,67 @@ proptest! {
         }
     }
 }
+
+/// A Bebop gives a state event up after five resends, so under loss a
+/// landing's `Landed` can be lost for good and the session would believe
+/// the drone still lands (seen once in CI as a controller that believed a
+/// landed drone hovered). When a take-off's or landing's end state has not
+/// come 3 s after the command, AllStates is asked again, every 3 s, at
+/// most 5 times; the end state coming stops it.
+#[test]
+fn an_end_state_given_up_by_the_drone_is_asked_for_again() {
+    let mut s = session();
+    let mut seq = 0u8;
+    let mut next_seq = || {
+        seq = seq.wrapping_add(1);
+        seq
+    };
+    run_acking(&mut s, Duration::ZERO);
+    let state = |state| Event::FlyingStateChanged { state };
+    s.on_datagram(200 * MS, &event(&state(FlyingState::Landed), next_seq()));
+    s.on_datagram(200 * MS, &event(&Event::AllStatesChanged, next_seq()));
+    let mut asked_at = Vec::new();
+    let mut t = 205 * MS;
+    while t < 30_000 * MS {
+        let at_ms = t.as_millis();
+        if at_ms == 1_000 {
+            s.send(t, Command::TakeOff).unwrap();
+        }
+        if at_ms == 1_500 {
+            s.on_datagram(t, &event(&state(FlyingState::Hovering), next_seq()));
+        }
+        if at_ms == 5_000 {
+            s.send(t, Command::Landing).unwrap();
+        }
+        if at_ms == 5_200 {
+            // Landing comes; Landed never does, until the drone is asked.
+            s.on_datagram(t, &event(&state(FlyingState::Landing), next_seq()));
+        }
+        if at_ms.is_multiple_of(100) {
+            s.on_datagram(
+                t,
+                &event(&Event::BatteryStateChanged { percent: 80 }, next_seq()),
+            );
+        }
+        for frame in sent(&s.poll(t)) {
+            if frame.buffer_id == buffer::C2D_ACK && frame.frame_type == FrameType::DataWithAck {
+                if Command::decode(&frame.payload).unwrap() == Command::AllStates && at_ms > 1_000 {
+                    asked_at.push(at_ms);
+                    // The answer: the drone is down (asked the second time).
+                    if asked_at.len() == 2 {
+                        s.on_datagram(t + MS, &event(&state(FlyingState::Landed), next_seq()));
+                    }
+                }
+                s.on_datagram(t + MS, &ack(buffer::C2D_ACK, frame.seq));
+            }
+        }
+        t += 5 * MS;
+    }
+    // The take-off's Hovering came in time: no ask for it. The landing's
+    // Landed did not: asked 3 s after it, again 3 s later, then it came.
+    assert_eq!(asked_at.len(), 2, "{asked_at:?}");
+    assert!((8_000..8_050).contains(&asked_at[0]), "{asked_at:?}");
+    assert!((11_000..11_050).contains(&asked_at[1]), "{asked_at:?}");
+    assert_eq!(s.flying_state(), Some(FlyingState::Landed));
+    assert_eq!(s.stats().state_checks, 2);
+}
