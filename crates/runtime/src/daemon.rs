@@ -81,15 +81,18 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
         }
         Box::new(BebopBackend::connect(instance, &config.backend.bebop)?)
     } else {
-        Box::new(
-            SimBackend::new(
-                instance,
-                sim.scene,
-                &sim.mission,
-                config.backend.frame_every_ticks,
-            )?
-            .replaced_by_nodes(config.perception.enabled, config.slam.enabled),
-        )
+        let backend = SimBackend::new(
+            instance,
+            sim.scene,
+            &sim.mission,
+            config.backend.frame_every_ticks,
+        )?
+        .replaced_by_nodes(config.perception.enabled, config.slam.enabled);
+        Box::new(if options.real_time {
+            backend.render_beside_the_loop(instance)?
+        } else {
+            backend
+        })
     };
     // The recording pins the search tuning actually used (the scene's or the
     // defaults when the config has none), so a replay does not depend on
