@@ -413,10 +413,26 @@ fn a_mission_with_random_faults_keeps_its_limits_and_its_recording_agrees() {
         (distance - summary_distance).abs() <= 0.1,
         "recorded {distance} vs summary {summary_distance}"
     );
-    // The faults reached the controller: it held at least once and recovered.
+    // A pose loss while the mission flew reached the controller: it held
+    // and recovered. (The random windows span the whole mission cap; a
+    // mission may land before any of them.)
     let changes = summary["state_changes"].as_array().unwrap();
-    assert!(changes.iter().any(|c| c["state"] == "Hold"), "{changes:?}");
-    assert!(changes.iter().any(|c| c["reason"] == "Recovered"));
+    let at = |state: &str| {
+        changes
+            .iter()
+            .find(|c| c["state"] == state)
+            .and_then(|c| c["t_s"].as_f64())
+    };
+    let (searching_s, landing_s) = (at("Search").unwrap(), at("Land").unwrap());
+    let pose_lost_in_flight = faults["pose_loss"].as_array().unwrap().iter().any(|w| {
+        let start_s = w["start_s"].as_f64().unwrap();
+        (searching_s..landing_s).contains(&start_s)
+    });
+    println!("pose lost in flight: {pose_lost_in_flight}; {changes:?}");
+    if pose_lost_in_flight {
+        assert!(changes.iter().any(|c| c["state"] == "Hold"), "{changes:?}");
+        assert!(changes.iter().any(|c| c["reason"] == "Recovered"));
+    }
 }
 
 #[test]

@@ -355,7 +355,8 @@ impl SimBackend {
         if let Some(pose) = self.drone.take_pose()
             && self.modelled_pose
         {
-            self.pose.publish(pose_message(&pose))?;
+            self.pose
+                .publish(pose_message(&pose, self.drone.scene().noise.pose_sigma()))?;
         }
         if let Some(detections) = self.drone.take_detections()
             && self.modelled_detections

@@ -29,7 +29,7 @@ use crate::drone::{SimDrone, SimError};
 use crate::dynamics::{DroneState, DynamicsParams};
 use crate::faults::FaultSchedule;
 use crate::planner::PlannerKind;
-use crate::scene::Scene;
+use crate::scene::{PoseSigma, Scene};
 use crate::sensors::PoseEstimate;
 pub use crate::step::{
     ControlTuning, MissionInputs, MissionOutputs, MissionSpec, MissionStep, StateChange, StepError,
@@ -146,15 +146,25 @@ pub const PCMD_HOLD_NS: u64 = 500_000_000;
 pub const LANDING_GRACE_S: f64 = 30.0;
 
 /// The marker pose as the loop's `pose` topic carries it (yaw as a rotation
-/// about world z). The simulator node publishes exactly this, so the lockstep
-/// mission and the daemon see the same bits.
-pub fn pose_message(pose: &PoseEstimate) -> Pose {
+/// about world z), with the covariance its noise really has (`sigma`, the
+/// scene's `NoiseConfig::pose_sigma`). The simulator node publishes exactly
+/// this, so the lockstep mission and the daemon see the same bits.
+pub fn pose_message(pose: &PoseEstimate, sigma: PoseSigma) -> Pose {
     let half_yaw = 0.5 * pose.yaw_rad;
+    let position_var_m2 = sigma.position_m * sigma.position_m;
+    let rotation_var_rad2 = sigma.yaw_rad * sigma.yaw_rad;
     Pose {
         t_ns: pose.t_ns,
         world_from_body_translation_m: pose.position_m,
         world_from_body_rotation_xyzw: [0.0, 0.0, half_yaw.sin(), half_yaw.cos()],
-        covariance_diag: [0.0; 6],
+        covariance_diag: [
+            position_var_m2,
+            position_var_m2,
+            position_var_m2,
+            rotation_var_rad2,
+            rotation_var_rad2,
+            rotation_var_rad2,
+        ],
         tracking_state: TrackingState::Tracking as u8,
         _reserved: [0; 7],
     }
@@ -387,7 +397,10 @@ pub fn run_mission_with(
             && !active.pose_loss
             && index.is_multiple_of(pose_every_ticks)
         {
-            poses_in_flight.push_back((index + timing.pose_delay_ticks, pose_message(&pose)));
+            poses_in_flight.push_back((
+                index + timing.pose_delay_ticks,
+                pose_message(&pose, scene.noise.pose_sigma()),
+            ));
         }
         while let Some(&(due, pose)) = poses_in_flight.front()
             && due <= index

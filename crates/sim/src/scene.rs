@@ -193,6 +193,37 @@ pub struct NoiseConfig {
     pub pose_yaw_sigma_deg: f64,
 }
 
+impl NoiseConfig {
+    /// The standard deviations of the modelled marker pose: what its
+    /// message's covariance says (zero with the noise off, where the pose
+    /// is exact).
+    pub fn pose_sigma(&self) -> PoseSigma {
+        if self.enabled {
+            PoseSigma {
+                position_m: self.pose_position_sigma_m,
+                yaw_rad: self.pose_yaw_sigma_deg.to_radians(),
+            }
+        } else {
+            PoseSigma::EXACT
+        }
+    }
+}
+
+/// The standard deviations a pose message carries: position per axis, m,
+/// and rotation per axis, rad.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseSigma {
+    pub position_m: f64,
+    pub yaw_rad: f64,
+}
+
+impl PoseSigma {
+    pub const EXACT: Self = Self {
+        position_m: 0.0,
+        yaw_rad: 0.0,
+    };
+}
+
 impl Default for NoiseConfig {
     fn default() -> Self {
         Self {

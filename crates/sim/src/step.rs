@@ -850,11 +850,14 @@ mod tests {
         let scene = crate::Scene::builtin("three-people").unwrap();
         let config = MissionConfig::for_scene(&scene, crate::planner::PlannerKind::Skyframe, 1);
         let mut step = MissionStep::new(mission_spec(&scene, &config)).unwrap();
-        let mut pose = pose_message(&PoseEstimate {
-            t_ns: 0,
-            position_m: [0.0, -1.2, 1.0],
-            yaw_rad: 0.0,
-        });
+        let mut pose = pose_message(
+            &PoseEstimate {
+                t_ns: 0,
+                position_m: [0.0, -1.2, 1.0],
+                yaw_rad: 0.0,
+            },
+            crate::scene::PoseSigma::EXACT,
+        );
         pose.tracking_state = TrackingState::Lost as u8;
         let mut inputs = MissionInputs {
             tick: Tick::at_index(0),
@@ -909,7 +912,7 @@ mod tests {
                 held.telemetry = Some(TelemetryMsg::from(telemetry));
             }
             if let Some(pose) = drone.take_pose() {
-                let mut message = pose_message(&pose);
+                let mut message = pose_message(&pose, crate::scene::PoseSigma::EXACT);
                 message.covariance_diag[..3].fill(sigma_m * sigma_m);
                 held.pose = Some(message);
             }
