@@ -603,8 +603,8 @@ impl FusionFilter {
         if !(sigma_m.is_finite() && sigma_m > 0.0 && position_m.iter().all(|v| v.is_finite())) {
             return;
         }
-        for i in 0..2 {
-            self.x[i] = position_m[i];
+        for (i, &value_m) in position_m.iter().enumerate() {
+            self.x[i] = value_m;
             for j in 0..7 {
                 self.p[(i, j)] = 0.0;
                 self.p[(j, i)] = 0.0;
