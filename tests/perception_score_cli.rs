@@ -282,7 +282,30 @@ fn cascade_detector_through_the_cli() {
         "--json",
     ]));
     assert_eq!(json["detector"], "cascade");
-    assert_eq!(json["frames"].as_array().unwrap().len(), 2);
+    let frames = json["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 2);
+    // vtest.avi's pedestrians: the full-body cascade finds people in both
+    // frames (measured 2 and 2), each box upright and inside the
+    // 768x576 picture, and the frame scores.
+    for frame in frames {
+        let people = frame["people"].as_array().unwrap();
+        assert!(!people.is_empty(), "{frame}");
+        for person in people {
+            let b: Vec<f64> = person["box"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            let (width, height) = (b[2] - b[0], b[3] - b[1]);
+            assert!(width > 0.0 && height > width, "{person}");
+            assert!(
+                b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= 768.0 && b[3] <= 576.0,
+                "{person}"
+            );
+        }
+        assert!(frame["dc"].as_f64().unwrap().is_finite(), "{frame}");
+    }
     let missing = temp("missing.xml");
     assert_fails_with(
         &skyframe(&[

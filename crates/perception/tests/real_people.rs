@@ -146,16 +146,24 @@ fn hog_finds_most_labelled_people_with_few_false_positives() {
     assert!(plain.found < tuned.found, "{plain:?} vs {tuned:?}");
 }
 
+/// The full-body Haar cascade (the daemon's detector on the simulator's
+/// and the emulator's frames) on the same labelled people: measured 15 of
+/// 31 with no false positive (2026-12-24); the upper-body cascade, for
+/// comparison, 3 with 13 false positives — it is not a person detector
+/// for a drone's view of whole people.
 #[test]
-fn cascades_run_on_the_same_people() {
+fn the_full_body_cascade_finds_half_the_labelled_people_without_false_positives() {
     let items = labelled();
     let haar = Path::new(skyframe_perception::cascade::HAAR_DIR);
-    for file in ["haarcascade_fullbody.xml", "haarcascade_upperbody.xml"] {
+    let mut run = |file: &str| {
         let mut d = CascadeDetector::new(CascadeConfig::with_path(haar.join(file))).unwrap();
-        let m = score(&mut d, &items, file);
-        assert_eq!(m.people, 31);
-        assert!(m.found <= m.people);
-    }
+        score(&mut d, &items, file)
+    };
+    let full = run("haarcascade_fullbody.xml");
+    let upper = run("haarcascade_upperbody.xml");
+    assert!(full.found >= 13, "{full:?}");
+    assert!(full.false_positives <= 2, "{full:?}");
+    assert!(upper.found < full.found, "{upper:?} vs {full:?}");
 }
 
 #[test]

@@ -48,12 +48,51 @@ pub fn set_fifo_priority(priority: u8) -> Result<(), RealtimeError> {
 mod tests {
     use super::*;
 
+    /// The calling thread's policy and priority, as the kernel has them.
+    fn policy_and_priority() -> (i32, i32) {
+        let mut param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: pid 0 is the calling thread; `param` is a valid
+        // `sched_param` the call writes into.
+        let policy = unsafe { libc::sched_getscheduler(0) };
+        let got = unsafe { libc::sched_getparam(0, &mut param) };
+        assert_eq!(got, 0, "{}", std::io::Error::last_os_error());
+        (policy, param.sched_priority)
+    }
+
     #[test]
     fn zero_is_a_no_op_and_out_of_range_is_rejected() {
-        assert!(set_fifo_priority(0).is_ok());
-        assert!(matches!(
-            set_fifo_priority(100),
-            Err(RealtimeError::Range(100))
-        ));
+        std::thread::spawn(|| {
+            let before = policy_and_priority();
+            assert!(set_fifo_priority(0).is_ok());
+            assert_eq!(policy_and_priority(), before, "0 leaves the thread alone");
+            assert!(matches!(
+                set_fifo_priority(100),
+                Err(RealtimeError::Range(100))
+            ));
+            assert_eq!(policy_and_priority(), before);
+        })
+        .join()
+        .unwrap();
+    }
+
+    /// On a thread of its own: granted, the thread really is SCHED_FIFO at
+    /// the priority asked for; denied (no privilege), the error says why
+    /// and the thread is as it was. Either way the outcome is checked
+    /// against the kernel's view.
+    #[test]
+    fn a_granted_priority_is_the_thread_s_and_a_denied_one_changes_nothing() {
+        std::thread::spawn(|| {
+            let before = policy_and_priority();
+            match set_fifo_priority(10) {
+                Ok(()) => assert_eq!(policy_and_priority(), (libc::SCHED_FIFO, 10)),
+                Err(error) => {
+                    assert!(matches!(error, RealtimeError::Denied { priority: 10, .. }));
+                    assert!(error.to_string().contains("CAP_SYS_NICE"), "{error}");
+                    assert_eq!(policy_and_priority(), before);
+                }
+            }
+        })
+        .join()
+        .unwrap();
     }
 }
