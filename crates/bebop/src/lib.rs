@@ -28,6 +28,8 @@ pub mod emulator_server;
 pub mod event;
 pub mod faults;
 pub mod frame;
+#[cfg(any(test, feature = "fuzzing"))]
+pub mod fuzz_checks;
 #[cfg(feature = "video")]
 pub mod h264;
 pub mod handshake;
