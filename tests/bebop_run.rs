@@ -218,13 +218,22 @@ fn trace_path(name: &str) -> std::path::PathBuf {
 }
 
 impl PoseCheck {
-    fn sample(&mut self, pose: &Pose, truth: &Truth) {
+    /// Compares the newest pose with the truth, unless it is `Lost`, older
+    /// at `loop_t_ns` than the controller's `pose_timeout_ms` (a pose it
+    /// does not fly on: the bus holds the last one through a link cut), or
+    /// the drone is moving or low.
+    fn sample(&mut self, pose: &Pose, truth: &Truth, loop_t_ns: u64) {
         let speed_m_s = truth.velocity_m_s[..2]
             .iter()
             .map(|v| v * v)
             .sum::<f64>()
             .sqrt();
+        let timeout_ns = skyframe_control::ControlConfig::default()
+            .failsafe
+            .pose_timeout_ms
+            * 1_000_000;
         if pose.tracking() == Some(TrackingState::Lost)
+            || loop_t_ns.saturating_sub(pose.t_ns) > timeout_ns
             || speed_m_s >= 0.25
             || truth.position_m[2] < 0.5
         {
@@ -446,8 +455,8 @@ vo_position_sigma_m = 0.5
         }
         if let Some(pose) = poses.newest().unwrap() {
             let now = *truth.lock().unwrap_or_else(|p| p.into_inner());
-            pose_check.sample(&pose, &now);
             let loop_t_ns = loop_status.newest().unwrap().map_or(0, |s| s.t_ns);
+            pose_check.sample(&pose, &now, loop_t_ns);
             trace.push_str(&trace_line(
                 started.elapsed().as_secs_f64(),
                 loop_t_ns,

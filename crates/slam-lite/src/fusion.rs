@@ -309,7 +309,15 @@ impl FusionFilter {
         let velocity_is_new = is_new(|t| t.velocity_t_ns);
         let altitude_is_new = is_new(|t| t.altitude_t_ns);
         // δ is the constant offset between the two heading references, so a
-        // new telemetry yaw turns ψ with it and leaves δ alone.
+        // new telemetry yaw turns ψ with it and leaves δ alone. But before
+        // the first one the telemetry yaw counted as 0, so a vision yaw put
+        // the whole world yaw into δ: the first sample's yaw comes out of δ
+        // again, or ψ would jump by it (on the emulator a take-off fix
+        // before any telemetry left the heading 90° off, and the wall
+        // marker then placed the drone 7 m to its side).
+        if previous.is_none() && self.vision_roll_pitch_rad.is_some() {
+            self.x[6] = wrap_angle(self.x[6] - sample.yaw_rad);
+        }
         if attitude_is_new {
             self.telemetry_yaw_rate_rad_s = match previous {
                 Some(previous) => {

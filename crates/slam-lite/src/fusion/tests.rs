@@ -335,3 +335,32 @@ proptest::proptest! {
         }
     }
 }
+
+/// A vision pose before any telemetry puts the whole world yaw into δ
+/// (the telemetry yaw counts as 0 until it comes); the first telemetry
+/// sample must not turn the heading by its own yaw. Before the fix a
+/// take-off fix at 90° and a first sample at 90° gave 180°.
+#[test]
+fn the_first_telemetry_yaw_does_not_turn_a_heading_learnt_before_it() {
+    let world_yaw = std::f64::consts::FRAC_PI_2;
+    let mut filter = FusionFilter::new(NOISE);
+    filter.update_vision(0, &vision([0.0, -1.2, 0.1], world_yaw));
+    let yaw_of = |filter: &FusionFilter| filter.rotation().euler_angles().2;
+    assert!((yaw_of(&filter) - world_yaw).abs() < 0.02);
+    // The drone's own heading reference is 30° from the world's.
+    let offset = 30f64.to_radians();
+    filter.update_telemetry(&telemetry(10_000_000, world_yaw - offset, [0.0; 3], 0.1));
+    assert!(
+        (yaw_of(&filter) - world_yaw).abs() < 0.02,
+        "heading {:.1}°",
+        yaw_of(&filter).to_degrees()
+    );
+    // And it turns with the telemetry from then on.
+    filter.update_telemetry(&telemetry(
+        200_000_000,
+        world_yaw - offset + 0.2,
+        [0.0; 3],
+        0.1,
+    ));
+    assert!((yaw_of(&filter) - (world_yaw + 0.2)).abs() < 0.03);
+}
