@@ -294,6 +294,19 @@ struct TelemetryState {
     altitude_updated: Option<Instant>,
 }
 
+impl TelemetryState {
+    /// Whether the loop may be given this state: not before the drone's
+    /// attitude has arrived once. Until then its yaw reads 0, a heading
+    /// the pose filter takes as measured: on the emulator a take-off fix
+    /// learnt the world yaw against it, the real yaw then turned the
+    /// estimate 90° off, and the wall marker placed the drone 7 m to its
+    /// side. (A velocity or altitude not yet come reads 0, which on the
+    /// ground is what it is.)
+    fn publishable(&self) -> bool {
+        self.updated.is_some() && self.attitude_updated.is_some()
+    }
+}
+
 /// What the loop and the timer thread exchange.
 #[derive(Debug, Default)]
 struct Shared {
@@ -567,7 +580,7 @@ impl DroneLink for Bebop2 {
                 reason: reason.clone(),
             });
         }
-        let telemetry = if shared.telemetry_fresh {
+        let telemetry = if shared.telemetry_fresh && shared.telemetry.publishable() {
             shared.telemetry_fresh = false;
             let state = shared.telemetry;
             // A field that never arrived is as old as the newest one.
@@ -831,6 +844,24 @@ pub(crate) fn is_quiet_udp_receive(e: &std::io::Error) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The loop gets no telemetry before the drone's attitude came: its
+    /// yaw would read a heading of 0.
+    #[test]
+    fn telemetry_waits_for_the_attitude() {
+        let now = Instant::now();
+        let battery_only = TelemetryState {
+            updated: Some(now),
+            ..TelemetryState::default()
+        };
+        assert!(!battery_only.publishable());
+        let with_attitude = TelemetryState {
+            attitude_updated: Some(now),
+            ..battery_only
+        };
+        assert!(with_attitude.publishable());
+        assert!(!TelemetryState::default().publishable());
+    }
 
     #[test]
     fn utc_startup_formats_known_dates() {
