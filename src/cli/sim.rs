@@ -157,7 +157,7 @@ fn fly_recorded(
             ..RuntimeSection::default()
         },
         backend: BackendSection {
-            kind: "sim".into(),
+            kind: skyframe_runtime::config::BackendKind::Sim,
             scene: scene_arg.into(),
             seed: config.seed,
             planner: config.planner.name().into(),

@@ -848,6 +848,10 @@ mod tests {
     /// The loop gets no telemetry before the drone's attitude came: its
     /// yaw would read a heading of 0.
     #[test]
+    #[expect(
+        clippy::disallowed_methods,
+        reason = "an arrival time, as the driver's receive thread stamps one"
+    )]
     fn telemetry_waits_for_the_attitude() {
         let now = Instant::now();
         let battery_only = TelemetryState {

@@ -155,7 +155,7 @@ fn hog_finds_most_labelled_people_with_few_false_positives() {
 fn the_full_body_cascade_finds_half_the_labelled_people_without_false_positives() {
     let items = labelled();
     let haar = Path::new(skyframe_perception::cascade::HAAR_DIR);
-    let mut run = |file: &str| {
+    let run = |file: &str| {
         let mut d = CascadeDetector::new(CascadeConfig::with_path(haar.join(file))).unwrap();
         score(&mut d, &items, file)
     };

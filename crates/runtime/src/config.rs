@@ -40,6 +40,17 @@ impl Default for RuntimeSection {
     }
 }
 
+/// Which drone the loop flies (`[backend] kind`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BackendKind {
+    /// The simulator.
+    #[default]
+    Sim,
+    /// A Bebop 2, or `skyframe emulate`, over its real protocol.
+    Bebop,
+}
+
 /// `[backend]`: which drone the loop flies.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
@@ -48,7 +59,7 @@ pub struct BackendSection {
     /// over its real protocol; `scene` still names the reference and the
     /// search box, pose and detections come from the slam and perception
     /// nodes).
-    pub kind: String,
+    pub kind: BackendKind,
     /// A built-in scene name or a scene TOML file (sim).
     pub scene: String,
     /// The mission's seed (sim sensors and the planner).
@@ -67,7 +78,7 @@ pub struct BackendSection {
 impl Default for BackendSection {
     fn default() -> Self {
         Self {
-            kind: "sim".into(),
+            kind: BackendKind::Sim,
             scene: "three-people".into(),
             seed: 1,
             planner: "skyframe".into(),
@@ -218,12 +229,6 @@ impl DaemonConfig {
             }
         }
         if let Some(backend) = &backend {
-            if backend.kind != "sim" && backend.kind != "bebop" {
-                errors.push(format!(
-                    "[backend] kind = {:?}: must be \"sim\" or \"bebop\"",
-                    backend.kind
-                ));
-            }
             if let Err(error) = backend.bebop.validate() {
                 errors.push(error.to_string());
             }
@@ -256,7 +261,7 @@ impl DaemonConfig {
         }
         if let (Some(backend), Some(perception), Some(slam)) = (&backend, &perception, &slam) {
             for (name, enabled) in [("perception", perception.enabled), ("slam", slam.enabled)] {
-                if enabled && backend.kind == "sim" && backend.frame_every_ticks == 0 {
+                if enabled && backend.kind == BackendKind::Sim && backend.frame_every_ticks == 0 {
                     errors.push(format!(
                         "[{name}] enabled = true: the node needs camera frames, set [backend] frame_every_ticks > 0"
                     ));
@@ -361,6 +366,18 @@ mod tests {
     }
 
     #[test]
+    fn an_unknown_backend_kind_names_the_two_there_are() {
+        let errors = DaemonConfig::from_toml_str("[backend]\nkind = \"drone\"\n")
+            .expect_err("bad")
+            .0;
+        let joined = errors.join("\n");
+        assert!(
+            joined.contains("drone") && joined.contains("sim") && joined.contains("bebop"),
+            "{joined}"
+        );
+    }
+
+    #[test]
     fn every_error_is_listed() {
         let text = r#"
             [runtime]
@@ -416,7 +433,7 @@ mod tests {
     fn the_bebop_backend_parses_and_names_bad_link_keys() {
         let text = "[backend]\nkind = \"bebop\"\n[backend.bebop]\naddress = \"127.0.0.1\"\ndiscovery_port = 4444\n[backend.bebop.link]\nlink_lost_ms = 800\n";
         let config = DaemonConfig::from_toml_str(text).expect("valid");
-        assert_eq!(config.backend.kind, "bebop");
+        assert_eq!(config.backend.kind, BackendKind::Bebop);
         assert_eq!(config.backend.bebop.address, "127.0.0.1");
         assert_eq!(config.backend.bebop.discovery_port, 4444);
         assert_eq!(config.backend.bebop.link.link_lost_ms, 800);

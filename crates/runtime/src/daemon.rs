@@ -75,7 +75,7 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
     if !options.real_time && (config.perception.enabled || config.slam.enabled) {
         return Err(FlyError::LockstepWithNodes);
     }
-    let backend: Box<dyn Node> = if config.backend.kind == "bebop" {
+    let backend: Box<dyn Node> = if config.backend.kind == crate::config::BackendKind::Bebop {
         if !options.real_time {
             return Err(FlyError::LockstepWithDrone);
         }
