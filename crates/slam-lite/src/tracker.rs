@@ -498,7 +498,6 @@ impl PoseTracker {
                 self.vo_motion_from.push_back(MotionFrom {
                     t_ns,
                     position_m,
-                    sigma_m: self.vo_anchor_sigma_m,
                     dead_reckoning: self.filter.dead_reckoning(),
                 });
             }
@@ -526,7 +525,6 @@ impl PoseTracker {
                 self.vo_motion_from.push_back(MotionFrom {
                     t_ns,
                     position_m,
-                    sigma_m: self.vo_anchor_sigma_m,
                     dead_reckoning: self.filter.dead_reckoning(),
                 });
             }

@@ -26,14 +26,13 @@ const VO_MOTION_MIN_WINDOW_NS: u64 = 500 * NS_PER_MS;
 /// one shows a map that under-reports slow flight sooner.
 const VO_MOTION_WINDOW_NS: u64 = 4_000 * NS_PER_MS;
 
-/// A point VO's motion is checked from: when, VO's body position, that
-/// position's sigma (the anchor's; meaningful for the map's start), and
-/// the telemetry's dead reckoning then.
+/// A point VO's motion is checked from: when, VO's body position, and the
+/// telemetry's dead reckoning then (the map's start carries the sigma of
+/// what the map stands on, `PoseTracker::vo_anchor_sigma_m`).
 #[derive(Debug, Clone, Copy)]
 pub(super) struct MotionFrom {
     pub(super) t_ns: u64,
     pub(super) position_m: Vector3<f64>,
-    pub(super) sigma_m: f64,
     pub(super) dead_reckoning: DeadReckoning,
 }
 
@@ -105,7 +104,8 @@ impl PoseTracker {
                     now.horizontal_sigma_since_m(&start.dead_reckoning, heading_sigma_rad);
                 return MotionCheck::Disagrees {
                     dead_reckoned_m: [dead_reckoned_m.x, dead_reckoned_m.y],
-                    sigma_m: start.sigma_m.hypot(since_start_m),
+                    // The map stands on its anchor, as uncertain as that was.
+                    sigma_m: self.vo_anchor_sigma_m.hypot(since_start_m),
                 };
             }
             excess_m = excess_m.max((mismatch_m2 - variance_m2).max(0.0).sqrt());
@@ -137,7 +137,6 @@ impl PoseTracker {
             self.vo_motion_from.push_back(MotionFrom {
                 t_ns,
                 position_m,
-                sigma_m: self.vo_anchor_sigma_m,
                 dead_reckoning,
             });
         }

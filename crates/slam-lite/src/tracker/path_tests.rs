@@ -78,6 +78,18 @@ fn path_telemetry(
     }
 }
 
+/// The frame's picture while `live` (kept in `frozen`), else the last
+/// live one again: a stalled or concealed stream.
+fn freeze_after(live: bool, frozen: &mut Option<Mat>, render: impl FnOnce() -> Mat) -> Mat {
+    if live || frozen.is_none() {
+        let image = render();
+        *frozen = Some(image.clone());
+        image
+    } else {
+        frozen.clone().unwrap()
+    }
+}
+
 /// Out along the VO test path until the marker is far out of use, and
 /// back: VO carries the pose in between, the marker re-anchors it on return.
 #[test]
@@ -179,15 +191,11 @@ fn a_vo_map_that_holds_still_while_the_telemetry_flies_is_refused() {
             f64::from(frame) * step_m,
             &mut previous_truth,
         );
-        let image = if frame < flown_steps {
-            let image = scene
+        let image = freeze_after(frame < flown_steps, &mut frozen_image, || {
+            scene
                 .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
-                .unwrap();
-            frozen_image = Some(image.clone());
-            image
-        } else {
-            frozen_image.clone().unwrap()
-        };
+                .unwrap()
+        });
         let pose = tracker.track(t_ns, &image).unwrap();
         if frame < flown_steps {
             if pose.source == PoseSource::VisualOdometry {
@@ -256,15 +264,11 @@ fn a_vo_map_that_holds_still_while_the_drone_creeps_on_is_refused_and_undone() {
             s_m,
             &mut previous_truth,
         );
-        let image = if frame < flown_steps {
-            let image = scene
+        let image = freeze_after(frame < flown_steps, &mut frozen_image, || {
+            scene
                 .render(&camera, &world_from_camera, 0.8, 3.0, &mut rng)
-                .unwrap();
-            frozen_image = Some(image.clone());
-            image
-        } else {
-            frozen_image.clone().unwrap()
-        };
+                .unwrap()
+        });
         let pose = tracker.track(t_ns, &image).unwrap();
         let error = pose.world_from_body.translation.vector - truth.translation.vector;
         let error_m = error.x.hypot(error.y);
