@@ -7,8 +7,8 @@
 //! Serves the drone side of the real protocol (TCP 44444 handshake, UDP
 //! 54321, RTP H.264 video to the controller's stream port) for the
 //! simulator's `SimDrone` in the scene, in real time, with the injected
-//! faults and the default telemetry errors of a Bebop 2 indoors (none with
-//! `--exact-telemetry`); any Bebop 2 client (skyframe's driver, pyparrot,
+//! faults and the scene's telemetry errors (by default a Bebop 2's indoors,
+//! `skyframe_sim::telemetry`; none with `--exact-telemetry`); any Bebop 2 client (skyframe's driver, pyparrot,
 //! node-bebop) can connect. Prints one status line a second on stderr; runs until killed,
 //! or for `--duration-s`. The protocol and the failsafe behaviour are in
 //! docs/bebop.md.
@@ -18,11 +18,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use skyframe_bebop::emulator::{DroneConfig, DroneConfigError, TelemetryErrors};
+use skyframe_bebop::emulator::{DroneConfig, DroneConfigError};
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions};
 use skyframe_bebop::faults::Faults;
 use skyframe_bebop::handshake::{DEFAULT_C2D_PORT, DISCOVERY_PORT};
-use skyframe_sim::{DynamicsParams, SimDrone};
+use skyframe_sim::telemetry::TelemetryErrors;
+use skyframe_sim::{DynamicsParams, Scene, SimDrone};
 
 #[derive(Debug, Args)]
 pub struct EmulateArgs {
@@ -91,29 +92,32 @@ fn drone_config(args: &EmulateArgs) -> Result<DroneConfig> {
         video_idr_interval_frames: args
             .idr_interval_frames
             .unwrap_or(defaults.video_idr_interval_frames),
-        telemetry_errors: if args.exact_telemetry {
-            TelemetryErrors::EXACT
-        } else {
-            defaults.telemetry_errors
-        },
         ..defaults
     };
     if let Err(error) = drone.validate() {
         let flag = match error {
             DroneConfigError::FrameInterval { .. } => "--video-frame-interval-ms",
             DroneConfigError::IdrInterval => "--idr-interval-frames",
-            // No flag sets a single figure: the defaults and EXACT are valid.
-            _ => "the telemetry errors",
         };
         return Err(anyhow::Error::new(error).context(flag));
     }
     Ok(drone)
 }
 
-pub fn run(args: EmulateArgs) -> Result<()> {
-    let scene = skyframe_runtime::config::load_scene(&args.scene)
+/// The world the drone flies: the scene, with exact telemetry on
+/// `--exact-telemetry`.
+fn world_scene(args: &EmulateArgs) -> Result<Scene> {
+    let mut scene = skyframe_runtime::config::load_scene(&args.scene)
         .map_err(anyhow::Error::msg)
         .with_context(|| format!("--scene {:?}", args.scene))?;
+    if args.exact_telemetry {
+        scene.noise.telemetry = TelemetryErrors::EXACT;
+    }
+    Ok(scene)
+}
+
+pub fn run(args: EmulateArgs) -> Result<()> {
+    let scene = world_scene(&args)?;
     let mut world = SimDrone::new(scene, DynamicsParams::default(), args.seed)
         .context("cannot build the simulated drone")?;
     // Frames are rendered on the video thread: rendering on the radio
@@ -192,7 +196,7 @@ mod tests {
     }
 
     #[test]
-    fn the_video_flags_and_exact_telemetry_reach_the_drone_config() {
+    fn the_video_flags_reach_the_drone_and_exact_telemetry_the_world() {
         let defaults = DroneConfig::default();
         assert_eq!(config(&[]).unwrap(), defaults);
         let set = config(&[
@@ -205,8 +209,19 @@ mod tests {
         .unwrap();
         assert_eq!(set.video_frame_interval_ms, 66);
         assert_eq!(set.video_idr_interval_frames, 5);
-        assert_eq!(set.telemetry_errors, TelemetryErrors::EXACT);
-        assert_ne!(defaults.telemetry_errors, TelemetryErrors::EXACT);
+        let scene = |flags: &[&str]| {
+            let cli = Cli::try_parse_from(std::iter::once("emulate").chain(flags.iter().copied()))
+                .unwrap();
+            world_scene(&cli.args).unwrap()
+        };
+        assert_eq!(
+            scene(&["--exact-telemetry"]).noise.telemetry_errors(),
+            TelemetryErrors::EXACT
+        );
+        assert_eq!(
+            scene(&[]).noise.telemetry_errors(),
+            TelemetryErrors::default()
+        );
     }
 
     #[test]

@@ -10,8 +10,7 @@
 //! world and steps them in real time on a monotonic clock started by
 //! `start`. Every datagram in both directions passes the seeded
 //! [`FaultInjector`]; during a cut the handshake is not answered either.
-//! The drone's telemetry errors draw from the same seed (their own stream);
-//! a [`DroneConfig`] out of range is refused before any port is bound.
+//! A [`DroneConfig`] out of range is refused before any port is bound.
 //! Datagrams from anyone but the current controller are ignored. With a
 //! camera switch, a third thread encodes the world's frames (OpenH264) and
 //! streams them as RTP H.264 to the controller's offered stream port while
@@ -45,7 +44,7 @@ pub struct EmulatorOptions {
     pub c2d_port: u16,
     pub drone: DroneConfig,
     pub faults: Faults,
-    /// Seeds the fault draws and the telemetry errors (separate streams).
+    /// Seeds the fault draws (the world seeds its own telemetry errors).
     pub seed: u64,
 }
 
@@ -187,7 +186,7 @@ impl Emulator {
             (None, None)
         };
         let radio = Radio {
-            core: DroneCore::new(world, options.drone, camera, options.seed)?,
+            core: DroneCore::new(world, options.drone, camera)?,
             #[cfg(feature = "video")]
             video,
             socket,

@@ -64,7 +64,7 @@ fn fly(faults: Faults, seed: u64) -> (Session, DroneCore<Toy>) {
         time: "T200000+0000".into(),
     };
     let mut session = Session::new(&SessionConfig::default(), &startup, Duration::ZERO).unwrap();
-    let mut drone = DroneCore::new(Toy::default(), DroneConfig::default(), None, seed).unwrap();
+    let mut drone = DroneCore::new(Toy::default(), DroneConfig::default(), None).unwrap();
     drone.new_session(Duration::ZERO);
     let mut air = FaultInjector::new(faults, seed).unwrap();
     // Keyed by (arrival, order): the datagrams on their way.

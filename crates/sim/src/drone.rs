@@ -3,7 +3,8 @@
 //! Contract: lockstep. `send` and `poll` first advance the world to the tick's
 //! time on an absolute grid of `DynamicsParams::step_ns` steps, so the result
 //! never depends on how often they are called. On that grid, every 200 ms a
-//! telemetry sample is taken (the newest one is returned by the next poll), and
+//! telemetry sample is taken with the scene's telemetry errors (the newest one
+//! is returned by the next poll), and
 //! at every 30 Hz frame time (`index · 10⁹ / 30` ns) the detector model and the
 //! marker pose are sampled from the seeded RNGs (one stream each), whether or
 //! not anyone collects them. Rendering is lazy: a frame is rendered only when
@@ -22,6 +23,7 @@ use crate::dynamics::{DroneState, Dynamics, DynamicsError, DynamicsParams};
 use crate::render::render;
 use crate::scene::Scene;
 use crate::sensors::{PoseEstimate, detect, marker_pose, project_people};
+use crate::telemetry::TelemetryErrorModel;
 
 /// Telemetry period of the Bebop 2 firmware (5 Hz).
 pub const TELEMETRY_PERIOD_NS: u64 = 200_000_000;
@@ -39,6 +41,8 @@ pub enum SimError {
     NonFiniteTilt { tilt_deg: f32 },
     #[error(transparent)]
     Dynamics(#[from] DynamicsError),
+    #[error("telemetry errors: {0}")]
+    TelemetryErrors(#[from] crate::telemetry::TelemetryErrorsError),
 }
 
 /// The simulated drone in its scene.
@@ -49,6 +53,7 @@ pub struct SimDrone {
     dynamics: Dynamics,
     detector_rng: ChaCha8Rng,
     pose_rng: ChaCha8Rng,
+    telemetry_errors: TelemetryErrorModel,
     /// Simulation time: a whole number of internal steps.
     t_ns: u64,
     camera_tilt_rad: f64,
@@ -68,8 +73,10 @@ pub struct SimDrone {
 }
 
 impl SimDrone {
-    /// A landed drone at the scene's take-off spot. `seed` seeds the sensor noise.
+    /// A landed drone at the scene's take-off spot. `seed` seeds the sensor
+    /// noise and the telemetry errors.
     pub fn new(scene: Scene, params: DynamicsParams, seed: u64) -> Result<Self, SimError> {
+        let telemetry_errors = TelemetryErrorModel::new(scene.noise.telemetry_errors(), seed)?;
         let dynamics = Dynamics::new(
             params,
             scene.takeoff.position_m,
@@ -86,6 +93,7 @@ impl SimDrone {
             dynamics,
             detector_rng,
             pose_rng,
+            telemetry_errors,
             t_ns: 0,
             camera_tilt_rad: 0.0,
             frame_output: false,
@@ -182,10 +190,11 @@ impl SimDrone {
         loop {
             // Samples due at the current time come first, so t = 0 has them too.
             while self.next_telemetry_ns <= self.t_ns {
-                self.telemetry = Some(Telemetry {
+                let truth = Telemetry {
                     camera_tilt_deg: self.camera_tilt_rad.to_degrees() as f32,
                     ..self.dynamics.telemetry(self.next_telemetry_ns)
-                });
+                };
+                self.telemetry = Some(self.telemetry_errors.apply(&truth));
                 self.next_telemetry_ns += TELEMETRY_PERIOD_NS;
             }
             while Self::frame_time_ns(self.next_frame_index) <= self.t_ns {
@@ -314,6 +323,45 @@ mod tests {
             "frames are off by default"
         );
         assert_eq!(d.truth().flying_state, FlyingState::Hovering);
+    }
+
+    /// The scene's telemetry errors reach every sample (a flying drone's
+    /// velocity is never the truth), whatever the poll schedule; with the
+    /// noise off each sample is the airframe's truth.
+    #[test]
+    fn telemetry_carries_the_scene_s_errors_and_none_with_the_noise_off() {
+        let take_off_and_collect = |d: &mut SimDrone, every: u64| {
+            d.send(Tick::at_index(0), DroneCommand::TakeOff).unwrap();
+            (0..300)
+                .filter(|i| i % every == 0)
+                .filter_map(|i| d.poll(Tick::at_index(i)).unwrap().telemetry)
+                .collect::<Vec<_>>()
+        };
+        let every_tick = take_off_and_collect(&mut drone(), 1);
+        let every_fifth = take_off_and_collect(&mut drone(), 5);
+        assert_eq!(every_tick.len(), 50);
+        // Polled every fifth tick (6 Hz), some samples are overwritten by
+        // the next before a poll: those that arrive are the same samples.
+        assert!(every_fifth.iter().all(|t| every_tick.contains(t)));
+        let flying: Vec<_> = every_tick
+            .iter()
+            .filter(|t| t.flying_state != FlyingState::Landed)
+            .collect();
+        assert!(flying.len() > 40);
+
+        let mut scene = Scene::builtin("three-people").unwrap();
+        scene.noise = crate::scene::NoiseConfig::off();
+        let mut exact = SimDrone::new(scene, DynamicsParams::default(), 4).unwrap();
+        let exact_samples = take_off_and_collect(&mut exact, 1);
+        let mut differing = 0;
+        for (noisy, exact) in every_tick.iter().zip(&exact_samples) {
+            assert_eq!(noisy.t_ns, exact.t_ns);
+            if noisy.flying_state != FlyingState::Landed {
+                differing += usize::from(noisy.velocity_world_m_s != exact.velocity_world_m_s);
+            }
+            assert_ne!(noisy.yaw_rad, exact.yaw_rad, "the attitude has noise");
+        }
+        assert_eq!(differing, flying.len(), "every flying velocity has errors");
     }
 
     /// A deferred frame is the very picture `poll` renders, with its time,

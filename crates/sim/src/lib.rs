@@ -8,6 +8,7 @@
 //! - [`camera`]: the Bebop 2 stream's pinhole camera with a virtual tilt (the viewpoint crate's);
 //! - [`scene`]: TOML scenes (people, marker, search box, reference, noise), validated;
 //! - [`sensors`]: the person detector model and the marker-based pose;
+//! - [`telemetry`]: the Bebop's telemetry errors (bias, noise, yaw offset) on the 5 Hz samples;
 //! - [`render`]: a recognisable 856×480 camera frame, rendered only on demand;
 //! - [`drone`]: `SimDrone`, the `DroneLink` implementation;
 //! - [`autopilot`]: the state observer the mission's controller flies on;
@@ -36,6 +37,7 @@ pub mod sensors;
 pub mod step;
 pub mod study;
 pub mod subjects;
+pub mod telemetry;
 pub mod truth;
 
 /// The camera model lives with the viewpoint model that predicts what a viewpoint sees.

@@ -642,9 +642,11 @@ mod link_timing_tests {
     /// 5 cm noisy: on the fresh tuning the drone circles at full tilt and
     /// never settles (seed 1 timed out, over 0.5 m/s on 2649 of its ~2700
     /// airborne ticks); on the late-pose tuning each seed takes its photo,
-    /// lands at home and never leaves the fence. The mission gets 150 s: on this
-    /// pose the model-based search took 91.6 s (converged), 33.0 s and 120 s (its
-    /// timeout) on seeds 1–3, and the flight 102.5 s, 43.3 s and 135.3 s.
+    /// lands at home and never leaves the fence. The mission gets 200 s: on this
+    /// pose and the telemetry's errors the model-based search took 120 s (its
+    /// cap), 90.3 s and 120 s on seeds 1–3, and the flight 151.1 s, 104.9 s and
+    /// 133.3 s (with exact telemetry: 91.6 s, 33.0 s, 120 s; 102.5 s, 43.3 s,
+    /// 135.3 s).
     #[test]
     fn on_the_whole_bebop_link_the_late_pose_tuning_takes_the_photo_and_lands() {
         let mut scene = Scene::builtin("three-people").unwrap();
@@ -655,7 +657,7 @@ mod link_timing_tests {
                 seed,
                 LinkTiming::BEBOP,
                 ControlTuning::LatePose,
-                150.0,
+                200.0,
             );
             assert_eq!(
                 report.status, "ok",

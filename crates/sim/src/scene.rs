@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use skyframe_composition::Reference;
 use skyframe_pso::SearchBox;
 use skyframe_viewpoint::SearchConfig;
+use crate::telemetry::TelemetryErrors;
 
 /// Why a scene was rejected.
 #[derive(Debug, thiserror::Error)]
@@ -191,9 +192,21 @@ pub struct NoiseConfig {
     /// Marker-based pose noise (white, per frame).
     pub pose_position_sigma_m: f64,
     pub pose_yaw_sigma_deg: f64,
+    /// The telemetry's errors (`[noise.telemetry]`), applied while `enabled`.
+    pub telemetry: TelemetryErrors,
 }
 
 impl NoiseConfig {
+    /// The errors the telemetry carries: `telemetry`, or none with the
+    /// noise off.
+    pub fn telemetry_errors(&self) -> TelemetryErrors {
+        if self.enabled {
+            self.telemetry
+        } else {
+            TelemetryErrors::EXACT
+        }
+    }
+
     /// The standard deviations of the modelled marker pose: what its
     /// message's covariance says (zero with the noise off, where the pose
     /// is exact).
@@ -234,6 +247,7 @@ impl Default for NoiseConfig {
             false_positive_rate: 0.02,
             pose_position_sigma_m: 0.02,
             pose_yaw_sigma_deg: 0.5,
+            telemetry: TelemetryErrors::default(),
         }
     }
 }
@@ -571,7 +585,13 @@ fn validate_noise(n: &NoiseConfig) -> Result<(), SceneError> {
     probability("noise.false_positive_rate", n.false_positive_rate)?;
     finite_non_negative("noise.pose_position_sigma_m", n.pose_position_sigma_m)?;
     finite_non_negative("noise.pose_yaw_sigma_deg", n.pose_yaw_sigma_deg)?;
-    Ok(())
+    n.telemetry
+        .validate()
+        .map_err(|e| SceneError::OutOfRange {
+            field: format!("noise.telemetry.{}", e.field),
+            value: e.value,
+            reason: e.reason,
+        })
 }
 
 #[cfg(test)]
@@ -586,6 +606,23 @@ position_m = [0.0, 3.0]
 height_m = 1.7
 width_m = 0.45
 "#;
+
+    #[test]
+    fn telemetry_errors_are_read_and_checked_with_their_field() {
+        let text = format!("{MINIMAL}\n[noise.telemetry]\nvelocity_noise_sigma_m_s = 0.1\n");
+        let scene = Scene::from_toml_str(&text).unwrap();
+        assert_eq!(scene.noise.telemetry.velocity_noise_sigma_m_s, 0.1);
+        assert_eq!(
+            scene.noise.telemetry.altitude_noise_sigma_m,
+            TelemetryErrors::default().altitude_noise_sigma_m
+        );
+        let bad = format!("{MINIMAL}\n[noise.telemetry]\nyaw_offset_initial_deg = 200.0\n");
+        let error = Scene::from_toml_str(&bad).unwrap_err().to_string();
+        assert!(
+            error.contains("`noise.telemetry.yaw_offset_initial_deg` = 200"),
+            "{error}"
+        );
+    }
 
     #[test]
     fn built_in_scenes_load() {

@@ -912,9 +912,12 @@ mod tests {
                 held.telemetry = Some(TelemetryMsg::from(telemetry));
             }
             if let Some(pose) = drone.take_pose() {
-                let mut message = pose_message(&pose, crate::scene::PoseSigma::EXACT);
+                held.pose = Some(pose_message(&pose, crate::scene::PoseSigma::EXACT));
+            }
+            // The sigma the test sets holds from the next tick on, whether
+            // or not a new frame came (the frame and tick grids drift).
+            if let Some(message) = held.pose.as_mut() {
                 message.covariance_diag[..3].fill(sigma_m * sigma_m);
-                held.pose = Some(message);
             }
             if let Some(detections) = drone.take_detections() {
                 held.detections = Some(detections);
