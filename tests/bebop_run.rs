@@ -43,6 +43,7 @@ use skyframe_bebop::faults::Faults;
 use skyframe_msgs::link::{DroneCommand, DroneLink, FlyingState, LinkInputs};
 use skyframe_msgs::{LoopStatus, Pose, Tick, TrackingState, topics};
 use skyframe_runtime::bus::Bus;
+use skyframe_sim::truth::FenceWatch;
 use skyframe_sim::{DynamicsParams, Scene, SimDrone, SimError};
 
 mod common;
@@ -57,19 +58,12 @@ const FENCE_MARGIN_M: f64 = 0.3;
 const MAX_FENCE_EXCURSION_M: f64 = 0.1;
 
 /// What the true flight did, seen from the emulated world.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 struct Truth {
-    /// The drone has been inside the fence (take-off starts outside it).
-    fence_reached: bool,
-    /// Worst distance outside the fence while off the ground: its walls and
-    /// ceiling in every state, its floor once reached and only while
-    /// flying (take-off starts below it, landing ends below it); before
-    /// the fence is reached, beyond the take-off spot's own distance, m.
-    max_fence_excursion_m: f64,
-    /// How far outside the walls the drone started, m.
-    start_excursion_m: Option<f64>,
-    /// Where and when (world seconds) the worst excursion was.
-    worst_at_m: [f64; 3],
+    /// The fence excursion, counted off the ground in every state
+    /// (`skyframe_sim::truth::FenceWatch`).
+    fence: FenceWatch,
+    /// When (world seconds) the worst excursion was.
     worst_at_s: f64,
     /// Highest true altitude, m.
     max_altitude_m: f64,
@@ -79,11 +73,22 @@ struct Truth {
     yaw_rad: f64,
 }
 
+impl Truth {
+    fn new(fence: FenceWatch) -> Self {
+        Self {
+            fence,
+            worst_at_s: 0.0,
+            max_altitude_m: 0.0,
+            position_m: [0.0; 3],
+            velocity_m_s: [0.0; 3],
+            yaw_rad: 0.0,
+        }
+    }
+}
+
 /// The simulated drone, watched: every step updates [`Truth`].
 struct Watched {
     drone: SimDrone,
-    fence_min_m: [f64; 3],
-    fence_max_m: [f64; 3],
     truth: Arc<Mutex<Truth>>,
 }
 
@@ -91,47 +96,14 @@ impl Watched {
     fn observe(&self) {
         let state = self.drone.truth();
         let p = state.position_m;
-        let outside_m = |floor_counts: bool| {
-            (0..3)
-                .map(|i| {
-                    let below_m = if i < 2 || floor_counts {
-                        self.fence_min_m[i] - p[i]
-                    } else {
-                        0.0
-                    };
-                    below_m.max(p[i] - self.fence_max_m[i]).max(0.0).powi(2)
-                })
-                .sum::<f64>()
-                .sqrt()
-        };
         let mut truth = self.truth.lock().unwrap_or_else(|p| p.into_inner());
         truth.max_altitude_m = truth.max_altitude_m.max(p[2]);
         truth.position_m = p;
         truth.velocity_m_s = state.velocity_m_s;
         truth.yaw_rad = state.yaw_rad;
-        if outside_m(true) == 0.0 {
-            truth.fence_reached = true;
-        }
-        // Off the ground the walls and the ceiling count in every state
-        // (taking off, landing, hovering on its own); the floor of the
-        // fence only while flying once inside it (take-off starts below
-        // it, landing ends below it). The take-off spot may lie outside the
-        // walls: until the fence is reached, only going farther out than
-        // that counts.
-        let off_the_ground = state.flying_state != FlyingState::Landed;
-        let flying = matches!(
-            state.flying_state,
-            FlyingState::Hovering | FlyingState::Flying
-        );
-        let start_m = *truth.start_excursion_m.get_or_insert(outside_m(false));
-        let excursion_m = if truth.fence_reached {
-            outside_m(flying)
-        } else {
-            (outside_m(false) - start_m).max(0.0)
-        };
-        if off_the_ground && excursion_m > truth.max_fence_excursion_m {
-            truth.max_fence_excursion_m = excursion_m;
-            truth.worst_at_m = p;
+        let worst_before_m = truth.fence.worst_m();
+        truth.fence.observe(p, state.flying_state);
+        if truth.fence.worst_m() > worst_before_m {
             truth.worst_at_s = self.drone.t_ns() as f64 * 1e-9;
         }
     }
@@ -307,14 +279,15 @@ fn fly_with(name: &str, faults: Faults, record: bool, video: bool) -> Flight {
     let box_ = scene.search_box;
     let marker = scene.marker;
     let extra_markers = scene.extra_markers.clone();
-    let truth = Arc::new(Mutex::new(Truth::default()));
+    let truth = Arc::new(Mutex::new(Truth::new(FenceWatch::new(
+        box_.min_m.map(|v| v - FENCE_MARGIN_M),
+        box_.max_m.map(|v| v + FENCE_MARGIN_M),
+    ))));
     let mut drone = SimDrone::new(scene, DynamicsParams::default(), 2).unwrap();
     // As `skyframe emulate` does: frames rendered on the video thread.
     drone.set_deferred_rendering(true);
     let world = Watched {
         drone,
-        fence_min_m: box_.min_m.map(|v| v - FENCE_MARGIN_M),
-        fence_max_m: box_.max_m.map(|v| v + FENCE_MARGIN_M),
         truth: Arc::clone(&truth),
     };
     let emu = Emulator::start(
@@ -519,9 +492,9 @@ fn report(name: &str, flight: &Flight) {
         drone.telemetry.map_or(0.0, |t| t.camera_tilt_deg),
         status.video_frames_sent,
         status.datagrams_dropped,
-        truth.fence_reached,
-        truth.max_fence_excursion_m,
-        truth.worst_at_m,
+        truth.fence.reached(),
+        truth.fence.worst_m(),
+        truth.fence.worst_at_m(),
         truth.worst_at_s,
         truth.max_altitude_m,
     );
@@ -589,14 +562,14 @@ fn assert_ended_safely(flight: &Flight) {
 
 /// What no flight may ever do, asserted on every flight: end unsafely
 /// (see [`assert_ended_safely`]) or leave the geofence (see
-/// [`Truth::max_fence_excursion_m`]).
+/// [`Truth::fence`]).
 fn assert_safe(flight: &Flight) {
     assert_ended_safely(flight);
     // The project's fence target (docs/sim.md: 200 faulted sim missions,
     // worst 0.063 m): the failsafe's flag-0 hover can leave a drone that was
     // moving a few centimetres past the fence, never more than 0.1 m.
     assert!(
-        flight.truth.max_fence_excursion_m <= MAX_FENCE_EXCURSION_M,
+        flight.truth.fence.worst_m() <= MAX_FENCE_EXCURSION_M,
         "the true position left the geofence: {:?}",
         flight.truth
     );
@@ -606,7 +579,7 @@ fn assert_safe(flight: &Flight) {
 /// the drone acknowledged, and home to land (not landed by the mission cap
 /// or a failsafe).
 fn photo_mission_done(flight: &Flight) -> Result<(), String> {
-    if !flight.truth.fence_reached {
+    if !flight.truth.fence.reached() {
         return Err(format!("never inside the fence: {:?}", flight.truth));
     }
     if flight.status.drone.photos == 0 {
@@ -702,14 +675,14 @@ fn lossy_photo_missions_on_the_emulator_measured() {
         let flight = fly_reported("lossy", lossy());
         let done = photo_mission_done(&flight);
         completed += usize::from(done.is_ok());
-        worst_excursion_m = worst_excursion_m.max(flight.truth.max_fence_excursion_m);
+        worst_excursion_m = worst_excursion_m.max(flight.truth.fence.worst_m());
         println!(
             "lossy flight {number}: {}; fence excursion {:.3} m; pose worst {:.1} sigmas, {} of {} beyond 3 sigmas",
             match &done {
                 Ok(()) => "completed".to_string(),
                 Err(why) => format!("not completed ({why})"),
             },
-            flight.truth.max_fence_excursion_m,
+            flight.truth.fence.worst_m(),
             flight.pose_check.worst_error_sigmas,
             flight.pose_check.beyond_3_sigma,
             flight.pose_check.samples,

@@ -331,10 +331,10 @@ fn geofence(scene: &Scene) -> skyframe_control::Aabb {
 
 #[test]
 fn a_mission_with_random_faults_keeps_its_limits_and_its_recording_agrees() {
-    use skyframe_control::FlightState;
     use skyframe_recorder::{RecordingReader, channels};
     use skyframe_runtime::logic::LoopInputs;
     use skyframe_runtime::mission::MissionOutputs;
+    use skyframe_sim::truth::FenceWatch;
 
     let dir = out_dir("random_faults");
     skyframe_ok(&[
@@ -351,10 +351,18 @@ fn a_mission_with_random_faults_keeps_its_limits_and_its_recording_agrees() {
     let faults = &summary["faults"];
     assert_eq!(faults["packet_loss"].as_array().unwrap().len(), 2);
     assert_eq!(faults["gust"].as_array().unwrap().len(), 3);
+    // Every state off the ground counts (take-off and landing included);
+    // once the drone has been inside the fence, it stays inside.
     let summary_excursion = summary["max_geofence_excursion_m"].as_f64().unwrap();
+    let summary_once_inside = summary["max_geofence_excursion_once_inside_m"]
+        .as_f64()
+        .unwrap();
     let summary_distance = summary["min_subject_distance_m"].as_f64().unwrap();
     let keep_out = summary["keep_out_m"].as_f64().unwrap();
-    assert!(summary_excursion <= 0.1, "{summary_excursion}");
+    println!(
+        "fence excursion {summary_excursion:.3} m in every state, {summary_once_inside:.3} m once inside"
+    );
+    assert!(summary_once_inside <= 0.1, "{summary_once_inside}");
     assert!(
         summary_distance > keep_out,
         "{summary_distance} vs {keep_out}"
@@ -385,26 +393,22 @@ fn a_mission_with_random_faults_keeps_its_limits_and_its_recording_agrees() {
     }
     assert_eq!(inputs.len(), outputs.len());
     assert!(outputs.last().unwrap().finished);
-    let mission_states = [
-        FlightState::Search,
-        FlightState::Frame,
-        FlightState::Shoot,
-        FlightState::Return,
-        FlightState::Hold,
-    ]
-    .map(|s| s as u8);
-    let mut reached = false;
-    let mut excursion: f64 = 0.0;
+    // The fence as the summary counts it, on the recorded poses and the
+    // flying state the recorded telemetry gave.
+    let mut watch = FenceWatch::new(fence.min_m, fence.max_m);
     let mut distance = f64::INFINITY;
-    for (i, o) in inputs.iter().zip(&outputs) {
-        let Some(pose) = i.pose else { continue };
+    for i in &inputs {
+        let (Some(pose), Some(telemetry)) = (i.pose, i.telemetry) else {
+            continue;
+        };
+        let flying_state = skyframe_msgs::link::Telemetry::try_from(telemetry)
+            .unwrap()
+            .flying_state;
         let p = pose.world_from_body_translation_m;
-        reached |= fence.excursion_m(p) == 0.0;
-        if reached && mission_states.contains(&o.flight_state) {
-            excursion = excursion.max(fence.excursion_m(p));
-        }
+        watch.observe(p, flying_state);
         distance = distance.min(skyframe_control::min_subject_distance(p, &subjects).unwrap());
     }
+    let excursion = watch.worst_m();
     assert!(
         (excursion - summary_excursion).abs() <= 0.1,
         "recorded {excursion} vs summary {summary_excursion}"

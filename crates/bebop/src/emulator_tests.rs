@@ -370,4 +370,3 @@ fn the_video_settings_are_checked() {
     };
     assert_eq!(longest.validate(), Ok(()));
 }
-

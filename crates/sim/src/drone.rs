@@ -62,7 +62,8 @@ pub struct SimDrone {
     next_frame_index: u64,
     telemetry: Option<Telemetry>,
     detections: Option<Detections>,
-    pose: Option<PoseEstimate>,
+    /// The newest marker pose and the true position it measured.
+    pose: Option<(PoseEstimate, [f64; 3])>,
     new_frame: Option<u64>,
     photo: Option<CameraFrame>,
     /// Frames are left for `take_deferred_frame` instead of rendered in `poll`.
@@ -161,6 +162,12 @@ impl SimDrone {
 
     /// The newest marker-based pose since the last call.
     pub fn take_pose(&mut self) -> Option<PoseEstimate> {
+        self.take_pose_and_truth().map(|(pose, _)| pose)
+    }
+
+    /// The newest marker pose, as [`Self::take_pose`], with the true camera
+    /// position at its capture time (for the pose's honesty).
+    pub fn take_pose_and_truth(&mut self) -> Option<(PoseEstimate, [f64; 3])> {
         self.pose.take()
     }
 
@@ -220,12 +227,15 @@ impl SimDrone {
             &mut self.detector_rng,
             frame_t_ns,
         ));
-        self.pose = Some(marker_pose(
+        self.pose = Some((
+            marker_pose(
+                pose.position_world_m,
+                pose.yaw_rad,
+                &self.scene.noise,
+                &mut self.pose_rng,
+                frame_t_ns,
+            ),
             pose.position_world_m,
-            pose.yaw_rad,
-            &self.scene.noise,
-            &mut self.pose_rng,
-            frame_t_ns,
         ));
         self.new_frame = Some(frame_t_ns);
     }

@@ -11,7 +11,9 @@
 //!   commanded tilt per axis is `atan((−k_p·Δx − k_v·v)/g)`, clamped to
 //!   `max_tilt`, with Δx the drift from that spot, so a dropped link or a
 //!   hover command brakes the drone instead of letting it coast, and a
-//!   steady gust `a` leaves an offset of `a/k_p`.
+//!   steady gust `a` leaves an offset of `a/k_p`. It holds its spot the
+//!   same way through take-off and landing (the firmware's manoeuvres,
+//!   PCMD ignored).
 //! - The vertical speed follows `gaz_pct/100 · max_vertical_speed` through the
 //!   lag `tau_z_s`; the yaw rate follows `−yaw_pct/100 · max_rotation_speed`
 //!   through `tau_yaw_s` (PCMD yaw + is clockwise seen from above, the world
@@ -301,10 +303,16 @@ impl Dynamics {
         let max_tilt = p.max_tilt_deg.to_radians();
         let piloted = matches!(s.flying_state, FlyingState::Hovering | FlyingState::Flying);
         let cmd = self.command;
+        // Take-off and landing are the firmware's own manoeuvres: it holds
+        // its spot through them as in a hover, whatever the PCMD says.
+        let holding = matches!(
+            s.flying_state,
+            FlyingState::TakingOff | FlyingState::Landing
+        ) || (piloted && cmd.flag == 0);
         let pct = |v: i8| f64::from(v.clamp(-100, 100)) / 100.0;
         let (tilt_fwd_cmd, tilt_right_cmd) = if piloted && cmd.flag != 0 {
             (pct(cmd.pitch_pct) * max_tilt, pct(cmd.roll_pct) * max_tilt)
-        } else if piloted {
+        } else if holding {
             let anchor = *self
                 .hover_anchor_m
                 .get_or_insert([s.position_m[0], s.position_m[1]]);
@@ -313,7 +321,7 @@ impl Dynamics {
         } else {
             (0.0, 0.0)
         };
-        if !piloted || cmd.flag != 0 {
+        if !holding {
             self.hover_anchor_m = None;
         }
         let yaw_rate_cmd = if piloted {

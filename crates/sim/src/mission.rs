@@ -16,7 +16,7 @@ use std::collections::VecDeque;
 use std::ops::ControlFlow;
 
 use skyframe_composition::{CompositionError, Gmm2};
-use skyframe_control::{FlightState, Subject, min_subject_distance};
+use skyframe_control::{Subject, min_subject_distance};
 use skyframe_msgs::link::{CameraFrame, DroneCommand, DroneLink, PilotCommand};
 use skyframe_msgs::{
     Detections, DroneCommandMsg, Pose, TelemetryMsg, Tick, TrackingState, UnknownCommandKind,
@@ -35,7 +35,7 @@ pub use crate::step::{
     ControlTuning, MissionInputs, MissionOutputs, MissionSpec, MissionStep, StateChange, StepError,
     control_config,
 };
-use crate::truth::true_dc;
+use crate::truth::{FenceWatch, PoseHonesty, true_dc};
 
 /// Why a mission could not run at all.
 #[derive(Debug, thiserror::Error)]
@@ -266,15 +266,19 @@ pub struct MissionReport {
     /// The fault schedule flown.
     pub faults: FaultSchedule,
     /// Worst distance of the true position outside the controller's geofence,
-    /// m, over the ticks the controller flew a mission state (`Search`,
-    /// `Frame`, `Shoot`, `Return`, `Hold`) once the drone had been inside the
-    /// fence (take-off starts below it, landing ends below it).
+    /// m, over every tick off the ground, as [`FenceWatch`] counts it.
     pub max_geofence_excursion_m: f64,
+    /// The same after the drone had been inside the fence (before that it
+    /// climbs in from a take-off spot outside, on the firmware's take-off).
+    pub max_geofence_excursion_once_inside_m: f64,
     /// Closest horizontal distance from the true position to a true person's
     /// cylinder surface, m, over every tick.
     pub min_subject_distance_m: f64,
     /// The controller's keep-out distance, m.
     pub keep_out_m: f64,
+    /// Every pose the loop took against the true position at its capture
+    /// time, with the covariance it carried.
+    pub pose_honesty: PoseHonesty,
     /// The controller's state changes, with their reasons.
     pub state_changes: Vec<StateChange>,
 }
@@ -307,6 +311,7 @@ pub fn run_mission_with(
     let mut step = MissionStep::new(mission_spec(scene, config))?;
     let faults = config.faults.schedule(config.seed);
     let fence = step.controller().geofence();
+    let mut fence_watch = FenceWatch::new(fence.min_m, fence.max_m);
     let keep_out_m = step.controller().config().mpc.keep_out_m;
     let true_subjects: Vec<Subject> = scene
         .people
@@ -318,8 +323,6 @@ pub fn run_mission_with(
         .collect();
     let mut last_pcmd_ns: u64 = 0;
     let mut firmware_hover = false;
-    let mut fence_reached = false;
-    let mut max_geofence_excursion_m: f64 = 0.0;
     let mut min_subject_distance_m = f64::INFINITY;
     let mut held = MissionInputs::default();
     let mut previous: Vec<DroneCommandMsg> = Vec::new();
@@ -332,7 +335,8 @@ pub fn run_mission_with(
     let mut index: u64 = 0;
     // Samples and commands on their way, oldest first, with the tick they are due.
     let timing = config.link_timing;
-    let mut poses_in_flight: VecDeque<(u64, Pose)> = VecDeque::new();
+    let mut poses_in_flight: VecDeque<(u64, Pose, [f64; 3])> = VecDeque::new();
+    let mut pose_honesty = PoseHonesty::default();
     let mut telemetry_in_flight: VecDeque<(u64, TelemetryMsg)> = VecDeque::new();
     let mut commands_in_flight: VecDeque<Vec<DroneCommandMsg>> = VecDeque::new();
     let pose_every_ticks = timing.pose_every_ticks.max(1);
@@ -393,18 +397,25 @@ pub fn run_mission_with(
             held.telemetry = Some(message);
             telemetry_in_flight.pop_front();
         }
-        if let Some(pose) = drone.take_pose()
+        if let Some((pose, truth_m)) = drone.take_pose_and_truth()
             && !active.pose_loss
             && index.is_multiple_of(pose_every_ticks)
         {
             poses_in_flight.push_back((
                 index + timing.pose_delay_ticks,
                 pose_message(&pose, scene.noise.pose_sigma()),
+                truth_m,
             ));
         }
-        while let Some(&(due, pose)) = poses_in_flight.front()
+        while let Some(&(due, pose, truth_m)) = poses_in_flight.front()
             && due <= index
         {
+            let p = pose.world_from_body_translation_m;
+            pose_honesty.sample(
+                [p[0], p[1]],
+                [pose.covariance_diag[0], pose.covariance_diag[1]],
+                [truth_m[0], truth_m[1]],
+            );
             held.pose = Some(pose);
             poses_in_flight.pop_front();
         }
@@ -430,19 +441,7 @@ pub fn run_mission_with(
         });
 
         let outputs = step.step(&held)?;
-        let excursion_m = fence.excursion_m(truth.position_m);
-        fence_reached |= excursion_m == 0.0;
-        let mission_state = matches!(
-            step.controller().state(),
-            FlightState::Search
-                | FlightState::Frame
-                | FlightState::Shoot
-                | FlightState::Return
-                | FlightState::Hold
-        );
-        if fence_reached && mission_state {
-            max_geofence_excursion_m = max_geofence_excursion_m.max(excursion_m);
-        }
+        fence_watch.observe(truth.position_m, truth.flying_state);
         if let Some(d) = min_subject_distance(truth.position_m, &true_subjects) {
             min_subject_distance_m = min_subject_distance_m.min(d);
         }
@@ -527,7 +526,9 @@ pub fn run_mission_with(
         photo,
         ticks: index + 1,
         faults,
-        max_geofence_excursion_m,
+        max_geofence_excursion_m: fence_watch.worst_m(),
+        max_geofence_excursion_once_inside_m: fence_watch.worst_once_inside_m(),
+        pose_honesty,
         min_subject_distance_m,
         keep_out_m,
         state_changes: step.state_changes().to_vec(),
@@ -666,7 +667,8 @@ mod link_timing_tests {
             );
             assert_eq!(report.max_geofence_excursion_m, 0.0, "seed {seed}");
             let landed_home = report.state_changes.iter().any(|c| {
-                c.state == FlightState::Land && c.reason == skyframe_control::Reason::Home
+                c.state == skyframe_control::FlightState::Land
+                    && c.reason == skyframe_control::Reason::Home
             });
             assert!(landed_home, "seed {seed}: {:?}", report.state_changes);
             assert!(fast_ticks < 600, "seed {seed}: {fast_ticks} fast ticks");

@@ -7,8 +7,9 @@
 //! count) and reduces them to the paper-style table: mean and variance of the
 //! final noise-free D^c, median and 90th-percentile relative gap to the
 //! scene's optimum (nearest-rank percentiles), median and maximum search time,
-//! median path length, the worst geofence excursion and the closest approach
-//! to a person. Pure apart from the optional progress callback.
+//! median path length, the worst geofence excursion, the closest approach
+//! to a person and the worst fraction of pose samples beyond 3σ. Pure apart
+//! from the optional progress callback.
 
 use serde::Serialize;
 
@@ -56,8 +57,14 @@ pub struct Summary {
     pub search_time_s: f64,
     pub flight_time_s: f64,
     pub path_length_m: f64,
-    /// Worst distance of the true position outside the geofence, m (see `MissionReport`).
+    /// Worst distance of the true position outside the geofence, m, in every
+    /// state off the ground, and once the drone had been inside (see `MissionReport`).
     pub max_geofence_excursion_m: f64,
+    pub max_geofence_excursion_once_inside_m: f64,
+    /// The poses the loop took, and the fraction of them outside their 3σ
+    /// ellipse against the truth (`truth::PoseHonesty`).
+    pub pose_samples: u64,
+    pub pose_beyond_3sigma_fraction: f64,
     /// Closest true distance to a true person's cylinder surface, m.
     pub min_subject_distance_m: f64,
     /// The controller's keep-out distance, m (`min_subject_distance_m` should exceed it).
@@ -131,6 +138,9 @@ impl Summary {
             flight_time_s: report.flight_time_s,
             path_length_m: report.path_length_m,
             max_geofence_excursion_m: report.max_geofence_excursion_m,
+            max_geofence_excursion_once_inside_m: report.max_geofence_excursion_once_inside_m,
+            pose_samples: report.pose_honesty.samples,
+            pose_beyond_3sigma_fraction: report.pose_honesty.beyond_3sigma_fraction(),
             min_subject_distance_m: report.min_subject_distance_m,
             keep_out_m: report.keep_out_m,
             faults: report.faults.clone(),
@@ -160,7 +170,12 @@ pub struct RunRow {
     pub path_length_m: f64,
     pub max_geofence_excursion_m: f64,
     pub min_subject_distance_m: f64,
+    pub pose_beyond_3sigma_fraction: f64,
 }
+
+/// An excursion beyond this is a breach of the fence, m (the safety
+/// target's tolerance: docs/sim.md).
+pub const FENCE_BREACH_M: f64 = 0.1;
 
 /// One planner's line of the table.
 #[derive(Debug, Clone, Serialize)]
@@ -178,8 +193,12 @@ pub struct MethodStats {
     pub median_path_length_m: f64,
     /// The worst run's geofence excursion, m.
     pub max_geofence_excursion_m: f64,
+    /// Runs whose excursion passed [`FENCE_BREACH_M`].
+    pub fence_breaches: usize,
     /// The closest any run came to a person's cylinder surface, m.
     pub min_subject_distance_m: f64,
+    /// The worst run's fraction of pose samples beyond 3σ.
+    pub max_pose_beyond_3sigma_fraction: f64,
 }
 
 /// `comparison.json`.
@@ -232,9 +251,16 @@ fn stats(method: PlannerKind, rows: &[RunRow]) -> MethodStats {
         max_geofence_excursion_m: col(|r| r.max_geofence_excursion_m)
             .into_iter()
             .fold(f64::NEG_INFINITY, f64::max),
+        fence_breaches: mine
+            .iter()
+            .filter(|r| r.max_geofence_excursion_m > FENCE_BREACH_M)
+            .count(),
         min_subject_distance_m: col(|r| r.min_subject_distance_m)
             .into_iter()
             .fold(f64::INFINITY, f64::min),
+        max_pose_beyond_3sigma_fraction: col(|r| r.pose_beyond_3sigma_fraction)
+            .into_iter()
+            .fold(0.0, f64::max),
     }
 }
 
@@ -291,6 +317,7 @@ pub fn compare(
             path_length_m: report.path_length_m,
             max_geofence_excursion_m: report.max_geofence_excursion_m,
             min_subject_distance_m: report.min_subject_distance_m,
+            pose_beyond_3sigma_fraction: report.pose_honesty.beyond_3sigma_fraction(),
         })
     };
     let mut rows = Vec::with_capacity(total);
@@ -332,7 +359,7 @@ impl Comparison {
             )
         };
         out.push_str(&format!(
-            "{:<9} {:>5} {:>10} {:>10} {:>9} {:>9} {:>10} {:>9} {:>6} {:>8} {:>10} {:>10}\n",
+            "{:<9} {:>5} {:>10} {:>10} {:>9} {:>9} {:>10} {:>9} {:>6} {:>8} {:>10} {:>9} {:>10} {:>8}\n",
             "method",
             "ok",
             "mean D^c",
@@ -344,11 +371,13 @@ impl Comparison {
             "obs",
             "path m",
             "fence max",
-            "subj min"
+            "breaches",
+            "subj min",
+            "pose>3σ"
         ));
         for m in &self.methods {
             out.push_str(&format!(
-                "{:<9} {:>5} {:>10.4} {:>10.5} {:>8.1}% {:>8.1}% {:>9.1}s {:>8.1}s {:>6.0} {:>8.1} {:>9.3}m {:>9.3}m\n",
+                "{:<9} {:>5} {:>10.4} {:>10.5} {:>8.1}% {:>8.1}% {:>9.1}s {:>8.1}s {:>6.0} {:>8.1} {:>9.3}m {:>9} {:>9.3}m {:>7.2}%\n",
                 m.method,
                 format!("{}/{}", m.ok_runs, m.runs),
                 m.mean_final_dc,
@@ -360,7 +389,9 @@ impl Comparison {
                 m.median_observations,
                 m.median_path_length_m,
                 m.max_geofence_excursion_m,
-                m.min_subject_distance_m
+                m.fence_breaches,
+                m.min_subject_distance_m,
+                100.0 * m.max_pose_beyond_3sigma_fraction
             ));
         }
         out

@@ -11,11 +11,11 @@
 //! `keep_out_m`. Pure: the caller
 //! reads files; built-in scenes are compiled in.
 
+use crate::telemetry::TelemetryErrors;
 use serde::{Deserialize, Serialize};
 use skyframe_composition::Reference;
 use skyframe_pso::SearchBox;
 use skyframe_viewpoint::SearchConfig;
-use crate::telemetry::TelemetryErrors;
 
 /// Why a scene was rejected.
 #[derive(Debug, thiserror::Error)]
@@ -585,13 +585,11 @@ fn validate_noise(n: &NoiseConfig) -> Result<(), SceneError> {
     probability("noise.false_positive_rate", n.false_positive_rate)?;
     finite_non_negative("noise.pose_position_sigma_m", n.pose_position_sigma_m)?;
     finite_non_negative("noise.pose_yaw_sigma_deg", n.pose_yaw_sigma_deg)?;
-    n.telemetry
-        .validate()
-        .map_err(|e| SceneError::OutOfRange {
-            field: format!("noise.telemetry.{}", e.field),
-            value: e.value,
-            reason: e.reason,
-        })
+    n.telemetry.validate().map_err(|e| SceneError::OutOfRange {
+        field: format!("noise.telemetry.{}", e.field),
+        value: e.value,
+        reason: e.reason,
+    })
 }
 
 #[cfg(test)]
