@@ -60,7 +60,11 @@ fn main() -> std::process::ExitCode {
         Err(error) => {
             // One line: the outermost context first, then its causes.
             eprintln!("skyframe: {error:#}");
-            std::process::ExitCode::FAILURE
+            if error.downcast_ref::<cli::run::NoPhoto>().is_some() {
+                std::process::ExitCode::from(cli::run::NoPhoto::EXIT_CODE)
+            } else {
+                std::process::ExitCode::FAILURE
+            }
         }
     }
 }

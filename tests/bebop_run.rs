@@ -241,6 +241,7 @@ struct Flight {
     truth: Truth,
     /// `skyframe run` exited with success.
     exit_ok: bool,
+    exit_code: Option<i32>,
 }
 
 /// The daemon's `[[slam.extra_markers]]` for the scene's extra markers: the
@@ -263,10 +264,13 @@ fn extra_markers_toml(markers: &[skyframe_sim::scene::Marker]) -> String {
 /// (`skyframe replay`, Foxglove).
 fn fly(name: &str, faults: Faults, record: bool) -> Flight {
     let flight = fly_with(name, faults, record, true);
+    // A run without a photo exits non-zero with its outcome; anything
+    // else is a failure of the run itself.
     assert!(
-        flight.exit_ok,
+        flight.exit_ok || flight.stderr.contains("skyframe: no photo"),
         "skyframe run failed\n{}\n{}",
-        flight.stdout, flight.stderr
+        flight.stdout,
+        flight.stderr
     );
     flight
 }
@@ -458,6 +462,7 @@ vo_position_sigma_m = 0.5
         stderr,
         truth,
         exit_ok: exit.success(),
+        exit_code: exit.code(),
     }
 }
 
@@ -587,6 +592,9 @@ fn photo_mission_done(flight: &Flight) -> Result<(), String> {
     }
     if !flight.stderr.contains("flight state Land (Home)") {
         return Err("did not land at home".into());
+    }
+    if !(flight.exit_ok && flight.stdout.contains("photo taken at")) {
+        return Err("skyframe run did not report its photo".into());
     }
     Ok(())
 }
@@ -738,8 +746,11 @@ fn skyframe_run_does_not_take_off_without_a_camera_pose() {
     let flight = fly_with("no-video", Faults::default(), false, false);
     report("no-video", &flight);
     assert!(!flight.exit_ok, "the run must fail: {}", flight.stdout);
+    assert_eq!(flight.exit_code, Some(3), "exit 3: no photo");
     assert!(
-        flight.stderr.contains("pre-flight check failed")
+        flight
+            .stderr
+            .contains("take-off refused, the drone stayed on the ground")
             && flight.stderr.contains("no pose from the camera"),
         "{}",
         flight.stderr

@@ -34,6 +34,41 @@ fn write_config(dir: &std::path::Path, instance: &str, extra: &str) -> std::path
     path
 }
 
+/// A whole lockstep mission ends with its outcome line: the photo, where,
+/// and the landing at home; exit 0.
+#[test]
+fn a_whole_run_ends_with_its_photo_and_exit_0() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = write_config(dir.path(), &unique_instance("outcome"), "");
+    let output = skyframe()
+        .args(["run", "--lockstep", "--config"])
+        .arg(&config)
+        .output()
+        .expect("run skyframe");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let last = stdout.lines().last().unwrap_or_default();
+    assert!(
+        last.starts_with("photo taken at ") && last.contains(" m; landed at home at "),
+        "{stdout}"
+    );
+}
+
+/// A run `--max-ticks` stopped before its photo: it says so and exits 3
+/// (no photo), and nothing else went wrong.
+fn assert_cut_short(output: &std::process::Output) {
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(3), "{stderr}");
+    assert!(
+        stderr.contains("skyframe: no photo; ") && stderr.contains("the run stopped at"),
+        "{stderr}"
+    );
+}
+
 /// Runs tests/mcap_reader.py on `recording`; its JSON report.
 fn python_report(recording: &std::path::Path) -> serde_json::Value {
     let output = Command::new("python3")
@@ -73,14 +108,14 @@ fn python_mcap_reads_the_foxglove_channels() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = write_config(dir.path(), &unique_instance("python"), "");
     let recording = dir.path().join("flight.mcap");
-    let status = skyframe()
+    let output = skyframe()
         .args(["run", "--lockstep", "--max-ticks", "300", "--config"])
         .arg(&config)
         .arg("--record")
         .arg(&recording)
-        .status()
+        .output()
         .expect("run skyframe");
-    assert!(status.success());
+    assert_cut_short(&output);
 
     let report = python_report(&recording);
     let channel = |topic: &str| report["channels"][topic].clone();
@@ -139,11 +174,7 @@ fn a_run_with_node_threads_records_their_status() {
         .arg(&recording)
         .output()
         .expect("run skyframe");
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    assert_cut_short(&output);
     // The sim renders a frame on ticks 0, 10, 20, ...
     let frames_rendered = TICKS.div_ceil(FRAME_EVERY_TICKS);
     let last_tick_ns = Tick::at_index(TICKS - 1).t_ns;

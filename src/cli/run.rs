@@ -36,6 +36,25 @@ pub struct RunArgs {
     measure_jitter: Option<u64>,
 }
 
+/// A run that ended without its photo (take-off refused, a failsafe
+/// landing, a run cut short): the outcome line. `skyframe` exits with
+/// [`NoPhoto::EXIT_CODE`], which the systemd unit does not restart on (a
+/// restart would take off again).
+#[derive(Debug)]
+pub struct NoPhoto(pub String);
+
+impl NoPhoto {
+    pub const EXIT_CODE: u8 = 3;
+}
+
+impl std::fmt::Display for NoPhoto {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for NoPhoto {}
+
 /// The longest `--measure-jitter`, seconds: a day, far beyond any timing run, and small
 /// enough that its tick count (× 30) cannot overflow.
 const MAX_MEASURE_JITTER_S: u64 = 86_400;
@@ -122,8 +141,17 @@ pub fn run(args: RunArgs) -> Result<()> {
             }
         );
     }
-    if let Some(why) = summary.failed_to_start {
-        bail!("{why}");
+    // Every run ends with its outcome; a run without a photo fails, except
+    // a stop someone asked for (SIGTERM from systemd is not a failure) and a
+    // timing run (it measures the loop, not the mission).
+    match summary.outcome {
+        Some(outcome)
+            if outcome.photo_taken || summary.stop_requested || args.measure_jitter.is_some() =>
+        {
+            println!("{}", outcome.line);
+        }
+        Some(outcome) => return Err(NoPhoto(outcome.line).into()),
+        None => {}
     }
     Ok(())
 }

@@ -35,19 +35,29 @@ pub enum FlightState {
     Emergency,
 }
 
-/// The failsafe triggers of the contract.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The failsafe triggers of the contract (displayed as a person reads them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum Trigger {
+    #[error("link degraded")]
     LinkDegraded,
+    #[error("link lost")]
     LinkLost,
+    #[error("pose lost")]
     PoseLost,
+    #[error("perception stalled")]
     PerceptionStalled,
+    #[error("battery low")]
     BatteryLow,
+    #[error("battery critical")]
     BatteryCritical,
+    #[error("geofence breached")]
     GeofenceBreach,
+    #[error("operator abort")]
     OperatorAbort,
+    #[error("asked to stop (SIGTERM)")]
     Sigterm,
     /// The drone reported its emergency state (motors cut).
+    #[error("the drone reported an emergency")]
     DroneEmergency,
 }
 

@@ -75,10 +75,18 @@ pub trait LoopLogic {
         Vec::new()
     }
 
-    /// Why the mission ended without flying it, for the person who started
-    /// it (a pre-flight check that kept the drone on the ground); none by
-    /// default.
-    fn failed_to_start(&self) -> Option<String> {
+    /// How the run ended, for the person who started it (photo taken or
+    /// not, and why); none by default.
+    fn outcome(&self) -> Option<FlightOutcome> {
         None
     }
+}
+
+/// How a run ended: one line a person understands.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FlightOutcome {
+    pub photo_taken: bool,
+    /// e.g. `photo taken at 41.2 s at (-0.50, -0.05, 1.40) m; landed at home
+    /// at 49.8 s`, or `take-off refused, the drone stayed on the ground: …`.
+    pub line: String,
 }

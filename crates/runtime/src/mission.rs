@@ -12,6 +12,7 @@
 //! rendered camera frame — the order `sim::mission::run_mission` follows, so
 //! both give the same loop outputs for the same scene and seed.
 
+use skyframe_control::{FlightState, Reason};
 use skyframe_msgs::link::DroneLink;
 use skyframe_msgs::{
     CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick, topics,
@@ -24,7 +25,7 @@ pub use skyframe_sim::step::MissionOutputs;
 pub use skyframe_sim::step::StepError as MissionError;
 
 use crate::bus::{Bus, BusError, FramePublisher, TopicPublisher};
-use crate::logic::{LoopInputs, LoopLogic, LoopOutput, SceneView, TickView};
+use crate::logic::{FlightOutcome, LoopInputs, LoopLogic, LoopOutput, SceneView, TickView};
 use crate::node::{Node, NodeError};
 
 impl LoopOutput for MissionOutputs {
@@ -187,10 +188,11 @@ impl LoopLogic for MissionLogic {
         self.view.view(&self.step, inputs.tick, outputs)
     }
 
-    fn failed_to_start(&self) -> Option<String> {
-        self.step.preflight_failed().map(|check| {
-            format!("pre-flight check failed, the drone stayed on the ground: {check}")
-        })
+    fn outcome(&self) -> Option<FlightOutcome> {
+        Some(flight_outcome(
+            &self.step,
+            self.last_tick_t_ns as f64 * 1e-9,
+        ))
     }
 
     fn events(&mut self) -> Vec<String> {
@@ -232,6 +234,64 @@ impl LoopLogic for MissionLogic {
             });
         }
         events
+    }
+}
+
+/// How the mission in `step` ended, as of `now_s`: the photo (when and
+/// where) or why there was none, and how the drone came down.
+pub fn flight_outcome(step: &MissionStep, now_s: f64) -> FlightOutcome {
+    if let Some(check) = step.preflight_failed() {
+        return FlightOutcome {
+            photo_taken: false,
+            line: format!("take-off refused, the drone stayed on the ground: {check}"),
+        };
+    }
+    let changes = step.state_changes();
+    let landing = changes.iter().find(|c| c.state == FlightState::Land);
+    let landed = changes
+        .iter()
+        .find(|c| c.state == FlightState::Idle && c.reason == Reason::Landed);
+    let down = match (landing, landed) {
+        (Some(land), Some(idle)) => match land.reason {
+            Reason::Home => format!("landed at home at {:.1} s", idle.t_s),
+            Reason::Trigger(why) => format!(
+                "landed by the failsafe ({why}, at {:.1} s), down at {:.1} s",
+                land.t_s, idle.t_s
+            ),
+            other => format!("landed ({other:?}) at {:.1} s", idle.t_s),
+        },
+        (Some(land), None) => format!(
+            "landing since {:.1} s ({:?}) when the run stopped at {now_s:.1} s",
+            land.t_s, land.reason
+        ),
+        (None, _) if changes.iter().any(|c| c.reason == Reason::Airborne) => format!(
+            "still in the air ({:?}) when the run stopped at {now_s:.1} s",
+            step.controller().state()
+        ),
+        (None, _) => format!("the run stopped at {now_s:.1} s before take-off"),
+    };
+    let photo = changes.iter().find(|c| c.reason == Reason::PhotoTaken);
+    match (photo, step.photo_detections()) {
+        (Some(shot), Some(_)) => {
+            let at = step
+                .outcome()
+                .map(|o| {
+                    let [x, y, z] = o.best_position_m;
+                    format!(" at ({x:.2}, {y:.2}, {z:.2}) m")
+                })
+                .unwrap_or_default();
+            FlightOutcome {
+                photo_taken: true,
+                line: format!("photo taken at {:.1} s{at}; {down}", shot.t_s),
+            }
+        }
+        _ => FlightOutcome {
+            photo_taken: false,
+            line: match step.status() {
+                "ok" => format!("no photo; {down}"),
+                status => format!("no photo ({status}); {down}"),
+            },
+        },
     }
 }
 

@@ -22,7 +22,7 @@ use skyframe_msgs::{DroneCommandMsg, LoopStatus, MissionPhase, Tick, topics};
 
 use crate::bus::{Bus, BusError, Latest, TopicPublisher};
 use crate::clock::Clock;
-use crate::logic::{LoopInputs, LoopLogic, LoopOutput};
+use crate::logic::{FlightOutcome, LoopInputs, LoopLogic, LoopOutput};
 use crate::node::{Node, NodeError};
 use crate::notify::Systemd;
 use crate::record::{FlightRecorder, RecordError};
@@ -89,8 +89,8 @@ pub struct RunSummary {
     pub final_phase: MissionPhase,
     pub finished: bool,
     pub stop_requested: bool,
-    /// The logic's [`LoopLogic::failed_to_start`] at the end.
-    pub failed_to_start: Option<String>,
+    /// The logic's [`LoopLogic::outcome`] at the end.
+    pub outcome: Option<FlightOutcome>,
     /// Clock time at each tick's wake, ns since start (for jitter figures).
     pub wake_ns: Vec<u64>,
     /// Loop-logic compute time of each tick, ns.
@@ -185,7 +185,7 @@ where
             final_phase: MissionPhase::Idle,
             finished: false,
             stop_requested: false,
-            failed_to_start: None,
+            outcome: None,
             wake_ns: Vec::new(),
             compute_ns: Vec::new(),
         };
@@ -298,7 +298,7 @@ where
                 break;
             }
         }
-        summary.failed_to_start = self.logic.failed_to_start();
+        summary.outcome = self.logic.outcome();
         Ok(summary)
     }
 }
