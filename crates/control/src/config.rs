@@ -70,6 +70,13 @@ pub struct AirframeModel {
     pub tau_z_s: f64,
     pub tau_yaw_s: f64,
     pub gravity_m_s2: f64,
+    /// The drone flies its newest PCMD this long after the link goes
+    /// quiet, then hovers on its own, s (the Bebop's "very short period").
+    pub pcmd_hold_s: f64,
+    /// Its own hover holds the spot where it began: braking, 1/s, and
+    /// stiffness, 1/s² (the simulator's `DynamicsParams`).
+    pub hover_brake_per_s: f64,
+    pub hover_stiffness_per_s2: f64,
 }
 
 impl Default for AirframeModel {
@@ -80,6 +87,9 @@ impl Default for AirframeModel {
             tau_z_s: 0.3,
             tau_yaw_s: 0.2,
             gravity_m_s2: 9.81,
+            pcmd_hold_s: 0.5,
+            hover_brake_per_s: 4.0,
+            hover_stiffness_per_s2: 4.0,
         }
     }
 }
@@ -430,6 +440,9 @@ impl ControlConfig {
         positive("airframe.tau_z_s", a.tau_z_s)?;
         positive("airframe.tau_yaw_s", a.tau_yaw_s)?;
         positive("airframe.gravity_m_s2", a.gravity_m_s2)?;
+        positive("airframe.pcmd_hold_s", a.pcmd_hold_s)?;
+        positive("airframe.hover_brake_per_s", a.hover_brake_per_s)?;
+        positive("airframe.hover_stiffness_per_s2", a.hover_stiffness_per_s2)?;
         self.search_box.validate("search_box")?;
         non_negative("geofence_margin_m", self.geofence_margin_m)?;
         let m = &self.mpc;

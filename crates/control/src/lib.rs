@@ -17,6 +17,7 @@
 pub mod active_set;
 pub mod config;
 pub mod failsafe;
+pub mod link_loss;
 pub mod model;
 pub mod mpc;
 pub mod pcmd;
@@ -133,6 +134,9 @@ pub struct Diagnostics {
     pub world_command: WorldCommand,
     /// The disturbance estimate the MPC used, m/s².
     pub disturbance_m_s2: [f64; 3],
+    /// The MPC's tilt was limited so that, held as the last command, it
+    /// would not carry the drone out of the fence (`link_loss`).
+    pub link_loss_limited: bool,
 }
 
 /// The controller's decision for one tick.
@@ -394,7 +398,22 @@ impl Controller {
                         diagnostics.mpc_solver = Some(plan.solver);
                         diagnostics.mpc_max_slack = Some(plan.max_slack);
                         diagnostics.mpc_predicted_positions_m = plan.predicted_positions_m;
-                        plan.command
+                        let mut command = plan.command;
+                        if self.fence_armed {
+                            let ([x, y], limited) = link_loss::limit_for_link_loss(
+                                self.mpc.model(),
+                                &self.cfg.airframe,
+                                self.cfg.limits.max_tilt_deg.to_radians(),
+                                &req.state,
+                                [command[0], command[1]],
+                                self.disturbance_m_s2,
+                                &fence,
+                            );
+                            command[0] = x;
+                            command[1] = y;
+                            diagnostics.link_loss_limited = limited;
+                        }
+                        command
                     }
                     Err(e) => {
                         diagnostics.fallback = Some(Fallback::Solver(e));

@@ -138,13 +138,15 @@ fn sigma_zero_plans_exactly_against_the_geofence() {
             } else {
                 assert_box_near(fence, shrunk(&cfg, cfg.geofence_sigma_factor * sigma_m));
             }
+            let state = MpcState {
+                position_m: position,
+                velocity_m_s: velocity,
+                tilt_world_rad: pcmd::body_to_world_tilt(yaw, [0.0; 2]),
+            };
+            let model = *Mpc::new(&cfg).model();
             let plan = Mpc::new(&cfg)
                 .solve(&MpcRequest {
-                    state: MpcState {
-                        position_m: position,
-                        velocity_m_s: velocity,
-                        tilt_world_rad: pcmd::body_to_world_tilt(yaw, [0.0; 2]),
-                    },
+                    state,
                     target_m: b.clamp(target),
                     previous_command: [0.0; 3],
                     subjects: &subjects,
@@ -153,6 +155,18 @@ fn sigma_zero_plans_exactly_against_the_geofence() {
                     max_speed_m_s: cfg.max_speed_m_s(sigma_m),
                 })
                 .unwrap();
+            // The plan's tilt, limited as the last command may need
+            // (`link_loss`; the fence is armed from the first tick here).
+            let ([x, y], limited) = crate::link_loss::limit_for_link_loss(
+                &model,
+                &cfg.airframe,
+                cfg.limits.max_tilt_deg.to_radians(),
+                &state,
+                [plan.command[0], plan.command[1]],
+                [0.0; 3],
+                &fence,
+            );
+            assert_eq!(limited, d.link_loss_limited, "seed {seed}, σ {sigma_m}");
             let w = d.world_command;
             assert_eq!(
                 [
@@ -160,7 +174,7 @@ fn sigma_zero_plans_exactly_against_the_geofence() {
                     w.tilt_world_rad[1],
                     w.vertical_speed_m_s
                 ],
-                plan.command,
+                [x, y, plan.command[2]],
                 "seed {seed}, σ {sigma_m}"
             );
             assert_eq!(d.mpc_predicted_positions_m, plan.predicted_positions_m);
