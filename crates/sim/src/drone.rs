@@ -71,6 +71,8 @@ pub struct SimDrone {
     /// The camera pose, the render time and the frame time of the frame
     /// left unrendered.
     deferred: Option<(CameraPose, u64, u64)>,
+    /// The camera pose and time of the photo left unrendered.
+    deferred_photo: Option<(CameraPose, u64)>,
 }
 
 impl SimDrone {
@@ -107,6 +109,7 @@ impl SimDrone {
             photo: None,
             defer_rendering: false,
             deferred: None,
+            deferred_photo: None,
         })
     }
 
@@ -135,7 +138,9 @@ impl SimDrone {
 
     /// With `on`, a frame due while the camera is on is not rendered in
     /// `poll` but left for [`DroneLink::take_deferred_frame`] (the emulator
-    /// renders it on its video thread). Off by default.
+    /// renders it on its video thread), and a photo is not rendered in
+    /// `send` but left for [`SimDrone::take_deferred_photo`] (a photo
+    /// rendered inside the daemon's tick cost it 50 ms). Off by default.
     pub fn set_deferred_rendering(&mut self, on: bool) {
         self.defer_rendering = on;
     }
@@ -153,6 +158,14 @@ impl SimDrone {
             yaw_rad: s.yaw_rad,
             tilt_rad: self.camera_tilt_rad,
         }
+    }
+
+    /// The newest photo left unrendered (deferred rendering), to render
+    /// where the caller likes: the very picture `send` would have rendered.
+    pub fn take_deferred_photo(&mut self) -> Option<DeferredFrame> {
+        let (pose, t_ns) = self.deferred_photo.take()?;
+        let (scene, intrinsics) = (self.scene.clone(), self.intrinsics);
+        Some(Box::new(move || render(&scene, &pose, &intrinsics, t_ns)))
     }
 
     /// The newest frame's detections since the last call (the perception stand-in).
@@ -257,6 +270,9 @@ impl DroneLink for SimDrone {
                 }
                 let (lo, hi) = TILT_LIMITS_DEG;
                 self.camera_tilt_rad = f64::from(tilt_deg).clamp(lo, hi).to_radians();
+            }
+            DroneCommand::TakePhoto if self.defer_rendering => {
+                self.deferred_photo = Some((self.camera_pose(), self.t_ns));
             }
             DroneCommand::TakePhoto => self.photo = Some(self.render_now()),
         }
@@ -442,8 +458,20 @@ mod tests {
         );
         d.send(Tick::at_index(1), DroneCommand::TakePhoto).unwrap();
         let second = d.poll(Tick::at_index(1)).unwrap();
-        assert!(second.photo.is_some());
+        let photo = second.photo.unwrap();
         assert!(d.poll(Tick::at_index(2)).unwrap().photo.is_none());
+        assert!(d.take_deferred_photo().is_none());
+        // Deferred, the photo is left for the caller: the same picture.
+        let mut deferred = drone();
+        deferred.set_deferred_rendering(true);
+        deferred.poll(Tick::at_index(0)).unwrap();
+        deferred
+            .send(Tick::at_index(1), DroneCommand::TakePhoto)
+            .unwrap();
+        assert!(deferred.poll(Tick::at_index(1)).unwrap().photo.is_none());
+        let render = deferred.take_deferred_photo().unwrap();
+        assert_eq!(render(), photo);
+        assert!(deferred.take_deferred_photo().is_none());
     }
 
     #[test]
