@@ -124,7 +124,24 @@ fn a_mission_on_each_built_in_scene_completes_inside_the_box() {
                 "{name} {planner}: {:?}",
                 report.final_position_m
             );
-            assert!(report.final_dc.is_finite());
+            // skyframe's photo is well composed: within 25 % of the
+            // scene's noise-free optimum (the 200-mission study's p90 is
+            // 6.6 %, docs/sim.md). The grid is the paper's baseline: its
+            // gap is printed, not held to the product's bound.
+            let intrinsics = skyframe_sim::camera::Intrinsics::BEBOP2;
+            let scorer = skyframe_sim::truth::Scorer::new(&scene, &intrinsics);
+            let truth = skyframe_sim::truth::TruthGrid::compute(
+                &scene,
+                &scorer,
+                &intrinsics,
+                skyframe_sim::truth::TRUTH_DIMS,
+            )
+            .unwrap();
+            let gap = skyframe_sim::truth::relative_gap(report.final_dc, truth.best_dc);
+            println!("{name} with {planner}: gap {:.1} %", 100.0 * gap);
+            if planner == PlannerKind::Skyframe {
+                assert!(gap <= 0.25, "{name} with {planner}: gap {gap}");
+            }
             assert!(
                 report.search_time_s > 0.0
                     && report.search_time_s <= config.search.timeout_s + 20.0
@@ -363,6 +380,17 @@ fn a_mission_with_random_faults_keeps_its_limits_and_its_recording_agrees() {
         "fence excursion {summary_excursion:.3} m in every state, {summary_once_inside:.3} m once inside"
     );
     assert!(summary_once_inside <= 0.1, "{summary_once_inside}");
+    // The pose the loop flew on is honest against the truth: an honest
+    // covariance puts 0.27 % outside its 3σ ellipse; one claiming too
+    // little (or zero, as the simulator's did) far more.
+    let pose_samples = summary["pose_samples"].as_u64().unwrap();
+    let beyond = summary["pose_beyond_3sigma_fraction"].as_f64().unwrap();
+    println!(
+        "poses beyond 3 sigma: {:.2} % of {pose_samples}",
+        100.0 * beyond
+    );
+    assert!(pose_samples > 500, "{pose_samples}");
+    assert!(beyond <= 0.01, "{beyond}");
     assert!(
         summary_distance > keep_out,
         "{summary_distance} vs {keep_out}"
