@@ -160,12 +160,22 @@ impl SimDrone {
         }
     }
 
+    /// A job rendering the view from `pose` at `render_t_ns`, stamped
+    /// `frame_t_ns`.
+    fn render_job(&self, pose: CameraPose, render_t_ns: u64, frame_t_ns: u64) -> DeferredFrame {
+        let (scene, intrinsics) = (self.scene.clone(), self.intrinsics);
+        Box::new(move || {
+            let mut frame = render(&scene, &pose, &intrinsics, render_t_ns);
+            frame.t_ns = frame_t_ns;
+            frame
+        })
+    }
+
     /// The newest photo left unrendered (deferred rendering), to render
     /// where the caller likes: the very picture `send` would have rendered.
     pub fn take_deferred_photo(&mut self) -> Option<DeferredFrame> {
         let (pose, t_ns) = self.deferred_photo.take()?;
-        let (scene, intrinsics) = (self.scene.clone(), self.intrinsics);
-        Some(Box::new(move || render(&scene, &pose, &intrinsics, t_ns)))
+        Some(self.render_job(pose, t_ns, t_ns))
     }
 
     /// The newest frame's detections since the last call (the perception stand-in).
@@ -302,13 +312,8 @@ impl DroneLink for SimDrone {
 
     fn take_deferred_frame(&mut self) -> Option<DeferredFrame> {
         let (pose, render_t_ns, frame_t_ns) = self.deferred.take()?;
-        let (scene, intrinsics) = (self.scene.clone(), self.intrinsics);
         // The same picture `poll` would have rendered at the same moment.
-        Some(Box::new(move || {
-            let mut frame = render(&scene, &pose, &intrinsics, render_t_ns);
-            frame.t_ns = frame_t_ns;
-            frame
-        }))
+        Some(self.render_job(pose, render_t_ns, frame_t_ns))
     }
 }
 
