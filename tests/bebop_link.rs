@@ -14,9 +14,10 @@ use skyframe_bebop::driver::{Bebop2, Bebop2Config};
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions};
 use skyframe_bebop::faults::Faults;
 use skyframe_bebop::session::LinkState;
+use skyframe_mission::DynamicsParams;
 use skyframe_msgs::Tick;
 use skyframe_msgs::link::{DroneCommand, DroneLink, FlyingState, PilotCommand, Telemetry};
-use skyframe_sim::{DynamicsParams, Scene, SimDrone};
+use skyframe_sim::{Scene, SimDrone};
 
 const LOOPBACK: [u8; 4] = [127, 0, 0, 1];
 

@@ -12,8 +12,9 @@ use std::path::PathBuf;
 use std::process::Command;
 
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions};
+use skyframe_mission::DynamicsParams;
 use skyframe_msgs::link::FlyingState;
-use skyframe_sim::{DynamicsParams, Scene, SimDrone};
+use skyframe_sim::{Scene, SimDrone};
 
 fn node_path() -> PathBuf {
     let home = std::env::var_os("HOME")

@@ -9,8 +9,9 @@ use std::net::IpAddr;
 use std::process::Command;
 
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions};
+use skyframe_mission::DynamicsParams;
 use skyframe_msgs::link::FlyingState;
-use skyframe_sim::{DynamicsParams, Scene, SimDrone};
+use skyframe_sim::{Scene, SimDrone};
 
 #[test]
 fn pyparrot_takes_off_flies_and_lands_on_the_emulator() {

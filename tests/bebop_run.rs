@@ -40,11 +40,12 @@ use std::time::{Duration, Instant};
 use skyframe_bebop::emulator::DroneConfig;
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions, EmulatorStatus};
 use skyframe_bebop::faults::Faults;
+use skyframe_mission::DynamicsParams;
 use skyframe_msgs::link::{DroneCommand, DroneLink, FlyingState, LinkInputs};
 use skyframe_msgs::{LoopStatus, Pose, Tick, TrackingState, topics};
 use skyframe_runtime::bus::Bus;
 use skyframe_sim::truth::FenceWatch;
-use skyframe_sim::{DynamicsParams, Scene, SimDrone, SimError};
+use skyframe_sim::{Scene, SimDrone, SimError};
 
 mod common;
 use common::{marker_config, marker_map_tracker};

@@ -294,11 +294,11 @@ fn scene_tell(objective: &skyframe_sim::study::Objective, ask: [f64; 3], t_s: f6
 #[test]
 fn boxes_make_the_search_model_based_and_it_finds_the_scene_s_optimum_fast() {
     use skyframe_sim::camera::Intrinsics;
-    use skyframe_sim::truth::{Scorer, TRUTH_DIMS, TruthGrid};
+    use skyframe_sim::truth::{TRUTH_DIMS, TruthGrid, scene_scorer};
     let scene = skyframe_sim::Scene::builtin("three-people").unwrap();
     let objective = skyframe_sim::study::Objective::new(&scene, false);
     let k = Intrinsics::BEBOP2;
-    let truth = TruthGrid::compute(&scene, &Scorer::new(&scene, &k), &k, TRUTH_DIMS).unwrap();
+    let truth = TruthGrid::compute(&scene, &scene_scorer(&scene, &k), &k, TRUTH_DIMS).unwrap();
     let args = [
         "--reference",
         "thirds-row-3",

@@ -8,7 +8,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use skyframe_sim::{MissionConfig, PlannerKind, Scene, run_mission};
+use skyframe_mission::PlannerKind;
+use skyframe_sim::{MissionConfig, Scene, run_mission};
 
 fn out_dir(name: &str) -> PathBuf {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
@@ -129,7 +130,7 @@ fn a_mission_on_each_built_in_scene_completes_inside_the_box() {
             // 6.6 %, docs/sim.md). The grid is the paper's baseline: its
             // gap is printed, not held to the product's bound.
             let intrinsics = skyframe_sim::camera::Intrinsics::BEBOP2;
-            let scorer = skyframe_sim::truth::Scorer::new(&scene, &intrinsics);
+            let scorer = skyframe_sim::truth::scene_scorer(&scene, &intrinsics);
             let truth = skyframe_sim::truth::TruthGrid::compute(
                 &scene,
                 &scorer,

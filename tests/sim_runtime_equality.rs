@@ -10,11 +10,12 @@ use std::ops::ControlFlow;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use skyframe_mission::PlannerKind;
 use skyframe_recorder::{RecordingReader, channels};
 use skyframe_runtime::config::DaemonConfig;
 use skyframe_runtime::daemon::{FlyOptions, fly};
 use skyframe_runtime::mission::MissionOutputs;
-use skyframe_sim::{MissionConfig, PlannerKind, Scene, run_mission_with};
+use skyframe_sim::{MissionConfig, Scene, run_mission_with};
 
 fn unique_instance(tag: &str) -> String {
     static NEXT: AtomicU64 = AtomicU64::new(0);

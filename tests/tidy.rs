@@ -9,7 +9,16 @@
 use std::path::{Path, PathBuf};
 
 /// Crates that hold algorithms: pure, deterministic functions of plain values.
-const ALGORITHM_CRATES: &[&str] = &["composition", "gp", "pso", "viewpoint", "control"];
+/// `mission` is the flight's brain: it never depends on the simulator (`skyframe-sim`,
+/// the world), which the pure-dependency rule below refuses like any I/O crate.
+const ALGORITHM_CRATES: &[&str] = &[
+    "composition",
+    "gp",
+    "pso",
+    "viewpoint",
+    "control",
+    "mission",
+];
 
 /// What an algorithm crate may depend on besides the other algorithm crates.
 const PURE_DEPENDENCIES: &[&str] = &[
@@ -200,6 +209,7 @@ fn the_checks_catch_what_they_are_for() {
         [dependencies]
         nalgebra = "0.35"
         tokio = "1"
+        skyframe-sim.workspace = true
         skyframe-msgs = { workspace = true, features = ["zero-copy"] }
         [target.'cfg(unix)'.dependencies]
         mcap = "0.24"
@@ -207,8 +217,9 @@ fn the_checks_catch_what_they_are_for() {
     .parse()
     .unwrap();
     let found = manifest_violations("example", &bad);
-    assert_eq!(found.len(), 3, "{found:?}");
+    assert_eq!(found.len(), 4, "{found:?}");
     assert!(found.iter().any(|v| v.contains("tokio")));
+    assert!(found.iter().any(|v| v.contains("skyframe-sim")));
     assert!(found.iter().any(|v| v.contains("mcap")));
     assert!(found.iter().any(|v| v.contains("zero-copy")));
     let text = "let t = std::time::Instant::now();\n// std::fs in a comment is fine\nstd::fs::write(p, b)?;";

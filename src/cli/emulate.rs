@@ -22,8 +22,9 @@ use skyframe_bebop::emulator::{DroneConfig, DroneConfigError};
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions};
 use skyframe_bebop::faults::Faults;
 use skyframe_bebop::handshake::{DEFAULT_C2D_PORT, DISCOVERY_PORT};
+use skyframe_mission::DynamicsParams;
 use skyframe_sim::telemetry::TelemetryErrors;
-use skyframe_sim::{DynamicsParams, Scene, SimDrone};
+use skyframe_sim::{Scene, SimDrone};
 
 #[derive(Debug, Args)]
 pub struct EmulateArgs {

@@ -9,6 +9,7 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use skyframe_mission::PlannerKind;
 use skyframe_msgs::CameraFrameHeader;
 use skyframe_recorder::view::LogLevel;
 use skyframe_runtime::bus::Bus;
@@ -21,8 +22,8 @@ use skyframe_sim::mission::{Faults, MissionReport, TickRecord};
 use skyframe_sim::plots;
 use skyframe_sim::report::{Runs, Summary, compare};
 use skyframe_sim::study::{Arm, objective_study, random_scene, random_scene_seed, random_scenes};
-use skyframe_sim::truth::{Scorer, TRUTH_DIMS, TruthGrid};
-use skyframe_sim::{MissionConfig, PlannerKind, Scene, run_mission_with};
+use skyframe_sim::truth::{TRUTH_DIMS, TruthGrid, scene_scorer};
+use skyframe_sim::{MissionConfig, Scene, run_mission_with};
 
 /// A camera frame goes into the recording every this many ticks (1 s).
 const RECORD_FRAME_EVERY_TICKS: u64 = 30;
@@ -238,7 +239,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         .with_context(|| format!("creating output directory {}", args.out.display()))?;
     let progress = Progress::new();
     let intrinsics = Intrinsics::BEBOP2;
-    let scorer = Scorer::new(&scene, &intrinsics);
+    let scorer = scene_scorer(&scene, &intrinsics);
     progress.line(&format!(
         "skyframe sim: computing the true optimum of {}",
         scene.name

@@ -10,8 +10,9 @@
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
+use skyframe_mission::PlannerKind;
 use skyframe_recorder::{Compression, RecorderOptions};
-use skyframe_sim::{MissionConfig, PlannerKind, Scene};
+use skyframe_sim::{MissionConfig, Scene};
 use skyframe_viewpoint::SearchConfig;
 
 use crate::bus::valid_instance;
@@ -314,7 +315,7 @@ impl DaemonConfig {
         // slam-lite's pose comes from the video, 0.1–0.5 s late: the
         // position loop is tuned for it (docs/sim.md, "Late pose").
         if self.slam.enabled {
-            mission.tuning = skyframe_sim::mission::ControlTuning::LatePose;
+            mission.tuning = skyframe_mission::step::ControlTuning::LatePose;
         }
         Ok(SimMission { scene, mission })
     }

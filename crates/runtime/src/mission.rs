@@ -1,7 +1,7 @@
 //! The photo mission as a loop logic, and the simulated drone as a node.
 //!
 //! Contract: [`MissionLogic`] is a thin adapter: the mission itself is
-//! `skyframe_sim::step::MissionStep`, the same per-tick state machine the
+//! `skyframe_mission::step::MissionStep`, the same per-tick state machine the
 //! lockstep `skyframe sim` drives, built from the same `MissionSpec`; this
 //! module only turns a [`LoopInputs`] snapshot into its `MissionInputs` (a
 //! field-for-field copy) and adds the recording's [`TickView`]
@@ -13,16 +13,17 @@
 //! both give the same loop outputs for the same scene and seed.
 
 use skyframe_control::{FlightState, Reason};
+use skyframe_mission::step::{MissionInputs, MissionStep};
 use skyframe_msgs::link::DroneLink;
 use skyframe_msgs::{
     CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick, topics,
 };
 use skyframe_recorder::view;
-use skyframe_sim::mission::{MissionInputs, MissionStep, mission_spec, pose_message};
+use skyframe_sim::mission::{mission_spec, pose_message};
 use skyframe_sim::{MissionConfig, Scene, SimDrone};
 
-pub use skyframe_sim::step::MissionOutputs;
-pub use skyframe_sim::step::StepError as MissionError;
+pub use skyframe_mission::step::MissionOutputs;
+pub use skyframe_mission::step::StepError as MissionError;
 
 use crate::bus::{Bus, BusError, FramePublisher, TopicPublisher};
 use crate::logic::{FlightOutcome, LoopInputs, LoopLogic, LoopOutput, SceneView, TickView};

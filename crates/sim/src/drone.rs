@@ -19,11 +19,13 @@ use skyframe_msgs::link::{
 use skyframe_msgs::{Detections, Tick};
 
 use crate::camera::{CameraPose, Intrinsics};
-use crate::dynamics::{DroneState, Dynamics, DynamicsError, DynamicsParams};
+use crate::dynamics::{DroneState, Dynamics};
 use crate::render::render;
 use crate::scene::Scene;
-use crate::sensors::{PoseEstimate, detect, marker_pose, project_people};
+use crate::sensors::{detect, marker_pose, project_people};
 use crate::telemetry::TelemetryErrorModel;
+use skyframe_mission::airframe::{DynamicsError, DynamicsParams};
+use skyframe_mission::observer::PoseEstimate;
 
 /// Telemetry period of the Bebop 2 firmware (5 Hz).
 pub const TELEMETRY_PERIOD_NS: u64 = 200_000_000;

@@ -1,4 +1,4 @@
-//! The simulated Bebop 2 and whole photo missions in lockstep.
+//! The simulated Bebop 2 (the world the brain flies in) and whole photo missions in lockstep.
 //!
 //! Contract: everything here is deterministic — the same scene, parameters and
 //! seed give the same mission bit for bit — and reads no wall clock: time is
@@ -11,41 +11,34 @@
 //! - [`telemetry`]: the Bebop's telemetry errors (bias, noise, yaw offset) on the 5 Hz samples;
 //! - [`render`]: a recognisable 856×480 camera frame, rendered only on demand;
 //! - [`drone`]: `SimDrone`, the `DroneLink` implementation;
-//! - [`autopilot`]: the state observer the mission's controller flies on;
-//! - [`subjects`]: the keep-out subjects estimated from detections (feet back-projected onto the floor);
 //! - [`faults`]: fault schedules (packet loss, detection drop-outs, pose loss, gusts);
-//! - [`planner`]: the viewpoint planners (`paper`, `skyframe`, PSO alone, the paper's grid);
-//! - [`truth`]: frame scoring and the scene's noise-free optimum;
-//! - [`step`]: the photo mission as a pure per-tick state machine (`MissionStep`, flown by the
-//!   control crate's `Controller`), shared with the daemon;
-//! - [`mission`]: the lockstep driver of `MissionStep` over a `SimDrone`, and its report;
+//! - [`truth`]: the scene's noise-free detections and optimum, the fence and pose checks;
+//! - [`mission`]: the lockstep driver of the brain's `MissionStep` (`skyframe_mission`) over a
+//!   `SimDrone`, and its report;
 //! - [`report`]: `summary.json` and the planners' comparison table;
 //! - [`study`]: seeded random scenes and the search alone on a scene's objective (the benchmark);
 //! - [`plots`]: `map.png`, `trajectory.png` and `photo.png`.
 
-pub mod autopilot;
 pub mod drone;
 pub mod dynamics;
 pub mod faults;
 pub mod mission;
-pub mod planner;
 pub mod plots;
 pub mod render;
 pub mod report;
 pub mod scene;
 pub mod sensors;
-pub mod step;
 pub mod study;
-pub mod subjects;
 pub mod telemetry;
 pub mod truth;
+
+#[cfg(test)]
+mod brain_tests;
 
 /// The camera model lives with the viewpoint model that predicts what a viewpoint sees.
 pub use skyframe_viewpoint::camera;
 
 pub use drone::{SimDrone, SimError};
-pub use dynamics::{DroneState, Dynamics, DynamicsParams};
+pub use dynamics::{DroneState, Dynamics};
 pub use mission::{MissionConfig, MissionError, MissionReport, run_mission, run_mission_with};
-pub use planner::PlannerKind;
 pub use scene::{Scene, SceneError};
-pub use step::{MissionInputs, MissionOutputs, MissionSpec, MissionStep};

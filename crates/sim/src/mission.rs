@@ -7,7 +7,7 @@
 //! its world to tick `k`, and its newest telemetry, pose and detections
 //! (held across ticks, as the loop's topics hold them) are handed to
 //! [`MissionStep::step`]. So the per-tick outputs equal the daemon's for the
-//! same scene and seed. The mission logic itself is [`crate::step`]; this
+//! same scene and seed. The mission logic itself is `skyframe_mission::step`; this
 //! module adds only the truth a simulator knows (the true path, the true pose
 //! at the photo and its noise-free D^c) and the report. No wall clock: the
 //! same scene, planner, config and seed give the same report bit for bit.
@@ -26,16 +26,16 @@ use skyframe_viewpoint::{
 };
 
 use crate::drone::{SimDrone, SimError};
-use crate::dynamics::{DroneState, DynamicsParams};
+use crate::dynamics::DroneState;
 use crate::faults::FaultSchedule;
-use crate::planner::PlannerKind;
 use crate::scene::{PoseSigma, Scene};
-use crate::sensors::PoseEstimate;
-pub use crate::step::{
+use crate::truth::{FenceWatch, PoseHonesty, true_dc};
+use skyframe_mission::observer::PoseEstimate;
+use skyframe_mission::step::{
     ControlTuning, MissionInputs, MissionOutputs, MissionSpec, MissionStep, StateChange, StepError,
     control_config,
 };
-use crate::truth::{FenceWatch, PoseHonesty, true_dc};
+use skyframe_mission::{DynamicsParams, PlannerKind};
 
 /// Why a mission could not run at all.
 #[derive(Debug, thiserror::Error)]

@@ -15,9 +15,9 @@ use serde::Serialize;
 
 use crate::faults::FaultSchedule;
 use crate::mission::{MissionConfig, MissionError, MissionReport, run_mission};
-use crate::planner::PlannerKind;
 use crate::scene::Scene;
 use crate::truth::{TruthGrid, relative_gap};
+use skyframe_mission::PlannerKind;
 
 /// One observation as `summary.json` lists it.
 #[derive(Debug, Clone, Serialize)]
@@ -415,10 +415,15 @@ mod tests {
     #[test]
     fn the_comparison_does_not_depend_on_the_thread_count() {
         use crate::camera::Intrinsics;
-        use crate::truth::Scorer;
         let scene = Scene::builtin("three-people").unwrap();
         let k = Intrinsics::BEBOP2;
-        let truth = TruthGrid::compute(&scene, &Scorer::new(&scene, &k), &k, [7, 4, 3]).unwrap();
+        let truth = TruthGrid::compute(
+            &scene,
+            &crate::truth::scene_scorer(&scene, &k),
+            &k,
+            [7, 4, 3],
+        )
+        .unwrap();
         let mut base = MissionConfig::for_scene(&scene, PlannerKind::Grid, 0);
         // Short missions (they land at the cap): determinism, not results, is under test.
         base.max_mission_s = 12.0;

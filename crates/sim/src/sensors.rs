@@ -28,6 +28,7 @@ use skyframe_viewpoint::people::{StandingPerson, clip_box, occlude, person_box, 
 
 use crate::camera::{CameraPose, Intrinsics};
 use crate::scene::{DetectorConfig, NoiseConfig, Person};
+use skyframe_mission::observer::PoseEstimate;
 
 pub use skyframe_viewpoint::people::MIN_BOX_SIDE_PX;
 
@@ -164,14 +165,6 @@ pub fn detect(
         push([u0, v0, u0 + w, (v0 + h).min(height)], c as f32, 0);
     }
     out
-}
-
-/// A pose estimate as the marker-based localiser would give it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PoseEstimate {
-    pub t_ns: u64,
-    pub position_m: [f64; 3],
-    pub yaw_rad: f64,
 }
 
 /// The true pose plus white Gaussian noise (exact with noise off).

@@ -28,11 +28,12 @@ use skyframe_viewpoint::{
 };
 
 use crate::camera::{CameraPose, Intrinsics};
-use crate::planner::{self, PlannerKind};
 use crate::report::percentile;
 use crate::scene::{BoxSpec, NoiseConfig, Person, ReferenceSpec, Scene, SceneError, SceneFile};
 use crate::sensors::{detect, project_people};
-use crate::truth::{Scorer, TruthGrid, relative_gap, true_dc};
+use crate::truth::{TruthGrid, relative_gap, scene_scorer, true_dc};
+use skyframe_mission::planner::{self, PlannerKind};
+use skyframe_mission::scorer::Scorer;
 
 /// Cruise speed of the benchmark's flight model, m/s.
 pub const TRAVEL_SPEED_M_S: f64 = 1.0;
@@ -148,7 +149,7 @@ impl<'a> Objective<'a> {
         let intrinsics = Intrinsics::BEBOP2;
         Self {
             scene,
-            scorer: Scorer::new(scene, &intrinsics),
+            scorer: scene_scorer(scene, &intrinsics),
             intrinsics,
             noise: if noise {
                 scene.noise
@@ -506,7 +507,7 @@ pub fn random_scenes(
     > {
         let scene = random_scene(seed)?;
         let intrinsics = Intrinsics::BEBOP2;
-        let scorer = Scorer::new(&scene, &intrinsics);
+        let scorer = scene_scorer(&scene, &intrinsics);
         let truth = TruthGrid::compute(&scene, &scorer, &intrinsics, crate::truth::TRUTH_DIMS)?;
         Ok((scene, truth))
     })

@@ -13,9 +13,7 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use skyframe_composition::{
-    CompositionError, FrameScore, Gmm2, ImageSize, PixelBox, Reference, ScoreConfig, score_frame,
-};
+use skyframe_composition::CompositionError;
 use skyframe_msgs::Detections;
 use skyframe_msgs::link::FlyingState;
 use skyframe_pso::SearchBox;
@@ -23,70 +21,15 @@ use skyframe_pso::SearchBox;
 use crate::camera::{CameraPose, Intrinsics};
 use crate::scene::{NoiseConfig, Scene};
 use crate::sensors::{detect, project_people};
+use skyframe_mission::scorer::Scorer;
 
 /// The truth grid's default resolution (x, y, z): 10 cm in x and y, 10 cm in z on the paper's box.
 pub const TRUTH_DIMS: [usize; 3] = [31, 16, 11];
 
-/// Scores frames of one scene.
-#[derive(Debug, Clone)]
-pub struct Scorer {
-    reference: Reference,
-    image: ImageSize,
-    config: ScoreConfig,
-}
-
-impl Scorer {
-    pub fn new(scene: &Scene, intrinsics: &Intrinsics) -> Self {
-        Self::with_reference(scene.reference.clone(), intrinsics, scene.expected_subjects)
-    }
-
-    /// The scorer a mission builds from what it knows: the reference, the
-    /// camera and how many subjects the photo should show.
-    pub fn with_reference(
-        reference: Reference,
-        intrinsics: &Intrinsics,
-        expected_subjects: usize,
-    ) -> Self {
-        Self {
-            reference,
-            image: ImageSize {
-                width_px: f64::from(intrinsics.width_px),
-                height_px: f64::from(intrinsics.height_px),
-            },
-            config: ScoreConfig {
-                expected_subjects: Some(expected_subjects),
-                ..ScoreConfig::default()
-            },
-        }
-    }
-
-    /// The scoring settings.
-    pub fn config(&self) -> &ScoreConfig {
-        &self.config
-    }
-
-    pub fn image(&self) -> ImageSize {
-        self.image
-    }
-
-    pub fn reference(&self) -> &Reference {
-        &self.reference
-    }
-
-    /// The reference mixture in this image's pixels.
-    pub fn reference_pixels(&self) -> Result<Gmm2, CompositionError> {
-        self.reference.to_pixels(self.image)
-    }
-
-    /// D^c and the subject mixture of one frame's detections.
-    pub fn score(&self, detections: &Detections) -> Result<FrameScore, CompositionError> {
-        let boxes: Vec<PixelBox> = detections
-            .corners_px()
-            .into_iter()
-            .map(PixelBox::from)
-            .collect();
-        score_frame(&boxes, self.image, &self.reference, &self.config)
-    }
+/// The scorer of a scene's photo: its reference, and its true head count as
+/// the subjects the photo should show.
+pub fn scene_scorer(scene: &Scene, intrinsics: &Intrinsics) -> Scorer {
+    Scorer::new(scene.reference.clone(), intrinsics, scene.expected_subjects)
 }
 
 /// Noise-free detections at a camera pose.
@@ -343,7 +286,7 @@ mod tests {
     fn the_truth_grid_finds_a_better_viewpoint_than_its_corners() {
         let scene = Scene::builtin("three-people").unwrap();
         let k = Intrinsics::BEBOP2;
-        let scorer = Scorer::new(&scene, &k);
+        let scorer = scene_scorer(&scene, &k);
         let grid = TruthGrid::compute(&scene, &scorer, &k, [7, 4, 3]).unwrap();
         assert_eq!(grid.dc.len(), 7 * 4 * 3);
         assert!(grid.dc.iter().all(|v| v.is_finite()));

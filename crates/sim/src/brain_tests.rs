@@ -1,11 +1,28 @@
-//! `MissionStep` on hand-made inputs and on a `SimDrone` in lockstep.
+//! The mission's brain (`skyframe_mission`) against the simulated world: the
+//! observer on the airframe model, the subject tracker on a scene's people, the
+//! mission step on a `SimDrone`. The brain's own tests, on hand-made inputs,
+//! are in its crate.
 
-use super::*;
+use skyframe_mission::camera::{CameraPose, Intrinsics};
+use skyframe_mission::observer::{Observer, PoseEstimate};
+use skyframe_mission::step::{MissionInputs, MissionStep};
+use skyframe_mission::subjects::{CONFIRM_HITS, SubjectTracker, foot_estimate};
+use skyframe_msgs::link::{DroneLink, FlyingState, PilotCommand};
+use skyframe_msgs::{DroneCommandMsg, TelemetryMsg, Tick, TrackingState};
 
-fn pose_with(covariance_diag: [f64; 6]) -> Pose {
-    Pose {
-        covariance_diag,
-        ..Default::default()
+use crate::SimDrone;
+use crate::dynamics::Dynamics;
+use crate::mission::{MissionConfig, mission_spec, pose_message};
+use crate::scene::{PoseSigma, Scene};
+use crate::truth::true_detections;
+use skyframe_mission::DynamicsParams;
+use skyframe_mission::PlannerKind;
+
+fn camera(x: f64, y: f64, z: f64, yaw_rad: f64) -> CameraPose {
+    CameraPose {
+        position_world_m: [x, y, z],
+        yaw_rad,
+        tilt_rad: 0.0,
     }
 }
 
@@ -15,9 +32,8 @@ fn pose_with(covariance_diag: [f64; 6]) -> Pose {
 /// at the origin, inside the fence, and would arm it).
 #[test]
 fn a_tracking_pose_at_a_lost_pose_s_time_is_taken() {
-    use crate::mission::{MissionConfig, mission_spec, pose_message};
-    let scene = crate::Scene::builtin("three-people").unwrap();
-    let config = MissionConfig::for_scene(&scene, crate::planner::PlannerKind::Skyframe, 1);
+    let scene = Scene::builtin("three-people").unwrap();
+    let config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1);
     let mut step = MissionStep::new(mission_spec(&scene, &config)).unwrap();
     let mut pose = pose_message(
         &PoseEstimate {
@@ -25,7 +41,7 @@ fn a_tracking_pose_at_a_lost_pose_s_time_is_taken() {
             position_m: [0.0, -1.2, 1.0],
             yaw_rad: 0.0,
         },
-        crate::scene::PoseSigma::EXACT,
+        PoseSigma::EXACT,
     );
     pose.tracking_state = TrackingState::Lost as u8;
     let mut inputs = MissionInputs {
@@ -38,7 +54,7 @@ fn a_tracking_pose_at_a_lost_pose_s_time_is_taken() {
         out.estimate_position_m, [0.0; 3],
         "a lost pose is not taken"
     );
-    assert!(!step.observer.is_initialised());
+    assert!(!step.observer().is_initialised());
     pose.tracking_state = TrackingState::Tracking as u8;
     inputs.tick = Tick::at_index(1);
     inputs.pose = Some(pose);
@@ -51,12 +67,8 @@ fn a_tracking_pose_at_a_lost_pose_s_time_is_taken() {
 /// was last well anchored, at the box's lowest height; at 1/3 it resumes.
 #[test]
 fn an_uncertain_pose_pauses_the_search_for_a_flight_back_to_the_anchor() {
-    use crate::mission::{MissionConfig, mission_spec, pose_message};
-    use crate::{Scene, SimDrone};
-    use skyframe_msgs::link::DroneLink;
-
     let scene = Scene::builtin("three-people").unwrap();
-    let config = MissionConfig::for_scene(&scene, crate::planner::PlannerKind::Skyframe, 1);
+    let config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1);
     let mut drone = SimDrone::new(scene.clone(), config.dynamics, config.seed).unwrap();
     let mut step = MissionStep::new(mission_spec(&scene, &config)).unwrap();
     let limit_m = step.controller().config().max_position_sigma_m;
@@ -81,7 +93,7 @@ fn an_uncertain_pose_pauses_the_search_for_a_flight_back_to_the_anchor() {
             held.telemetry = Some(TelemetryMsg::from(telemetry));
         }
         if let Some(pose) = drone.take_pose() {
-            held.pose = Some(pose_message(&pose, crate::scene::PoseSigma::EXACT));
+            held.pose = Some(pose_message(&pose, PoseSigma::EXACT));
         }
         // The sigma the test sets holds from the next tick on, whether
         // or not a new frame came (the frame and tick grids drift).
@@ -145,23 +157,95 @@ fn an_uncertain_pose_pauses_the_search_for_a_flight_back_to_the_anchor() {
 }
 
 #[test]
-fn position_sigma_is_the_largest_position_standard_deviation() {
-    // The simulator's marker pose: exactly 0, so the controller flies as before.
-    let exact = position_sigma_m(&pose_with([0.0; 6]));
-    assert_eq!(exact.to_bits(), 0.0f64.to_bits());
-    let sigma = position_sigma_m(&pose_with([0.01, 0.0625, 0.0225, 9.0, 9.0, 9.0]));
-    assert!((sigma - 0.25).abs() < 1e-15, "{sigma}");
-    // The rotation variances do not enter.
-    let sigma = position_sigma_m(&pose_with([0.0, 0.0, 0.0, f64::NAN, -1.0, 0.0]));
-    assert_eq!(sigma, 0.0);
-    for bad in [f64::NAN, -1e-9, f64::INFINITY, f64::NEG_INFINITY] {
-        for axis in 0..3 {
-            let mut diag = [0.01; 6];
-            diag[axis] = bad;
-            assert!(
-                position_sigma_m(&pose_with(diag)).is_nan(),
-                "{bad} at {axis}"
-            );
+fn the_observer_tracks_the_prediction_between_telemetry_samples() {
+    let params = DynamicsParams::default();
+    let mut d = Dynamics::new(params, [0.0, 0.0], 0.0).unwrap();
+    d.take_off();
+    while d.state().flying_state != FlyingState::Hovering {
+        d.step();
+    }
+    let mut o = Observer::new(params);
+    o.update_pose(
+        &PoseEstimate {
+            t_ns: 0,
+            position_m: d.state().position_m,
+            yaw_rad: 0.0,
+        },
+        0,
+    );
+    let cmd = PilotCommand {
+        pitch_pct: 50,
+        flag: 1,
+        ..PilotCommand::HOVER
+    };
+    d.set_pilot(cmd);
+    for _ in 0..30 {
+        o.predict(cmd, 1.0 / 30.0);
+        for _ in 0..33 {
+            d.step();
         }
     }
+    // One second of open-loop prediction, ~1 ms of timing skew per tick.
+    let v_true = d.state().velocity_m_s[0];
+    let v_est = o.estimate().velocity_m_s[0];
+    assert!(
+        (v_true - v_est).abs() < 0.05 * v_true.abs(),
+        "{v_true} vs {v_est}"
+    );
+}
+
+#[test]
+fn the_feet_of_the_built_in_scenes_land_near_the_true_axes() {
+    let k = Intrinsics::BEBOP2;
+    for name in Scene::builtin_names() {
+        let scene = Scene::builtin(name).unwrap();
+        // Low, from the back of the box, facing the people: every foot in view.
+        let cam = camera(
+            0.0,
+            -0.75,
+            0.8,
+            scene.yaw_towards_subjects_rad([0.0, -0.75, 0.8]),
+        );
+        let mut tracker = SubjectTracker::new(k);
+        for _ in 0..CONFIRM_HITS {
+            tracker.update(&cam, &true_detections(&scene, &k, &cam));
+        }
+        let subjects = tracker.subjects();
+        assert!(!subjects.is_empty(), "{name}");
+        for s in &subjects {
+            // Each estimate belongs to a person (occluded pairs merge into one box).
+            let nearest = scene
+                .people
+                .iter()
+                .map(|p| {
+                    (p.position_m[0] - s.floor_position_m[0])
+                        .hypot(p.position_m[1] - s.floor_position_m[1])
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                nearest < 0.45,
+                "{name}: {s:?} is {nearest} m from every person"
+            );
+            assert!(s.radius_m > 0.1 && s.radius_m < 0.6, "{name}: {s:?}");
+        }
+    }
+}
+
+#[test]
+fn a_single_unmerged_person_is_placed_within_ten_centimetres() {
+    let k = Intrinsics::BEBOP2;
+    let mut scene = Scene::builtin("three-people").unwrap();
+    scene.people.truncate(1);
+    let p = scene.people[0];
+    let cam = camera(p.position_m[0] + 0.3, -0.5, 0.9, 0.0);
+    let cam = CameraPose {
+        yaw_rad: (p.position_m[1] - cam.position_world_m[1])
+            .atan2(p.position_m[0] - cam.position_world_m[0]),
+        ..cam
+    };
+    let d = true_detections(&scene, &k, &cam);
+    let (floor_m, radius_m) = foot_estimate(&k, &cam, &d.boxes()[0]).expect("estimate");
+    let error = (floor_m[0] - p.position_m[0]).hypot(floor_m[1] - p.position_m[1]);
+    assert!(error < 0.1, "{floor_m:?} vs {:?}", p.position_m);
+    assert!((radius_m - 0.5 * p.width_m).abs() < 0.05, "{radius_m}");
 }

@@ -167,8 +167,6 @@ impl SubjectTracker {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::Scene;
-    use crate::truth::true_detections;
 
     fn camera(x: f64, y: f64, z: f64, yaw_rad: f64) -> CameraPose {
         CameraPose {
@@ -176,62 +174,6 @@ mod tests {
             yaw_rad,
             tilt_rad: 0.0,
         }
-    }
-
-    #[test]
-    fn the_feet_of_the_built_in_scenes_land_near_the_true_axes() {
-        let k = Intrinsics::BEBOP2;
-        for name in Scene::builtin_names() {
-            let scene = Scene::builtin(name).unwrap();
-            // Low, from the back of the box, facing the people: every foot in view.
-            let cam = camera(
-                0.0,
-                -0.75,
-                0.8,
-                scene.yaw_towards_subjects_rad([0.0, -0.75, 0.8]),
-            );
-            let mut tracker = SubjectTracker::new(k);
-            for _ in 0..CONFIRM_HITS {
-                tracker.update(&cam, &true_detections(&scene, &k, &cam));
-            }
-            let subjects = tracker.subjects();
-            assert!(!subjects.is_empty(), "{name}");
-            for s in &subjects {
-                // Each estimate belongs to a person (occluded pairs merge into one box).
-                let nearest = scene
-                    .people
-                    .iter()
-                    .map(|p| {
-                        (p.position_m[0] - s.floor_position_m[0])
-                            .hypot(p.position_m[1] - s.floor_position_m[1])
-                    })
-                    .fold(f64::INFINITY, f64::min);
-                assert!(
-                    nearest < 0.45,
-                    "{name}: {s:?} is {nearest} m from every person"
-                );
-                assert!(s.radius_m > 0.1 && s.radius_m < 0.6, "{name}: {s:?}");
-            }
-        }
-    }
-
-    #[test]
-    fn a_single_unmerged_person_is_placed_within_ten_centimetres() {
-        let k = Intrinsics::BEBOP2;
-        let mut scene = Scene::builtin("three-people").unwrap();
-        scene.people.truncate(1);
-        let p = scene.people[0];
-        let cam = camera(p.position_m[0] + 0.3, -0.5, 0.9, 0.0);
-        let cam = CameraPose {
-            yaw_rad: (p.position_m[1] - cam.position_world_m[1])
-                .atan2(p.position_m[0] - cam.position_world_m[0]),
-            ..cam
-        };
-        let d = true_detections(&scene, &k, &cam);
-        let (floor_m, radius_m) = foot_estimate(&k, &cam, &d.boxes()[0]).expect("estimate");
-        let error = (floor_m[0] - p.position_m[0]).hypot(floor_m[1] - p.position_m[1]);
-        assert!(error < 0.1, "{floor_m:?} vs {:?}", p.position_m);
-        assert!((radius_m - 0.5 * p.width_m).abs() < 0.05, "{radius_m}");
     }
 
     #[test]

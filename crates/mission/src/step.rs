@@ -63,13 +63,13 @@ use skyframe_viewpoint::{
     ViewpointError,
 };
 
-use crate::autopilot::{Estimate, Observer};
+use crate::airframe::DynamicsParams;
 use crate::camera::{CameraPose, Intrinsics};
-use crate::dynamics::DynamicsParams;
+use crate::observer::PoseEstimate;
+use crate::observer::{Estimate, Observer};
 use crate::planner::{self, Planner, PlannerKind};
-use crate::sensors::PoseEstimate;
+use crate::scorer::Scorer;
 use crate::subjects::SubjectTracker;
-use crate::truth::Scorer;
 
 /// Why a mission step failed.
 #[derive(Debug, thiserror::Error)]
@@ -370,7 +370,7 @@ pub struct MissionStep {
 
 impl MissionStep {
     pub fn new(spec: MissionSpec) -> Result<Self, StepError> {
-        let scorer = Scorer::with_reference(
+        let scorer = Scorer::new(
             spec.reference.clone(),
             &spec.intrinsics,
             spec.expected_subjects,
@@ -434,6 +434,11 @@ impl MissionStep {
 
     pub fn spec(&self) -> &MissionSpec {
         &self.spec
+    }
+
+    /// The state observer the controller flies on.
+    pub fn observer(&self) -> &Observer {
+        &self.observer
     }
 
     pub fn scorer(&self) -> &Scorer {

@@ -20,8 +20,15 @@
 
 use skyframe_msgs::link::{PilotCommand, Telemetry};
 
-use crate::dynamics::{DynamicsParams, wrap_angle};
-use crate::sensors::PoseEstimate;
+use crate::airframe::{DynamicsParams, wrap_angle};
+
+/// A pose estimate as the marker-based localiser would give it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseEstimate {
+    pub t_ns: u64,
+    pub position_m: [f64; 3],
+    pub yaw_rad: f64,
+}
 
 /// The mission's estimate of the drone's state.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -277,8 +284,6 @@ impl Observer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dynamics::Dynamics;
-    use skyframe_msgs::link::FlyingState;
 
     #[test]
     fn an_old_pose_is_moved_on_by_the_velocity_before_it_is_blended_in() {
@@ -389,44 +394,6 @@ mod tests {
         o.update_pose(&pose(28 * tick_ns), 31 * tick_ns);
         let y = o.estimate().position_m[1];
         assert!((y + 1.2).abs() < 1e-9, "{y}");
-    }
-
-    #[test]
-    fn the_observer_tracks_the_prediction_between_telemetry_samples() {
-        let params = DynamicsParams::default();
-        let mut d = Dynamics::new(params, [0.0, 0.0], 0.0).unwrap();
-        d.take_off();
-        while d.state().flying_state != FlyingState::Hovering {
-            d.step();
-        }
-        let mut o = Observer::new(params);
-        o.update_pose(
-            &PoseEstimate {
-                t_ns: 0,
-                position_m: d.state().position_m,
-                yaw_rad: 0.0,
-            },
-            0,
-        );
-        let cmd = PilotCommand {
-            pitch_pct: 50,
-            flag: 1,
-            ..PilotCommand::HOVER
-        };
-        d.set_pilot(cmd);
-        for _ in 0..30 {
-            o.predict(cmd, 1.0 / 30.0);
-            for _ in 0..33 {
-                d.step();
-            }
-        }
-        // One second of open-loop prediction, ~1 ms of timing skew per tick.
-        let v_true = d.state().velocity_m_s[0];
-        let v_est = o.estimate().velocity_m_s[0];
-        assert!(
-            (v_true - v_est).abs() < 0.05 * v_true.abs(),
-            "{v_true} vs {v_est}"
-        );
     }
 
     /// The drone's heading reference is 40° off the world's: the observer
