@@ -148,8 +148,7 @@ fn replay_speed(c: &mut Criterion) {
     let replay_once = || {
         let source =
             ReplaySource::new(RecordingReader::open(&path).expect("open")).expect("source");
-        let sim = config.sim_mission().expect("mission");
-        let mut logic = MissionLogic::new(sim.scene, &sim.mission).expect("logic");
+        let mut logic = MissionLogic::new(config.mission_spec().expect("mission")).expect("logic");
         let report = source.replay(&mut logic, |_| {}).expect("replay");
         assert!(report.first_mismatch.is_none());
         report.ticks
@@ -179,8 +178,8 @@ fn loop_compute(c: &mut Criterion) {
         .filter(|m| &*m.channel.topic == skyframe_recorder::channels::LOOP_INPUTS)
         .map(|m| m.decode_exact().expect("inputs"))
         .collect();
-    let sim = config.sim_mission().expect("mission");
-    let mut logic = MissionLogic::new(sim.scene.clone(), &sim.mission).expect("logic");
+    let spec = config.mission_spec().expect("mission");
+    let mut logic = MissionLogic::new(spec.clone()).expect("logic");
     let mut per_tick = Vec::with_capacity(inputs.len());
     for tick in &inputs {
         let start = Instant::now();
@@ -195,7 +194,7 @@ fn loop_compute(c: &mut Criterion) {
     group.sample_size(10);
     group.bench_function("60 s mission, all ticks", |b| {
         b.iter(|| {
-            let mut logic = MissionLogic::new(sim.scene.clone(), &sim.mission).expect("logic");
+            let mut logic = MissionLogic::new(spec.clone()).expect("logic");
             for tick in &inputs {
                 black_box(logic.step(tick).expect("step"));
             }

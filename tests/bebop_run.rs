@@ -278,12 +278,21 @@ fn fly(name: &str, faults: Faults, record: bool) -> Flight {
 
 /// [`fly`] with the drone's video on or off (`video`), whatever the run's
 /// exit.
+/// The built-in three-people scene's reference preset.
+const SCENE_REFERENCE: &str = "thirds-row-3";
+
 fn fly_with(name: &str, faults: Faults, record: bool, video: bool) -> Flight {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
     let box_ = scene.search_box;
     let marker = scene.marker;
     let extra_markers = scene.extra_markers.clone();
+    let takeoff_m = scene.takeoff.position_m;
+    assert_eq!(
+        scene.reference,
+        skyframe_composition::Reference::preset(SCENE_REFERENCE).unwrap(),
+        "the mission file names the scene's reference"
+    );
     let truth = Arc::new(Mutex::new(Truth::new(FenceWatch::new(
         box_.min_m.map(|v| v - FENCE_MARGIN_M),
         box_.max_m.map(|v| v + FENCE_MARGIN_M),
@@ -327,10 +336,14 @@ fn fly_with(name: &str, faults: Faults, record: bool, video: bool) -> Flight {
 [runtime]
 instance = "bebop-{name}-{pid}"
 stop_grace_s = 20.0
+# The room as a user writes it: the take-off spot, the reference, the box
+# and the marker map; the people are counted from the detections.
+[mission]
+takeoff_m = [{takeoff_x}, {takeoff_y}]
+reference = "{reference}"
+max_mission_s = 90.0
 [backend]
 kind = "bebop"
-scene = "three-people"
-max_mission_s = 90.0
 [backend.bebop]
 address = "127.0.0.1"
 discovery_port = {port}
@@ -343,6 +356,9 @@ video_port = 0
 video_min_latency_ms = 50
 [search]
 timeout_s = 30.0
+[search.search_box]
+min_m = {box_min:?}
+max_m = {box_max:?}
 [search.skyframe]
 stop_probability = 0.05
 [perception]
@@ -382,6 +398,11 @@ vo_position_sigma_m = 0.5
         yaw = marker.yaw_deg,
         tilt = marker.tilt_deg,
         extra_markers = extra_markers_toml(&extra_markers),
+        takeoff_x = takeoff_m[0],
+        takeoff_y = takeoff_m[1],
+        reference = SCENE_REFERENCE,
+        box_min = box_.min_m,
+        box_max = box_.max_m,
     );
     std::fs::File::create(&config)
         .and_then(|mut f| f.write_all(text.as_bytes()))

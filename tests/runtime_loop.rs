@@ -84,7 +84,7 @@ fn iceoryx2_carries_samples_between_threads_without_cross_talk() {
 
 fn test_config(instance: &str) -> DaemonConfig {
     let text = format!(
-        "[runtime]\ninstance = \"{instance}\"\n[backend]\nscene = \"three-people\"\nseed = 7\nplanner = \"skyframe\"\nframe_every_ticks = 0\n"
+        "[runtime]\ninstance = \"{instance}\"\n[mission]\nseed = 7\nplanner = \"skyframe\"\n[backend]\nscene = \"three-people\"\nframe_every_ticks = 0\n"
     );
     DaemonConfig::from_toml_str(&text).expect("config")
 }
@@ -144,8 +144,7 @@ fn lockstep_recordings_are_identical_and_replay_bit_for_bit() {
     let source =
         ReplaySource::new(RecordingReader::open(&recordings[0]).expect("open")).expect("source");
     let config = DaemonConfig::from_toml_str(source.config_toml()).expect("recorded config");
-    let sim = config.sim_mission().expect("mission");
-    let mut logic = MissionLogic::new(sim.scene, &sim.mission).expect("logic");
+    let mut logic = MissionLogic::new(config.mission_spec().expect("mission")).expect("logic");
     let mut seen = 0;
     let report = source.replay(&mut logic, |_| seen += 1).expect("replay");
     assert_eq!(report.first_mismatch, None);
@@ -204,9 +203,8 @@ fn replay_names_the_first_differing_tick_and_field() {
     )
     .expect("fly");
     let source = ReplaySource::new(RecordingReader::open(&path).expect("open")).expect("source");
-    let sim = config.sim_mission().expect("mission");
     let mut logic = Nudged {
-        inner: MissionLogic::new(sim.scene, &sim.mission).expect("logic"),
+        inner: MissionLogic::new(config.mission_spec().expect("mission")).expect("logic"),
         from_tick: 77,
     };
     let report = source.replay(&mut logic, |_| {}).expect("replay");

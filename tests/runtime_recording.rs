@@ -27,7 +27,7 @@ fn write_config(dir: &std::path::Path, instance: &str, extra: &str) -> std::path
     std::fs::write(
         &path,
         format!(
-            "[runtime]\ninstance = \"{instance}\"\n[backend]\nscene = \"three-people\"\nseed = 3\nframe_every_ticks = 10\n[recorder]\nchunk_size_bytes = 16384\n{extra}"
+            "[runtime]\ninstance = \"{instance}\"\n[mission]\nseed = 3\n[backend]\nscene = \"three-people\"\nframe_every_ticks = 10\n[recorder]\nchunk_size_bytes = 16384\n{extra}"
         ),
     )
     .expect("write config");

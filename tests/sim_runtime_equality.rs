@@ -66,7 +66,7 @@ fn daemon_outputs(
     max_ticks: u64,
 ) -> Vec<MissionOutputs> {
     let text = format!(
-        "[runtime]\ninstance = \"{}\"\n[backend]\nscene = \"{scene}\"\nseed = {seed}\nplanner = \"{}\"\nframe_every_ticks = 0\n",
+        "[runtime]\ninstance = \"{}\"\n[mission]\nseed = {seed}\nplanner = \"{}\"\n[backend]\nscene = \"{scene}\"\nframe_every_ticks = 0\n",
         unique_instance("equality"),
         planner.name()
     );

@@ -51,11 +51,10 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         .with_context(|| format!("cannot replay {}", args.file.display()))?;
     let config = DaemonConfig::from_toml_str(source.config_toml())
         .context("the recording's config is invalid for this skyframe")?;
-    let sim = config.sim_mission()?;
-    let mut logic = MissionLogic::new(sim.scene, &sim.mission)?;
+    let mut logic = MissionLogic::new(config.mission_spec()?)?;
 
     // The tick count is not known before the end; the mission's time cap is.
-    let expected_ticks = (config.backend.max_mission_s * 30.0).ceil() as u64;
+    let expected_ticks = (config.mission.max_mission_s * 30.0).ceil() as u64;
     let bar = ProgressBar::new(expected_ticks);
     bar.set_style(
         ProgressStyle::with_template(

@@ -9,11 +9,11 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use skyframe_mission::PlannerKind;
+use skyframe_mission::{ExpectedSubjects, PlannerKind};
 use skyframe_msgs::CameraFrameHeader;
 use skyframe_recorder::view::LogLevel;
 use skyframe_runtime::bus::Bus;
-use skyframe_runtime::config::{BackendSection, DaemonConfig, RuntimeSection};
+use skyframe_runtime::config::{BackendSection, DaemonConfig, MissionSection, RuntimeSection};
 use skyframe_runtime::mission::{MissionOutputs, MissionView, loop_inputs};
 use skyframe_runtime::record::{FlightRecorder, RecordSettings};
 use skyframe_sim::camera::Intrinsics;
@@ -67,6 +67,11 @@ pub struct SimArgs {
         requires = "objective"
     )]
     noise: String,
+    /// How many people the photo should show: counted from the detections on the way
+    /// into the box (as on a real flight), or the scene's true head count (an oracle, to
+    /// measure what counting costs).
+    #[arg(long, value_name = "detections|scene", default_value = "detections")]
+    expected_subjects: String,
 }
 
 /// The scene of `arg` for `seed` (`random`: the seeded random scene).
@@ -157,13 +162,21 @@ fn fly_recorded(
             instance: instance.clone(),
             ..RuntimeSection::default()
         },
+        mission: MissionSection {
+            planner: config.planner.name().into(),
+            seed: config.seed,
+            max_mission_s: config.max_mission_s,
+            expected_subjects: if config.oracle_head_count {
+                ExpectedSubjects::Count(scene.expected_subjects)
+            } else {
+                ExpectedSubjects::FromDetections
+            },
+            ..MissionSection::default()
+        },
         backend: BackendSection {
             kind: skyframe_runtime::config::BackendKind::Sim,
-            scene: scene_arg.into(),
-            seed: config.seed,
-            planner: config.planner.name().into(),
+            scene: Some(scene_arg.into()),
             frame_every_ticks: config.frame_every_ticks,
-            max_mission_s: config.max_mission_s,
             ..BackendSection::default()
         },
         search: Some(config.search.clone()),
@@ -235,6 +248,11 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         .context("--method")?;
     let planner = method.unwrap_or(PlannerKind::Skyframe);
     let faults = load_faults(&args.faults)?;
+    let oracle_head_count = match args.expected_subjects.as_str() {
+        "detections" => false,
+        "scene" => true,
+        other => anyhow::bail!("--expected-subjects {other:?}: must be `detections` or `scene`"),
+    };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating output directory {}", args.out.display()))?;
     let progress = Progress::new();
@@ -299,6 +317,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         }
         let mut base = MissionConfig::for_scene(&scene, planner, args.seed);
         base.faults = faults;
+        base.oracle_head_count = oracle_head_count;
         let methods: Vec<PlannerKind> = match method {
             Some(m) => vec![m],
             None => PlannerKind::ALL.to_vec(),
@@ -336,6 +355,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     ));
     let mut config = MissionConfig::for_scene(&scene, planner, args.seed);
     config.faults = faults;
+    config.oracle_head_count = oracle_head_count;
     config.frame_every_ticks = RECORD_FRAME_EVERY_TICKS;
     let flight_path = args.out.join("flight.mcap");
     // A random scene is recorded by its seeded name, so `replay` finds it again.

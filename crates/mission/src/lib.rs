@@ -11,6 +11,7 @@
 //! - [`observer`]: the state observer the controller flies on (pose, telemetry, commanded tilt);
 //! - [`subjects`]: the keep-out subjects estimated from detections (feet back-projected onto the floor);
 //! - [`planner`]: the viewpoint planners (`paper`, `skyframe`, PSO alone, the paper's grid, GP-EI);
+//! - [`spec`]: what a mission is told before take-off (`MissionPlan` → `MissionSpec`);
 //! - [`scorer`]: one frame's D^c against the reference;
 //! - [`airframe`]: the airframe model's parameters (the Bebop 2's settings and time constants).
 
@@ -18,6 +19,7 @@ pub mod airframe;
 pub mod observer;
 pub mod planner;
 pub mod scorer;
+pub mod spec;
 pub mod step;
 pub mod subjects;
 
@@ -26,4 +28,5 @@ pub use skyframe_viewpoint::camera;
 
 pub use airframe::DynamicsParams;
 pub use planner::PlannerKind;
-pub use step::{MissionInputs, MissionOutputs, MissionSpec, MissionStep};
+pub use spec::{ExpectedSubjects, MissionPlan, MissionSpec};
+pub use step::{MissionInputs, MissionOutputs, MissionStep};

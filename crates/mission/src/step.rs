@@ -22,8 +22,13 @@
 //! feed the keep-out subject tracker ([`crate::subjects`]); the controller
 //! steps with the search's current target. Mission events: `Start` until the
 //! controller leaves `Idle`; once it searches, fly to the entry point (the
-//! take-off spot clamped into the box, at mid height), where the search clock
-//! starts; then the planner's targets: when the controller reports `settled`
+//! take-off spot clamped into the box, at mid height), where the people the
+//! photo should show are counted when the spec leaves that to the detections
+//! (`ExpectedSubjects::FromDetections`: the median box count of
+//! [`COUNT_FRAMES`] frames there; the scorer and planner are built for that
+//! count, waiting up to
+//! [`SUBJECTS_WAIT_S`] for a first one, else the mission lands with status
+//! "no people seen") and the search clock starts; then the planner's targets: when the controller reports `settled`
 //! in `Search` and the newest frame's horizontal framing error is within
 //! [`OBSERVE_FRAMING_PX`] (the yaw servo has stopped turning), collect `frames_per_observation` frames of D^c and the mean
 //! estimated position and observe (re-settle if the mean drifted past
@@ -49,26 +54,24 @@
 //! The simulator's modelled pose has sigma 0, so it never re-anchors.
 
 use serde::{Deserialize, Serialize};
-use skyframe_composition::{CompositionError, Gmm2, Reference};
+use skyframe_composition::{CompositionError, Gmm2};
 use skyframe_control::{
-    ConfigError, ControlConfig, ControlInputs, Controller, FlightState, FramingMeasurement,
-    MissionEvent, PoseEstimate as ControlPose, Preflight, Reason, Subject,
+    ConfigError, ControlInputs, Controller, FlightState, FramingMeasurement, MissionEvent,
+    PoseEstimate as ControlPose, Preflight, Reason, Subject,
 };
 use skyframe_msgs::link::{DroneCommand, PilotCommand, Telemetry};
 use skyframe_msgs::{
     Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick, TrackingState,
 };
 use skyframe_viewpoint::{
-    CompositionContext, FrameView, Observation, ObservationRecord, Outcome, SearchConfig,
-    ViewpointError,
+    CompositionContext, FrameView, Observation, ObservationRecord, Outcome, ViewpointError,
 };
 
-use crate::airframe::DynamicsParams;
-use crate::camera::{CameraPose, Intrinsics};
-use crate::observer::PoseEstimate;
-use crate::observer::{Estimate, Observer};
-use crate::planner::{self, Planner, PlannerKind};
+use crate::camera::CameraPose;
+use crate::observer::{Estimate, Observer, PoseEstimate};
+use crate::planner::{self, Planner};
 use crate::scorer::Scorer;
+use crate::spec::{ExpectedSubjects, MissionSpec};
 use crate::subjects::SubjectTracker;
 
 /// Why a mission step failed.
@@ -84,104 +87,39 @@ pub enum StepError {
     Control(#[from] ConfigError),
 }
 
-/// Everything the mission knows before take-off.
-#[derive(Debug, Clone)]
-pub struct MissionSpec {
-    pub planner: PlannerKind,
-    pub planner_seed: u64,
-    /// Budgets, tuning and the search box (`search.search_box`).
-    pub search: SearchConfig,
-    /// Where the drone takes off (floor x, y), m.
-    pub takeoff_m: [f64; 2],
-    /// The user's reference composition.
-    pub reference: Reference,
-    /// How many subjects the photo should show (the scorer penalises missing ones).
-    pub expected_subjects: usize,
-    pub intrinsics: Intrinsics,
-    /// The airframe model the state observer predicts with.
-    pub airframe: DynamicsParams,
-    /// The controller's config (its search box, home, limits and airframe).
-    pub control: ControlConfig,
-    /// The drone lands after this much mission time, s.
-    pub max_mission_s: f64,
-}
+/// How long the mission waits at the entry point for the people to count
+/// (`ExpectedSubjects::FromDetections`) before it lands without a search, s.
+pub const SUBJECTS_WAIT_S: f64 = 10.0;
 
-/// How the position loop is tuned, for how late the pose is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum ControlTuning {
-    /// The pose within the tick (the simulator's): `ControlConfig`'s MPC
-    /// weights and disturbance gain.
-    #[default]
-    Fresh,
-    /// A pose 0.1–0.5 s late, with telemetry and commands ~0.1 s late (a
-    /// video pose from slam-lite, as over the Bebop's link): a softer
-    /// position weight, more damping and a slow disturbance estimate. On
-    /// the fresh tuning, the lockstep mission on `mission::LinkTiming::BEBOP`
-    /// circled at full tilt and never settled, as the emulator flights did
-    /// (docs/sim.md, "Late pose"); the fresh tuning is kept where it can be,
-    /// since this one searches more slowly (40 missions: 13 % median gap
-    /// instead of 7 %).
-    LatePose,
-}
+/// Frames whose median box count is the people the photo should show.
+pub const COUNT_FRAMES: usize = 9;
 
-/// MPC weight on the horizontal position error for a late pose (10 fresh).
-pub const LATE_POSE_WEIGHT_POSITION_XY: f64 = 2.0;
-/// MPC weight on the velocity for a late pose (1 fresh).
-pub const LATE_POSE_WEIGHT_VELOCITY: f64 = 4.0;
-/// The disturbance estimate's gain for a late pose (0.15 fresh): fed by
-/// one-tick velocity errors, which late telemetry makes large and
-/// systematic, a fast estimate turns into phantom forces.
-pub const LATE_POSE_DISTURBANCE_GAIN: f64 = 0.05;
-
-/// The controller's config for a search box, take-off spot, airframe,
-/// camera and tuning: the box is the search box, home is the entry point
-/// (take-off spot at the box's mid height; the controller clamps it into the
-/// box), the limits, the model and the hover hold are the airframe's, the
-/// servo uses the camera's focal lengths and the mission's tighter deadband
-/// and framed tolerance, the MPC weights follow `tuning`; everything else is
-/// `ControlConfig::default()`.
-pub fn control_config(
-    search: &SearchConfig,
-    takeoff_m: [f64; 2],
-    airframe: &DynamicsParams,
-    intrinsics: &Intrinsics,
-    tuning: ControlTuning,
-) -> ControlConfig {
-    let mut config = ControlConfig::default();
-    let search_box = search.search_box;
-    config.search_box = skyframe_control::Aabb {
-        min_m: search_box.min_m,
-        max_m: search_box.max_m,
+/// The scorer and the planner of a mission whose photo should show
+/// `expected` people, the search entering at `entry_m`.
+fn brain(
+    spec: &MissionSpec,
+    entry_m: [f64; 3],
+    expected: usize,
+) -> Result<(Scorer, Box<dyn Planner + Send>), StepError> {
+    let scorer = Scorer::new(spec.reference.clone(), &spec.intrinsics, expected);
+    let mut search_config = spec.search.clone();
+    search_config.start_position_m = Some(entry_m);
+    // The model-based search scores what it predicts exactly as the mission scores
+    // what it sees.
+    let context = CompositionContext {
+        reference: spec.reference.clone(),
+        intrinsics: spec.intrinsics,
+        score: scorer.config().clone(),
     };
-    config.failsafe.home_m = [takeoff_m[0], takeoff_m[1], search_box.center_m()[2]];
-    config.limits.max_tilt_deg = airframe.max_tilt_deg;
-    config.limits.max_vertical_speed_m_s = airframe.max_vertical_speed_m_s;
-    config.limits.max_rotation_speed_deg_s = airframe.max_rotation_speed_deg_s;
-    config.airframe.tau_tilt_s = airframe.tau_tilt_s;
-    config.airframe.k_drag_per_s = airframe.k_drag_per_s;
-    config.airframe.tau_z_s = airframe.tau_z_s;
-    config.airframe.tau_yaw_s = airframe.tau_yaw_s;
-    config.airframe.gravity_m_s2 = airframe.gravity_m_s2;
-    config.airframe.hover_brake_per_s = airframe.hover_brake_per_s;
-    config.airframe.hover_stiffness_per_s2 = airframe.hover_stiffness_per_s2;
-    config.servo.fx_px = intrinsics.fx_px;
-    config.servo.fy_px = intrinsics.fy_px;
-    // D^c punishes a horizontal offset: centre the subjects to a few pixels
-    // (the detector's edge jitter is ~2 px) before the photo.
-    config.servo.yaw_deadband_px = YAW_DEADBAND_PX;
-    config.servo.framed_tolerance_px = FRAMED_TOLERANCE_PX;
-    if tuning == ControlTuning::LatePose {
-        config.mpc.weight_position_xy = LATE_POSE_WEIGHT_POSITION_XY;
-        config.mpc.weight_velocity = LATE_POSE_WEIGHT_VELOCITY;
-        config.mpc.disturbance_gain = LATE_POSE_DISTURBANCE_GAIN;
-    }
-    config
+    let planner = planner::build(
+        spec.planner,
+        &search_config,
+        spec.planner_seed,
+        Some(context),
+    )?;
+    Ok((scorer, planner))
 }
 
-/// The mission's yaw-servo deadband, px (the control crate's default is 8).
-pub const YAW_DEADBAND_PX: f64 = 3.0;
-/// The mission's "framed" tolerance for the photo, px (the default is 20).
-pub const FRAMED_TOLERANCE_PX: f64 = 6.0;
 /// An observation starts only once the newest frame's horizontal framing
 /// error is within this, px (≈ 1° of yaw).
 pub const OBSERVE_FRAMING_PX: f64 = 10.0;
@@ -310,6 +248,8 @@ fn fresh<T: Copy>(
 enum Ending {
     Normal,
     NoRecommendation,
+    /// `ExpectedSubjects::FromDetections` and nobody confirmed at the entry point.
+    NoSubjects,
     TimedOut,
     Stopped,
     /// The pre-flight checks kept the drone on the ground.
@@ -343,6 +283,12 @@ pub struct MissionStep {
     observer: Observer,
     tracker: SubjectTracker,
     frames_needed: usize,
+    /// How many people the photo should show, once known (module contract).
+    subjects_counted: Option<usize>,
+    /// When the mission began counting people at the entry point.
+    subjects_wait_t0_s: Option<f64>,
+    /// The box count of each frame seen there.
+    box_counts: Vec<usize>,
     search: SearchPhase,
     /// Flying back to the entry point for a marker fix (module contract).
     reanchoring: bool,
@@ -370,36 +316,22 @@ pub struct MissionStep {
 
 impl MissionStep {
     pub fn new(spec: MissionSpec) -> Result<Self, StepError> {
-        let scorer = Scorer::new(
-            spec.reference.clone(),
-            &spec.intrinsics,
-            spec.expected_subjects,
-        );
-        let reference_u_px = {
-            let reference = scorer.reference_pixels()?;
-            mixture_centre_px(&reference, 0).map_or(spec.intrinsics.cx_px, |c| c[0])
-        };
         let search_box = spec.search.search_box;
         let entry_m = search_box.clamp([
             spec.takeoff_m[0],
             spec.takeoff_m[1],
             search_box.center_m()[2],
         ]);
-        let mut search_config = spec.search.clone();
-        search_config.start_position_m = Some(entry_m);
-        // The model-based search scores what it predicts exactly as the mission scores
-        // what it sees.
-        let context = CompositionContext {
-            reference: spec.reference.clone(),
-            intrinsics: spec.intrinsics,
-            score: scorer.config().clone(),
+        let subjects_counted = match spec.expected_subjects {
+            ExpectedSubjects::Count(n) => Some(n),
+            ExpectedSubjects::FromDetections => None,
         };
-        let planner = planner::build(
-            spec.planner,
-            &search_config,
-            spec.planner_seed,
-            Some(context),
-        )?;
+        // Until the people are counted, the scorer (framing on the way in) counts one.
+        let (scorer, planner) = brain(&spec, entry_m, subjects_counted.unwrap_or(1))?;
+        let reference_u_px = {
+            let reference = scorer.reference_pixels()?;
+            mixture_centre_px(&reference, 0).map_or(spec.intrinsics.cx_px, |c| c[0])
+        };
         let frames_needed = planner.frames_per_observation().max(1);
         Ok(Self {
             scorer,
@@ -410,6 +342,9 @@ impl MissionStep {
             observer: Observer::new(spec.airframe),
             tracker: SubjectTracker::new(spec.intrinsics),
             frames_needed,
+            subjects_counted,
+            subjects_wait_t0_s: None,
+            box_counts: Vec::new(),
             search: SearchPhase::Enter,
             reanchoring: false,
             anchored_at_m: None,
@@ -501,6 +436,7 @@ impl MissionStep {
         match self.ending {
             Ending::Normal => "ok",
             Ending::NoRecommendation => "no recommendation",
+            Ending::NoSubjects => "no people seen",
             Ending::TimedOut => "timeout",
             Ending::Stopped => "stopped",
             Ending::PreflightFailed(_) => "preflight failed",
@@ -513,6 +449,47 @@ impl MissionStep {
             Ending::PreflightFailed(check) => Some(check),
             _ => None,
         }
+    }
+
+    /// Whether the people the photo should show are counted, counting them
+    /// now when they come from the detections: the median box count of the
+    /// [`COUNT_FRAMES`] frames `frame` brings at the entry point (robust to a
+    /// ghost or a miss in a frame), with the scorer and planner rebuilt for it
+    /// (no observation has been made yet). With a median of none after
+    /// [`SUBJECTS_WAIT_S`] there the mission ends without a search.
+    fn count_subjects(&mut self, t_s: f64, frame: Option<&Detections>) -> Result<bool, StepError> {
+        if self.subjects_counted.is_some() {
+            return Ok(true);
+        }
+        let t0 = *self.subjects_wait_t0_s.get_or_insert(t_s);
+        if let Some(frame) = frame {
+            self.box_counts.push(frame.boxes().len());
+        }
+        let recent = &self.box_counts[self.box_counts.len().saturating_sub(COUNT_FRAMES)..];
+        let seen = if recent.len() < COUNT_FRAMES {
+            0
+        } else {
+            let mut sorted = recent.to_vec();
+            sorted.sort_unstable();
+            sorted[(COUNT_FRAMES - 1) / 2]
+        };
+        if seen == 0 {
+            if t_s - t0 >= SUBJECTS_WAIT_S {
+                self.ending = Ending::NoSubjects;
+                self.search = SearchPhase::Converged;
+            }
+            return Ok(false);
+        }
+        let (scorer, planner) = brain(&self.spec, self.entry_m, seen)?;
+        self.scorer = scorer;
+        self.planner = planner;
+        self.subjects_counted = Some(seen);
+        Ok(true)
+    }
+
+    /// How many people the photo should show, once counted.
+    pub fn expected_subjects(&self) -> Option<usize> {
+        self.subjects_counted
     }
 
     fn finish_search(&mut self, t_s: f64) {
@@ -688,7 +665,10 @@ impl MissionStep {
                 camera_pose_t_ns: inputs.pose.map(|p| p.t_ns),
                 telemetry,
                 mission,
-                operator_abort: matches!(self.ending, Ending::TimedOut | Ending::NoRecommendation),
+                operator_abort: matches!(
+                    self.ending,
+                    Ending::TimedOut | Ending::NoRecommendation | Ending::NoSubjects
+                ),
                 sigterm: inputs.stop_requested,
             },
         );
@@ -721,7 +701,10 @@ impl MissionStep {
         let mut observed = None;
         match &mut self.search {
             SearchPhase::Enter => {
-                if in_search && distance(self.entry_m, estimate.position_m) < 0.15 {
+                if in_search
+                    && distance(self.entry_m, estimate.position_m) < 0.15
+                    && self.count_subjects(t_s, new_detections.as_ref())?
+                {
                     self.search_t0_s = Some(t_s);
                     self.search = match self.planner.next_target() {
                         Some(target_m) => SearchPhase::Fly { target_m },

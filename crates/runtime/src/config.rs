@@ -1,6 +1,15 @@
-//! The daemon's config: the `[runtime]`, `[backend]` and `[recorder]` tables
-//! of `skyframe.toml`, the `[perception]` and `[slam]` node tables
-//! ([`crate::nodes`]), plus the `[search]` table the viewpoint crate defines.
+//! The daemon's config: the `[runtime]`, `[mission]`, `[backend]` and
+//! `[recorder]` tables of `skyframe.toml`, the `[perception]` and `[slam]` node
+//! tables ([`crate::nodes`]), plus the `[search]` table the viewpoint crate
+//! defines.
+//!
+//! A flight's mission is `[mission]` (planner, seed, take-off spot, reference,
+//! how many people), `[search]` (the box and budgets) and `[slam]`'s marker
+//! map: with `[backend] kind = "bebop"` nothing else, and no scene is read.
+//! With `kind = "sim"` the scene is the simulated world: it places the people
+//! and the drone, and gives the take-off spot, the reference and the box where
+//! `[mission]` leaves them out (a `[mission]` take-off spot also moves the
+//! simulated drone there).
 //!
 //! Contract: every table rejects unknown keys; every number is checked; all
 //! errors of a file are collected and returned together, each naming its key.
@@ -10,8 +19,11 @@
 use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
-use skyframe_mission::PlannerKind;
+use skyframe_composition::Reference;
+use skyframe_mission::spec::ControlTuning;
+use skyframe_mission::{DynamicsParams, ExpectedSubjects, MissionPlan, MissionSpec, PlannerKind};
 use skyframe_recorder::{Compression, RecorderOptions};
+use skyframe_sim::mission::mission_plan;
 use skyframe_sim::{MissionConfig, Scene};
 use skyframe_viewpoint::SearchConfig;
 
@@ -41,6 +53,83 @@ impl Default for RuntimeSection {
     }
 }
 
+/// `[mission]`: what the user tells a flight (module contract).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MissionSection {
+    /// `paper`, `skyframe`, `pso`, `grid` or `gp-ei`.
+    pub planner: String,
+    /// The planner's seed (with the sim backend also the simulated sensors').
+    pub seed: u64,
+    /// The mission is abandoned (the drone lands) after this long, s.
+    pub max_mission_s: f64,
+    /// Where the drone stands for take-off: floor x, y in the marker's world, m
+    /// (kind `bebop`: required; `sim`: the scene's when absent).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub takeoff_m: Option<[f64; 2]>,
+    /// The reference composition: a preset name or a reference TOML file
+    /// (kind `bebop`: required; `sim`: the scene's when absent).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reference: Option<String>,
+    /// How many people the photo should show: `"detections"` (counted on the
+    /// way into the box) or a number.
+    pub expected_subjects: ExpectedSubjects,
+}
+
+impl Default for MissionSection {
+    fn default() -> Self {
+        Self {
+            planner: "skyframe".into(),
+            seed: 1,
+            max_mission_s: 300.0,
+            takeoff_m: None,
+            reference: None,
+            expected_subjects: ExpectedSubjects::FromDetections,
+        }
+    }
+}
+
+impl MissionSection {
+    /// Every problem of the table, each naming its key.
+    fn check(&self, kind: BackendKind, errors: &mut Vec<String>) {
+        if let Err(error) = self.planner.parse::<PlannerKind>() {
+            errors.push(format!("[mission] planner: {error}"));
+        }
+        if !(self.max_mission_s.is_finite() && self.max_mission_s > 0.0) {
+            errors.push(format!(
+                "[mission] max_mission_s = {}: must be a positive number of seconds",
+                self.max_mission_s
+            ));
+        }
+        match self.takeoff_m {
+            Some(xy) if xy.iter().any(|v| !v.is_finite() || v.abs() > MAX_WORLD_M) => {
+                errors.push(format!(
+                    "[mission] takeoff_m = {xy:?}: must be two finite metres within {MAX_WORLD_M} m of the marker"
+                ));
+            }
+            None if kind == BackendKind::Bebop => errors.push(
+                "[mission] takeoff_m: required with [backend] kind = \"bebop\": where the drone stands for take-off, floor x, y in metres from the marker".into(),
+            ),
+            _ => {}
+        }
+        match &self.reference {
+            Some(name) => {
+                if let Err(error) = load_reference(name) {
+                    errors.push(format!("[mission] reference = {name:?}: {error}"));
+                }
+            }
+            None if kind == BackendKind::Bebop => errors.push(format!(
+                "[mission] reference: required with [backend] kind = \"bebop\": a preset ({}) or a reference TOML file",
+                Reference::preset_names().join(", ")
+            )),
+            None => {}
+        }
+    }
+}
+
+/// The farthest a take-off spot may be from the marker, m (an indoor room).
+pub const MAX_WORLD_M: f64 = 100.0;
+
 /// Which drone the loop flies (`[backend] kind`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -57,20 +146,15 @@ pub enum BackendKind {
 #[serde(deny_unknown_fields, default)]
 pub struct BackendSection {
     /// `sim` (the simulator) or `bebop` (a Bebop 2, or `skyframe emulate`,
-    /// over its real protocol; `scene` still names the reference and the
-    /// search box, pose and detections come from the slam and perception
-    /// nodes).
+    /// over its real protocol: pose and detections come from the slam and
+    /// perception nodes, the mission from `[mission]` and `[search]`).
     pub kind: BackendKind,
-    /// A built-in scene name or a scene TOML file (sim).
-    pub scene: String,
-    /// The mission's seed (sim sensors and the planner).
-    pub seed: u64,
-    /// `paper`, `skyframe`, `pso` or `grid`.
-    pub planner: String,
+    /// The simulated world (kind `sim` only): a built-in scene name or a
+    /// scene TOML file; `three-people` when absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scene: Option<String>,
     /// Render and record a camera frame every this many ticks (0: never).
     pub frame_every_ticks: u64,
-    /// The mission is abandoned (the drone lands) after this long, s.
-    pub max_mission_s: f64,
     /// `[backend.bebop]`: the drone's address, ports and link thresholds
     /// (kind `bebop`; defaults for the real drone at 192.168.42.1).
     pub bebop: skyframe_bebop::driver::Bebop2Config,
@@ -80,11 +164,8 @@ impl Default for BackendSection {
     fn default() -> Self {
         Self {
             kind: BackendKind::Sim,
-            scene: "three-people".into(),
-            seed: 1,
-            planner: "skyframe".into(),
+            scene: None,
             frame_every_ticks: 15,
-            max_mission_s: 300.0,
             bebop: skyframe_bebop::driver::Bebop2Config::default(),
         }
     }
@@ -128,6 +209,7 @@ impl RecorderSection {
 #[derive(Debug, Clone, PartialEq, Default, Serialize)]
 pub struct DaemonConfig {
     pub runtime: RuntimeSection,
+    pub mission: MissionSection,
     pub backend: BackendSection,
     pub recorder: RecorderSection,
     pub perception: PerceptionSection,
@@ -184,6 +266,7 @@ impl DaemonConfig {
         })?;
         let mut errors = Vec::new();
         let runtime = section::<RuntimeSection>(&table, "runtime", &mut errors);
+        let mission = section::<MissionSection>(&table, "mission", &mut errors);
         let backend = section::<BackendSection>(&table, "backend", &mut errors);
         let recorder = section::<RecorderSection>(&table, "recorder", &mut errors);
         let perception = node_section(
@@ -233,17 +316,19 @@ impl DaemonConfig {
             if let Err(error) = backend.bebop.validate() {
                 errors.push(error.to_string());
             }
-            if let Err(error) = backend.planner.parse::<PlannerKind>() {
-                errors.push(format!("[backend] planner: {error}"));
+            match (&backend.scene, backend.kind) {
+                (Some(scene), BackendKind::Sim) => {
+                    if let Err(error) = load_scene(scene) {
+                        errors.push(format!("[backend] scene = {scene:?}: {error}"));
+                    }
+                }
+                (Some(_), BackendKind::Bebop) => errors.push(
+                    "[backend] scene: a real drone flies in the real room, not a scene: leave scene out with kind = \"bebop\" (the mission is [mission] and [search])".into(),
+                ),
+                (None, _) => {}
             }
-            if !(backend.max_mission_s.is_finite() && backend.max_mission_s > 0.0) {
-                errors.push(format!(
-                    "[backend] max_mission_s = {}: must be a positive number of seconds",
-                    backend.max_mission_s
-                ));
-            }
-            if let Err(error) = load_scene(&backend.scene) {
-                errors.push(format!("[backend] scene = {:?}: {error}", backend.scene));
+            if let Some(mission) = &mission {
+                mission.check(backend.kind, &mut errors);
             }
         }
         if let Some(recorder) = &recorder {
@@ -269,9 +354,12 @@ impl DaemonConfig {
                 }
             }
         }
-        match (runtime, backend, recorder, perception, slam, search) {
+        match (
+            runtime, mission, backend, recorder, perception, slam, search,
+        ) {
             (
                 Some(runtime),
+                Some(mission),
                 Some(backend),
                 Some(recorder),
                 Some(perception),
@@ -279,6 +367,7 @@ impl DaemonConfig {
                 Some(search),
             ) if errors.is_empty() => Ok(Self {
                 runtime,
+                mission,
                 backend,
                 recorder,
                 perception,
@@ -296,34 +385,110 @@ impl DaemonConfig {
         })
     }
 
-    /// The sim backend's scene and mission.
+    /// The sim backend's world (the scene, with `[mission]`'s take-off spot
+    /// and reference put into it) and its mission config.
     pub fn sim_mission(&self) -> Result<SimMission, ConfigErrors> {
-        let scene = load_scene(&self.backend.scene)
+        let name = self.backend.scene.as_deref().unwrap_or(DEFAULT_SCENE);
+        let mut scene = load_scene(name)
             .map_err(|error| ConfigErrors(vec![format!("[backend] scene: {error}")]))?;
-        let planner = self
-            .backend
-            .planner
-            .parse::<PlannerKind>()
-            .map_err(|error| ConfigErrors(vec![format!("[backend] planner: {error}")]))?;
-        let mut mission = MissionConfig::for_scene(&scene, planner, self.backend.seed);
+        if let Some(takeoff_m) = self.mission.takeoff_m {
+            scene.takeoff.position_m = takeoff_m;
+        }
+        if let Some(reference) = &self.mission.reference {
+            scene.reference = load_reference(reference)
+                .map_err(|error| ConfigErrors(vec![format!("[mission] reference: {error}")]))?;
+        }
+        let mut mission = MissionConfig::for_scene(&scene, self.planner()?, self.mission.seed);
         if let Some(search) = &self.search {
             mission.search = search.clone();
             mission.search.search_box = scene.search_box;
         }
-        mission.max_mission_s = self.backend.max_mission_s;
+        mission.max_mission_s = self.mission.max_mission_s;
         mission.render_photo = self.backend.frame_every_ticks > 0;
-        // slam-lite's pose comes from the video, 0.1–0.5 s late: the
-        // position loop is tuned for it (docs/sim.md, "Late pose").
-        if self.slam.enabled {
-            mission.tuning = skyframe_mission::step::ControlTuning::LatePose;
-        }
+        mission.tuning = self.tuning();
         Ok(SimMission { scene, mission })
+    }
+
+    /// What the flight is told before take-off: from `[mission]` and
+    /// `[search]` alone for a real drone, through the scene for the sim.
+    pub fn mission_spec(&self) -> Result<MissionSpec, ConfigErrors> {
+        let mut plan = match self.backend.kind {
+            BackendKind::Sim => {
+                let sim = self.sim_mission()?;
+                mission_plan(&sim.scene, &sim.mission)
+            }
+            BackendKind::Bebop => {
+                let missing = |key: &str| {
+                    ConfigErrors(vec![format!(
+                        "[mission] {key}: required with [backend] kind = \"bebop\""
+                    )])
+                };
+                let reference = self
+                    .mission
+                    .reference
+                    .as_deref()
+                    .ok_or_else(|| missing("reference"))?;
+                MissionPlan {
+                    planner: self.planner()?,
+                    seed: self.mission.seed,
+                    search: self.search.clone().unwrap_or_default(),
+                    takeoff_m: self.mission.takeoff_m.ok_or_else(|| missing("takeoff_m"))?,
+                    reference: load_reference(reference).map_err(|error| {
+                        ConfigErrors(vec![format!("[mission] reference: {error}")])
+                    })?,
+                    expected_subjects: self.mission.expected_subjects,
+                    airframe: DynamicsParams::default(),
+                    tuning: self.tuning(),
+                    max_mission_s: self.mission.max_mission_s,
+                }
+            }
+        };
+        plan.expected_subjects = self.mission.expected_subjects;
+        Ok(MissionSpec::from_plan(&plan))
+    }
+
+    fn planner(&self) -> Result<PlannerKind, ConfigErrors> {
+        self.mission
+            .planner
+            .parse::<PlannerKind>()
+            .map_err(|error| ConfigErrors(vec![format!("[mission] planner: {error}")]))
+    }
+
+    /// slam-lite's pose comes from the video, 0.1–0.5 s late: the position
+    /// loop is tuned for it (docs/sim.md, "Late pose").
+    fn tuning(&self) -> ControlTuning {
+        if self.slam.enabled {
+            ControlTuning::LatePose
+        } else {
+            ControlTuning::Fresh
+        }
     }
 
     /// The recording path: `--record` wins, then `[recorder] path`.
     pub fn record_path(&self, cli: Option<PathBuf>) -> Option<PathBuf> {
         cli.or_else(|| (!self.recorder.path.is_empty()).then(|| PathBuf::from(&self.recorder.path)))
     }
+}
+
+/// The sim backend's world when `[backend] scene` is absent.
+pub const DEFAULT_SCENE: &str = "three-people";
+
+/// A reference preset by name, or a reference TOML file.
+#[expect(
+    clippy::disallowed_methods,
+    reason = "the daemon reads the files its config names"
+)]
+pub fn load_reference(name_or_path: &str) -> Result<Reference, String> {
+    if Reference::preset_names().contains(&name_or_path) {
+        return Reference::preset(name_or_path).map_err(|error| error.to_string());
+    }
+    let text = std::fs::read_to_string(name_or_path).map_err(|error| {
+        format!(
+            "not a preset ({}) and not readable as a file: {error}",
+            Reference::preset_names().join(", ")
+        )
+    })?;
+    Reference::from_toml_str(&text).map_err(|error| error.to_string())
 }
 
 /// A built-in scene by name, or a scene file.
@@ -384,8 +549,9 @@ mod tests {
             [runtime]
             instance = "has space"
             stop_grace_s = -1.0
-            [backend]
+            [mission]
             planner = "random"
+            [backend]
             scene = "no-such-scene"
             [recorder]
             jpeg_quality = 0
@@ -432,7 +598,7 @@ mod tests {
 
     #[test]
     fn the_bebop_backend_parses_and_names_bad_link_keys() {
-        let text = "[backend]\nkind = \"bebop\"\n[backend.bebop]\naddress = \"127.0.0.1\"\ndiscovery_port = 4444\n[backend.bebop.link]\nlink_lost_ms = 800\n";
+        let text = "[mission]\ntakeoff_m = [0.0, -1.2]\nreference = \"centred\"\n[backend]\nkind = \"bebop\"\n[backend.bebop]\naddress = \"127.0.0.1\"\ndiscovery_port = 4444\n[backend.bebop.link]\nlink_lost_ms = 800\n";
         let config = DaemonConfig::from_toml_str(text).expect("valid");
         assert_eq!(config.backend.kind, BackendKind::Bebop);
         assert_eq!(config.backend.bebop.address, "127.0.0.1");
@@ -468,6 +634,88 @@ mod tests {
             config.backend.bebop,
             skyframe_bebop::driver::Bebop2Config::default()
         );
+    }
+
+    #[test]
+    fn a_real_flight_s_mission_comes_from_the_mission_file_alone() {
+        let text = include_str!(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/missions/bebop-room.toml"
+        ));
+        let config = DaemonConfig::from_toml_str(text).expect("config/missions/bebop-room.toml");
+        assert_eq!(config.backend.kind, BackendKind::Bebop);
+        let spec = config.mission_spec().expect("spec");
+        assert_eq!(spec.takeoff_m, [0.0, -1.2]);
+        assert_eq!(spec.reference, Reference::preset("thirds-row-3").unwrap());
+        assert_eq!(spec.expected_subjects, ExpectedSubjects::FromDetections);
+        assert_eq!(spec.search.search_box.min_m, [-1.5, -0.75, 0.8]);
+        // The video pose is late: the position loop is tuned for it.
+        assert_eq!(
+            spec.control.mpc.weight_position_xy,
+            skyframe_mission::spec::LATE_POSE_WEIGHT_POSITION_XY
+        );
+        // A scene named for a real drone is refused, not silently used.
+        let with_scene = text.replace(
+            "kind = \"bebop\"",
+            "kind = \"bebop\"\nscene = \"three-people\"",
+        );
+        let errors = DaemonConfig::from_toml_str(&with_scene)
+            .expect_err("scene")
+            .0;
+        assert!(
+            errors.len() == 1 && errors[0].contains("[backend] scene"),
+            "{errors:?}"
+        );
+    }
+
+    #[test]
+    fn a_real_flight_without_its_room_names_every_missing_key() {
+        let text = "[mission]\nexpected_subjects = 0\n[backend]\nkind = \"bebop\"\n";
+        let errors = DaemonConfig::from_toml_str(text).expect_err("bad").0;
+        assert!(
+            errors.len() == 1 && errors[0].contains("expected_subjects = 0"),
+            "{errors:?}"
+        );
+        let text = "[backend]\nkind = \"bebop\"\n";
+        let errors = DaemonConfig::from_toml_str(text).expect_err("bad").0;
+        let joined = errors.join("\n");
+        assert_eq!(errors.len(), 2, "{joined}");
+        assert!(
+            joined.contains("[mission] takeoff_m: required")
+                && joined.contains("[mission] reference: required"),
+            "{joined}"
+        );
+        let text = "[mission]\ntakeoff_m = [0.0, nan]\nreference = \"nope\"\nplanner = \"x\"\nmax_mission_s = 0.0\n";
+        let errors = DaemonConfig::from_toml_str(text).expect_err("bad").0;
+        let joined = errors.join("\n");
+        assert_eq!(errors.len(), 4, "{joined}");
+        for key in [
+            "takeoff_m",
+            "reference = \"nope\"",
+            "planner",
+            "max_mission_s",
+        ] {
+            assert!(joined.contains(key), "{key} missing from:\n{joined}");
+        }
+        let text = "[mission]\nexpected_subjects = \"some\"\n";
+        let errors = DaemonConfig::from_toml_str(text).expect_err("bad").0;
+        assert!(errors[0].contains("\"detections\""), "{errors:?}");
+    }
+
+    #[test]
+    fn a_sim_flight_s_mission_file_moves_the_drone_and_sets_the_reference() {
+        let text =
+            "[mission]\ntakeoff_m = [0.5, -1.0]\nreference = \"centred\"\nexpected_subjects = 3\n";
+        let config = DaemonConfig::from_toml_str(text).expect("valid");
+        let sim = config.sim_mission().expect("sim");
+        assert_eq!(sim.scene.takeoff.position_m, [0.5, -1.0]);
+        assert_eq!(sim.scene.reference, Reference::preset("centred").unwrap());
+        let spec = config.mission_spec().expect("spec");
+        assert_eq!(spec.takeoff_m, [0.5, -1.0]);
+        assert_eq!(spec.expected_subjects, ExpectedSubjects::Count(3));
+        let again = DaemonConfig::from_toml_str(&config.resolved_toml().expect("render"))
+            .expect("round trip");
+        assert_eq!(again, config);
     }
 
     #[test]

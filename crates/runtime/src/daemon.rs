@@ -70,8 +70,7 @@ pub struct FlyOptions {
 /// Flies the config's mission; returns what the loop did.
 pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, FlyError> {
     let instance = &config.runtime.instance;
-    let sim = config.sim_mission()?;
-    let logic = MissionLogic::new(sim.scene.clone(), &sim.mission)?;
+    let logic = MissionLogic::new(config.mission_spec()?)?;
     if !options.real_time && (config.perception.enabled || config.slam.enabled) {
         return Err(FlyError::LockstepWithNodes);
     }
@@ -81,6 +80,7 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
         }
         Box::new(BebopBackend::connect(instance, &config.backend.bebop)?)
     } else {
+        let sim = config.sim_mission()?;
         let backend = SimBackend::new(
             instance,
             sim.scene,
@@ -98,7 +98,7 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
     // defaults when the config has none), so a replay does not depend on
     // defaults that may change.
     let resolved = DaemonConfig {
-        search: Some(sim.mission.search.clone()),
+        search: Some(logic.mission().spec().search.clone()),
         ..config.clone()
     };
     let recorder = match &options.record {

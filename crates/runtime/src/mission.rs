@@ -13,13 +13,14 @@
 //! both give the same loop outputs for the same scene and seed.
 
 use skyframe_control::{FlightState, Reason};
+use skyframe_mission::MissionSpec;
 use skyframe_mission::step::{MissionInputs, MissionStep};
 use skyframe_msgs::link::DroneLink;
 use skyframe_msgs::{
     CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick, topics,
 };
 use skyframe_recorder::view;
-use skyframe_sim::mission::{mission_spec, pose_message};
+use skyframe_sim::mission::pose_message;
 use skyframe_sim::{MissionConfig, Scene, SimDrone};
 
 pub use skyframe_mission::step::MissionOutputs;
@@ -157,10 +158,10 @@ pub struct MissionLogic {
 }
 
 impl MissionLogic {
-    /// The mission `config` over `scene`, with the spec `run_mission` builds.
-    pub fn new(scene: Scene, config: &MissionConfig) -> Result<Self, MissionError> {
+    /// The mission of `spec`.
+    pub fn new(spec: MissionSpec) -> Result<Self, MissionError> {
         Ok(Self {
-            step: MissionStep::new(mission_spec(&scene, config))?,
+            step: MissionStep::new(spec)?,
             view: MissionView::default(),
             state_changes_told: 0,
             last_tick_t_ns: 0,

@@ -12,10 +12,11 @@ use skyframe_msgs::{DroneCommandMsg, TelemetryMsg, Tick, TrackingState};
 
 use crate::SimDrone;
 use crate::dynamics::Dynamics;
-use crate::mission::{MissionConfig, mission_spec, pose_message};
+use crate::mission::{MissionConfig, mission_plan, pose_message};
 use crate::scene::{PoseSigma, Scene};
 use crate::truth::true_detections;
 use skyframe_mission::DynamicsParams;
+use skyframe_mission::MissionSpec;
 use skyframe_mission::PlannerKind;
 
 fn camera(x: f64, y: f64, z: f64, yaw_rad: f64) -> CameraPose {
@@ -34,7 +35,8 @@ fn camera(x: f64, y: f64, z: f64, yaw_rad: f64) -> CameraPose {
 fn a_tracking_pose_at_a_lost_pose_s_time_is_taken() {
     let scene = Scene::builtin("three-people").unwrap();
     let config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1);
-    let mut step = MissionStep::new(mission_spec(&scene, &config)).unwrap();
+    let mut step =
+        MissionStep::new(MissionSpec::from_plan(&mission_plan(&scene, &config))).unwrap();
     let mut pose = pose_message(
         &PoseEstimate {
             t_ns: 0,
@@ -70,7 +72,8 @@ fn an_uncertain_pose_pauses_the_search_for_a_flight_back_to_the_anchor() {
     let scene = Scene::builtin("three-people").unwrap();
     let config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1);
     let mut drone = SimDrone::new(scene.clone(), config.dynamics, config.seed).unwrap();
-    let mut step = MissionStep::new(mission_spec(&scene, &config)).unwrap();
+    let mut step =
+        MissionStep::new(MissionSpec::from_plan(&mission_plan(&scene, &config))).unwrap();
     let limit_m = step.controller().config().max_position_sigma_m;
     let min_z_m = scene.search_box.min_m[2];
     let mut held = MissionInputs::default();
@@ -248,4 +251,36 @@ fn a_single_unmerged_person_is_placed_within_ten_centimetres() {
     let error = (floor_m[0] - p.position_m[0]).hypot(floor_m[1] - p.position_m[1]);
     assert!(error < 0.1, "{floor_m:?} vs {:?}", p.position_m);
     assert!((radius_m - 0.5 * p.width_m).abs() < 0.05, "{radius_m}");
+}
+
+/// `ExpectedSubjects::FromDetections`, the default: the mission counts the
+/// people at the box's entry point, and the count is the scene's head count on
+/// the built-in scenes (three in a row; five, two of them close).
+#[test]
+fn the_people_are_counted_from_the_detections_on_the_way_in() {
+    for name in ["three-people", "five-people"] {
+        let scene = Scene::builtin(name).unwrap();
+        let config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1);
+        assert!(!config.oracle_head_count, "the default counts");
+        let report = crate::run_mission(&scene, &config).unwrap();
+        assert_eq!(report.expected_subjects, Some(scene.people.len()), "{name}");
+        assert_eq!(report.status, "ok", "{name}");
+    }
+}
+
+/// Nobody in front of the camera: no search on an empty room, the drone lands.
+#[test]
+fn with_nobody_to_count_the_mission_lands_without_a_search() {
+    let mut scene = Scene::builtin("three-people").unwrap();
+    scene.people.clear();
+    let config = MissionConfig {
+        render_photo: false,
+        ..MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1)
+    };
+    let report = crate::run_mission(&scene, &config).unwrap();
+    assert_eq!(report.status, "no people seen");
+    assert_eq!(report.expected_subjects, None);
+    assert!(report.photo.is_none() && report.observations.is_empty());
+    let landed = report.path.last().unwrap();
+    assert!(landed.position_m[2] < 0.05, "on the ground: {landed:?}");
 }

@@ -31,10 +31,8 @@ use crate::faults::FaultSchedule;
 use crate::scene::{PoseSigma, Scene};
 use crate::truth::{FenceWatch, PoseHonesty, true_dc};
 use skyframe_mission::observer::PoseEstimate;
-use skyframe_mission::step::{
-    ControlTuning, MissionInputs, MissionOutputs, MissionSpec, MissionStep, StateChange, StepError,
-    control_config,
-};
+use skyframe_mission::spec::{ControlTuning, ExpectedSubjects, MissionPlan, MissionSpec};
+use skyframe_mission::step::{MissionInputs, MissionOutputs, MissionStep, StateChange, StepError};
 use skyframe_mission::{DynamicsParams, PlannerKind};
 
 /// Why a mission could not run at all.
@@ -71,8 +69,12 @@ pub struct MissionConfig {
     /// commands (the simulator's link is immediate; the Bebop's is not).
     pub link_timing: LinkTiming,
     /// How the controller is tuned: for a pose within the tick, or for a
-    /// late one (`step::ControlTuning`).
+    /// late one (`spec::ControlTuning`).
     pub tuning: ControlTuning,
+    /// Tell the mission the scene's true head count as the people its photo
+    /// should show (an oracle for benchmarks); by default it counts them from
+    /// its detections, as on a real flight.
+    pub oracle_head_count: bool,
 }
 
 /// The link between the drone and the mission step, in ticks: a pose taken
@@ -170,32 +172,26 @@ pub fn pose_message(pose: &PoseEstimate, sigma: PoseSigma) -> Pose {
     }
 }
 
-/// What a mission knows before take-off, from the scene: its box, take-off
-/// spot, reference, expected subject count, the camera and the airframe.
-pub fn mission_spec(scene: &Scene, config: &MissionConfig) -> MissionSpec {
+/// What a simulated flight is told before take-off: the scene's box,
+/// take-off spot and reference, and the config's planner, seed, budgets,
+/// airframe and tuning. The people the photo should show are counted from the
+/// detections, unless the config hands the mission the scene's true head count.
+pub fn mission_plan(scene: &Scene, config: &MissionConfig) -> MissionPlan {
     let mut search = config.search.clone();
     search.search_box = scene.search_box;
-    let intrinsics = crate::camera::Intrinsics::BEBOP2;
-    MissionSpec {
+    MissionPlan {
         planner: config.planner,
-        // A planner seed independent of the sensor seed.
-        planner_seed: config
-            .seed
-            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            .wrapping_add(1),
+        seed: config.seed,
+        search,
         takeoff_m: scene.takeoff.position_m,
         reference: scene.reference.clone(),
-        expected_subjects: scene.expected_subjects,
-        control: control_config(
-            &search,
-            scene.takeoff.position_m,
-            &config.dynamics,
-            &intrinsics,
-            config.tuning,
-        ),
-        search,
-        intrinsics,
+        expected_subjects: if config.oracle_head_count {
+            ExpectedSubjects::Count(scene.expected_subjects)
+        } else {
+            ExpectedSubjects::FromDetections
+        },
         airframe: config.dynamics,
+        tuning: config.tuning,
         max_mission_s: config.max_mission_s,
     }
 }
@@ -216,6 +212,7 @@ impl MissionConfig {
             frame_every_ticks: 0,
             link_timing: LinkTiming::FRESH,
             tuning: ControlTuning::Fresh,
+            oracle_head_count: false,
         }
     }
 }
@@ -271,6 +268,10 @@ pub struct MissionReport {
     /// The same after the drone had been inside the fence (before that it
     /// climbs in from a take-off spot outside, on the firmware's take-off).
     pub max_geofence_excursion_once_inside_m: f64,
+    /// How many people the photo was to show (counted from the detections,
+    /// or the scene's head count when the config hands it over); `None` when
+    /// the mission never counted them.
+    pub expected_subjects: Option<usize>,
     /// Closest horizontal distance from the true position to a true person's
     /// cylinder surface, m, over every tick.
     pub min_subject_distance_m: f64,
@@ -308,7 +309,7 @@ pub fn run_mission_with(
 ) -> Result<MissionReport, MissionError> {
     let mut drone = SimDrone::new(scene.clone(), config.dynamics, config.seed)?;
     let intrinsics = *drone.intrinsics();
-    let mut step = MissionStep::new(mission_spec(scene, config))?;
+    let mut step = MissionStep::new(MissionSpec::from_plan(&mission_plan(scene, config)))?;
     let faults = config.faults.schedule(config.seed);
     let fence = step.controller().geofence();
     let mut fence_watch = FenceWatch::new(fence.min_m, fence.max_m);
@@ -528,6 +529,7 @@ pub fn run_mission_with(
         faults,
         max_geofence_excursion_m: fence_watch.worst_m(),
         max_geofence_excursion_once_inside_m: fence_watch.worst_once_inside_m(),
+        expected_subjects: step.expected_subjects(),
         pose_honesty,
         min_subject_distance_m,
         keep_out_m,

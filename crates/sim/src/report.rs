@@ -61,6 +61,10 @@ pub struct Summary {
     /// state off the ground, and once the drone had been inside (see `MissionReport`).
     pub max_geofence_excursion_m: f64,
     pub max_geofence_excursion_once_inside_m: f64,
+    /// How many people the photo was to show, as the mission counted them, beside
+    /// the scene's true head count.
+    pub expected_subjects: Option<usize>,
+    pub true_head_count: usize,
     /// The poses the loop took, and the fraction of them outside their 3σ
     /// ellipse against the truth (`truth::PoseHonesty`).
     pub pose_samples: u64,
@@ -139,6 +143,8 @@ impl Summary {
             path_length_m: report.path_length_m,
             max_geofence_excursion_m: report.max_geofence_excursion_m,
             max_geofence_excursion_once_inside_m: report.max_geofence_excursion_once_inside_m,
+            expected_subjects: report.expected_subjects,
+            true_head_count: scene.people.len(),
             pose_samples: report.pose_honesty.samples,
             pose_beyond_3sigma_fraction: report.pose_honesty.beyond_3sigma_fraction(),
             min_subject_distance_m: report.min_subject_distance_m,
