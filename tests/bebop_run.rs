@@ -48,7 +48,7 @@ use skyframe_sim::truth::FenceWatch;
 use skyframe_sim::{Scene, SimDrone, SimError};
 
 mod common;
-use common::{marker_config, marker_map_tracker};
+use common::marker_map_tracker;
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -245,19 +245,38 @@ struct Flight {
     exit_code: Option<i32>,
 }
 
-/// The daemon's `[[slam.extra_markers]]` for the scene's extra markers: the
-/// slam node knows the scene's whole marker map, as a real flight's would.
-fn extra_markers_toml(markers: &[skyframe_sim::scene::Marker]) -> String {
-    markers
-        .iter()
-        .map(|m| {
-            format!(
-                "[[slam.extra_markers]]\nid = {}\nsize_m = {}\nposition_m = [{}, {}, {}]\n\
-                 yaw_deg = {}\ntilt_deg = {}\n",
-                m.id, m.size_m, m.position_m[0], m.position_m[1], m.height_m, m.yaw_deg, m.tilt_deg
-            )
-        })
-        .collect()
+/// slam-lite's config for one of a sim scene's markers (floor or board).
+pub fn marker_config(m: &skyframe_sim::scene::Marker) -> skyframe_slam_lite::MarkerConfig {
+    use skyframe_slam_lite::nalgebra::{
+        Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3,
+    };
+    let (axes, centre) = m.world_from_marker();
+    let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+        Vector3::from(axes[0]),
+        Vector3::from(axes[1]),
+        Vector3::from(axes[2]),
+    ]));
+    skyframe_slam_lite::MarkerConfig {
+        id: m.id as i32,
+        size_m: m.size_m,
+        world_from_marker: Isometry3::from_parts(
+            Translation3::new(centre[0], centre[1], centre[2]),
+            UnitQuaternion::from_rotation_matrix(&rotation),
+        ),
+        ..skyframe_slam_lite::MarkerConfig::default()
+    }
+}
+
+/// `overrides` written over `base`, table by table.
+fn merge(base: &mut toml::Table, overrides: toml::Table) {
+    for (key, value) in overrides {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(inner)), toml::Value::Table(more)) => merge(inner, more),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
 }
 
 /// Fly `skyframe run` against an emulator with `faults`; with `record`, the
@@ -278,21 +297,11 @@ fn fly(name: &str, faults: Faults, record: bool) -> Flight {
 
 /// [`fly`] with the drone's video on or off (`video`), whatever the run's
 /// exit.
-/// The built-in three-people scene's reference preset.
-const SCENE_REFERENCE: &str = "thirds-row-3";
-
 fn fly_with(name: &str, faults: Faults, record: bool, video: bool) -> Flight {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
     let box_ = scene.search_box;
-    let marker = scene.marker;
-    let extra_markers = scene.extra_markers.clone();
-    let takeoff_m = scene.takeoff.position_m;
-    assert_eq!(
-        scene.reference,
-        skyframe_composition::Reference::preset(SCENE_REFERENCE).unwrap(),
-        "the mission file names the scene's reference"
-    );
+    let scene_for_config = scene.clone();
     let truth = Arc::new(Mutex::new(Truth::new(FenceWatch::new(
         box_.min_m.map(|v| v - FENCE_MARGIN_M),
         box_.max_m.map(|v| v + FENCE_MARGIN_M),
@@ -331,79 +340,36 @@ fn fly_with(name: &str, faults: Faults, record: bool, video: bool) -> Flight {
     let config = dir.path().join("bebop.toml");
     // The search is bounded at 30 s (the paper's 120 s would make each
     // flight minutes long); the scene's own stop_probability is kept.
-    let text = format!(
+    // The room as `skyframe emulate --write-config` writes it for a real
+    // flight (the shipped generator), plus what a test run needs: its own
+    // bus instance and free ports, and a search bounded at 30 s (the
+    // paper's 120 s would make each flight minutes long).
+    let mut table = skyframe_runtime::emulated::emulated_flight_table(
+        &scene_for_config,
+        "127.0.0.1",
+        emu.discovery_port(),
+    )
+    .unwrap();
+    let test_keys: toml::Table = format!(
         r#"
 [runtime]
 instance = "bebop-{name}-{pid}"
 stop_grace_s = 20.0
-# The room as a user writes it: the take-off spot, the reference, the box
-# and the marker map; the people are counted from the detections.
 [mission]
-takeoff_m = [{takeoff_x}, {takeoff_y}]
-reference = "{reference}"
 max_mission_s = 90.0
-[backend]
-kind = "bebop"
 [backend.bebop]
-address = "127.0.0.1"
-discovery_port = {port}
 d2c_port = 0
 bind_address = "127.0.0.1"
 video_port = 0
-# The emulator's shortest capture-to-send on two loaded cores (41-67 ms
-# measured): the slam pose matched the truth best 50 ms before its stamp
-# without it (docs/bebop.md, Capture time).
-video_min_latency_ms = 50
 [search]
 timeout_s = 30.0
-[search.search_box]
-min_m = {box_min:?}
-max_m = {box_max:?}
-[search.skyframe]
-stop_probability = 0.05
-[perception]
-enabled = true
-detector = "cascade"
-path = "/usr/share/opencv4/haarcascades/haarcascade_fullbody.xml"
-# The people are over 200 px tall from the box: smaller windows and fine
-# scale steps only cost time, which slam-lite needs (see the module doc).
-scale_factor = 1.25
-min_width_px = 40
-min_height_px = 120
-[slam]
-enabled = true
-marker_id = {id}
-marker_size_m = {size}
-marker_position_m = [{x}, {y}, {z}]
-marker_yaw_deg = {yaw}
-marker_tilt_deg = {tilt}
-{extra_markers}
-[slam.tracker]
-# The scene's wall marker is 7 m from the take-off spot.
-marker_max_distance_m = 8.0
-# VO weighted ~17× less than the default: on two shared cores slam-lite
-# gets 5–10 frames a second and live VO drifts far beyond its modelled
-# 3 % per metre; at 0.15 the pose was up to 2.3 m off at a sigma of 0.33 m
-# (docs/bebop.md). At 0.5 the telemetry's dead reckoning leads between
-# marker fixes and the sigma stayed honest.
-vo_position_sigma_m = 0.5
 "#,
         pid = std::process::id(),
-        port = emu.discovery_port(),
-        id = marker.id,
-        size = marker.size_m,
-        x = marker.position_m[0],
-        y = marker.position_m[1],
-        z = marker.height_m,
-        yaw = marker.yaw_deg,
-        tilt = marker.tilt_deg,
-        extra_markers = extra_markers_toml(&extra_markers),
-        takeoff_x = takeoff_m[0],
-        takeoff_y = takeoff_m[1],
-        reference = SCENE_REFERENCE,
-        box_min = box_.min_m,
-        box_max = box_.max_m,
-    );
+    )
+    .parse()
+    .unwrap();
+    merge(&mut table, test_keys);
+    let text = table.to_string();
     std::fs::File::create(&config)
         .and_then(|mut f| f.write_all(text.as_bytes()))
         .unwrap();

@@ -1,8 +1,8 @@
 //! `skyframe emulate [--bind 127.0.0.1] [--scene NAME] [--loss-pct P]
 //! [--delay-ms D] [--duplicate-pct P] [--reorder-pct P] [--cut-at-s T]
 //! [--cut-for-s D] [--seed N] [--no-video] [--video-frame-interval-ms MS]
-//! [--idr-interval-frames N] [--exact-telemetry] [--duration-s S]`: a Bebop 2
-//! emulator.
+//! [--idr-interval-frames N] [--exact-telemetry] [--duration-s S]
+//! [--write-config FILE]`: a Bebop 2 emulator, and the config that flies it.
 //!
 //! Serves the drone side of the real protocol (TCP 44444 handshake, UDP
 //! 54321, RTP H.264 video to the controller's stream port) for the
@@ -23,6 +23,7 @@ use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions};
 use skyframe_bebop::faults::Faults;
 use skyframe_bebop::handshake::{DEFAULT_C2D_PORT, DISCOVERY_PORT};
 use skyframe_mission::DynamicsParams;
+use skyframe_runtime::emulated::emulated_flight_table;
 use skyframe_sim::telemetry::TelemetryErrors;
 use skyframe_sim::{Scene, SimDrone};
 
@@ -81,6 +82,11 @@ pub struct EmulateArgs {
     /// Stop after this many seconds (default: run until killed).
     #[arg(long)]
     duration_s: Option<f64>,
+    /// Write the `skyframe run --config` file that flies this emulator as a real drone:
+    /// the scene's room (take-off spot, reference, box, marker map), this address and
+    /// port, the perception and slam-lite nodes on the video.
+    #[arg(long, value_name = "FILE")]
+    write_config: Option<std::path::PathBuf>,
 }
 
 /// The drone's settings from the flags, checked (an error names the flag).
@@ -119,6 +125,7 @@ fn world_scene(args: &EmulateArgs) -> Result<Scene> {
 
 pub fn run(args: EmulateArgs) -> Result<()> {
     let scene = world_scene(&args)?;
+    let scene_for_config = scene.clone();
     let mut world = SimDrone::new(scene, DynamicsParams::default(), args.seed)
         .context("cannot build the simulated drone")?;
     // Frames are rendered on the video thread: rendering on the radio
@@ -155,6 +162,30 @@ pub fn run(args: EmulateArgs) -> Result<()> {
         emulator.c2d_port(),
         if args.no_video { "off" } else { "on request" }
     );
+    if let Some(path) = &args.write_config {
+        // A client on this machine reaches a wildcard bind on loopback.
+        let address = if args.bind.is_unspecified() {
+            "127.0.0.1".to_string()
+        } else {
+            args.bind.to_string()
+        };
+        let table = emulated_flight_table(&scene_for_config, &address, emulator.discovery_port())
+            .with_context(|| format!("--write-config {}", path.display()))?;
+        let text = format!(
+            "# `skyframe run --config {}` flies the emulator of `skyframe emulate --scene {}`\n\
+             # on {address}:{} as a real Bebop 2: the room as a user would write it for a real\n\
+             # flight (docs/runtime.md, \"The mission file\"); every other key takes its default.\n\n{table}",
+            path.display(),
+            args.scene,
+            emulator.discovery_port(),
+        );
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!(
+            "wrote {}: fly it with `skyframe run --config {}`",
+            path.display(),
+            path.display()
+        );
+    }
     let start = Instant::now();
     while emulator.running() && duration.is_none_or(|d| start.elapsed() < d) {
         std::thread::sleep(Duration::from_secs(1));

@@ -25,6 +25,7 @@ pub mod bus;
 pub mod clock;
 pub mod config;
 pub mod daemon;
+pub mod emulated;
 pub mod logic;
 pub mod mission;
 pub mod node;
