@@ -12,12 +12,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use skyframe_msgs::LoopInputs;
 use skyframe_msgs::{Pose, topics};
 use skyframe_recorder::RecordingReader;
 use skyframe_runtime::bus::Bus;
 use skyframe_runtime::config::DaemonConfig;
 use skyframe_runtime::daemon::{FlyOptions, fly};
-use skyframe_runtime::logic::{LoopInputs, LoopLogic};
+use skyframe_runtime::logic::LoopLogic;
 use skyframe_runtime::mission::MissionLogic;
 use skyframe_runtime::replay::ReplaySource;
 

@@ -7,12 +7,13 @@
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use skyframe_msgs::LoopInputs;
 use skyframe_msgs::{DroneCommandMsg, MissionPhase, Pose, Tick, topics};
 use skyframe_recorder::{RecordingReader, channels};
 use skyframe_runtime::bus::Bus;
 use skyframe_runtime::config::DaemonConfig;
 use skyframe_runtime::daemon::{FlyOptions, fly};
-use skyframe_runtime::logic::{LoopInputs, LoopLogic};
+use skyframe_runtime::logic::LoopLogic;
 use skyframe_runtime::mission::{MissionLogic, MissionOutputs};
 use skyframe_runtime::replay::ReplaySource;
 

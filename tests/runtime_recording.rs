@@ -298,8 +298,7 @@ fn a_killed_daemon_leaves_a_readable_file() {
     for message in RecordingReader::open(&recording).expect("open") {
         match message {
             Ok(message) if &*message.channel.topic == channels::LOOP_INPUTS => {
-                let inputs: skyframe_runtime::logic::LoopInputs =
-                    message.decode_exact().expect("inputs");
+                let inputs: skyframe_msgs::LoopInputs = message.decode_exact().expect("inputs");
                 ticks.push(inputs.tick.index);
             }
             Ok(_) => {}

@@ -349,8 +349,8 @@ fn geofence(scene: &Scene) -> skyframe_control::Aabb {
 
 #[test]
 fn a_mission_with_random_faults_keeps_its_limits_and_its_recording_agrees() {
+    use skyframe_msgs::LoopInputs;
     use skyframe_recorder::{RecordingReader, channels};
-    use skyframe_runtime::logic::LoopInputs;
     use skyframe_runtime::mission::MissionOutputs;
     use skyframe_sim::truth::FenceWatch;
 

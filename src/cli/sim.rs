@@ -14,7 +14,7 @@ use skyframe_msgs::CameraFrameHeader;
 use skyframe_recorder::view::LogLevel;
 use skyframe_runtime::bus::Bus;
 use skyframe_runtime::config::{BackendSection, DaemonConfig, MissionSection, RuntimeSection};
-use skyframe_runtime::mission::{MissionOutputs, MissionView, loop_inputs};
+use skyframe_runtime::mission::{MissionOutputs, MissionView};
 use skyframe_runtime::record::{FlightRecorder, RecordSettings};
 use skyframe_sim::camera::Intrinsics;
 use skyframe_sim::faults::FaultSchedule;
@@ -214,11 +214,7 @@ fn fly_recorded(
             last_phase = Some(phase);
         }
         let tick_view = view.view(record.step, tick, record.outputs);
-        recorder.tick(
-            loop_inputs(record.inputs),
-            record.outputs.clone(),
-            tick_view,
-        )?;
+        recorder.tick(*record.inputs, record.outputs.clone(), tick_view)?;
         Ok(())
     };
     let report = run_mission_with(scene, config, &mut |record| match record_tick(record) {

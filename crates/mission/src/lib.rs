@@ -29,4 +29,4 @@ pub use skyframe_viewpoint::camera;
 pub use airframe::DynamicsParams;
 pub use planner::PlannerKind;
 pub use spec::{ExpectedSubjects, MissionPlan, MissionSpec};
-pub use step::{MissionInputs, MissionOutputs, MissionStep};
+pub use step::{MissionOutputs, MissionStep};

@@ -8,7 +8,7 @@
 //! flight knows before take-off (search box, take-off/home point, reference
 //! composition and scorer settings, camera intrinsics, the airframe model,
 //! the control config, planner and its seed) — and each tick
-//! [`MissionStep::step`] maps exactly what the loop sees ([`MissionInputs`]:
+//! [`MissionStep::step`] maps exactly what the loop sees ([`LoopInputs`]:
 //! the newest telemetry, pose and detections, each held across ticks with its
 //! own `t_ns`, and the stop request) to the tick's [`MissionOutputs`] (the
 //! drone commands and diagnostics). A sample is used once, on the first tick it
@@ -61,7 +61,7 @@ use skyframe_control::{
 };
 use skyframe_msgs::link::{DroneCommand, PilotCommand, Telemetry};
 use skyframe_msgs::{
-    Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick, TrackingState,
+    Detections, DroneCommandMsg, LoopInputs, MissionPhase, Pose, TelemetryMsg, Tick, TrackingState,
 };
 use skyframe_viewpoint::{
     CompositionContext, FrameView, Observation, ObservationRecord, Outcome, ViewpointError,
@@ -123,16 +123,6 @@ fn brain(
 /// An observation starts only once the newest frame's horizontal framing
 /// error is within this, px (≈ 1° of yaw).
 pub const OBSERVE_FRAMING_PX: f64 = 10.0;
-
-/// Exactly what one tick of the loop sees.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct MissionInputs {
-    pub tick: Tick,
-    pub detections: Option<Detections>,
-    pub pose: Option<Pose>,
-    pub telemetry: Option<TelemetryMsg>,
-    pub stop_requested: bool,
-}
 
 /// One tick's exact outputs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -502,7 +492,7 @@ impl MissionStep {
     }
 
     /// Folds in this tick's new samples; returns the new detections, if any.
-    fn read_inputs(&mut self, inputs: &MissionInputs) -> Result<Option<Detections>, StepError> {
+    fn read_inputs(&mut self, inputs: &LoopInputs) -> Result<Option<Detections>, StepError> {
         let dt_s = if inputs.tick.index == 0 {
             0.0
         } else {
@@ -571,7 +561,7 @@ impl MissionStep {
     }
 
     /// One tick (see the module contract).
-    pub fn step(&mut self, inputs: &MissionInputs) -> Result<MissionOutputs, StepError> {
+    pub fn step(&mut self, inputs: &LoopInputs) -> Result<MissionOutputs, StepError> {
         let tick = inputs.tick;
         let t_s = tick.t_s();
         let new_detections = self.read_inputs(inputs)?;

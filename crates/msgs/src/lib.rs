@@ -598,6 +598,20 @@ impl CameraFrameHeader {
     }
 }
 
+/// Exactly what one tick of the loop read: the newest sample of every input
+/// topic (held across ticks; its own `t_ns` tells its age) and whether a stop
+/// (SIGTERM) was requested before the tick. The mission's step takes it as it
+/// is, and the recorder stores it as the tick's exact inputs.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct LoopInputs {
+    pub tick: Tick,
+    pub detections: Option<Detections>,
+    pub pose: Option<Pose>,
+    pub telemetry: Option<TelemetryMsg>,
+    pub stop_requested: bool,
+}
+
 /// Topic names, in one place. A service's full name is namespaced per daemon
 /// instance ([`topics::service_name`]) so two daemons, or two tests, on one
 /// machine never cross-talk.

@@ -8,20 +8,8 @@
 use std::fmt::Debug;
 
 use serde::{Serialize, de::DeserializeOwned};
-use skyframe_msgs::{Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick};
+use skyframe_msgs::{DroneCommandMsg, LoopInputs, MissionPhase};
 use skyframe_recorder::view::{Gaussian2, MapCell, Observation};
-
-/// Exactly what one tick of the loop read: the newest sample of every input
-/// topic (held across ticks; its own `t_ns` tells its age) and whether a stop
-/// (SIGTERM) was requested before the tick.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, serde::Deserialize)]
-pub struct LoopInputs {
-    pub tick: Tick,
-    pub detections: Option<Detections>,
-    pub pose: Option<Pose>,
-    pub telemetry: Option<TelemetryMsg>,
-    pub stop_requested: bool,
-}
 
 /// What every logic's outputs must expose to the runtime.
 pub trait LoopOutput {

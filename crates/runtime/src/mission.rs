@@ -2,9 +2,8 @@
 //!
 //! Contract: [`MissionLogic`] is a thin adapter: the mission itself is
 //! `skyframe_mission::step::MissionStep`, the same per-tick state machine the
-//! lockstep `skyframe sim` drives, built from the same `MissionSpec`; this
-//! module only turns a [`LoopInputs`] snapshot into its `MissionInputs` (a
-//! field-for-field copy) and adds the recording's [`TickView`]
+//! lockstep `skyframe sim` drives, built from the same `MissionSpec`, on the
+//! same [`LoopInputs`] snapshot; this module only adds the recording's [`TickView`]
 //! ([`MissionView`], shared with `skyframe sim --out`). [`SimBackend`] is the
 //! `SimDrone` behind the bus: each tick it applies the commands the loop
 //! published on the previous tick, advances the world to the tick and
@@ -14,7 +13,7 @@
 
 use skyframe_control::{FlightState, Reason};
 use skyframe_mission::MissionSpec;
-use skyframe_mission::step::{MissionInputs, MissionStep};
+use skyframe_mission::step::MissionStep;
 use skyframe_msgs::link::DroneLink;
 use skyframe_msgs::{
     CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick, topics,
@@ -27,8 +26,9 @@ pub use skyframe_mission::step::MissionOutputs;
 pub use skyframe_mission::step::StepError as MissionError;
 
 use crate::bus::{Bus, BusError, FramePublisher, TopicPublisher};
-use crate::logic::{FlightOutcome, LoopInputs, LoopLogic, LoopOutput, SceneView, TickView};
+use crate::logic::{FlightOutcome, LoopLogic, LoopOutput, SceneView, TickView};
 use crate::node::{Node, NodeError};
+use skyframe_msgs::LoopInputs;
 
 impl LoopOutput for MissionOutputs {
     fn commands(&self) -> &[DroneCommandMsg] {
@@ -41,28 +41,6 @@ impl LoopOutput for MissionOutputs {
 
     fn finished(&self) -> bool {
         self.finished
-    }
-}
-
-/// The mission step's view of a loop snapshot (the same fields).
-pub fn mission_inputs(inputs: &LoopInputs) -> MissionInputs {
-    MissionInputs {
-        tick: inputs.tick,
-        detections: inputs.detections,
-        pose: inputs.pose,
-        telemetry: inputs.telemetry,
-        stop_requested: inputs.stop_requested,
-    }
-}
-
-/// The loop snapshot of a mission step's inputs (the same fields).
-pub fn loop_inputs(inputs: &MissionInputs) -> LoopInputs {
-    LoopInputs {
-        tick: inputs.tick,
-        detections: inputs.detections,
-        pose: inputs.pose,
-        telemetry: inputs.telemetry,
-        stop_requested: inputs.stop_requested,
     }
 }
 
@@ -183,7 +161,7 @@ impl LoopLogic for MissionLogic {
     fn step(&mut self, inputs: &LoopInputs) -> Result<MissionOutputs, MissionError> {
         self.last_tick_t_ns = inputs.tick.t_ns;
         self.last_pose = inputs.pose;
-        self.step.step(&mission_inputs(inputs))
+        self.step.step(inputs)
     }
 
     fn view(&mut self, inputs: &LoopInputs, outputs: &MissionOutputs) -> TickView {

@@ -23,7 +23,8 @@ use skyframe_recorder::view::{Frames, LogLevel, Overlay, Rigid, SearchScene};
 use skyframe_recorder::{NodeKind, Recorder, RecorderOptions, WriteError};
 
 use crate::bus::{Bus, BusError, Latest};
-use crate::logic::{LoopInputs, TickView};
+use crate::logic::TickView;
+use skyframe_msgs::LoopInputs;
 
 /// Ticks queued for the recorder thread before the loop waits for it.
 const QUEUE_TICKS: usize = 256;

@@ -14,7 +14,8 @@ use serde::Serialize;
 use skyframe_recorder::reader::{DecodeError, RecordedMessage};
 use skyframe_recorder::{LOOP_FORMAT_VERSION, ReadError, RecordingReader, channels, metadata};
 
-use crate::logic::{LoopInputs, LoopLogic};
+use crate::logic::LoopLogic;
+use skyframe_msgs::LoopInputs;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {

@@ -22,10 +22,11 @@ use skyframe_msgs::{DroneCommandMsg, LoopStatus, MissionPhase, Tick, topics};
 
 use crate::bus::{Bus, BusError, Latest, TopicPublisher};
 use crate::clock::Clock;
-use crate::logic::{FlightOutcome, LoopInputs, LoopLogic, LoopOutput};
+use crate::logic::{FlightOutcome, LoopLogic, LoopOutput};
 use crate::node::{Node, NodeError};
 use crate::notify::Systemd;
 use crate::record::{FlightRecorder, RecordError};
+use skyframe_msgs::LoopInputs;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {

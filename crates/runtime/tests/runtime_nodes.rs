@@ -21,6 +21,7 @@ use opencv::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use skyframe_msgs::LoopInputs;
 use skyframe_msgs::{
     CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, NodeStatus, Pose, TelemetryMsg,
     Tick, TrackingState, topics,
@@ -30,7 +31,7 @@ use skyframe_perception::{
 };
 use skyframe_runtime::bus::{Bus, FramePublisher, Latest};
 use skyframe_runtime::clock::SimClock;
-use skyframe_runtime::logic::{LoopInputs, LoopLogic, LoopOutput};
+use skyframe_runtime::logic::{LoopLogic, LoopOutput};
 use skyframe_runtime::node::{Node, NodeError};
 use skyframe_runtime::nodes::{NodeThread, PerceptionNode, SlamNode};
 use skyframe_runtime::notify::Systemd;

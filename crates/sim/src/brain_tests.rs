@@ -5,8 +5,9 @@
 
 use skyframe_mission::camera::{CameraPose, Intrinsics};
 use skyframe_mission::observer::{Observer, PoseEstimate};
-use skyframe_mission::step::{MissionInputs, MissionStep};
+use skyframe_mission::step::MissionStep;
 use skyframe_mission::subjects::{CONFIRM_HITS, SubjectTracker, foot_estimate};
+use skyframe_msgs::LoopInputs;
 use skyframe_msgs::link::{DroneLink, FlyingState, PilotCommand};
 use skyframe_msgs::{DroneCommandMsg, TelemetryMsg, Tick, TrackingState};
 
@@ -46,10 +47,10 @@ fn a_tracking_pose_at_a_lost_pose_s_time_is_taken() {
         PoseSigma::EXACT,
     );
     pose.tracking_state = TrackingState::Lost as u8;
-    let mut inputs = MissionInputs {
+    let mut inputs = LoopInputs {
         tick: Tick::at_index(0),
         pose: Some(pose),
-        ..MissionInputs::default()
+        ..LoopInputs::default()
     };
     let out = step.step(&inputs).unwrap();
     assert_eq!(
@@ -76,7 +77,7 @@ fn an_uncertain_pose_pauses_the_search_for_a_flight_back_to_the_anchor() {
         MissionStep::new(MissionSpec::from_plan(&mission_plan(&scene, &config))).unwrap();
     let limit_m = step.controller().config().max_position_sigma_m;
     let min_z_m = scene.search_box.min_m[2];
-    let mut held = MissionInputs::default();
+    let mut held = LoopInputs::default();
     let mut previous: Vec<DroneCommandMsg> = Vec::new();
     let mut sigma_m = 0.0_f64;
     let mut pause: Option<(u64, u32, [f64; 3])> = None;

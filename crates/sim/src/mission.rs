@@ -32,8 +32,9 @@ use crate::scene::{PoseSigma, Scene};
 use crate::truth::{FenceWatch, PoseHonesty, true_dc};
 use skyframe_mission::observer::PoseEstimate;
 use skyframe_mission::spec::{ControlTuning, ExpectedSubjects, MissionPlan, MissionSpec};
-use skyframe_mission::step::{MissionInputs, MissionOutputs, MissionStep, StateChange, StepError};
+use skyframe_mission::step::{MissionOutputs, MissionStep, StateChange, StepError};
 use skyframe_mission::{DynamicsParams, PlannerKind};
+use skyframe_msgs::LoopInputs;
 
 /// Why a mission could not run at all.
 #[derive(Debug, thiserror::Error)]
@@ -286,7 +287,7 @@ pub struct MissionReport {
 
 /// One tick of a lockstep mission, for the tick callback.
 pub struct TickRecord<'a> {
-    pub inputs: &'a MissionInputs,
+    pub inputs: &'a LoopInputs,
     pub outputs: &'a MissionOutputs,
     pub step: &'a MissionStep,
     /// The true state after the tick's world advance.
@@ -325,7 +326,7 @@ pub fn run_mission_with(
     let mut last_pcmd_ns: u64 = 0;
     let mut firmware_hover = false;
     let mut min_subject_distance_m = f64::INFINITY;
-    let mut held = MissionInputs::default();
+    let mut held = LoopInputs::default();
     let mut previous: Vec<DroneCommandMsg> = Vec::new();
     let mut photo_frame: Option<CameraFrame> = None;
     let mut final_pose: Option<([f64; 3], f64)> = None;
