@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use skyframe_bebop::driver::{Bebop2, Bebop2Config};
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions};
-use skyframe_bebop::faults::Faults;
+use skyframe_bebop::faults::LinkFaults;
 use skyframe_bebop::session::LinkState;
 use skyframe_mission::DynamicsParams;
 use skyframe_msgs::Tick;
@@ -21,7 +21,7 @@ use skyframe_sim::{Scene, SimDrone};
 
 const LOOPBACK: [u8; 4] = [127, 0, 0, 1];
 
-fn emulator(faults: Faults, dynamics: DynamicsParams) -> Emulator {
+fn emulator(faults: LinkFaults, dynamics: DynamicsParams) -> Emulator {
     let world = SimDrone::new(Scene::builtin("three-people").unwrap(), dynamics, 5).unwrap();
     Emulator::start(
         world,
@@ -148,7 +148,7 @@ fn take_off_fly_land(p: &mut Pilot) -> f32 {
 
 #[test]
 fn driver_takes_off_flies_and_lands_on_the_emulator() {
-    let emu = emulator(Faults::default(), DynamicsParams::default());
+    let emu = emulator(LinkFaults::default(), DynamicsParams::default());
     let link = Bebop2::connect(&driver_config(&emu)).unwrap();
     let mut p = Pilot::new(link);
     let fastest = take_off_fly_land(&mut p);
@@ -166,13 +166,13 @@ fn driver_takes_off_flies_and_lands_on_the_emulator() {
 
 #[test]
 fn the_flight_survives_twenty_percent_packet_loss() {
-    let faults = Faults {
+    let faults = LinkFaults {
         loss_pct: 20.0,
         duplicate_pct: 5.0,
         reorder_pct: 5.0,
         reorder_extra_ms: 30,
         delay_ms: 5,
-        ..Faults::default()
+        ..LinkFaults::default()
     };
     let emu = emulator(faults, DynamicsParams::default());
     let link = Bebop2::connect(&driver_config(&emu)).unwrap();
@@ -234,10 +234,10 @@ fn the_flight_survives_twenty_percent_packet_loss() {
 #[test]
 fn a_link_cut_makes_the_drone_hover_and_the_flight_ends_with_a_landing() {
     let cut_at_s = 8.0;
-    let faults = Faults {
+    let faults = LinkFaults {
         cut_at_s: Some(cut_at_s),
         cut_for_s: Some(2.0),
-        ..Faults::default()
+        ..LinkFaults::default()
     };
     let emu = emulator(faults, DynamicsParams::default());
     let link = Bebop2::connect(&driver_config(&emu)).unwrap();
@@ -293,10 +293,10 @@ fn a_permanent_cut_ends_with_the_drone_landing_itself() {
         battery_drain_pct_per_s: 8.0,
         ..DynamicsParams::default()
     };
-    let faults = Faults {
+    let faults = LinkFaults {
         cut_at_s: Some(5.0),
         cut_for_s: None,
-        ..Faults::default()
+        ..LinkFaults::default()
     };
     let emu = emulator(faults, dynamics);
     let link = Bebop2::connect(&Bebop2Config {
@@ -333,7 +333,7 @@ fn a_critical_battery_makes_the_driver_land_and_refuse_take_off() {
         battery_drain_pct_per_s: 12.0,
         ..DynamicsParams::default()
     };
-    let emu = emulator(Faults::default(), dynamics);
+    let emu = emulator(LinkFaults::default(), dynamics);
     let link = Bebop2::connect(&driver_config(&emu)).unwrap();
     let mut p = Pilot::new(link);
     p.until("start-up", 20, &[HOVER], |p| p.link.startup_complete());
@@ -361,7 +361,7 @@ fn a_critical_battery_makes_the_driver_land_and_refuse_take_off() {
 
 #[test]
 fn emergency_is_sent_only_when_asked_and_cuts_the_motors() {
-    let emu = emulator(Faults::default(), DynamicsParams::default());
+    let emu = emulator(LinkFaults::default(), DynamicsParams::default());
     let link = Bebop2::connect(&driver_config(&emu)).unwrap();
     let mut p = Pilot::new(link);
     p.until("start-up", 20, &[HOVER], |p| p.link.startup_complete());

@@ -39,7 +39,7 @@ use std::time::{Duration, Instant};
 
 use skyframe_bebop::emulator::DroneConfig;
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions, EmulatorStatus};
-use skyframe_bebop::faults::Faults;
+use skyframe_bebop::faults::LinkFaults;
 use skyframe_mission::DynamicsParams;
 use skyframe_msgs::link::{DroneCommand, DroneLink, FlyingState, LinkInputs};
 use skyframe_msgs::{LoopStatus, Pose, Tick, TrackingState, topics};
@@ -282,7 +282,7 @@ fn merge(base: &mut toml::Table, overrides: toml::Table) {
 /// Fly `skyframe run` against an emulator with `faults`; with `record`, the
 /// daemon records the flight to `recording_path(name)` for a post-mortem
 /// (`skyframe replay`, Foxglove).
-fn fly(name: &str, faults: Faults, record: bool) -> Flight {
+fn fly(name: &str, faults: LinkFaults, record: bool) -> Flight {
     let flight = fly_with(name, faults, record, true);
     // A run without a photo exits non-zero with its outcome; anything
     // else is a failure of the run itself.
@@ -297,7 +297,7 @@ fn fly(name: &str, faults: Faults, record: bool) -> Flight {
 
 /// [`fly`] with the drone's video on or off (`video`), whatever the run's
 /// exit.
-fn fly_with(name: &str, faults: Faults, record: bool, video: bool) -> Flight {
+fn fly_with(name: &str, faults: LinkFaults, record: bool, video: bool) -> Flight {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let scene = Scene::builtin("three-people").unwrap();
     let box_ = scene.search_box;
@@ -596,7 +596,7 @@ fn recording_path(name: &str) -> std::ffi::OsString {
 }
 
 /// One recorded flight with `faults`, reported.
-fn fly_reported(name: &str, faults: Faults) -> Flight {
+fn fly_reported(name: &str, faults: LinkFaults) -> Flight {
     let flight = fly(name, faults, true);
     println!(
         "{name}: recorded to {}",
@@ -607,10 +607,10 @@ fn fly_reported(name: &str, faults: Faults) -> Flight {
 }
 
 /// 20 % datagram loss each way, video included.
-fn lossy() -> Faults {
-    Faults {
+fn lossy() -> LinkFaults {
+    LinkFaults {
         loss_pct: 20.0,
-        ..Faults::default()
+        ..LinkFaults::default()
     }
 }
 
@@ -626,7 +626,7 @@ fn lossy() -> Faults {
 /// something one flight can tell.
 #[test]
 fn skyframe_run_flies_a_photo_mission_on_the_emulator_also_with_loss() {
-    let clean = fly_reported("clean", Faults::default());
+    let clean = fly_reported("clean", LinkFaults::default());
     assert_safe(&clean);
     if let Err(why) = photo_mission_done(&clean) {
         panic!(
@@ -651,7 +651,7 @@ fn skyframe_run_flies_a_photo_mission_on_the_emulator_also_with_loss() {
 #[test]
 #[ignore = "a measurement (about 2 min): prints what one clean photo mission did"]
 fn one_clean_photo_mission_on_the_emulator_measured() {
-    let clean = fly("clean", Faults::default(), true);
+    let clean = fly("clean", LinkFaults::default(), true);
     report("clean", &clean);
 }
 
@@ -693,11 +693,11 @@ fn lossy_photo_missions_on_the_emulator_measured() {
 fn skyframe_run_ends_safely_across_a_link_cut() {
     let cut = fly(
         "cut",
-        Faults {
+        LinkFaults {
             // During the climb: the mission is airborne from about 1 s.
             cut_at_s: Some(2.0),
             cut_for_s: Some(6.0),
-            ..Faults::default()
+            ..LinkFaults::default()
         },
         false,
     );
@@ -712,10 +712,10 @@ fn skyframe_run_ends_safely_across_a_link_cut() {
     // during the outage; the driver asks AllStates again when it is back.
     let cut_landing = fly(
         "cut-landing",
-        Faults {
+        LinkFaults {
             cut_at_s: Some(4.5),
             cut_for_s: Some(6.0),
-            ..Faults::default()
+            ..LinkFaults::default()
         },
         false,
     );
@@ -731,7 +731,7 @@ fn skyframe_run_ends_safely_across_a_link_cut() {
 #[test]
 fn skyframe_run_does_not_take_off_without_a_camera_pose() {
     let started = Instant::now();
-    let flight = fly_with("no-video", Faults::default(), false, false);
+    let flight = fly_with("no-video", LinkFaults::default(), false, false);
     report("no-video", &flight);
     assert!(!flight.exit_ok, "the run must fail: {}", flight.stdout);
     assert_eq!(flight.exit_code, Some(3), "exit 3: no photo");

@@ -20,7 +20,7 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use skyframe_bebop::emulator::{DroneConfig, DroneConfigError};
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions};
-use skyframe_bebop::faults::Faults;
+use skyframe_bebop::faults::LinkFaults;
 use skyframe_bebop::handshake::{DEFAULT_C2D_PORT, DISCOVERY_PORT};
 use skyframe_mission::DynamicsParams;
 use skyframe_runtime::emulated::emulated_flight_table;
@@ -131,7 +131,7 @@ pub fn run(args: EmulateArgs) -> Result<()> {
     // Frames are rendered on the video thread: rendering on the radio
     // thread held the telemetry and the commands back 40-70 ms a frame.
     world.set_deferred_rendering(true);
-    let faults = Faults {
+    let faults = LinkFaults {
         loss_pct: args.loss_pct,
         delay_ms: args.delay_ms,
         duplicate_pct: args.duplicate_pct,

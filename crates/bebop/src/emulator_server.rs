@@ -29,7 +29,7 @@ use std::time::{Duration, Instant};
 use skyframe_msgs::link::DroneLink;
 
 use crate::emulator::{CameraSwitch, DroneConfig, DroneCore, DroneError, DroneStatus};
-use crate::faults::{Direction, FaultInjector, Faults, FaultsError};
+use crate::faults::{Direction, FaultInjector, FaultsError, LinkFaults};
 use crate::handshake::{
     DEFAULT_C2D_PORT, DISCOVERY_PORT, HandshakeError, HandshakeReply, HandshakeRequest,
 };
@@ -43,7 +43,7 @@ pub struct EmulatorOptions {
     /// The drone's UDP port; 0 = any free port.
     pub c2d_port: u16,
     pub drone: DroneConfig,
-    pub faults: Faults,
+    pub faults: LinkFaults,
     /// Seeds the fault draws (the world seeds its own telemetry errors).
     pub seed: u64,
 }
@@ -55,7 +55,7 @@ impl Default for EmulatorOptions {
             discovery_port: DISCOVERY_PORT,
             c2d_port: DEFAULT_C2D_PORT,
             drone: DroneConfig::default(),
-            faults: Faults::default(),
+            faults: LinkFaults::default(),
             seed: 1,
         }
     }
@@ -70,7 +70,7 @@ pub enum EmulatorError {
         source: std::io::Error,
     },
     #[error(transparent)]
-    Faults(#[from] FaultsError),
+    LinkFaults(#[from] FaultsError),
     #[error(transparent)]
     Drone(#[from] DroneError),
     #[error("the emulator thread {0} panicked")]
@@ -282,7 +282,7 @@ impl Drop for Emulator {
 struct Discovery {
     listener: TcpListener,
     c2d_port: u16,
-    faults: Faults,
+    faults: LinkFaults,
     started: Instant,
     controllers: Sender<Controller>,
     stop: Arc<AtomicBool>,

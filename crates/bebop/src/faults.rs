@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 
 /// The faults of one emulator run.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Faults {
+pub struct LinkFaults {
     /// Chance that a datagram is dropped, % (each direction).
     pub loss_pct: f64,
     /// Added one-way delay.
@@ -33,7 +33,7 @@ pub struct Faults {
     pub cut_for_s: Option<f64>,
 }
 
-/// A [`Faults`] value out of range.
+/// A [`LinkFaults`] value out of range.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FaultsError {
     #[error("`{field}` = {value} must be a percentage in 0..=100")]
@@ -42,7 +42,7 @@ pub enum FaultsError {
     Seconds { field: &'static str, value: f64 },
 }
 
-impl Faults {
+impl LinkFaults {
     pub fn validate(&self) -> Result<(), FaultsError> {
         for (field, value) in [
             ("loss_pct", self.loss_pct),
@@ -83,13 +83,13 @@ pub enum Direction {
 /// The seeded fault draws for both directions.
 #[derive(Debug, Clone)]
 pub struct FaultInjector {
-    faults: Faults,
+    faults: LinkFaults,
     to_drone: ChaCha8Rng,
     to_controller: ChaCha8Rng,
 }
 
 impl FaultInjector {
-    pub fn new(faults: Faults, seed: u64) -> Result<Self, FaultsError> {
+    pub fn new(faults: LinkFaults, seed: u64) -> Result<Self, FaultsError> {
         faults.validate()?;
         let mut to_drone = ChaCha8Rng::seed_from_u64(seed);
         to_drone.set_stream(1);
@@ -102,7 +102,7 @@ impl FaultInjector {
         })
     }
 
-    pub fn faults(&self) -> &Faults {
+    pub fn faults(&self) -> &LinkFaults {
         &self.faults
     }
 
@@ -136,7 +136,7 @@ mod tests {
 
     #[test]
     fn no_faults_pass_everything_at_once() {
-        let mut f = FaultInjector::new(Faults::default(), 1).unwrap();
+        let mut f = FaultInjector::new(LinkFaults::default(), 1).unwrap();
         for i in 0..1000u32 {
             assert_eq!(f.route(i * MS, Direction::ToDrone), vec![i * MS]);
         }
@@ -144,9 +144,9 @@ mod tests {
 
     #[test]
     fn loss_rate_matches_and_is_reproducible() {
-        let faults = Faults {
+        let faults = LinkFaults {
             loss_pct: 20.0,
-            ..Faults::default()
+            ..LinkFaults::default()
         };
         let run = |seed| {
             let mut f = FaultInjector::new(faults, seed).unwrap();
@@ -163,23 +163,23 @@ mod tests {
 
     #[test]
     fn cut_delay_duplicate_reorder() {
-        let faults = Faults {
+        let faults = LinkFaults {
             delay_ms: 30,
             duplicate_pct: 100.0,
             reorder_pct: 100.0,
             reorder_extra_ms: 40,
             cut_at_s: Some(1.0),
             cut_for_s: Some(0.5),
-            ..Faults::default()
+            ..LinkFaults::default()
         };
         let mut f = FaultInjector::new(faults, 3).unwrap();
         assert_eq!(f.route(10 * MS, Direction::ToDrone), vec![80 * MS, 80 * MS]);
         assert!(f.route(1000 * MS, Direction::ToDrone).is_empty());
         assert!(f.route(1499 * MS, Direction::ToController).is_empty());
         assert_eq!(f.route(1500 * MS, Direction::ToDrone).len(), 2);
-        let forever = Faults {
+        let forever = LinkFaults {
             cut_at_s: Some(2.0),
-            ..Faults::default()
+            ..LinkFaults::default()
         };
         assert!(forever.cut_active(Duration::from_secs(1_000_000)));
         assert!(!forever.cut_active(1999 * MS));
@@ -187,9 +187,9 @@ mod tests {
 
     #[test]
     fn bad_values_are_named() {
-        let bad = Faults {
+        let bad = LinkFaults {
             loss_pct: f64::NAN,
-            ..Faults::default()
+            ..LinkFaults::default()
         };
         assert!(matches!(
             FaultInjector::new(bad, 0),
@@ -198,9 +198,9 @@ mod tests {
                 ..
             })
         ));
-        let bad = Faults {
+        let bad = LinkFaults {
             cut_at_s: Some(-1.0),
-            ..Faults::default()
+            ..LinkFaults::default()
         };
         assert!(matches!(
             bad.validate(),

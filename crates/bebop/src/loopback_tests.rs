@@ -11,7 +11,7 @@ use skyframe_msgs::link::{DroneCommand, DroneLink, FlyingState, LinkInputs, Tele
 
 use crate::command::Command;
 use crate::emulator::{DroneConfig, DroneCore};
-use crate::faults::{Direction, FaultInjector, Faults};
+use crate::faults::{Direction, FaultInjector, LinkFaults};
 use crate::session::{Session, SessionConfig, Startup};
 
 const MS: Duration = Duration::from_millis(1);
@@ -58,7 +58,7 @@ impl DroneLink for Toy {
 
 /// Fly take-off at 1 s and landing at 4 s over the faulty link until 8 s;
 /// the session, the drone, and what the session believes at the end.
-fn fly(faults: Faults, seed: u64) -> (Session, DroneCore<Toy>) {
+fn fly(faults: LinkFaults, seed: u64) -> (Session, DroneCore<Toy>) {
     let startup = Startup {
         date: "2026-12-13".into(),
         time: "T200000+0000".into(),
@@ -110,7 +110,7 @@ fn fly(faults: Faults, seed: u64) -> (Session, DroneCore<Toy>) {
 
 #[test]
 fn a_clean_link_flies_exactly() {
-    let (session, drone) = fly(Faults::default(), 1);
+    let (session, drone) = fly(LinkFaults::default(), 1);
     let status = drone.status();
     assert_eq!((status.takeoffs, status.landings), (1, 1));
     assert_eq!(status.duplicates, 0);
@@ -123,13 +123,13 @@ fn a_clean_link_flies_exactly() {
 
 #[test]
 fn the_same_seed_gives_the_same_flight() {
-    let faults = Faults {
+    let faults = LinkFaults {
         loss_pct: 20.0,
         duplicate_pct: 5.0,
         reorder_pct: 5.0,
         reorder_extra_ms: 30,
         delay_ms: 3,
-        ..Faults::default()
+        ..LinkFaults::default()
     };
     let (a, da) = fly(faults, 9);
     let (b, db) = fly(faults, 9);
@@ -155,13 +155,13 @@ proptest! {
         duplicate_pct in 0.0f64..10.0,
         reorder_pct in 0.0f64..10.0,
     ) {
-        let faults = Faults {
+        let faults = LinkFaults {
             loss_pct,
             duplicate_pct,
             reorder_pct,
             reorder_extra_ms: 20,
             delay_ms: 2,
-            ..Faults::default()
+            ..LinkFaults::default()
         };
         let (session, drone) = fly(faults, seed);
         let status = drone.status();

@@ -24,7 +24,7 @@ use crate::airframe::{DynamicsParams, wrap_angle};
 
 /// A pose estimate as the marker-based localiser would give it.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PoseEstimate {
+pub struct PoseSample {
     pub t_ns: u64,
     pub position_m: [f64; 3],
     pub yaw_rad: f64,
@@ -195,7 +195,7 @@ impl Observer {
     /// estimate that far behind the drone; with the Bebop's video a pose is
     /// 0.15–0.25 s old, and at 1 m/s the controller's corrections on the
     /// lagging estimate swung the drone ±0.45 m around home (emulator).
-    pub fn update_pose(&mut self, pose: &PoseEstimate, now_ns: u64) {
+    pub fn update_pose(&mut self, pose: &PoseSample, now_ns: u64) {
         if let Some((t_ns, telemetry_yaw_rad)) = self.last_telemetry
             && pose.t_ns.abs_diff(t_ns) <= HEADING_PAIR_NS
         {
@@ -292,7 +292,7 @@ mod tests {
         // remembered of the past (`remember` never called).
         let blended_at = |now_ns: u64| {
             let mut o = Observer::new(DynamicsParams::default());
-            let pose = |t_ns: u64, x: f64| PoseEstimate {
+            let pose = |t_ns: u64, x: f64| PoseSample {
                 t_ns,
                 position_m: [x, 0.0, 1.0],
                 yaw_rad: 0.0,
@@ -321,7 +321,7 @@ mod tests {
         let tick_ns = 33_333_333u64;
         let mut o = Observer::new(DynamicsParams::default());
         o.update_pose(
-            &PoseEstimate {
+            &PoseSample {
                 t_ns: 0,
                 position_m: [0.0, 0.0, 1.0],
                 yaw_rad: 0.0,
@@ -348,7 +348,7 @@ mod tests {
         let before_m = o.estimate().position_m[0];
         assert!(before_m > 0.2, "moving: {before_m}");
         // Taken at 0.4 s, when the estimate was still at x = 0: 0.1 m off.
-        let late = PoseEstimate {
+        let late = PoseSample {
             t_ns: 12 * tick_ns,
             position_m: [0.1, 0.0, 1.0],
             yaw_rad: 0.0,
@@ -382,7 +382,7 @@ mod tests {
             o.predict(level, 1.0 / 30.0);
             o.remember(k * tick_ns);
         }
-        let pose = |t_ns: u64| PoseEstimate {
+        let pose = |t_ns: u64| PoseSample {
             t_ns,
             position_m: [0.0, -1.2, 1.0],
             yaw_rad: 0.0,
@@ -420,7 +420,7 @@ mod tests {
                 ..Telemetry::measured_at(t_ns)
             });
             o.update_pose(
-                &PoseEstimate {
+                &PoseSample {
                     t_ns: t_ns + 10_000_000,
                     position_m: [0.0, 0.0, 1.0],
                     yaw_rad: world_yaw,
@@ -441,7 +441,7 @@ mod tests {
         }
         // A pose far in time from the newest sample does not pair.
         o.update_pose(
-            &PoseEstimate {
+            &PoseSample {
                 t_ns: 2_000_000_000,
                 position_m: [0.0, 0.0, 1.0],
                 yaw_rad: world_yaw + 1.0,

@@ -68,7 +68,7 @@ use skyframe_viewpoint::{
 };
 
 use crate::camera::CameraPose;
-use crate::observer::{Estimate, Observer, PoseEstimate};
+use crate::observer::{Estimate, Observer, PoseSample};
 use crate::planner::{self, Planner};
 use crate::scorer::Scorer;
 use crate::spec::{ExpectedSubjects, MissionSpec};
@@ -516,7 +516,7 @@ impl MissionStep {
             &mut self.last_pose_ns,
         ) {
             self.observer.update_pose(
-                &PoseEstimate {
+                &PoseSample {
                     t_ns: pose.t_ns,
                     position_m: pose.world_from_body_translation_m,
                     yaw_rad: pose.yaw_rad(),

@@ -17,19 +17,20 @@ use crate::bebop_backend::{BebopBackend, BebopBackendError};
 use crate::bus::{Bus, BusError};
 use crate::clock::{Clock, RealClock, SimClock};
 use crate::config::{ConfigErrors, DaemonConfig};
-use crate::mission::{MissionError, MissionLogic, MissionOutputs, SimBackend, SimBackendError};
+use crate::mission::{MissionLogic, MissionOutputs, SimBackend, SimBackendError};
 use crate::node::Node;
 use crate::nodes::{NodeRunError, start_threads};
 use crate::notify::Systemd;
 use crate::record::{FlightRecorder, RecordError, RecordSettings};
 use crate::runner::{LoopRunner, RunError, RunOptions, RunSummary, StopHandle};
+use skyframe_mission::step::StepError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum FlyError {
     #[error(transparent)]
     Config(#[from] ConfigErrors),
     #[error(transparent)]
-    Mission(#[from] MissionError),
+    Mission(#[from] StepError),
     #[error(transparent)]
     Backend(#[from] SimBackendError),
     #[error(transparent)]

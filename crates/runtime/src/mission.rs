@@ -13,7 +13,7 @@
 
 use skyframe_control::{FlightState, Reason};
 use skyframe_mission::MissionSpec;
-use skyframe_mission::step::MissionStep;
+use skyframe_mission::step::{MissionStep, StepError};
 use skyframe_msgs::link::DroneLink;
 use skyframe_msgs::{
     CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick, topics,
@@ -23,7 +23,6 @@ use skyframe_sim::mission::pose_message;
 use skyframe_sim::{MissionConfig, Scene, SimDrone};
 
 pub use skyframe_mission::step::MissionOutputs;
-pub use skyframe_mission::step::StepError as MissionError;
 
 use crate::bus::{Bus, BusError, FramePublisher, TopicPublisher};
 use crate::logic::{FlightOutcome, LoopLogic, LoopOutput, SceneView, TickView};
@@ -137,7 +136,7 @@ pub struct MissionLogic {
 
 impl MissionLogic {
     /// The mission of `spec`.
-    pub fn new(spec: MissionSpec) -> Result<Self, MissionError> {
+    pub fn new(spec: MissionSpec) -> Result<Self, StepError> {
         Ok(Self {
             step: MissionStep::new(spec)?,
             view: MissionView::default(),
@@ -156,9 +155,9 @@ impl MissionLogic {
 
 impl LoopLogic for MissionLogic {
     type Outputs = MissionOutputs;
-    type Error = MissionError;
+    type Error = StepError;
 
-    fn step(&mut self, inputs: &LoopInputs) -> Result<MissionOutputs, MissionError> {
+    fn step(&mut self, inputs: &LoopInputs) -> Result<MissionOutputs, StepError> {
         self.last_tick_t_ns = inputs.tick.t_ns;
         self.last_pose = inputs.pose;
         self.step.step(inputs)

@@ -4,7 +4,7 @@
 //! are in its crate.
 
 use skyframe_mission::camera::{CameraPose, Intrinsics};
-use skyframe_mission::observer::{Observer, PoseEstimate};
+use skyframe_mission::observer::{Observer, PoseSample};
 use skyframe_mission::step::MissionStep;
 use skyframe_mission::subjects::{CONFIRM_HITS, SubjectTracker, foot_estimate};
 use skyframe_msgs::LoopInputs;
@@ -39,7 +39,7 @@ fn a_tracking_pose_at_a_lost_pose_s_time_is_taken() {
     let mut step =
         MissionStep::new(MissionSpec::from_plan(&mission_plan(&scene, &config))).unwrap();
     let mut pose = pose_message(
-        &PoseEstimate {
+        &PoseSample {
             t_ns: 0,
             position_m: [0.0, -1.2, 1.0],
             yaw_rad: 0.0,
@@ -170,7 +170,7 @@ fn the_observer_tracks_the_prediction_between_telemetry_samples() {
     }
     let mut o = Observer::new(params);
     o.update_pose(
-        &PoseEstimate {
+        &PoseSample {
             t_ns: 0,
             position_m: d.state().position_m,
             yaw_rad: 0.0,

@@ -25,7 +25,7 @@ use crate::scene::Scene;
 use crate::sensors::{detect, marker_pose, project_people};
 use crate::telemetry::TelemetryErrorModel;
 use skyframe_mission::airframe::{DynamicsError, DynamicsParams};
-use skyframe_mission::observer::PoseEstimate;
+use skyframe_mission::observer::PoseSample;
 
 /// Telemetry period of the Bebop 2 firmware (5 Hz).
 pub const TELEMETRY_PERIOD_NS: u64 = 200_000_000;
@@ -65,7 +65,7 @@ pub struct SimDrone {
     telemetry: Option<Telemetry>,
     detections: Option<Detections>,
     /// The newest marker pose and the true position it measured.
-    pose: Option<(PoseEstimate, [f64; 3])>,
+    pose: Option<(PoseSample, [f64; 3])>,
     new_frame: Option<u64>,
     photo: Option<CameraFrame>,
     /// Frames are left for `take_deferred_frame` instead of rendered in `poll`.
@@ -186,13 +186,13 @@ impl SimDrone {
     }
 
     /// The newest marker-based pose since the last call.
-    pub fn take_pose(&mut self) -> Option<PoseEstimate> {
+    pub fn take_pose(&mut self) -> Option<PoseSample> {
         self.take_pose_and_truth().map(|(pose, _)| pose)
     }
 
     /// The newest marker pose, as [`Self::take_pose`], with the true camera
     /// position at its capture time (for the pose's honesty).
-    pub fn take_pose_and_truth(&mut self) -> Option<(PoseEstimate, [f64; 3])> {
+    pub fn take_pose_and_truth(&mut self) -> Option<(PoseSample, [f64; 3])> {
         self.pose.take()
     }
 

@@ -30,7 +30,7 @@ use crate::dynamics::DroneState;
 use crate::faults::FaultSchedule;
 use crate::scene::{PoseSigma, Scene};
 use crate::truth::{FenceWatch, PoseHonesty, true_dc};
-use skyframe_mission::observer::PoseEstimate;
+use skyframe_mission::observer::PoseSample;
 use skyframe_mission::spec::{ControlTuning, ExpectedSubjects, MissionPlan, MissionSpec};
 use skyframe_mission::step::{MissionOutputs, MissionStep, StateChange, StepError};
 use skyframe_mission::{DynamicsParams, PlannerKind};
@@ -152,7 +152,7 @@ pub const LANDING_GRACE_S: f64 = 30.0;
 /// about world z), with the covariance its noise really has (`sigma`, the
 /// scene's `NoiseConfig::pose_sigma`). The simulator node publishes exactly
 /// this, so the lockstep mission and the daemon see the same bits.
-pub fn pose_message(pose: &PoseEstimate, sigma: PoseSigma) -> Pose {
+pub fn pose_message(pose: &PoseSample, sigma: PoseSigma) -> Pose {
     let half_yaw = 0.5 * pose.yaw_rad;
     let position_var_m2 = sigma.position_m * sigma.position_m;
     let rotation_var_rad2 = sigma.yaw_rad * sigma.yaw_rad;

@@ -28,7 +28,7 @@ use skyframe_viewpoint::people::{StandingPerson, clip_box, occlude, person_box, 
 
 use crate::camera::{CameraPose, Intrinsics};
 use crate::scene::{DetectorConfig, NoiseConfig, Person};
-use skyframe_mission::observer::PoseEstimate;
+use skyframe_mission::observer::PoseSample;
 
 pub use skyframe_viewpoint::people::MIN_BOX_SIDE_PX;
 
@@ -174,16 +174,16 @@ pub fn marker_pose(
     noise: &NoiseConfig,
     rng: &mut ChaCha8Rng,
     t_ns: u64,
-) -> PoseEstimate {
+) -> PoseSample {
     if !noise.enabled {
-        return PoseEstimate {
+        return PoseSample {
             t_ns,
             position_m: true_position_m,
             yaw_rad: true_yaw_rad,
         };
     }
     let n: [f64; 4] = std::array::from_fn(|_| rng.sample(StandardNormal));
-    PoseEstimate {
+    PoseSample {
         t_ns,
         position_m: std::array::from_fn(|d| {
             true_position_m[d] + noise.pose_position_sigma_m * n[d]
