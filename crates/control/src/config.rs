@@ -258,8 +258,8 @@ pub struct ServoConfig {
 impl Default for ServoConfig {
     fn default() -> Self {
         Self {
-            fx_px: 537.29,
-            fy_px: 527.00,
+            fx_px: skyframe_msgs::BEBOP2_STREAM_CAMERA.fx_px,
+            fy_px: skyframe_msgs::BEBOP2_STREAM_CAMERA.fy_px,
             yaw_gain_per_s: 1.5,
             yaw_deadband_px: 8.0,
             max_yaw_rate_deg_s: 45.0,

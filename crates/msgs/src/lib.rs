@@ -598,6 +598,30 @@ impl CameraFrameHeader {
     }
 }
 
+/// The Bebop 2 video stream's pinhole camera (856×480, as calibrated by
+/// bebop_autonomy; the rectified stream's distortion is near zero): the one
+/// place these numbers are written. The viewpoint model's `Intrinsics::BEBOP2`
+/// and slam-lite's `CameraModel::BEBOP2_STREAM` are built from it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StreamCamera {
+    pub width_px: u32,
+    pub height_px: u32,
+    pub fx_px: f64,
+    pub fy_px: f64,
+    pub cx_px: f64,
+    pub cy_px: f64,
+}
+
+/// See [`StreamCamera`].
+pub const BEBOP2_STREAM_CAMERA: StreamCamera = StreamCamera {
+    width_px: 856,
+    height_px: 480,
+    fx_px: 537.29,
+    fy_px: 527.00,
+    cx_px: 427.33,
+    cy_px: 240.23,
+};
+
 /// Exactly what one tick of the loop read: the newest sample of every input
 /// topic (held across ticks; its own `t_ns` tells its age) and whether a stop
 /// (SIGTERM) was requested before the tick. The mission's step takes it as it

@@ -45,12 +45,12 @@ impl CameraModel {
     /// The Bebop 2 video stream (856×480), no distortion, camera level,
     /// stabilised in roll and pitch.
     pub const BEBOP2_STREAM: CameraModel = CameraModel {
-        width_px: 856,
-        height_px: 480,
-        fx_px: 537.29,
-        fy_px: 527.00,
-        cx_px: 427.33,
-        cy_px: 240.23,
+        width_px: skyframe_msgs::BEBOP2_STREAM_CAMERA.width_px,
+        height_px: skyframe_msgs::BEBOP2_STREAM_CAMERA.height_px,
+        fx_px: skyframe_msgs::BEBOP2_STREAM_CAMERA.fx_px,
+        fy_px: skyframe_msgs::BEBOP2_STREAM_CAMERA.fy_px,
+        cx_px: skyframe_msgs::BEBOP2_STREAM_CAMERA.cx_px,
+        cy_px: skyframe_msgs::BEBOP2_STREAM_CAMERA.cy_px,
         distortion: [0.0; 5],
         tilt_down_deg: 0.0,
         body_from_camera_translation_m: [0.0; 3],

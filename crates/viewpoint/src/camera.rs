@@ -26,13 +26,16 @@ pub struct Intrinsics {
 
 impl Intrinsics {
     /// The Bebop 2 stream (856×480) as calibrated by bebop_autonomy.
-    pub const BEBOP2: Self = Self {
-        width_px: 856,
-        height_px: 480,
-        fx_px: 537.29,
-        fy_px: 527.00,
-        cx_px: 427.33,
-        cy_px: 240.23,
+    pub const BEBOP2: Self = {
+        let k = skyframe_msgs::BEBOP2_STREAM_CAMERA;
+        Self {
+            width_px: k.width_px,
+            height_px: k.height_px,
+            fx_px: k.fx_px,
+            fy_px: k.fy_px,
+            cx_px: k.cx_px,
+            cy_px: k.cy_px,
+        }
     };
 
     /// Pixel of a point in camera coordinates, or `None` behind the near plane.
