@@ -8,6 +8,7 @@
 #![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use skyframe_bebop::Message;
 use skyframe_bebop::session::{Session, SessionConfig, Startup};
 use skyframe_bebop::{Command, Event, frames};
 use skyframe_msgs::link::PilotCommand;

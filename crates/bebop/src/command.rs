@@ -11,9 +11,9 @@
 
 use skyframe_msgs::link::PilotCommand;
 
-use crate::frame::{Frame, FrameType, buffer};
+use crate::frame::buffer;
 use crate::wire::{
-    CommandId, DecodeError, EncodeError, Reader, put_enum, put_f32, put_string, wire_enum,
+    CommandId, DecodeError, EncodeError, Message, Reader, put_enum, put_f32, put_string, wire_enum,
 };
 
 wire_enum! {
@@ -116,31 +116,153 @@ impl From<PilotCommand> for Command {
     }
 }
 
+/// The wire id of every command this codec models, written once: [`Command::id`] and
+/// [`Command::decode`] both read them (doc §4).
+pub mod ids {
+    use crate::wire::CommandId;
+
+    pub const FLAT_TRIM: CommandId = CommandId::new(1, 0, 0);
+    pub const TAKE_OFF: CommandId = CommandId::new(1, 0, 1);
+    pub const PCMD: CommandId = CommandId::new(1, 0, 2);
+    pub const LANDING: CommandId = CommandId::new(1, 0, 3);
+    pub const EMERGENCY: CommandId = CommandId::new(1, 0, 4);
+    pub const CAMERA_ORIENTATION_V2: CommandId = CommandId::new(1, 1, 1);
+    pub const MAX_ALTITUDE: CommandId = CommandId::new(1, 2, 0);
+    pub const MAX_TILT: CommandId = CommandId::new(1, 2, 1);
+    pub const TAKE_PICTURE_V2: CommandId = CommandId::new(1, 7, 2);
+    pub const MAX_VERTICAL_SPEED: CommandId = CommandId::new(1, 11, 0);
+    pub const MAX_ROTATION_SPEED: CommandId = CommandId::new(1, 11, 1);
+    pub const VIDEO_ENABLE: CommandId = CommandId::new(1, 21, 0);
+    pub const VIDEO_STREAM_MODE: CommandId = CommandId::new(1, 21, 1);
+    pub const ALL_SETTINGS: CommandId = CommandId::new(0, 2, 0);
+    pub const ALL_STATES: CommandId = CommandId::new(0, 4, 0);
+    pub const CURRENT_DATE: CommandId = CommandId::new(0, 4, 1);
+    pub const CURRENT_TIME: CommandId = CommandId::new(0, 4, 2);
+}
+
 impl Command {
-    pub fn id(&self) -> CommandId {
+    /// Whether the XML marks it `timeout="RETRY"`: keep resending past the
+    /// 5 retries until acked (doc §2.7).
+    pub fn retries_forever(&self) -> bool {
+        matches!(self, Self::AllSettings | Self::AllStates | Self::Emergency)
+    }
+
+    /// Decode one ARCommands payload.
+    pub fn decode(payload: &[u8]) -> Result<Self, DecodeError> {
+        let (id, args) = CommandId::split(payload)?;
+        let mut r = Reader::new(args);
+        let (command, name) = match id {
+            ids::FLAT_TRIM => (Self::FlatTrim, "FlatTrim"),
+            ids::TAKE_OFF => (Self::TakeOff, "TakeOff"),
+            ids::PCMD => (
+                Self::Pcmd(Pcmd {
+                    use_roll_pitch: r.bool("flag")?,
+                    roll_pct: r.i8("roll")?,
+                    pitch_pct: r.i8("pitch")?,
+                    yaw_pct: r.i8("yaw")?,
+                    gaz_pct: r.i8("gaz")?,
+                    timestamp_and_seq: r.u32("timestampAndSeqNum")?,
+                }),
+                "PCMD",
+            ),
+            ids::LANDING => (Self::Landing, "Landing"),
+            ids::EMERGENCY => (Self::Emergency, "Emergency"),
+            ids::CAMERA_ORIENTATION_V2 => (
+                Self::CameraOrientationV2 {
+                    tilt_deg: r.f32("tilt")?,
+                    pan_deg: r.f32("pan")?,
+                },
+                "Camera.OrientationV2",
+            ),
+            ids::MAX_ALTITUDE => (
+                Self::MaxAltitude {
+                    current_m: r.f32("current")?,
+                },
+                "MaxAltitude",
+            ),
+            ids::MAX_TILT => (
+                Self::MaxTilt {
+                    current_deg: r.f32("current")?,
+                },
+                "MaxTilt",
+            ),
+            ids::TAKE_PICTURE_V2 => (Self::TakePictureV2, "PictureV2"),
+            ids::MAX_VERTICAL_SPEED => (
+                Self::MaxVerticalSpeed {
+                    current_m_s: r.f32("current")?,
+                },
+                "MaxVerticalSpeed",
+            ),
+            ids::MAX_ROTATION_SPEED => (
+                Self::MaxRotationSpeed {
+                    current_deg_s: r.f32("current")?,
+                },
+                "MaxRotationSpeed",
+            ),
+            ids::VIDEO_ENABLE => (
+                Self::VideoEnable {
+                    enable: r.bool("enable")?,
+                },
+                "VideoEnable",
+            ),
+            ids::VIDEO_STREAM_MODE => (
+                Self::VideoStreamMode {
+                    mode: r.enumeration("mode", VideoStreamMode::from_wire)?,
+                },
+                "VideoStreamMode",
+            ),
+            ids::ALL_SETTINGS => (Self::AllSettings, "AllSettings"),
+            ids::ALL_STATES => (Self::AllStates, "AllStates"),
+            ids::CURRENT_DATE => (
+                Self::CurrentDate {
+                    date: r.string("date")?,
+                },
+                "CurrentDate",
+            ),
+            ids::CURRENT_TIME => (
+                Self::CurrentTime {
+                    time: r.string("time")?,
+                },
+                "CurrentTime",
+            ),
+            _ => {
+                return Err(DecodeError::UnknownCommand {
+                    project: id.project,
+                    class: id.class,
+                    command: id.command,
+                });
+            }
+        };
+        r.finish(name)?;
+        Ok(command)
+    }
+}
+
+impl Message for Command {
+    fn id(&self) -> CommandId {
         match self {
-            Self::FlatTrim => CommandId::new(1, 0, 0),
-            Self::TakeOff => CommandId::new(1, 0, 1),
-            Self::Pcmd(_) => CommandId::new(1, 0, 2),
-            Self::Landing => CommandId::new(1, 0, 3),
-            Self::Emergency => CommandId::new(1, 0, 4),
-            Self::CameraOrientationV2 { .. } => CommandId::new(1, 1, 1),
-            Self::MaxAltitude { .. } => CommandId::new(1, 2, 0),
-            Self::MaxTilt { .. } => CommandId::new(1, 2, 1),
-            Self::TakePictureV2 => CommandId::new(1, 7, 2),
-            Self::MaxVerticalSpeed { .. } => CommandId::new(1, 11, 0),
-            Self::MaxRotationSpeed { .. } => CommandId::new(1, 11, 1),
-            Self::VideoEnable { .. } => CommandId::new(1, 21, 0),
-            Self::VideoStreamMode { .. } => CommandId::new(1, 21, 1),
-            Self::AllSettings => CommandId::new(0, 2, 0),
-            Self::AllStates => CommandId::new(0, 4, 0),
-            Self::CurrentDate { .. } => CommandId::new(0, 4, 1),
-            Self::CurrentTime { .. } => CommandId::new(0, 4, 2),
+            Self::FlatTrim => ids::FLAT_TRIM,
+            Self::TakeOff => ids::TAKE_OFF,
+            Self::Pcmd(_) => ids::PCMD,
+            Self::Landing => ids::LANDING,
+            Self::Emergency => ids::EMERGENCY,
+            Self::CameraOrientationV2 { .. } => ids::CAMERA_ORIENTATION_V2,
+            Self::MaxAltitude { .. } => ids::MAX_ALTITUDE,
+            Self::MaxTilt { .. } => ids::MAX_TILT,
+            Self::TakePictureV2 => ids::TAKE_PICTURE_V2,
+            Self::MaxVerticalSpeed { .. } => ids::MAX_VERTICAL_SPEED,
+            Self::MaxRotationSpeed { .. } => ids::MAX_ROTATION_SPEED,
+            Self::VideoEnable { .. } => ids::VIDEO_ENABLE,
+            Self::VideoStreamMode { .. } => ids::VIDEO_STREAM_MODE,
+            Self::AllSettings => ids::ALL_SETTINGS,
+            Self::AllStates => ids::ALL_STATES,
+            Self::CurrentDate { .. } => ids::CURRENT_DATE,
+            Self::CurrentTime { .. } => ids::CURRENT_TIME,
         }
     }
 
     /// The c2d buffer this command travels on (doc §3.3).
-    pub fn buffer_id(&self) -> u8 {
+    fn buffer_id(&self) -> u8 {
         match self {
             Self::Pcmd(_) | Self::CameraOrientationV2 { .. } => buffer::C2D_NON_ACK,
             Self::Emergency => buffer::C2D_EMERGENCY,
@@ -148,33 +270,11 @@ impl Command {
         }
     }
 
-    /// DATA on the non-ack buffer, DATA_WITH_ACK otherwise.
-    pub fn frame_type(&self) -> FrameType {
-        if self.buffer_id() == buffer::C2D_NON_ACK {
-            FrameType::Data
-        } else {
-            FrameType::DataWithAck
-        }
-    }
-
-    /// Whether the XML marks it `timeout="RETRY"`: keep resending past the
-    /// 5 retries until acked (doc §2.7).
-    pub fn retries_forever(&self) -> bool {
-        matches!(self, Self::AllSettings | Self::AllStates | Self::Emergency)
-    }
-
-    /// Append the ARCommands payload (header and arguments) to `out`.
-    pub fn encode_into(&self, out: &mut Vec<u8>) -> Result<(), EncodeError> {
-        let start = out.len();
-        let result = self.write_args(out);
-        if result.is_err() {
-            out.truncate(start);
-        }
-        result
+    fn acknowledged(&self) -> bool {
+        self.buffer_id() != buffer::C2D_NON_ACK
     }
 
     fn write_args(&self, out: &mut Vec<u8>) -> Result<(), EncodeError> {
-        self.id().write(out);
         match self {
             Self::FlatTrim
             | Self::TakeOff
@@ -208,118 +308,12 @@ impl Command {
         }
         Ok(())
     }
-
-    /// The ARCommands payload alone.
-    pub fn encode(&self) -> Result<Vec<u8>, EncodeError> {
-        let mut out = Vec::with_capacity(16);
-        self.encode_into(&mut out)?;
-        Ok(out)
-    }
-
-    /// This command as a frame on its own buffer with sequence number `seq`.
-    pub fn to_frame(&self, seq: u8) -> Result<Frame, EncodeError> {
-        Ok(Frame {
-            frame_type: self.frame_type(),
-            buffer_id: self.buffer_id(),
-            seq,
-            payload: self.encode()?,
-        })
-    }
-
-    /// Decode one ARCommands payload.
-    pub fn decode(payload: &[u8]) -> Result<Self, DecodeError> {
-        let (id, args) = CommandId::split(payload)?;
-        let mut r = Reader::new(args);
-        let (command, name) = match (id.project, id.class, id.command) {
-            (1, 0, 0) => (Self::FlatTrim, "FlatTrim"),
-            (1, 0, 1) => (Self::TakeOff, "TakeOff"),
-            (1, 0, 2) => (
-                Self::Pcmd(Pcmd {
-                    use_roll_pitch: r.bool("flag")?,
-                    roll_pct: r.i8("roll")?,
-                    pitch_pct: r.i8("pitch")?,
-                    yaw_pct: r.i8("yaw")?,
-                    gaz_pct: r.i8("gaz")?,
-                    timestamp_and_seq: r.u32("timestampAndSeqNum")?,
-                }),
-                "PCMD",
-            ),
-            (1, 0, 3) => (Self::Landing, "Landing"),
-            (1, 0, 4) => (Self::Emergency, "Emergency"),
-            (1, 1, 1) => (
-                Self::CameraOrientationV2 {
-                    tilt_deg: r.f32("tilt")?,
-                    pan_deg: r.f32("pan")?,
-                },
-                "Camera.OrientationV2",
-            ),
-            (1, 2, 0) => (
-                Self::MaxAltitude {
-                    current_m: r.f32("current")?,
-                },
-                "MaxAltitude",
-            ),
-            (1, 2, 1) => (
-                Self::MaxTilt {
-                    current_deg: r.f32("current")?,
-                },
-                "MaxTilt",
-            ),
-            (1, 7, 2) => (Self::TakePictureV2, "PictureV2"),
-            (1, 11, 0) => (
-                Self::MaxVerticalSpeed {
-                    current_m_s: r.f32("current")?,
-                },
-                "MaxVerticalSpeed",
-            ),
-            (1, 11, 1) => (
-                Self::MaxRotationSpeed {
-                    current_deg_s: r.f32("current")?,
-                },
-                "MaxRotationSpeed",
-            ),
-            (1, 21, 0) => (
-                Self::VideoEnable {
-                    enable: r.bool("enable")?,
-                },
-                "VideoEnable",
-            ),
-            (1, 21, 1) => (
-                Self::VideoStreamMode {
-                    mode: r.enumeration("mode", VideoStreamMode::from_wire)?,
-                },
-                "VideoStreamMode",
-            ),
-            (0, 2, 0) => (Self::AllSettings, "AllSettings"),
-            (0, 4, 0) => (Self::AllStates, "AllStates"),
-            (0, 4, 1) => (
-                Self::CurrentDate {
-                    date: r.string("date")?,
-                },
-                "CurrentDate",
-            ),
-            (0, 4, 2) => (
-                Self::CurrentTime {
-                    time: r.string("time")?,
-                },
-                "CurrentTime",
-            ),
-            _ => {
-                return Err(DecodeError::UnknownCommand {
-                    project: id.project,
-                    class: id.class,
-                    command: id.command,
-                });
-            }
-        };
-        r.finish(name)?;
-        Ok(command)
-    }
 }
 
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use crate::frame::FrameType;
     use proptest::prelude::*;
 
     pub(crate) fn finite_f32() -> impl Strategy<Value = f32> {

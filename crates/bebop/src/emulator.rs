@@ -51,6 +51,7 @@ use crate::event::{
 use crate::frame::{Frame, FrameType, ack_for, buffer, frames};
 use crate::transport::{AckChannel, AckOutcome, DuplicateFilter, SeqCounters};
 use crate::wire::DecodeError;
+use crate::wire::Message;
 
 /// Behaviour thresholds of the emulated drone.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -12,9 +12,10 @@
 
 use skyframe_msgs::link::FlyingState;
 
-use crate::frame::{Frame, FrameType, buffer};
+use crate::frame::buffer;
 use crate::wire::{
-    CommandId, DecodeError, EncodeError, Reader, put_enum, put_f32, put_f64, put_string, wire_enum,
+    CommandId, DecodeError, EncodeError, Message, Reader, put_enum, put_f32, put_f64, put_string,
+    wire_enum,
 };
 
 wire_enum! {
@@ -190,31 +191,212 @@ pub enum Event {
     },
 }
 
+/// The wire id of every event this codec models, written once: [`Event::id`] and
+/// [`Event::decode`] both read them (doc §4).
+pub mod ids {
+    use crate::wire::CommandId;
+
+    pub const DISCONNECTION: CommandId = CommandId::new(0, 1, 0);
+    pub const ALL_SETTINGS_CHANGED: CommandId = CommandId::new(0, 3, 0);
+    pub const ALL_STATES_CHANGED: CommandId = CommandId::new(0, 5, 0);
+    pub const BATTERY_STATE_CHANGED: CommandId = CommandId::new(0, 5, 1);
+    pub const CURRENT_DATE_CHANGED: CommandId = CommandId::new(0, 5, 4);
+    pub const CURRENT_TIME_CHANGED: CommandId = CommandId::new(0, 5, 5);
+    pub const PICTURE_EVENT_CHANGED: CommandId = CommandId::new(1, 3, 0);
+    pub const FLAT_TRIM_CHANGED: CommandId = CommandId::new(1, 4, 0);
+    pub const FLYING_STATE_CHANGED: CommandId = CommandId::new(1, 4, 1);
+    pub const ALERT_STATE_CHANGED: CommandId = CommandId::new(1, 4, 2);
+    pub const POSITION_CHANGED: CommandId = CommandId::new(1, 4, 4);
+    pub const SPEED_CHANGED: CommandId = CommandId::new(1, 4, 5);
+    pub const ATTITUDE_CHANGED: CommandId = CommandId::new(1, 4, 6);
+    pub const ALTITUDE_CHANGED: CommandId = CommandId::new(1, 4, 8);
+    pub const MAX_ALTITUDE_CHANGED: CommandId = CommandId::new(1, 6, 0);
+    pub const MAX_TILT_CHANGED: CommandId = CommandId::new(1, 6, 1);
+    pub const PICTURE_STATE_CHANGED_V2: CommandId = CommandId::new(1, 8, 2);
+    pub const MAX_VERTICAL_SPEED_CHANGED: CommandId = CommandId::new(1, 12, 0);
+    pub const MAX_ROTATION_SPEED_CHANGED: CommandId = CommandId::new(1, 12, 1);
+    pub const VIDEO_ENABLE_CHANGED: CommandId = CommandId::new(1, 22, 0);
+    pub const VIDEO_STREAM_MODE_CHANGED: CommandId = CommandId::new(1, 22, 1);
+    pub const CAMERA_ORIENTATION_V2: CommandId = CommandId::new(1, 25, 2);
+}
+
 impl Event {
-    pub fn id(&self) -> CommandId {
+    /// Decode one ARCommands payload.
+    pub fn decode(payload: &[u8]) -> Result<Self, DecodeError> {
+        let (id, args) = CommandId::split(payload)?;
+        let mut r = Reader::new(args);
+        let range = |r: &mut Reader<'_>| -> Result<SettingRange, DecodeError> {
+            Ok(SettingRange {
+                current: r.f32("current")?,
+                min: r.f32("min")?,
+                max: r.f32("max")?,
+            })
+        };
+        let (event, name) = match id {
+            ids::DISCONNECTION => (
+                Self::Disconnection {
+                    cause: r.enumeration("cause", DisconnectionCause::from_wire)?,
+                },
+                "Disconnection",
+            ),
+            ids::ALL_SETTINGS_CHANGED => (Self::AllSettingsChanged, "AllSettingsChanged"),
+            ids::ALL_STATES_CHANGED => (Self::AllStatesChanged, "AllStatesChanged"),
+            ids::BATTERY_STATE_CHANGED => (
+                Self::BatteryStateChanged {
+                    percent: r.u8("percent")?,
+                },
+                "BatteryStateChanged",
+            ),
+            ids::CURRENT_DATE_CHANGED => (
+                Self::CurrentDateChanged {
+                    date: r.string("date")?,
+                },
+                "CurrentDateChanged",
+            ),
+            ids::CURRENT_TIME_CHANGED => (
+                Self::CurrentTimeChanged {
+                    time: r.string("time")?,
+                },
+                "CurrentTimeChanged",
+            ),
+            ids::PICTURE_EVENT_CHANGED => (
+                Self::PictureEventChanged {
+                    event: r.enumeration("event", PictureEvent::from_wire)?,
+                    error: r.enumeration("error", PictureEventError::from_wire)?,
+                },
+                "PictureEventChanged",
+            ),
+            ids::FLAT_TRIM_CHANGED => (Self::FlatTrimChanged, "FlatTrimChanged"),
+            ids::FLYING_STATE_CHANGED => (
+                Self::FlyingStateChanged {
+                    state: r.enumeration("state", flying_state_from_wire)?,
+                },
+                "FlyingStateChanged",
+            ),
+            ids::ALERT_STATE_CHANGED => (
+                Self::AlertStateChanged {
+                    state: r.enumeration("state", AlertState::from_wire)?,
+                },
+                "AlertStateChanged",
+            ),
+            ids::POSITION_CHANGED => (
+                Self::PositionChanged {
+                    latitude_deg: r.f64("latitude")?,
+                    longitude_deg: r.f64("longitude")?,
+                    altitude_m: r.f64("altitude")?,
+                },
+                "PositionChanged",
+            ),
+            ids::SPEED_CHANGED => (
+                Self::SpeedChanged {
+                    speed_north_m_s: r.f32("speedX")?,
+                    speed_east_m_s: r.f32("speedY")?,
+                    speed_down_m_s: r.f32("speedZ")?,
+                },
+                "SpeedChanged",
+            ),
+            ids::ATTITUDE_CHANGED => (
+                Self::AttitudeChanged {
+                    roll_rad: r.f32("roll")?,
+                    pitch_rad: r.f32("pitch")?,
+                    yaw_rad: r.f32("yaw")?,
+                },
+                "AttitudeChanged",
+            ),
+            ids::ALTITUDE_CHANGED => (
+                Self::AltitudeChanged {
+                    altitude_m: r.f64("altitude")?,
+                },
+                "AltitudeChanged",
+            ),
+            ids::MAX_ALTITUDE_CHANGED => (
+                Self::MaxAltitudeChanged {
+                    range_m: range(&mut r)?,
+                },
+                "MaxAltitudeChanged",
+            ),
+            ids::MAX_TILT_CHANGED => (
+                Self::MaxTiltChanged {
+                    range_deg: range(&mut r)?,
+                },
+                "MaxTiltChanged",
+            ),
+            ids::PICTURE_STATE_CHANGED_V2 => (
+                Self::PictureStateChangedV2 {
+                    state: r.enumeration("state", PictureState::from_wire)?,
+                    error: r.enumeration("error", PictureStateError::from_wire)?,
+                },
+                "PictureStateChangedV2",
+            ),
+            ids::MAX_VERTICAL_SPEED_CHANGED => (
+                Self::MaxVerticalSpeedChanged {
+                    range_m_s: range(&mut r)?,
+                },
+                "MaxVerticalSpeedChanged",
+            ),
+            ids::MAX_ROTATION_SPEED_CHANGED => (
+                Self::MaxRotationSpeedChanged {
+                    range_deg_s: range(&mut r)?,
+                },
+                "MaxRotationSpeedChanged",
+            ),
+            ids::VIDEO_ENABLE_CHANGED => (
+                Self::VideoEnableChanged {
+                    state: r.enumeration("enabled", VideoEnableState::from_wire)?,
+                },
+                "VideoEnableChanged",
+            ),
+            ids::VIDEO_STREAM_MODE_CHANGED => (
+                Self::VideoStreamModeChanged {
+                    mode: r.enumeration("mode", crate::command::VideoStreamMode::from_wire)?,
+                },
+                "VideoStreamModeChanged",
+            ),
+            ids::CAMERA_ORIENTATION_V2 => (
+                Self::CameraOrientationV2 {
+                    tilt_deg: r.f32("tilt")?,
+                    pan_deg: r.f32("pan")?,
+                },
+                "CameraState.OrientationV2",
+            ),
+            _ => {
+                return Ok(Self::Unknown {
+                    project: id.project,
+                    class: id.class,
+                    command: id.command,
+                });
+            }
+        };
+        r.finish(name)?;
+        Ok(event)
+    }
+}
+
+impl Message for Event {
+    fn id(&self) -> CommandId {
         match self {
-            Self::Disconnection { .. } => CommandId::new(0, 1, 0),
-            Self::AllSettingsChanged => CommandId::new(0, 3, 0),
-            Self::AllStatesChanged => CommandId::new(0, 5, 0),
-            Self::BatteryStateChanged { .. } => CommandId::new(0, 5, 1),
-            Self::CurrentDateChanged { .. } => CommandId::new(0, 5, 4),
-            Self::CurrentTimeChanged { .. } => CommandId::new(0, 5, 5),
-            Self::PictureEventChanged { .. } => CommandId::new(1, 3, 0),
-            Self::FlatTrimChanged => CommandId::new(1, 4, 0),
-            Self::FlyingStateChanged { .. } => CommandId::new(1, 4, 1),
-            Self::AlertStateChanged { .. } => CommandId::new(1, 4, 2),
-            Self::PositionChanged { .. } => CommandId::new(1, 4, 4),
-            Self::SpeedChanged { .. } => CommandId::new(1, 4, 5),
-            Self::AttitudeChanged { .. } => CommandId::new(1, 4, 6),
-            Self::AltitudeChanged { .. } => CommandId::new(1, 4, 8),
-            Self::MaxAltitudeChanged { .. } => CommandId::new(1, 6, 0),
-            Self::MaxTiltChanged { .. } => CommandId::new(1, 6, 1),
-            Self::PictureStateChangedV2 { .. } => CommandId::new(1, 8, 2),
-            Self::MaxVerticalSpeedChanged { .. } => CommandId::new(1, 12, 0),
-            Self::MaxRotationSpeedChanged { .. } => CommandId::new(1, 12, 1),
-            Self::VideoEnableChanged { .. } => CommandId::new(1, 22, 0),
-            Self::VideoStreamModeChanged { .. } => CommandId::new(1, 22, 1),
-            Self::CameraOrientationV2 { .. } => CommandId::new(1, 25, 2),
+            Self::Disconnection { .. } => ids::DISCONNECTION,
+            Self::AllSettingsChanged => ids::ALL_SETTINGS_CHANGED,
+            Self::AllStatesChanged => ids::ALL_STATES_CHANGED,
+            Self::BatteryStateChanged { .. } => ids::BATTERY_STATE_CHANGED,
+            Self::CurrentDateChanged { .. } => ids::CURRENT_DATE_CHANGED,
+            Self::CurrentTimeChanged { .. } => ids::CURRENT_TIME_CHANGED,
+            Self::PictureEventChanged { .. } => ids::PICTURE_EVENT_CHANGED,
+            Self::FlatTrimChanged => ids::FLAT_TRIM_CHANGED,
+            Self::FlyingStateChanged { .. } => ids::FLYING_STATE_CHANGED,
+            Self::AlertStateChanged { .. } => ids::ALERT_STATE_CHANGED,
+            Self::PositionChanged { .. } => ids::POSITION_CHANGED,
+            Self::SpeedChanged { .. } => ids::SPEED_CHANGED,
+            Self::AttitudeChanged { .. } => ids::ATTITUDE_CHANGED,
+            Self::AltitudeChanged { .. } => ids::ALTITUDE_CHANGED,
+            Self::MaxAltitudeChanged { .. } => ids::MAX_ALTITUDE_CHANGED,
+            Self::MaxTiltChanged { .. } => ids::MAX_TILT_CHANGED,
+            Self::PictureStateChangedV2 { .. } => ids::PICTURE_STATE_CHANGED_V2,
+            Self::MaxVerticalSpeedChanged { .. } => ids::MAX_VERTICAL_SPEED_CHANGED,
+            Self::MaxRotationSpeedChanged { .. } => ids::MAX_ROTATION_SPEED_CHANGED,
+            Self::VideoEnableChanged { .. } => ids::VIDEO_ENABLE_CHANGED,
+            Self::VideoStreamModeChanged { .. } => ids::VIDEO_STREAM_MODE_CHANGED,
+            Self::CameraOrientationV2 { .. } => ids::CAMERA_ORIENTATION_V2,
             Self::Unknown {
                 project,
                 class,
@@ -224,7 +406,7 @@ impl Event {
     }
 
     /// The d2c buffer this event travels on (doc §3.3).
-    pub fn buffer_id(&self) -> u8 {
+    fn buffer_id(&self) -> u8 {
         match self {
             Self::BatteryStateChanged { .. }
             | Self::PositionChanged { .. }
@@ -236,22 +418,8 @@ impl Event {
         }
     }
 
-    pub fn frame_type(&self) -> FrameType {
-        if self.buffer_id() == buffer::D2C_NAVDATA {
-            FrameType::Data
-        } else {
-            FrameType::DataWithAck
-        }
-    }
-
-    /// Append the ARCommands payload (header and arguments) to `out`.
-    pub fn encode_into(&self, out: &mut Vec<u8>) -> Result<(), EncodeError> {
-        let start = out.len();
-        let result = self.write_args(out);
-        if result.is_err() {
-            out.truncate(start);
-        }
-        result
+    fn acknowledged(&self) -> bool {
+        self.buffer_id() != buffer::D2C_NAVDATA
     }
 
     fn write_args(&self, out: &mut Vec<u8>) -> Result<(), EncodeError> {
@@ -267,7 +435,6 @@ impl Event {
                 command,
             });
         }
-        self.id().write(out);
         match self {
             Self::AllSettingsChanged | Self::AllStatesChanged | Self::FlatTrimChanged => {}
             Self::Disconnection { cause } => put_enum(out, cause.to_wire()),
@@ -331,178 +498,12 @@ impl Event {
         }
         Ok(())
     }
-
-    /// The ARCommands payload alone.
-    pub fn encode(&self) -> Result<Vec<u8>, EncodeError> {
-        let mut out = Vec::with_capacity(32);
-        self.encode_into(&mut out)?;
-        Ok(out)
-    }
-
-    /// This event as a frame on its own buffer with sequence number `seq`.
-    pub fn to_frame(&self, seq: u8) -> Result<Frame, EncodeError> {
-        Ok(Frame {
-            frame_type: self.frame_type(),
-            buffer_id: self.buffer_id(),
-            seq,
-            payload: self.encode()?,
-        })
-    }
-
-    /// Decode one ARCommands payload.
-    pub fn decode(payload: &[u8]) -> Result<Self, DecodeError> {
-        let (id, args) = CommandId::split(payload)?;
-        let mut r = Reader::new(args);
-        let range = |r: &mut Reader<'_>| -> Result<SettingRange, DecodeError> {
-            Ok(SettingRange {
-                current: r.f32("current")?,
-                min: r.f32("min")?,
-                max: r.f32("max")?,
-            })
-        };
-        let (event, name) = match (id.project, id.class, id.command) {
-            (0, 1, 0) => (
-                Self::Disconnection {
-                    cause: r.enumeration("cause", DisconnectionCause::from_wire)?,
-                },
-                "Disconnection",
-            ),
-            (0, 3, 0) => (Self::AllSettingsChanged, "AllSettingsChanged"),
-            (0, 5, 0) => (Self::AllStatesChanged, "AllStatesChanged"),
-            (0, 5, 1) => (
-                Self::BatteryStateChanged {
-                    percent: r.u8("percent")?,
-                },
-                "BatteryStateChanged",
-            ),
-            (0, 5, 4) => (
-                Self::CurrentDateChanged {
-                    date: r.string("date")?,
-                },
-                "CurrentDateChanged",
-            ),
-            (0, 5, 5) => (
-                Self::CurrentTimeChanged {
-                    time: r.string("time")?,
-                },
-                "CurrentTimeChanged",
-            ),
-            (1, 3, 0) => (
-                Self::PictureEventChanged {
-                    event: r.enumeration("event", PictureEvent::from_wire)?,
-                    error: r.enumeration("error", PictureEventError::from_wire)?,
-                },
-                "PictureEventChanged",
-            ),
-            (1, 4, 0) => (Self::FlatTrimChanged, "FlatTrimChanged"),
-            (1, 4, 1) => (
-                Self::FlyingStateChanged {
-                    state: r.enumeration("state", flying_state_from_wire)?,
-                },
-                "FlyingStateChanged",
-            ),
-            (1, 4, 2) => (
-                Self::AlertStateChanged {
-                    state: r.enumeration("state", AlertState::from_wire)?,
-                },
-                "AlertStateChanged",
-            ),
-            (1, 4, 4) => (
-                Self::PositionChanged {
-                    latitude_deg: r.f64("latitude")?,
-                    longitude_deg: r.f64("longitude")?,
-                    altitude_m: r.f64("altitude")?,
-                },
-                "PositionChanged",
-            ),
-            (1, 4, 5) => (
-                Self::SpeedChanged {
-                    speed_north_m_s: r.f32("speedX")?,
-                    speed_east_m_s: r.f32("speedY")?,
-                    speed_down_m_s: r.f32("speedZ")?,
-                },
-                "SpeedChanged",
-            ),
-            (1, 4, 6) => (
-                Self::AttitudeChanged {
-                    roll_rad: r.f32("roll")?,
-                    pitch_rad: r.f32("pitch")?,
-                    yaw_rad: r.f32("yaw")?,
-                },
-                "AttitudeChanged",
-            ),
-            (1, 4, 8) => (
-                Self::AltitudeChanged {
-                    altitude_m: r.f64("altitude")?,
-                },
-                "AltitudeChanged",
-            ),
-            (1, 6, 0) => (
-                Self::MaxAltitudeChanged {
-                    range_m: range(&mut r)?,
-                },
-                "MaxAltitudeChanged",
-            ),
-            (1, 6, 1) => (
-                Self::MaxTiltChanged {
-                    range_deg: range(&mut r)?,
-                },
-                "MaxTiltChanged",
-            ),
-            (1, 8, 2) => (
-                Self::PictureStateChangedV2 {
-                    state: r.enumeration("state", PictureState::from_wire)?,
-                    error: r.enumeration("error", PictureStateError::from_wire)?,
-                },
-                "PictureStateChangedV2",
-            ),
-            (1, 12, 0) => (
-                Self::MaxVerticalSpeedChanged {
-                    range_m_s: range(&mut r)?,
-                },
-                "MaxVerticalSpeedChanged",
-            ),
-            (1, 12, 1) => (
-                Self::MaxRotationSpeedChanged {
-                    range_deg_s: range(&mut r)?,
-                },
-                "MaxRotationSpeedChanged",
-            ),
-            (1, 22, 0) => (
-                Self::VideoEnableChanged {
-                    state: r.enumeration("enabled", VideoEnableState::from_wire)?,
-                },
-                "VideoEnableChanged",
-            ),
-            (1, 22, 1) => (
-                Self::VideoStreamModeChanged {
-                    mode: r.enumeration("mode", crate::command::VideoStreamMode::from_wire)?,
-                },
-                "VideoStreamModeChanged",
-            ),
-            (1, 25, 2) => (
-                Self::CameraOrientationV2 {
-                    tilt_deg: r.f32("tilt")?,
-                    pan_deg: r.f32("pan")?,
-                },
-                "CameraState.OrientationV2",
-            ),
-            _ => {
-                return Ok(Self::Unknown {
-                    project: id.project,
-                    class: id.class,
-                    command: id.command,
-                });
-            }
-        };
-        r.finish(name)?;
-        Ok(event)
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::frame::FrameType;
     use crate::command::VideoStreamMode;
     use crate::command::tests::{finite_f32, nul_free_string};
     use proptest::prelude::*;

@@ -12,6 +12,7 @@
 use crate::rtp::{
     CaptureClock, Depacketizer, GapPolicy, PAYLOAD_TYPE_H264, START_CODE, annex_b_nal_units,
 };
+use crate::wire::Message;
 use crate::{Command, Event, ack_for, frames};
 
 /// Any datagram bytes through the whole codec: splitting a datagram into

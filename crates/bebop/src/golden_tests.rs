@@ -6,6 +6,7 @@ use skyframe_msgs::link::{FlyingState, PilotCommand};
 use crate::command::{Command, Pcmd};
 use crate::event::Event;
 use crate::frame::{Frame, FrameType, ack_for, frames};
+use crate::wire::Message;
 
 fn hex(s: &str) -> Vec<u8> {
     s.split_whitespace()

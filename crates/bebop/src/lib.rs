@@ -51,4 +51,4 @@ pub use event::{
     PictureStateError, SettingRange, VideoEnableState,
 };
 pub use frame::{Frame, FrameError, FrameType, Frames, ack_for, buffer, encode_datagram, frames};
-pub use wire::{CommandId, DecodeError, EncodeError};
+pub use wire::{CommandId, DecodeError, EncodeError, Message};

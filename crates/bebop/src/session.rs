@@ -41,6 +41,7 @@ use crate::event::{AlertState, Event};
 use crate::frame::{Frame, FrameType, MAX_PAYLOAD_LEN, ack_for, buffer, frames};
 use crate::transport::{AckChannel, AckOutcome, DuplicateFilter, SeqCounters};
 use crate::wire::EncodeError;
+use crate::wire::Message;
 
 /// How often one session asks AllStates again for a missing state.
 const MAX_ALL_STATES_REASKS: u32 = 5;

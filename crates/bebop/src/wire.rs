@@ -9,6 +9,56 @@
 
 use thiserror::Error;
 
+/// An ARCommands message (a command or an event): its id, where it travels,
+/// and its arguments; the header, the framing and the encoding are shared.
+pub trait Message {
+    fn id(&self) -> CommandId;
+    /// The buffer this message travels on (doc §3.3).
+    fn buffer_id(&self) -> u8;
+    /// Whether its buffer is acknowledged.
+    fn acknowledged(&self) -> bool;
+    /// Append the arguments (after the header) to `out`.
+    fn write_args(&self, out: &mut Vec<u8>) -> Result<(), EncodeError>;
+
+    /// DATA_WITH_ACK on an acknowledged buffer, DATA otherwise.
+    fn frame_type(&self) -> crate::frame::FrameType {
+        if self.acknowledged() {
+            crate::frame::FrameType::DataWithAck
+        } else {
+            crate::frame::FrameType::Data
+        }
+    }
+
+    /// Append the ARCommands payload (header and arguments) to `out`; on an
+    /// error `out` is left as it was.
+    fn encode_into(&self, out: &mut Vec<u8>) -> Result<(), EncodeError> {
+        let start = out.len();
+        self.id().write(out);
+        let result = self.write_args(out);
+        if result.is_err() {
+            out.truncate(start);
+        }
+        result
+    }
+
+    /// The ARCommands payload alone.
+    fn encode(&self) -> Result<Vec<u8>, EncodeError> {
+        let mut out = Vec::with_capacity(16);
+        self.encode_into(&mut out)?;
+        Ok(out)
+    }
+
+    /// This message as a frame on its own buffer with sequence number `seq`.
+    fn to_frame(&self, seq: u8) -> Result<crate::frame::Frame, EncodeError> {
+        Ok(crate::frame::Frame {
+            frame_type: self.frame_type(),
+            buffer_id: self.buffer_id(),
+            seq,
+            payload: self.encode()?,
+        })
+    }
+}
+
 /// The 4-byte ARCommands header: which message this payload carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct CommandId {
