@@ -503,9 +503,9 @@ impl Message for Event {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frame::FrameType;
     use crate::command::VideoStreamMode;
     use crate::command::tests::{finite_f32, nul_free_string};
+    use crate::frame::FrameType;
     use proptest::prelude::*;
 
     const FLYING_STATES: [FlyingState; 9] = [

@@ -19,7 +19,7 @@ use skyframe_msgs::{
     CameraFrameHeader, Detections, DroneCommandMsg, MissionPhase, Pose, TelemetryMsg, Tick, topics,
 };
 use skyframe_recorder::view;
-use skyframe_sim::mission::pose_message;
+use skyframe_sim::link::{LinkError, SimLink};
 use skyframe_sim::{MissionConfig, Scene, SimDrone};
 
 pub use skyframe_mission::step::MissionOutputs;
@@ -277,6 +277,8 @@ pub fn flight_outcome(step: &MissionStep, now_s: f64) -> FlightOutcome {
 /// The simulated drone behind the bus.
 pub struct SimBackend {
     drone: SimDrone,
+    /// The same link the lockstep driver flies (its faults and delays).
+    link: SimLink,
     /// Kept alive for the ports below.
     _bus: Bus,
     commands: crate::bus::Queue<DroneCommandMsg>,
@@ -302,6 +304,12 @@ impl SimBackend {
         config: &MissionConfig,
         frame_every_ticks: u64,
     ) -> Result<Self, SimBackendError> {
+        let link = SimLink::new(
+            config.faults.schedule(config.seed),
+            config.link_timing,
+            scene.noise.pose_sigma(),
+            config.render_photo,
+        );
         let drone = SimDrone::new(scene, config.dynamics, config.seed)?;
         let bus = Bus::new(instance, "sim")?;
         let frames = if frame_every_ticks > 0 {
@@ -311,6 +319,7 @@ impl SimBackend {
         };
         Ok(Self {
             drone,
+            link,
             commands: bus.queue(topics::COMMAND)?,
             telemetry: bus.publisher(topics::TELEMETRY)?,
             pose: bus.publisher(topics::POSE)?,
@@ -355,49 +364,36 @@ pub enum SimBackendError {
     #[error(transparent)]
     Bus(#[from] BusError),
     #[error(transparent)]
-    Command(#[from] skyframe_msgs::UnknownCommandKind),
+    Link(#[from] LinkError),
     #[error("cannot start the render thread: {0}")]
     RenderThread(std::io::Error),
     #[error("the render thread failed: {0}")]
     Render(String),
 }
 
-/// The tick whose deadline is `t_ns` (inverse of `Tick::at_index`).
-fn tick_at(t_ns: u64) -> Tick {
-    let index = (u128::from(t_ns) * u128::from(Tick::RATE_HZ)).div_ceil(1_000_000_000);
-    Tick {
-        index: u64::try_from(index).unwrap_or(u64::MAX),
-        t_ns,
-    }
-}
-
 impl SimBackend {
     fn step_inner(&mut self, tick: Tick) -> Result<(), SimBackendError> {
-        for message in self.commands.drain()? {
-            if let Some(command) = message.command()? {
-                self.drone.send(tick_at(message.t_ns), command)?;
-            }
-        }
         if let Some((_, every)) = &self.frames {
             self.drone
                 .set_frame_output(tick.index.is_multiple_of(*every));
         }
-        let inputs = self.drone.poll(tick)?;
+        // The loop's commands of the previous tick, through the link.
+        let commands = self.commands.drain()?;
+        let (inputs, arrivals) = self.link.tick(&mut self.drone, tick, commands)?;
         if let Some(renderer) = &self.renderer
             && let Some(job) = self.drone.take_deferred_frame()
         {
             renderer.hand(job)?;
         }
-        if let Some(telemetry) = inputs.telemetry {
-            self.telemetry.publish(TelemetryMsg::from(telemetry))?;
+        if let Some(telemetry) = arrivals.telemetry {
+            self.telemetry.publish(telemetry)?;
         }
-        if let Some(pose) = self.drone.take_pose()
+        if let Some((pose, _)) = arrivals.pose
             && self.modelled_pose
         {
-            self.pose
-                .publish(pose_message(&pose, self.drone.scene().noise.pose_sigma()))?;
+            self.pose.publish(pose)?;
         }
-        if let Some(detections) = self.drone.take_detections()
+        if let Some(detections) = arrivals.detections
             && self.modelled_detections
         {
             self.detections.publish(detections)?;

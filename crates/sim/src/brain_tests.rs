@@ -13,7 +13,8 @@ use skyframe_msgs::{DroneCommandMsg, TelemetryMsg, Tick, TrackingState};
 
 use crate::SimDrone;
 use crate::dynamics::Dynamics;
-use crate::mission::{MissionConfig, mission_plan, pose_message};
+use crate::link::pose_message;
+use crate::mission::{MissionConfig, mission_plan};
 use crate::scene::{PoseSigma, Scene};
 use crate::truth::true_detections;
 use skyframe_mission::DynamicsParams;

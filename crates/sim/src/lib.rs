@@ -12,6 +12,8 @@
 //! - [`render`]: a recognisable 856×480 camera frame, rendered only on demand;
 //! - [`drone`]: `SimDrone`, the `DroneLink` implementation;
 //! - [`faults`]: fault schedules (packet loss, detection drop-outs, pose loss, gusts);
+//! - [`link`]: the link between the drone and the loop (faults and delays), shared by the
+//!   lockstep driver and the daemon's simulated backend;
 //! - [`truth`]: the scene's noise-free detections and optimum, the fence and pose checks;
 //! - [`mission`]: the lockstep driver of the brain's `MissionStep` (`skyframe_mission`) over a
 //!   `SimDrone`, and its report;
@@ -22,6 +24,7 @@
 pub mod drone;
 pub mod dynamics;
 pub mod faults;
+pub mod link;
 pub mod mission;
 pub mod plots;
 pub mod render;

@@ -12,15 +12,12 @@
 //! at the photo and its noise-free D^c) and the report. No wall clock: the
 //! same scene, planner, config and seed give the same report bit for bit.
 
-use std::collections::VecDeque;
 use std::ops::ControlFlow;
 
 use skyframe_composition::{CompositionError, Gmm2};
 use skyframe_control::{Subject, min_subject_distance};
-use skyframe_msgs::link::{CameraFrame, DroneCommand, DroneLink, PilotCommand};
-use skyframe_msgs::{
-    Detections, DroneCommandMsg, Pose, TelemetryMsg, Tick, TrackingState, UnknownCommandKind,
-};
+use skyframe_msgs::link::{CameraFrame, DroneCommand};
+use skyframe_msgs::{Detections, DroneCommandMsg, Tick, UnknownCommandKind};
 use skyframe_viewpoint::{
     CompositionMap, ObservationRecord, Outcome, SearchConfig, SubjectEstimate,
 };
@@ -28,9 +25,9 @@ use skyframe_viewpoint::{
 use crate::drone::{SimDrone, SimError};
 use crate::dynamics::DroneState;
 use crate::faults::FaultSchedule;
-use crate::scene::{PoseSigma, Scene};
+use crate::link::{Faults, LinkError, LinkTiming, SimLink};
+use crate::scene::Scene;
 use crate::truth::{FenceWatch, PoseHonesty, true_dc};
-use skyframe_mission::observer::PoseSample;
 use skyframe_mission::spec::{ControlTuning, ExpectedSubjects, MissionPlan, MissionSpec};
 use skyframe_mission::step::{MissionOutputs, MissionStep, StateChange, StepError};
 use skyframe_mission::{DynamicsParams, PlannerKind};
@@ -47,6 +44,8 @@ pub enum MissionError {
     Composition(#[from] CompositionError),
     #[error(transparent)]
     Command(#[from] UnknownCommandKind),
+    #[error(transparent)]
+    Link(#[from] LinkError),
 }
 
 /// How a mission is flown.
@@ -78,100 +77,8 @@ pub struct MissionConfig {
     pub oracle_head_count: bool,
 }
 
-/// The link between the drone and the mission step, in ticks: a pose taken
-/// at tick `k` (with `k` a multiple of `pose_every_ticks`) is handed over at
-/// `k + pose_delay_ticks` with its own capture time; a telemetry sample at
-/// `telemetry_delay_ticks` later, stamped when it arrives (as the Bebop
-/// driver stamps it: the protocol carries no time); the commands of tick
-/// `k` reach the drone at tick `k + 1 + command_delay_ticks`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct LinkTiming {
-    pub pose_every_ticks: u64,
-    pub pose_delay_ticks: u64,
-    pub telemetry_delay_ticks: u64,
-    pub command_delay_ticks: u64,
-}
-
-impl LinkTiming {
-    /// The simulator's own link: every sample within its tick.
-    pub const FRESH: Self = Self {
-        pose_every_ticks: 1,
-        pose_delay_ticks: 0,
-        telemetry_delay_ticks: 0,
-        command_delay_ticks: 0,
-    };
-    /// The Bebop's link as `bebop_run` sees it on two loaded cores: the
-    /// video pose at 10 Hz, 267 ms after capture; telemetry and commands
-    /// 100 ms late (the emulator renders a frame between sampling the
-    /// telemetry and sending it, and between receiving a PCMD and obeying
-    /// it; the driver sends PCMDs at 40 Hz).
-    pub const BEBOP: Self = Self {
-        pose_every_ticks: 3,
-        pose_delay_ticks: 8,
-        telemetry_delay_ticks: 3,
-        command_delay_ticks: 3,
-    };
-}
-
-impl Default for LinkTiming {
-    fn default() -> Self {
-        Self::FRESH
-    }
-}
-
-/// Which faults a mission flies with.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub enum Faults {
-    #[default]
-    None,
-    /// `FaultSchedule::random` of the mission's seed.
-    Random,
-    Schedule(FaultSchedule),
-}
-
-impl Faults {
-    /// The schedule a mission with `seed` flies.
-    pub fn schedule(&self, seed: u64) -> FaultSchedule {
-        match self {
-            Self::None => FaultSchedule::default(),
-            Self::Random => FaultSchedule::random(seed),
-            Self::Schedule(schedule) => schedule.clone(),
-        }
-    }
-}
-
-/// A Bebop without a new PCMD for this long hovers (the firmware's "very
-/// short period"; the value the Bebop emulator model in
-/// `shared/bebop2-protocol.md` §6 picks).
-pub const PCMD_HOLD_NS: u64 = 500_000_000;
-
 /// After `max_mission_s` the mission lands; the driver gives up this much later.
 pub const LANDING_GRACE_S: f64 = 30.0;
-
-/// The marker pose as the loop's `pose` topic carries it (yaw as a rotation
-/// about world z), with the covariance its noise really has (`sigma`, the
-/// scene's `NoiseConfig::pose_sigma`). The simulator node publishes exactly
-/// this, so the lockstep mission and the daemon see the same bits.
-pub fn pose_message(pose: &PoseSample, sigma: PoseSigma) -> Pose {
-    let half_yaw = 0.5 * pose.yaw_rad;
-    let position_var_m2 = sigma.position_m * sigma.position_m;
-    let rotation_var_rad2 = sigma.yaw_rad * sigma.yaw_rad;
-    Pose {
-        t_ns: pose.t_ns,
-        world_from_body_translation_m: pose.position_m,
-        world_from_body_rotation_xyzw: [0.0, 0.0, half_yaw.sin(), half_yaw.cos()],
-        covariance_diag: [
-            position_var_m2,
-            position_var_m2,
-            position_var_m2,
-            rotation_var_rad2,
-            rotation_var_rad2,
-            rotation_var_rad2,
-        ],
-        tracking_state: TrackingState::Tracking as u8,
-        _reserved: [0; 7],
-    }
-}
 
 /// What a simulated flight is told before take-off: the scene's box,
 /// take-off spot and reference, and the config's planner, seed, budgets,
@@ -312,6 +219,12 @@ pub fn run_mission_with(
     let intrinsics = *drone.intrinsics();
     let mut step = MissionStep::new(MissionSpec::from_plan(&mission_plan(scene, config)))?;
     let faults = config.faults.schedule(config.seed);
+    let mut link = SimLink::new(
+        faults.clone(),
+        config.link_timing,
+        scene.noise.pose_sigma(),
+        config.render_photo,
+    );
     let fence = step.controller().geofence();
     let mut fence_watch = FenceWatch::new(fence.min_m, fence.max_m);
     let keep_out_m = step.controller().config().mpc.keep_out_m;
@@ -323,8 +236,6 @@ pub fn run_mission_with(
             radius_m: 0.5 * p.width_m,
         })
         .collect();
-    let mut last_pcmd_ns: u64 = 0;
-    let mut firmware_hover = false;
     let mut min_subject_distance_m = f64::INFINITY;
     let mut held = LoopInputs::default();
     let mut previous: Vec<DroneCommandMsg> = Vec::new();
@@ -335,83 +246,18 @@ pub fn run_mission_with(
     let mut path: Vec<PathPoint> = Vec::new();
     let mut path_length_m = 0.0;
     let mut index: u64 = 0;
-    // Samples and commands on their way, oldest first, with the tick they are due.
-    let timing = config.link_timing;
-    let mut poses_in_flight: VecDeque<(u64, Pose, [f64; 3])> = VecDeque::new();
     let mut pose_honesty = PoseHonesty::default();
-    let mut telemetry_in_flight: VecDeque<(u64, TelemetryMsg)> = VecDeque::new();
-    let mut commands_in_flight: VecDeque<Vec<DroneCommandMsg>> = VecDeque::new();
-    let pose_every_ticks = timing.pose_every_ticks.max(1);
     loop {
         let tick = Tick::at_index(index);
         let t_s = tick.t_s();
-        let active = faults.at(t_s);
-        if index > 0 {
-            let sent_at = Tick::at_index(index - 1);
-            if faults.at(sent_at.t_s()).packet_loss {
-                previous.clear();
-                // The Bebop's own link-loss behaviour (docs/sim.md, Faults):
-                // without a PCMD for a short hold time it hovers.
-                if !firmware_hover && sent_at.t_ns.saturating_sub(last_pcmd_ns) >= PCMD_HOLD_NS {
-                    drone.send(sent_at, DroneCommand::Pilot(PilotCommand::HOVER))?;
-                    firmware_hover = true;
-                }
-            }
-            for message in previous.drain(..) {
-                match message.command()? {
-                    Some(DroneCommand::TakePhoto) if !config.render_photo => {}
-                    Some(command) => {
-                        if matches!(command, DroneCommand::Pilot(_)) {
-                            last_pcmd_ns = sent_at.t_ns;
-                            firmware_hover = false;
-                        }
-                        drone.send(sent_at, command)?;
-                    }
-                    None => {}
-                }
-            }
-        }
         if config.frame_every_ticks > 0 {
             drone.set_frame_output(index.is_multiple_of(config.frame_every_ticks));
         }
-        drone.set_gust(active.gust_m_s2);
-        let polled = drone.poll(tick)?;
-        // A faulty channel loses its samples; the loop keeps the last one it had.
-        if let Some(telemetry) = polled.telemetry
-            && !active.packet_loss
-        {
-            let mut message = TelemetryMsg::from(telemetry);
-            let delay_ns = Tick::at_index(timing.telemetry_delay_ticks).t_ns;
-            // Each field arrives with the sample (the Bebop stamps on arrival).
-            for t_ns in [
-                &mut message.t_ns,
-                &mut message.attitude_t_ns,
-                &mut message.velocity_t_ns,
-                &mut message.altitude_t_ns,
-            ] {
-                *t_ns = t_ns.saturating_add(delay_ns);
-            }
-            telemetry_in_flight.push_back((index + timing.telemetry_delay_ticks, message));
+        let (polled, arrivals) = link.tick(&mut drone, tick, std::mem::take(&mut previous))?;
+        if let Some(telemetry) = arrivals.telemetry {
+            held.telemetry = Some(telemetry);
         }
-        while let Some(&(due, message)) = telemetry_in_flight.front()
-            && due <= index
-        {
-            held.telemetry = Some(message);
-            telemetry_in_flight.pop_front();
-        }
-        if let Some((pose, truth_m)) = drone.take_pose_and_truth()
-            && !active.pose_loss
-            && index.is_multiple_of(pose_every_ticks)
-        {
-            poses_in_flight.push_back((
-                index + timing.pose_delay_ticks,
-                pose_message(&pose, scene.noise.pose_sigma()),
-                truth_m,
-            ));
-        }
-        while let Some(&(due, pose, truth_m)) = poses_in_flight.front()
-            && due <= index
-        {
+        if let Some((pose, truth_m)) = arrivals.pose {
             let p = pose.world_from_body_translation_m;
             pose_honesty.sample(
                 [p[0], p[1]],
@@ -419,11 +265,8 @@ pub fn run_mission_with(
                 [truth_m[0], truth_m[1]],
             );
             held.pose = Some(pose);
-            poses_in_flight.pop_front();
         }
-        if let Some(detections) = drone.take_detections()
-            && !active.detection_dropout
-        {
+        if let Some(detections) = arrivals.detections {
             held.detections = Some(detections);
         }
         if polled.photo.is_some() {
@@ -472,12 +315,7 @@ pub fn run_mission_with(
             gave_up = true;
             break;
         }
-        commands_in_flight.push_back(outputs.commands);
-        previous = if commands_in_flight.len() as u64 > timing.command_delay_ticks {
-            commands_in_flight.pop_front().unwrap_or_default()
-        } else {
-            Vec::new()
-        };
+        previous = outputs.commands;
         index += 1;
     }
     let end_s = Tick::at_index(index).t_s();
