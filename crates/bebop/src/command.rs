@@ -2,7 +2,7 @@
 //! receives (decode).
 //!
 //! Contract: ids, argument order and types are those of arsdk-xml
-//! `legacy-branch` as listed in the protocol doc §3.4 / Appendix B. Each
+//! `legacy-branch` as listed in docs/bebop-wire.md §3.4 (the XML lists the rest). Each
 //! command knows its buffer (§3.3): `NON_ACK` → buffer 10 as DATA,
 //! `HIGH_PRIO` (Emergency) → buffer 12, everything else → buffer 11, both as
 //! DATA_WITH_ACK. Decoding rejects truncated payloads, trailing bytes, unknown

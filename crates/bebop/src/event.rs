@@ -2,7 +2,7 @@
 //! sends (encode).
 //!
 //! Contract: ids, argument order and types are those of arsdk-xml
-//! `legacy-branch` as listed in the protocol doc §3.4 / Appendix B. Any
+//! `legacy-branch` as listed in docs/bebop-wire.md §3.4 (the XML lists the rest). Any
 //! `(project, class, command)` not modelled here decodes to
 //! [`Event::Unknown`] without looking at its arguments, so newer firmware
 //! messages are skipped (the caller still acks their frame). A known message

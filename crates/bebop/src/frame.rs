@@ -1,6 +1,6 @@
 //! ARNetworkAL frames: the 7-byte-header envelope of every Bebop 2 datagram.
 //!
-//! Contract (protocol doc §2.1–2.6): a frame is `type u8, buffer id u8,
+//! Contract (docs/bebop-wire.md §2.1–2.6): a frame is `type u8, buffer id u8,
 //! seq u8, size u32 LE` (size counts the 7 header bytes) followed by
 //! `size − 7` payload bytes; one UDP datagram holds several frames back to
 //! back. [`frames`] walks a datagram and never panics: a size below 7, above

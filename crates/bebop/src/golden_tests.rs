@@ -1,4 +1,4 @@
-//! Golden vectors: the reference bytes of the protocol doc §2.10 (produced or
+//! Golden vectors: the reference bytes of docs/bebop-wire.md §2.10 (produced or
 //! decoded by pyparrot 1.5.20), decoded and re-encoded by this codec.
 
 use skyframe_msgs::link::{FlyingState, PilotCommand};

@@ -7,7 +7,7 @@
 //!   8-bit BGR [`CameraFrame`] stamped with the capture time the caller
 //!   passes. The decoder applies the SPS frame cropping itself; a picture
 //!   still larger than the configured size (856×480 for the Bebop 2, whose
-//!   coded picture is 864 wide, protocol doc §4.1) is cut to its top-left
+//!   coded picture is 864 wide, docs/bebop-wire.md §4.1) is cut to its top-left
 //!   part, which is where SPS cropping keeps the picture. An access unit
 //!   with no picture (parameter sets only) returns `Ok(None)`.
 //!   [`H264Decoder::decode_access_unit`] does the same and also says how
@@ -54,7 +54,7 @@ use thiserror::Error;
 
 use crate::rtp::{AccessUnit, START_CODE, annex_b_nal_units, nal_type};
 
-/// The Bebop 2 stream's picture size after cropping (protocol doc §4.1).
+/// The Bebop 2 stream's picture size after cropping (docs/bebop-wire.md §4.1).
 pub const BEBOP_WIDTH_PX: u32 = 856;
 pub const BEBOP_HEIGHT_PX: u32 = 480;
 

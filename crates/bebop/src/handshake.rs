@@ -1,6 +1,6 @@
 //! The TCP 44444 discovery handshake as JSON values, both sides, pure.
 //!
-//! Contract (protocol doc §1.2): the controller sends one JSON object (no
+//! Contract (docs/bebop-wire.md §1.2): the controller sends one JSON object (no
 //! length prefix, no NUL) naming its UDP receive port `d2c_port` and its
 //! video ports; the drone answers one JSON object followed by a single NUL
 //! byte, with `status` (0 = accepted) and the drone's UDP receive port

@@ -2,7 +2,7 @@
 //! emulator and video.
 //!
 //! Contract: the codec is pure — bytes in, typed values out, and back,
-//! exactly as `shared/bebop2-protocol.md` (§2 ARNetworkAL, §3 ARCommands)
+//! exactly as `docs/bebop-wire.md` (§2 ARNetworkAL, §3 ARCommands)
 //! describes the wire. [`frame`] splits a UDP datagram into ARNetworkAL
 //! frames (several per datagram, the size field validated) and builds
 //! acknowledgements; [`command`] and [`event`] encode and decode the

@@ -1,7 +1,7 @@
 //! RTP (RFC 3550) carrying H.264 (RFC 6184, packetization mode 1), pure: no
 //! sockets, no clock.
 //!
-//! Contract (protocol doc §4.1):
+//! Contract (docs/bebop-wire.md §4.1):
 //! - [`RtpPacket::parse`] reads one datagram: version 2, CSRC list and the
 //!   header extension (X bit) skipped, padding (P bit) removed. Any datagram,
 //!   however malformed, yields a typed [`RtpError`], never a panic.
@@ -57,9 +57,9 @@ use thiserror::Error;
 pub const HEADER_LEN: usize = 12;
 /// RTP clock rate for video (RFC 6184 §8.2.1), Hz.
 pub const CLOCK_RATE_HZ: u64 = 90_000;
-/// Dynamic payload type the Bebop 2 uses (protocol doc §4.1).
+/// Dynamic payload type the Bebop 2 uses (docs/bebop-wire.md §4.1).
 pub const PAYLOAD_TYPE_H264: u8 = 96;
-/// The Bebop 2's sender SSRC, "ARSS" (protocol doc §4.1).
+/// The Bebop 2's sender SSRC, "ARSS" (docs/bebop-wire.md §4.1).
 pub const BEBOP_SSRC: u32 = 0x4152_5353;
 /// Default RTP payload size limit: below a 1500-byte Ethernet MTU after the
 /// IP, UDP and RTP headers.

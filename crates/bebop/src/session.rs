@@ -6,7 +6,7 @@
 //! [`Session::on_datagram`], calls [`Session::poll`] at or after
 //! [`Session::next_deadline`] and puts the returned datagrams on the wire.
 //!
-//! What it does (protocol doc §1.4, §2.5–2.9, §6):
+//! What it does (docs/bebop-wire.md §1.4, §2.5–2.9, §6):
 //! - start-up: CurrentDate, CurrentTime, AllSettings, AllStates, in that order
 //!   on the stop-and-wait buffer 11;
 //! - acknowledged commands on 11 (150 ms × 5, then given up, except the

@@ -1,7 +1,7 @@
 //! ARNetwork transport rules shared by both ends of a session: sequence
 //! counters, the duplicate window, and stop-and-wait acknowledged sending.
 //!
-//! Contract (protocol doc §2.5–2.7): every (direction, buffer) pair has its
+//! Contract (docs/bebop-wire.md §2.5–2.7): every (direction, buffer) pair has its
 //! own 8-bit counter, incremented *before* each new frame (the first frame
 //! carries seq 1), a retransmission reuses its seq. A receiver accepts the
 //! first frame of a buffer, then a frame whose `seq − last` (plus 256 when

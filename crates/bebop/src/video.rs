@@ -1,5 +1,5 @@
 //! The Bebop 2 video link over UDP: receiver (driver side) and sender
-//! (emulator side) of RTP/H.264 (protocol doc §4.1).
+//! (emulator side) of RTP/H.264 (docs/bebop-wire.md §4.1).
 //!
 //! Contract:
 //! - [`VideoReceiver::spawn`] binds `bind:port` (default `0.0.0.0:55004`,
@@ -84,7 +84,7 @@ use crate::rtp::{
     GapPolicy, PAYLOAD_TYPE_H264, Packetizer, PacketizerError, rtp_timestamp_from_ns,
 };
 
-/// The controller's RTP port (protocol doc §1.2, §4.1).
+/// The controller's RTP port (docs/bebop-wire.md §1.2, §4.1).
 pub const DEFAULT_VIDEO_PORT: u16 = 55004;
 /// Access units waiting for the decoder before new ones are dropped.
 pub const DECODE_QUEUE_LEN: usize = 4;

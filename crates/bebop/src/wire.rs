@@ -1,6 +1,6 @@
 //! ARCommands argument encoding shared by [`crate::command`] and [`crate::event`].
 //!
-//! Contract (protocol doc §3.2): a payload is `project u8, class u8,
+//! Contract (docs/bebop-wire.md §3.2): a payload is `project u8, class u8,
 //! command u16 LE`, then the arguments in XML order, packed, little-endian;
 //! enums are i32 LE; strings are UTF-8 followed by one NUL. Reading never
 //! panics: every read checks the remaining length and reports the field it was

@@ -41,7 +41,7 @@ fn non_negative(field: &str, value: f64) -> Result<(), ConfigError> {
 }
 
 /// The drone's configured maxima: a PCMD percentage is a fraction of these
-/// (`bebop2-protocol.md` §6.1, §7.2).
+/// (`docs/bebop-wire.md` §6.1, §7.2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DroneLimits {

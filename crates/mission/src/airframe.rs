@@ -18,7 +18,7 @@ pub enum DynamicsError {
 }
 
 /// The airframe model's parameters. Defaults are the Bebop 2 settings a
-/// skyframe flight uses (`bebop2-protocol.md` §7: MaxTilt 15°, MaxVerticalSpeed
+/// skyframe flight uses (`docs/bebop-wire.md` §7: MaxTilt 15°, MaxVerticalSpeed
 /// 1 m/s, MaxRotationSpeed 100 °/s) and time constants of a small quadcopter.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

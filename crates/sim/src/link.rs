@@ -39,7 +39,7 @@ pub enum LinkError {
 
 /// A Bebop without a new PCMD for this long hovers (the firmware's "very
 /// short period"; the value the Bebop emulator model in
-/// `shared/bebop2-protocol.md` §6 picks).
+/// `docs/bebop-wire.md` §6 picks).
 pub const PCMD_HOLD_NS: u64 = 500_000_000;
 
 /// The link between the drone and the mission step, in ticks: a pose taken
