@@ -56,8 +56,8 @@
 use serde::{Deserialize, Serialize};
 use skyframe_composition::{CompositionError, Gmm2};
 use skyframe_control::{
-    ConfigError, ControlInputs, Controller, FlightState, FramingMeasurement, MissionEvent,
-    PoseEstimate as ControlPose, Preflight, Reason, Subject,
+    ConfigError, ControlInputs, ControlOutput, Controller, FlightState, FramingMeasurement,
+    MissionEvent, PoseEstimate as ControlPose, Preflight, Reason, Subject,
 };
 use skyframe_msgs::link::{DroneCommand, PilotCommand, Telemetry};
 use skyframe_msgs::{
@@ -560,6 +560,200 @@ impl MissionStep {
         Some(dc)
     }
 
+    /// Re-anchoring (module contract): pause the search when the pose's sigma
+    /// passes [`REANCHOR_AT`] of the limit, resume at [`REANCHORED_AT`], and
+    /// remember where the pose was last well anchored.
+    fn track_anchoring(&mut self, pose: Option<&Pose>, state: FlightState, estimate: &Estimate) {
+        if let Some(sigma_m) = pose.map(position_sigma_m) {
+            let limit_m = self.spec.control.max_position_sigma_m;
+            if !self.reanchoring
+                && state == FlightState::Search
+                && !matches!(self.search, SearchPhase::Enter)
+                && sigma_m > REANCHOR_AT * limit_m
+            {
+                self.reanchoring = true;
+                if let SearchPhase::Collect { target_m, .. } = self.search {
+                    self.search = SearchPhase::Fly { target_m };
+                }
+            } else if sigma_m <= REANCHORED_AT * limit_m {
+                self.reanchoring = false;
+            }
+            if sigma_m <= ANCHORED_AT * limit_m && state == FlightState::Search {
+                self.anchored_at_m = Some(estimate.position_m);
+            }
+        }
+    }
+
+    /// The position the controller aims at this tick.
+    fn target(&self) -> Option<[f64; 3]> {
+        match &self.search {
+            _ if self.reanchoring => {
+                // At the box's lowest height: the level camera sees a floor
+                // marker from closer the lower it flies.
+                let [x, y, _] = self.anchored_at_m.unwrap_or(self.entry_m);
+                Some([x, y, self.spec.search.search_box.min_m[2]])
+            }
+            SearchPhase::Enter => Some(self.entry_m),
+            SearchPhase::Fly { target_m } | SearchPhase::Collect { target_m, .. } => {
+                Some(*target_m)
+            }
+            SearchPhase::Converged => self.best_m,
+        }
+    }
+
+    /// The mission's event for the controller in flight state `state`.
+    fn mission_event(&self, state: FlightState) -> MissionEvent {
+        if !self.launched && state == FlightState::Idle {
+            MissionEvent::Start
+        } else if state == FlightState::Search
+            && !self.reanchoring
+            && matches!(self.search, SearchPhase::Converged)
+        {
+            MissionEvent::SearchConverged
+        } else if state == FlightState::Shoot && self.photo_requested {
+            MissionEvent::PhotoTaken
+        } else {
+            MissionEvent::None
+        }
+    }
+
+    /// The tick's commands: the controller's one-shot command (the photo
+    /// remembers the detections it is taken on), then the PCMD.
+    fn commands(
+        &mut self,
+        tick: Tick,
+        out: &ControlOutput,
+        inputs: &LoopInputs,
+    ) -> Vec<DroneCommandMsg> {
+        let mut commands = Vec::with_capacity(2);
+        if let Some(command) = out.command {
+            if command == DroneCommand::TakePhoto && !self.photo_requested {
+                self.photo_requested = true;
+                self.photo_detections = Some(inputs.detections.unwrap_or_default());
+            }
+            commands.push(DroneCommandMsg::new(tick.t_ns, command));
+        }
+        commands.push(DroneCommandMsg::new(
+            tick.t_ns,
+            DroneCommand::Pilot(out.pilot),
+        ));
+        self.command = out.pilot;
+        commands
+    }
+
+    /// The search's progress this tick: count the people and start at the
+    /// entry point, settle, collect an observation's frames, observe, and
+    /// take the planner's next target (module contract).
+    fn advance_search(
+        &mut self,
+        t_s: f64,
+        estimate: &Estimate,
+        out: &ControlOutput,
+        frame_dc: Option<&(f64, FrameView)>,
+        new_detections: Option<&Detections>,
+    ) -> Result<(), StepError> {
+        // Settling at the entry point while re-anchoring is no observation.
+        let in_search = out.state == FlightState::Search && !self.reanchoring;
+        let mut observed = None;
+        match &mut self.search {
+            SearchPhase::Enter => {
+                if in_search
+                    && distance(self.entry_m, estimate.position_m) < 0.15
+                    && self.count_subjects(t_s, new_detections)?
+                {
+                    self.search_t0_s = Some(t_s);
+                    self.search = match self.planner.next_target() {
+                        Some(target_m) => SearchPhase::Fly { target_m },
+                        None => {
+                            self.ending = Ending::NoRecommendation;
+                            SearchPhase::Converged
+                        }
+                    };
+                }
+            }
+            SearchPhase::Fly { target_m } => {
+                // Settled in position, and the yaw servo done turning: an
+                // observation's D^c is the view of a position, not of a turn.
+                let turned = self.framing.is_none_or(|f| {
+                    (f.measured_center_px[0] - f.desired_center_px[0]).abs() <= OBSERVE_FRAMING_PX
+                });
+                if in_search && out.settled && turned {
+                    self.search = SearchPhase::Collect {
+                        target_m: *target_m,
+                        dc_frames: Vec::with_capacity(self.frames_needed),
+                        views: Vec::with_capacity(self.frames_needed),
+                        positions: Vec::with_capacity(self.frames_needed),
+                    };
+                }
+            }
+            SearchPhase::Collect {
+                target_m,
+                dc_frames,
+                views,
+                positions,
+            } => {
+                let target_m = *target_m;
+                if !in_search {
+                    // A hold interrupted the observation: settle again.
+                    self.search = SearchPhase::Fly { target_m };
+                } else {
+                    if let Some((dc, view)) = frame_dc {
+                        dc_frames.push(*dc);
+                        views.push(view.clone());
+                        positions.push(estimate.position_m);
+                    }
+                    if dc_frames.len() >= self.frames_needed {
+                        let n = positions.len() as f64;
+                        let mean_m: [f64; 3] = std::array::from_fn(|k| {
+                            positions.iter().map(|p| p[k]).sum::<f64>() / n
+                        });
+                        if distance(mean_m, target_m) <= 0.9 * self.spec.search.arrival_radius_m {
+                            observed =
+                                Some((mean_m, std::mem::take(dc_frames), std::mem::take(views)));
+                        } else {
+                            // Drifted while hovering: settle again.
+                            self.search = SearchPhase::Fly { target_m };
+                        }
+                    }
+                }
+            }
+            SearchPhase::Converged => {}
+        }
+        if let Some((mean_m, dc_frames, views)) = observed {
+            let t0 = self.search_t0_s.unwrap_or(t_s);
+            self.planner.observe(Observation {
+                position_m: mean_m,
+                dc_frames,
+                t_s: t_s - t0,
+                views,
+            })?;
+            self.finish_search(t_s);
+            if self.outcome.is_none()
+                && let Some(next) = self.planner.next_target()
+            {
+                self.search = SearchPhase::Fly { target_m: next };
+            }
+        }
+        Ok(())
+    }
+
+    /// The phase the loop reports for flight state `state`.
+    fn phase(&self, state: FlightState, finished: bool) -> MissionPhase {
+        match state {
+            FlightState::Idle if finished => MissionPhase::Done,
+            FlightState::Idle => MissionPhase::Idle,
+            FlightState::TakeOff => MissionPhase::TakingOff,
+            FlightState::Search if matches!(self.search, SearchPhase::Enter) => {
+                MissionPhase::Climbing
+            }
+            FlightState::Search => MissionPhase::Searching,
+            FlightState::Frame => MissionPhase::Framing,
+            FlightState::Shoot => MissionPhase::TakingPhoto,
+            FlightState::Return | FlightState::Land => MissionPhase::Landing,
+            FlightState::Hold | FlightState::Emergency => MissionPhase::Failsafe,
+        }
+    }
+
     /// One tick (see the module contract).
     pub fn step(&mut self, inputs: &LoopInputs) -> Result<MissionOutputs, StepError> {
         let tick = inputs.tick;
@@ -582,49 +776,9 @@ impl MissionStep {
             self.finish_search(t_s);
         }
         let state = self.controller.state();
-        if let Some(sigma_m) = pose.map(|p| position_sigma_m(&p)) {
-            let limit_m = self.spec.control.max_position_sigma_m;
-            if !self.reanchoring
-                && state == FlightState::Search
-                && !matches!(self.search, SearchPhase::Enter)
-                && sigma_m > REANCHOR_AT * limit_m
-            {
-                self.reanchoring = true;
-                if let SearchPhase::Collect { target_m, .. } = self.search {
-                    self.search = SearchPhase::Fly { target_m };
-                }
-            } else if sigma_m <= REANCHORED_AT * limit_m {
-                self.reanchoring = false;
-            }
-            if sigma_m <= ANCHORED_AT * limit_m && state == FlightState::Search {
-                self.anchored_at_m = Some(estimate.position_m);
-            }
-        }
-        let target = match &self.search {
-            _ if self.reanchoring => {
-                // At the box's lowest height: the level camera sees a floor
-                // marker from closer the lower it flies.
-                let [x, y, _] = self.anchored_at_m.unwrap_or(self.entry_m);
-                Some([x, y, self.spec.search.search_box.min_m[2]])
-            }
-            SearchPhase::Enter => Some(self.entry_m),
-            SearchPhase::Fly { target_m } | SearchPhase::Collect { target_m, .. } => {
-                Some(*target_m)
-            }
-            SearchPhase::Converged => self.best_m,
-        };
-        let mission = if !self.launched && state == FlightState::Idle {
-            MissionEvent::Start
-        } else if state == FlightState::Search
-            && !self.reanchoring
-            && matches!(self.search, SearchPhase::Converged)
-        {
-            MissionEvent::SearchConverged
-        } else if state == FlightState::Shoot && self.photo_requested {
-            MissionEvent::PhotoTaken
-        } else {
-            MissionEvent::None
-        };
+        self.track_anchoring(pose.as_ref(), state, &estimate);
+        let target = self.target();
+        let mission = self.mission_event(state);
         if t_s >= self.spec.max_mission_s && self.ending == Ending::Normal {
             self.ending = Ending::TimedOut;
         }
@@ -672,102 +826,15 @@ impl MissionStep {
         if out.state != FlightState::Idle {
             self.launched = true;
         }
-        let mut commands = Vec::with_capacity(2);
-        if let Some(command) = out.command {
-            if command == DroneCommand::TakePhoto && !self.photo_requested {
-                self.photo_requested = true;
-                self.photo_detections = Some(inputs.detections.unwrap_or_default());
-            }
-            commands.push(DroneCommandMsg::new(tick.t_ns, command));
-        }
-        commands.push(DroneCommandMsg::new(
-            tick.t_ns,
-            DroneCommand::Pilot(out.pilot),
-        ));
-        self.command = out.pilot;
+        let commands = self.commands(tick, &out, inputs);
 
-        // Settling at the entry point while re-anchoring is no observation.
-        let in_search = out.state == FlightState::Search && !self.reanchoring;
-        let mut observed = None;
-        match &mut self.search {
-            SearchPhase::Enter => {
-                if in_search
-                    && distance(self.entry_m, estimate.position_m) < 0.15
-                    && self.count_subjects(t_s, new_detections.as_ref())?
-                {
-                    self.search_t0_s = Some(t_s);
-                    self.search = match self.planner.next_target() {
-                        Some(target_m) => SearchPhase::Fly { target_m },
-                        None => {
-                            self.ending = Ending::NoRecommendation;
-                            SearchPhase::Converged
-                        }
-                    };
-                }
-            }
-            SearchPhase::Fly { target_m } => {
-                // Settled in position, and the yaw servo done turning: an
-                // observation's D^c is the view of a position, not of a turn.
-                let turned = self.framing.is_none_or(|f| {
-                    (f.measured_center_px[0] - f.desired_center_px[0]).abs() <= OBSERVE_FRAMING_PX
-                });
-                if in_search && out.settled && turned {
-                    self.search = SearchPhase::Collect {
-                        target_m: *target_m,
-                        dc_frames: Vec::with_capacity(self.frames_needed),
-                        views: Vec::with_capacity(self.frames_needed),
-                        positions: Vec::with_capacity(self.frames_needed),
-                    };
-                }
-            }
-            SearchPhase::Collect {
-                target_m,
-                dc_frames,
-                views,
-                positions,
-            } => {
-                let target_m = *target_m;
-                if !in_search {
-                    // A hold interrupted the observation: settle again.
-                    self.search = SearchPhase::Fly { target_m };
-                } else {
-                    if let Some((dc, view)) = &frame_dc {
-                        dc_frames.push(*dc);
-                        views.push(view.clone());
-                        positions.push(estimate.position_m);
-                    }
-                    if dc_frames.len() >= self.frames_needed {
-                        let n = positions.len() as f64;
-                        let mean_m: [f64; 3] = std::array::from_fn(|k| {
-                            positions.iter().map(|p| p[k]).sum::<f64>() / n
-                        });
-                        if distance(mean_m, target_m) <= 0.9 * self.spec.search.arrival_radius_m {
-                            observed =
-                                Some((mean_m, std::mem::take(dc_frames), std::mem::take(views)));
-                        } else {
-                            // Drifted while hovering: settle again.
-                            self.search = SearchPhase::Fly { target_m };
-                        }
-                    }
-                }
-            }
-            SearchPhase::Converged => {}
-        }
-        if let Some((mean_m, dc_frames, views)) = observed {
-            let t0 = self.search_t0_s.unwrap_or(t_s);
-            self.planner.observe(Observation {
-                position_m: mean_m,
-                dc_frames,
-                t_s: t_s - t0,
-                views,
-            })?;
-            self.finish_search(t_s);
-            if self.outcome.is_none()
-                && let Some(next) = self.planner.next_target()
-            {
-                self.search = SearchPhase::Fly { target_m: next };
-            }
-        }
+        self.advance_search(
+            t_s,
+            &estimate,
+            &out,
+            frame_dc.as_ref(),
+            new_detections.as_ref(),
+        )?;
 
         if let Some(check) = out.preflight_failed {
             self.ending = Ending::PreflightFailed(check);
@@ -775,19 +842,7 @@ impl MissionStep {
         let finished = out.ready_to_exit
             || out.preflight_failed.is_some()
             || (self.launched && out.state == FlightState::Idle);
-        let phase = match out.state {
-            FlightState::Idle if finished => MissionPhase::Done,
-            FlightState::Idle => MissionPhase::Idle,
-            FlightState::TakeOff => MissionPhase::TakingOff,
-            FlightState::Search if matches!(self.search, SearchPhase::Enter) => {
-                MissionPhase::Climbing
-            }
-            FlightState::Search => MissionPhase::Searching,
-            FlightState::Frame => MissionPhase::Framing,
-            FlightState::Shoot => MissionPhase::TakingPhoto,
-            FlightState::Return | FlightState::Land => MissionPhase::Landing,
-            FlightState::Hold | FlightState::Emergency => MissionPhase::Failsafe,
-        };
+        let phase = self.phase(out.state, finished);
         Ok(MissionOutputs {
             commands,
             phase: phase as u8,
