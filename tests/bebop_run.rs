@@ -13,7 +13,7 @@
 //! outside the geofence in any state off the ground; without video, no
 //! take-off at all. How often a lossy flight completes the mission is a
 //! measurement (`lossy_photo_missions_on_the_emulator_measured`).
-//! The measured flights are in docs/bebop.md ("Measured").
+//! The measured flights are in docs/measurements/2026-12-bebop-measured.md.
 //!
 //! Every flight also checks the daemon's pose against the truth: the test
 //! subscribes to the daemon's pose topic on its iceoryx2 bus and, while the
