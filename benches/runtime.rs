@@ -128,7 +128,7 @@ fn recorded_mission() -> (tempfile::TempDir, std::path::PathBuf, DaemonConfig) {
     let dir = tempfile::tempdir().expect("tempdir");
     let path = dir.path().join("bench.mcap");
     let text = format!(
-        "[runtime]\ninstance = \"{}\"\n[backend]\nseed = 5\nframe_every_ticks = 0\n",
+        "[runtime]\ninstance = \"{}\"\n[mission]\nseed = 5\n[backend]\nframe_every_ticks = 0\n",
         instance("replay")
     );
     let config = DaemonConfig::from_toml_str(&text).expect("config");
