@@ -42,13 +42,15 @@ fn floats(v: &[f64]) -> Value {
     Value::Array(v.iter().copied().map(float).collect())
 }
 
-fn table(entries: Vec<(&str, Value)>) -> Value {
-    Value::Table(
-        entries
-            .into_iter()
-            .map(|(k, v)| (k.to_string(), v))
-            .collect(),
-    )
+fn entries(entries: Vec<(&str, Value)>) -> Table {
+    entries
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+}
+
+fn table(items: Vec<(&str, Value)>) -> Value {
+    Value::Table(entries(items))
 }
 
 /// The farthest a marker can be seen from in the scene: from the take-off
@@ -147,7 +149,7 @@ pub fn emulated_flight_table(
     if !extra_markers.is_empty() {
         slam.push(("extra_markers", Value::Array(extra_markers)));
     }
-    let config = table(vec![
+    let config = entries(vec![
         (
             "mission",
             table(vec![
@@ -188,9 +190,6 @@ pub fn emulated_flight_table(
         ),
         ("slam", table(slam)),
     ]);
-    let Value::Table(config) = config else {
-        unreachable!("table() builds a table")
-    };
     DaemonConfig::from_toml_str(&config.to_string())?;
     Ok(config)
 }
