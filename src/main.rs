@@ -20,6 +20,8 @@ struct Cli {
 enum Command {
     /// Score the composition of a set of detection boxes (or a photo) against a reference.
     Score(cli::score::ScoreArgs),
+    /// Write a reference composition from a photo you like (its people's mixture).
+    Reference(cli::reference::ReferenceArgs),
     /// Run the viewpoint search as an ask/tell process over JSON lines on stdin/stdout.
     Plan(cli::plan::PlanArgs),
     /// Run the real-time daemon: fly the configured backend over iceoryx2, record to MCAP.
@@ -32,6 +34,8 @@ enum Command {
     Emulate(cli::emulate::EmulateArgs),
     /// Camera pose from the ArUco marker at the world origin, for each image.
     Locate(cli::locate::LocateArgs),
+    /// Write the world-origin ArUco marker as a sheet to print at true scale.
+    Marker(cli::marker::MarkerArgs),
     /// Run the perception or slam-lite node as its own process on the daemon's bus.
     Node(cli::node::NodeArgs),
 }
@@ -47,12 +51,14 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Score(args) => cli::score::run(args),
+        Command::Reference(args) => cli::reference::run(args),
         Command::Plan(args) => cli::plan::run(args),
         Command::Run(args) => cli::run::run(args),
         Command::Replay(args) => cli::replay::run(args),
         Command::Sim(args) => cli::sim::run(args),
         Command::Emulate(args) => cli::emulate::run(args),
         Command::Locate(args) => cli::locate::run(args),
+        Command::Marker(args) => cli::marker::run(args),
         Command::Node(args) => cli::node::run(args),
     };
     match result {

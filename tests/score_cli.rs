@@ -330,7 +330,7 @@ fn unknown_reference_and_missing_file_fail_with_one_line() {
         "--reference",
         "nope",
     ]);
-    assert_fails_with(&out, "neither a preset");
+    assert_fails_with(&out, "not a preset");
     let out = skyframe(&["score", "--boxes", "/nonexistent/boxes.json"]);
     assert_fails_with(&out, "reading boxes file");
 }

@@ -216,6 +216,20 @@ fn bad_scene_files_are_rejected_with_clear_errors() {
     let out = skyframe(&["sim", "--method", "random"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("random"));
+    let out = skyframe(&["sim", "--reference", "/nonexistent/look.toml"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/look.toml"));
+    let out = skyframe(&[
+        "sim",
+        "--scene",
+        "random",
+        "--runs",
+        "2",
+        "--reference",
+        "centred",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("each random scene"));
 }
 
 #[test]
@@ -231,6 +245,12 @@ fn the_comparison_tabulates_every_planner() {
         dir.to_str().unwrap(),
     ]);
     let table = String::from_utf8_lossy(&out.stdout);
+    // stderr is a pipe here: the progress bar stays off it.
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !stderr.contains('\r') && !stderr.contains('\u{1b}'),
+        "progress drawn into a pipe: {stderr:?}"
+    );
     for method in ["paper", "pso", "grid", "gp-ei", "skyframe"] {
         assert!(
             table.lines().any(|l| l.starts_with(method)),

@@ -5,8 +5,10 @@
 
 pub mod emulate;
 pub mod locate;
+pub mod marker;
 pub mod node;
 pub mod plan;
+pub mod reference;
 pub mod replay;
 pub mod run;
 pub mod score;

@@ -5,13 +5,12 @@
 
 use std::fmt::Write as _;
 use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use skyframe_composition::{
-    CompositionError, FrameScore, Gaussian2, Gmm2, ImageSize, KlMethod, PixelBox, Reference,
-    ScoreConfig, score_frame,
+    FrameScore, Gaussian2, Gmm2, ImageSize, KlMethod, PixelBox, Reference, ScoreConfig, score_frame,
 };
 
 #[derive(Debug, clap::Args)]
@@ -21,7 +20,7 @@ pub struct ScoreArgs {
         long,
         value_name = "FILE.json",
         required_unless_present = "input",
-        conflicts_with = "input"
+        conflicts_with_all = ["input", "yolo_cfg", "yolo_weights", "yolo_size", "cascade", "out", "every"]
     )]
     boxes: Option<PathBuf>,
     /// A photo (.png, .jpg, …) or a video to detect the people in and score instead of --boxes.
@@ -152,23 +151,10 @@ pub fn run(args: ScoreArgs) -> anyhow::Result<()> {
         .context("writing to stdout")
 }
 
-/// A preset by name (or alias), else a TOML file by path.
+/// `--reference`: a preset by name (or alias), else a TOML file by path.
 pub(super) fn load_reference(spec: &str) -> anyhow::Result<Reference> {
-    match Reference::preset(spec) {
-        Ok(reference) => return Ok(reference),
-        Err(CompositionError::UnknownPreset { .. }) => {}
-        Err(other) => return Err(other).with_context(|| format!("reference preset `{spec}`")),
-    }
-    let path = Path::new(spec);
-    if !path.is_file() {
-        bail!(
-            "--reference `{spec}` is neither a preset ({}) nor a file",
-            Reference::preset_names().join(", ")
-        );
-    }
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading reference {}", path.display()))?;
-    Reference::from_toml_str(&text).with_context(|| format!("reference {}", path.display()))
+    skyframe_runtime::config::load_reference(spec)
+        .map_err(|error| anyhow::anyhow!("--reference `{spec}`: {error}"))
 }
 
 fn to_gaussian(c: &JsonComponent) -> Gaussian2 {

@@ -30,43 +30,66 @@ pub enum DetectorKind {
     Cascade,
 }
 
-/// Options of the IMAGE|VIDEO form; they conflict with `--boxes`.
+/// Which person detector runs on pixels, and its files (shared by `score`
+/// and `reference --from-photo`).
 #[derive(Debug, clap::Args)]
-pub struct MediaArgs {
-    /// Person detector for IMAGE|VIDEO.
+pub struct DetectorArgs {
+    /// Person detector.
     #[arg(long, value_enum, default_value_t = DetectorKind::Hog)]
     pub detector: DetectorKind,
     /// Darknet cfg file (--detector yolo).
-    #[arg(
-        long,
-        value_name = "FILE.cfg",
-        required_if_eq("detector", "yolo"),
-        requires = "input"
-    )]
+    #[arg(long, value_name = "FILE.cfg", required_if_eq("detector", "yolo"))]
     pub yolo_cfg: Option<PathBuf>,
     /// Darknet weights file (--detector yolo); its size is checked against the cfg.
-    #[arg(
-        long,
-        value_name = "FILE.weights",
-        required_if_eq("detector", "yolo"),
-        requires = "input"
-    )]
+    #[arg(long, value_name = "FILE.weights", required_if_eq("detector", "yolo"))]
     pub yolo_weights: Option<PathBuf>,
     /// Network input width in pixels, a multiple of 32; the height follows
     /// the frame's aspect (default: the cfg's larger side as the long side).
-    #[arg(long, value_name = "PX", conflicts_with = "boxes")]
+    #[arg(long, value_name = "PX")]
     pub yolo_size: Option<u32>,
     /// Smallest person probability kept (--detector yolo).
     #[arg(long, value_name = "P", default_value_t = 0.5)]
     pub yolo_confidence: f32,
-    /// Cascade XML file (--detector cascade).
-    #[arg(long, value_name = "FILE.xml", conflicts_with = "boxes")]
+    /// Cascade XML file (--detector cascade; default: opencv-data's full-body cascade).
+    #[arg(long, value_name = "FILE.xml")]
     pub cascade: Option<PathBuf>,
+}
+
+impl DetectorArgs {
+    /// The detector these options name, ready to run.
+    pub fn build(&self) -> anyhow::Result<Box<dyn Detector>> {
+        let config = match self.detector {
+            DetectorKind::Hog => DetectorConfig::Hog(HogConfig::default()),
+            DetectorKind::Yolo => {
+                let (Some(cfg), Some(weights)) = (&self.yolo_cfg, &self.yolo_weights) else {
+                    bail!("--detector yolo needs --yolo-cfg and --yolo-weights");
+                };
+                let mut c = YoloConfig::new(cfg, weights);
+                c.input_width_px = self.yolo_size;
+                c.confidence_threshold = self.yolo_confidence;
+                DetectorConfig::Yolo(c)
+            }
+            DetectorKind::Cascade => DetectorConfig::Cascade(match &self.cascade {
+                Some(path) => CascadeConfig::with_path(path),
+                None => CascadeConfig::default(),
+            }),
+        };
+        config
+            .build()
+            .with_context(|| format!("setting up the {:?} detector", self.detector))
+    }
+}
+
+/// Options of the IMAGE|VIDEO form; `score` makes them conflict with `--boxes`.
+#[derive(Debug, clap::Args)]
+pub struct MediaArgs {
+    #[command(flatten)]
+    pub detector: DetectorArgs,
     /// Write the annotated image (.png, .jpg) or video (.avi, .mp4) here.
-    #[arg(long, value_name = "FILE", conflicts_with = "boxes")]
+    #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
     /// Score only every Nth frame of a video.
-    #[arg(long, value_name = "N", default_value = "1", conflicts_with = "boxes")]
+    #[arg(long, value_name = "N", default_value = "1")]
     pub every: NonZeroU32,
 }
 
@@ -88,29 +111,8 @@ fn is_image(path: &Path) -> bool {
         .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
 }
 
-fn detector_config(args: &MediaArgs) -> anyhow::Result<DetectorConfig> {
-    Ok(match args.detector {
-        DetectorKind::Hog => DetectorConfig::Hog(HogConfig::default()),
-        DetectorKind::Yolo => {
-            let (Some(cfg), Some(weights)) = (&args.yolo_cfg, &args.yolo_weights) else {
-                bail!("--detector yolo needs --yolo-cfg and --yolo-weights");
-            };
-            let mut c = YoloConfig::new(cfg, weights);
-            c.input_width_px = args.yolo_size;
-            c.confidence_threshold = args.yolo_confidence;
-            DetectorConfig::Yolo(c)
-        }
-        DetectorKind::Cascade => DetectorConfig::Cascade(match &args.cascade {
-            Some(path) => CascadeConfig::with_path(path),
-            None => CascadeConfig::default(),
-        }),
-    })
-}
-
 pub fn run(input: &Path, args: &MediaArgs, scoring: &Scoring<'_>) -> anyhow::Result<()> {
-    let mut detector = detector_config(args)?
-        .build()
-        .with_context(|| format!("setting up the {:?} detector", args.detector))?;
+    let mut detector = args.detector.build()?;
     let text = if is_image(input) {
         score_image(input, args, scoring, detector.as_mut())?
     } else {

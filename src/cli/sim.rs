@@ -4,11 +4,11 @@
 //! hands every tick to the runtime's flight recorder (`DIR/flight.mcap`, the
 //! same recorder and format `skyframe run` writes) and writes files.
 
-use std::io::{IsTerminal, Write as _};
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use indicatif::{ProgressBar, ProgressStyle};
 use skyframe_mission::{ExpectedSubjects, PlannerKind};
 use skyframe_msgs::CameraFrameHeader;
 use skyframe_recorder::view::LogLevel;
@@ -73,6 +73,10 @@ pub struct SimArgs {
     /// measure what counting costs).
     #[arg(long, value_name = "detections|scene", default_value = "detections")]
     expected_subjects: String,
+    /// Fly for this reference instead of the scene's: a preset name or a reference TOML
+    /// file (e.g. written by `skyframe reference --from-photo`).
+    #[arg(long, value_name = "NAME|FILE")]
+    reference: Option<String>,
 }
 
 /// The scene of `arg` for `seed` (`random`: the seeded random scene).
@@ -119,39 +123,54 @@ fn load_faults(arg: &str) -> anyhow::Result<Faults> {
     })
 }
 
-/// A one-line progress display on stderr, only when stderr is a terminal.
+/// Progress on stderr (indicatif): a spinner with what is being done, a bar
+/// once the work counts itself; drawn only on a terminal, silent in pipes and CI.
 struct Progress {
-    on: bool,
+    bar: ProgressBar,
 }
 
 impl Progress {
     fn new() -> Self {
-        Self {
-            on: std::io::stderr().is_terminal(),
-        }
+        let bar = ProgressBar::new_spinner();
+        bar.set_style(
+            ProgressStyle::with_template("{spinner} [{elapsed_precise}] {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+        );
+        bar.enable_steady_tick(std::time::Duration::from_millis(120));
+        Self { bar }
     }
 
     fn line(&self, text: &str) {
-        if self.on {
-            let mut err = std::io::stderr().lock();
-            // A progress line is best effort: a failed write to the terminal is not an error.
-            let _ = write!(err, "\r\x1b[2K{text}");
-            let _ = err.flush();
+        self.bar.set_message(text.to_owned());
+    }
+
+    /// `done` of `total` items of `what` (missions, searches).
+    fn count(&self, what: &str, done: usize, total: usize) {
+        if self.bar.length() != Some(total as u64) {
+            self.bar.set_style(
+                ProgressStyle::with_template(
+                    "[{elapsed_precise}] {bar:30} {pos}/{len} {msg} (ETA {eta})",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            self.bar.set_length(total as u64);
+            self.bar.set_message(what.to_owned());
         }
+        self.bar.set_position(done as u64);
     }
 
     fn finish(&self) {
-        if self.on {
-            let _ = writeln!(std::io::stderr());
-        }
+        self.bar.finish_and_clear();
     }
 }
 
 /// Flies the mission in lockstep and records every tick to `path` with the
-/// runtime's flight recorder. The recording's config names `scene_arg`, so
-/// `skyframe replay` rebuilds the same mission logic from it.
+/// runtime's flight recorder. The recording's config names `scene_arg` (and
+/// `reference`, when given instead of the scene's), so `skyframe replay`
+/// rebuilds the same mission logic from it.
 fn fly_recorded(
     scene_arg: &str,
+    reference: Option<&str>,
     scene: &Scene,
     config: &MissionConfig,
     path: &Path,
@@ -167,6 +186,7 @@ fn fly_recorded(
             planner: config.planner.name().into(),
             seed: config.seed,
             max_mission_s: config.max_mission_s,
+            reference: reference.map(str::to_owned),
             expected_subjects: if config.oracle_head_count {
                 ExpectedSubjects::Count(scene.expected_subjects)
             } else {
@@ -236,7 +256,16 @@ fn fly_recorded(
 }
 
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
-    let scene = scene_for(&args.scene, args.seed)?;
+    let mut scene = scene_for(&args.scene, args.seed)?;
+    if let Some(spec) = &args.reference {
+        if args.scene == "random" && args.runs.is_some() {
+            bail!(
+                "--reference with --scene random --runs: each random scene has its own \
+                 reference; name a scene file or a built-in scene instead"
+            );
+        }
+        scene.reference = super::score::load_reference(spec)?;
+    }
     let method: Option<PlannerKind> = args
         .method
         .as_deref()
@@ -291,7 +320,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
                 .map(|k| scenes[k % scenes.len()].clone())
                 .collect();
             let show = |done: usize, total: usize| {
-                progress.line(&format!("skyframe sim: search {done}/{total}"));
+                progress.count("searches", done, total);
             };
             let study = objective_study(
                 &scenes,
@@ -320,7 +349,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             None => PlannerKind::ALL.to_vec(),
         };
         let show = |done: usize, total: usize| {
-            progress.line(&format!("skyframe sim: mission {done}/{total}"));
+            progress.count("missions", done, total);
         };
         let comparison = compare(
             &scenes,
@@ -361,7 +390,13 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     } else {
         args.scene.clone()
     };
-    let report = fly_recorded(&scene_arg, &scene, &config, &flight_path)?;
+    let report = fly_recorded(
+        &scene_arg,
+        args.reference.as_deref(),
+        &scene,
+        &config,
+        &flight_path,
+    )?;
     progress.finish();
     let summary = Summary::new(&report, &truth, &scene);
     let summary_path = args.out.join("summary.json");
@@ -386,6 +421,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         report.final_position_m,
     )?;
     let photo_path = args.out.join("photo.png");
+    let plain_photo_path = args.out.join("photo-plain.png");
     let photo = report
         .photo
         .as_ref()
@@ -400,6 +436,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
                 photo.mixture.as_ref(),
                 &reference,
             )?;
+            plots::write_plain_photo(&plain_photo_path, frame)?;
         }
         None => eprintln!(
             "skyframe sim: no photo was taken (status {})",
@@ -436,7 +473,11 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         trajectory_path.display()
     );
     if photo.is_some() {
-        println!("photo: {}", photo_path.display());
+        println!(
+            "photo: {} (as taken: {})",
+            photo_path.display(),
+            plain_photo_path.display()
+        );
     }
     if summary.status != "ok" {
         bail!("mission ended with status {}", summary.status);

@@ -26,5 +26,5 @@ pub use kl::{
     MAX_MONTE_CARLO_SAMPLES, MAX_QUADRATURE_CELLS, kl_divergence,
 };
 pub use reference::{Reference, ReferenceComponent};
-pub use score::{BoxWeighting, FrameScore, ScoreConfig, score_frame};
+pub use score::{BoxWeighting, FrameScore, ScoreConfig, reference_from_boxes, score_frame};
 pub use vb::{MAX_COMPONENTS, VbComponent, VbGmm, VbOptions, VbPrior, fit_vb_gmm};

@@ -70,7 +70,7 @@ pub struct Reference {
     components: Vec<ReferenceComponent>,
 }
 
-#[derive(Debug, serde::Deserialize)]
+#[derive(Debug, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 struct ReferenceFile {
     name: String,
@@ -79,7 +79,7 @@ struct ReferenceFile {
     component: Vec<ComponentFile>,
 }
 
-#[derive(Debug, serde::Deserialize)]
+#[derive(Debug, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 struct ComponentFile {
     #[serde(default = "one")]
@@ -225,6 +225,32 @@ impl Reference {
         Self::from_toml_str(text)
     }
 
+    /// The reference as the TOML document [`Reference::from_toml_str`] reads
+    /// (std and correlation from the covariance; parsing it back gives this
+    /// reference to rounding).
+    pub fn to_toml_string(&self) -> Result<String, CompositionError> {
+        let file = ReferenceFile {
+            name: self.name.clone(),
+            description: self.description.clone(),
+            component: self
+                .components
+                .iter()
+                .map(|c| {
+                    let std = [c.cov_frac2[0][0].sqrt(), c.cov_frac2[1][1].sqrt()];
+                    ComponentFile {
+                        weight: c.weight,
+                        mean: c.mean_frac,
+                        std,
+                        correlation: c.cov_frac2[0][1] / (std[0] * std[1]),
+                    }
+                })
+                .collect(),
+        };
+        toml::to_string(&file).map_err(|e| CompositionError::ReferenceToml {
+            message: e.to_string(),
+        })
+    }
+
     /// The canonical names of the built-in presets.
     pub fn preset_names() -> &'static [&'static str] {
         PRESET_NAMES
@@ -304,6 +330,47 @@ mod tests {
                 Err(e) => {
                     prop_assert!(!valid, "rejected {}: {}", text, e);
                     prop_assert!(e.to_string().contains("component[0]"), "{}", e);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_written_reference_reads_back() {
+        let image = ImageSize {
+            width_px: 856.0,
+            height_px: 480.0,
+        };
+        let mixture = Gmm2::new_named(
+            vec![
+                Gaussian2 {
+                    weight: 0.3,
+                    mean_px: [200.0, 300.0],
+                    cov_px2: [[400.0, 120.0], [120.0, 2500.0]],
+                },
+                Gaussian2 {
+                    weight: 0.7,
+                    mean_px: [600.5, 310.25],
+                    cov_px2: [[900.0, -300.0], [-300.0, 3600.0]],
+                },
+            ],
+            "photo",
+        )
+        .unwrap();
+        let written = Reference::from_pixels("from-photo", &mixture, image).unwrap();
+        let text = written.to_toml_string().unwrap();
+        let read = Reference::from_toml_str(&text).unwrap();
+        assert_eq!(read.name(), "from-photo");
+        let (a, b) = (
+            written.to_pixels(image).unwrap(),
+            read.to_pixels(image).unwrap(),
+        );
+        for (x, y) in a.components().iter().zip(b.components()) {
+            assert!((x.weight - y.weight).abs() < 1e-12, "{text}");
+            for i in 0..2 {
+                assert!((x.mean_px[i] - y.mean_px[i]).abs() < 1e-9, "{text}");
+                for j in 0..2 {
+                    assert!((x.cov_px2[i][j] - y.cov_px2[i][j]).abs() < 1e-6, "{text}");
                 }
             }
         }

@@ -155,13 +155,24 @@ struct Subject {
     area_px2: f64,
 }
 
-/// Scores `boxes` of an image of size `image` against `reference`.
-pub fn score_frame(
+/// The subjects of one frame, fitted: what `score_frame` compares with the reference.
+struct Fitted {
+    subjects: Vec<Subject>,
+    weights: Vec<f64>,
+    /// P's components (after VB when used), phantoms not yet added.
+    components: Vec<Gaussian2>,
+    used_vb: bool,
+    /// Σ ℓ_i + missing subjects.
+    lost: f64,
+    /// Boxes wholly outside plus expected subjects without a box.
+    vanished: usize,
+}
+
+fn fit_subjects(
     boxes: &[PixelBox],
     image: ImageSize,
-    reference: &Reference,
     config: &ScoreConfig,
-) -> Result<FrameScore, CompositionError> {
+) -> Result<Fitted, CompositionError> {
     image.validate()?;
     config.validate()?;
     let mut subjects = Vec::with_capacity(boxes.len());
@@ -181,6 +192,60 @@ pub fn score_frame(
         lost += missing as f64;
         vanished += missing;
     }
+    let weights = subject_weights(&subjects, config.weighting);
+    let used_vb = !subjects.is_empty() && subjects.len() >= config.vb_min_subjects.max(1);
+    let components = if used_vb {
+        clustered(&subjects, &weights, config)?
+    } else {
+        subjects
+            .iter()
+            .zip(&weights)
+            .map(|(s, w)| to_gaussian(*w, &s.mean, &s.cov))
+            .collect()
+    };
+    Ok(Fitted {
+        subjects,
+        weights,
+        components,
+        used_vb,
+        lost,
+        vanished,
+    })
+}
+
+/// The subject mixture P of a frame's visible boxes, as `score_frame` fits
+/// it (VB for `vb_min_subjects` or more), normalised to the frame: the
+/// composition of a photo, usable as the reference to fly for.
+/// Errors with `NoSubjects` when no box has a visible part.
+pub fn reference_from_boxes(
+    name: &str,
+    boxes: &[PixelBox],
+    image: ImageSize,
+    config: &ScoreConfig,
+) -> Result<Reference, CompositionError> {
+    let fitted = fit_subjects(boxes, image, config)?;
+    if fitted.components.is_empty() {
+        return Err(CompositionError::NoSubjects);
+    }
+    let mixture = Gmm2::new_named(fitted.components, "subject mixture")?;
+    Reference::from_pixels(name, &mixture, image)
+}
+
+/// Scores `boxes` of an image of size `image` against `reference`.
+pub fn score_frame(
+    boxes: &[PixelBox],
+    image: ImageSize,
+    reference: &Reference,
+    config: &ScoreConfig,
+) -> Result<FrameScore, CompositionError> {
+    let Fitted {
+        subjects,
+        weights,
+        mut components,
+        used_vb,
+        lost,
+        vanished,
+    } = fit_subjects(boxes, image, config)?;
     let edge_penalty = config.lost_subject_penalty * lost;
     let subjects_seen = subjects.len();
     if subjects.is_empty() {
@@ -198,17 +263,6 @@ pub fn score_frame(
         }
         return Err(CompositionError::NoSubjects);
     }
-    let weights = subject_weights(&subjects, config.weighting);
-    let used_vb = subjects.len() >= config.vb_min_subjects.max(1);
-    let mut components = if used_vb {
-        clustered(&subjects, &weights, config)?
-    } else {
-        subjects
-            .iter()
-            .zip(&weights)
-            .map(|(s, w)| to_gaussian(*w, &s.mean, &s.cov))
-            .collect()
-    };
     let q = reference.to_pixels(image)?;
     if vanished > 0 {
         let phantom = to_gaussian(

@@ -473,14 +473,17 @@ impl DaemonConfig {
 /// The sim backend's world when `[backend] scene` is absent.
 pub const DEFAULT_SCENE: &str = "three-people";
 
-/// A reference preset by name, or a reference TOML file.
+/// A reference preset by name (or alias), or a reference TOML file: the one
+/// reading of a `reference` every command shares.
 #[expect(
     clippy::disallowed_methods,
     reason = "the daemon reads the files its config names"
 )]
 pub fn load_reference(name_or_path: &str) -> Result<Reference, String> {
-    if Reference::preset_names().contains(&name_or_path) {
-        return Reference::preset(name_or_path).map_err(|error| error.to_string());
+    match Reference::preset(name_or_path) {
+        Ok(reference) => return Ok(reference),
+        Err(skyframe_composition::CompositionError::UnknownPreset { .. }) => {}
+        Err(error) => return Err(error.to_string()),
     }
     let text = std::fs::read_to_string(name_or_path).map_err(|error| {
         format!(

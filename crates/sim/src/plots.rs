@@ -1,4 +1,5 @@
-//! The mission's pictures: `map.png`, `trajectory.png` and `photo.png`.
+//! The mission's pictures: `map.png`, `trajectory.png`, `photo.png` and
+//! `photo-plain.png`.
 //!
 //! Contract: each function draws into an RGB buffer with plotters' bitmap
 //! backend and writes one PNG (png crate). Labels use the DejaVu Sans font
@@ -442,6 +443,30 @@ fn ellipse_2sigma(mean: [f64; 2], cov: [[f64; 2]; 2]) -> Vec<(i32, i32)> {
         .collect()
 }
 
+/// `photo-plain.png`: the photo as the camera took it, nothing drawn on it
+/// (for `skyframe reference --from-photo`).
+pub fn write_plain_photo(path: &Path, frame: &CameraFrame) -> Result<(), PlotError> {
+    let rgb = rgb_of(frame)?;
+    write_png(path, &rgb, frame.width_px, frame.height_px)
+}
+
+/// The frame's pixels as RGB, checked against its size.
+fn rgb_of(frame: &CameraFrame) -> Result<Vec<u8>, PlotError> {
+    let (w, h) = (frame.width_px, frame.height_px);
+    if frame.bgr.len() != w as usize * h as usize * 3 {
+        return Err(PlotError::BadFrame {
+            width_px: w,
+            height_px: h,
+            bytes: frame.bgr.len(),
+        });
+    }
+    Ok(frame
+        .bgr
+        .chunks_exact(3)
+        .flat_map(|p| [p[2], p[1], p[0]])
+        .collect())
+}
+
 /// `photo.png`.
 pub fn write_photo(
     path: &Path,
@@ -451,18 +476,7 @@ pub fn write_photo(
     reference: &Gmm2,
 ) -> Result<(), PlotError> {
     let (w, h) = (frame.width_px, frame.height_px);
-    if frame.bgr.len() != w as usize * h as usize * 3 {
-        return Err(PlotError::BadFrame {
-            width_px: w,
-            height_px: h,
-            bytes: frame.bgr.len(),
-        });
-    }
-    let rgb: Vec<u8> = frame
-        .bgr
-        .chunks_exact(3)
-        .flat_map(|p| [p[2], p[1], p[0]])
-        .collect();
+    let rgb = rgb_of(frame)?;
     render_png(path, (w, h), Some(rgb), |root| {
         for g in reference.components() {
             root.draw(&PathElement::new(

@@ -46,6 +46,12 @@ pub enum SlamError {
     ImageRead { path: String, reason: String },
     #[error("cannot write image {path}: {reason}")]
     ImageWrite { path: String, reason: String },
+    #[error("marker sheet `{field}` must be {expected}, got {value}")]
+    InvalidSheetSetting {
+        field: &'static str,
+        expected: &'static str,
+        value: f64,
+    },
     #[error("synthetic scene `{field}` must be {expected}, got {value}")]
     InvalidSceneSetting {
         field: &'static str,

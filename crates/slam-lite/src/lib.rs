@@ -20,6 +20,7 @@ mod camera;
 mod error;
 pub mod fusion;
 mod marker;
+pub mod sheet;
 pub mod synthetic;
 mod tracker;
 pub mod vo;

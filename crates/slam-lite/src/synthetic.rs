@@ -29,6 +29,8 @@ use crate::{CameraModel, MarkerConfig, SlamError};
 pub struct FloorScene {
     texture: Mat,
     metres_per_px: f64,
+    /// The world origin in the texture, pixel-edge coordinates (u, v).
+    origin_px: [f64; 2],
 }
 
 impl FloorScene {
@@ -90,21 +92,58 @@ impl FloorScene {
         )
         .call("imgproc::resize")?;
         draw_marker_at_centre(&mut texture, marker, metres_per_px)?;
+        let centre = f64::from(side_px / 2);
         Ok(FloorScene {
             texture,
             metres_per_px,
+            origin_px: [centre, centre],
+        })
+    }
+
+    /// An 8-bit grey image (a printed sheet) lying face up on a grey floor:
+    /// `metres_per_px` its print scale, `origin_px` the point (pixel-edge
+    /// coordinates) that lies on the world origin, its top towards +y.
+    pub fn from_texture(
+        texture: Mat,
+        metres_per_px: f64,
+        origin_px: [f64; 2],
+    ) -> Result<Self, SlamError> {
+        if !(metres_per_px.is_finite() && metres_per_px > 0.0) {
+            return Err(SlamError::InvalidSceneSetting {
+                field: "metres_per_px",
+                expected: "finite and > 0",
+                value: metres_per_px,
+            });
+        }
+        if texture.typ() != core::CV_8UC1 {
+            return Err(SlamError::UnsupportedImageType(texture.typ()));
+        }
+        Ok(FloorScene {
+            texture,
+            metres_per_px,
+            origin_px,
         })
     }
 
     /// Texture pixel (u, v) → floor point (x, y) in metres: image up is world +y,
     /// so the printed marker's top faces +y and its frame equals the world's.
-    /// The texture's pixel centre (side/2 − 0.5) is not the origin: the marker
-    /// square spans [c − m/2, c + m/2) in pixel edges, centred on edge c.
+    /// The origin is the pixel-edge point `origin_px` (for [`FloorScene::new`]
+    /// edge c = side/2: the marker square spans [c − m/2, c + m/2) in pixel edges).
     fn world_from_texture(&self) -> Matrix3<f64> {
         let s = self.metres_per_px;
-        let c = f64::from(self.texture.cols() / 2);
+        let [cu, cv] = self.origin_px;
         // Pixel centre u sits at edge coordinate u + 0.5.
-        Matrix3::new(s, 0.0, (0.5 - c) * s, 0.0, -s, (c - 0.5) * s, 0.0, 0.0, 1.0)
+        Matrix3::new(
+            s,
+            0.0,
+            (0.5 - cu) * s,
+            0.0,
+            -s,
+            (cv - 0.5) * s,
+            0.0,
+            0.0,
+            1.0,
+        )
     }
 
     /// The camera's 8-bit grey view, with Gaussian blur of `blur_sigma_px`
