@@ -68,6 +68,11 @@ fn the_same_scene_and_seed_give_byte_identical_results() {
     assert_eq!(summary["method"], "skyframe");
     assert_eq!(summary["seed"], 7);
     assert_eq!(summary["status"], "ok");
+    // It took off: every pre-flight check is listed, each passed.
+    let checks = summary["preflight"].as_array().unwrap();
+    assert_eq!(checks.len(), 5, "{checks:?}");
+    assert!(checks.iter().all(|c| c["passed"] == true), "{checks:?}");
+    assert_eq!(checks[3]["check"], "camera pose");
     for key in [
         "final_dc",
         "true_best_dc",

@@ -80,6 +80,36 @@ pub enum Preflight {
     Aborted,
 }
 
+/// Every pre-flight check's result, as evaluated on the tick the mission
+/// took off or gave up on the ground (`true`: passed). The checks run in
+/// this order; the first failure names [`Preflight`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PreflightChecks {
+    /// Telemetry arrives (the link is up).
+    pub link: bool,
+    /// The drone reports that it is landed.
+    pub landed: bool,
+    /// A battery level above the low threshold.
+    pub battery: bool,
+    /// A fresh camera pose (the marker in view).
+    pub camera_pose: bool,
+    /// No abort or stop asked for.
+    pub no_abort: bool,
+}
+
+impl PreflightChecks {
+    /// (name, passed) in the order the checks run.
+    pub fn named(&self) -> [(&'static str, bool); 5] {
+        [
+            ("link", self.link),
+            ("landed", self.landed),
+            ("battery", self.battery),
+            ("camera pose", self.camera_pose),
+            ("no abort", self.no_abort),
+        ]
+    }
+}
+
 /// Why the state changed on this tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Reason {
@@ -192,6 +222,8 @@ pub struct Failsafe {
     /// When the mission start was first asked for while `Idle`.
     start_asked_t_ns: Option<u64>,
     preflight_failed: Option<Preflight>,
+    /// The checks on the tick the mission took off or gave up.
+    preflight: Option<PreflightChecks>,
 }
 
 fn ms(v: u64) -> u64 {
@@ -211,7 +243,14 @@ impl Failsafe {
             perception_watch_t_ns: 0,
             start_asked_t_ns: None,
             preflight_failed: None,
+            preflight: None,
         }
+    }
+
+    /// Every pre-flight check's result on the tick the mission took off or
+    /// gave up on the ground; `None` before either.
+    pub fn preflight(&self) -> Option<PreflightChecks> {
+        self.preflight
     }
 
     pub fn state(&self) -> FlightState {
@@ -374,15 +413,22 @@ impl Failsafe {
             let camera_pose_fresh = inp
                 .camera_pose_t_ns
                 .is_some_and(|t| now.saturating_sub(t) <= ms(c.preflight_pose_age_ms));
-            let failed = if link_degraded {
+            let checks = PreflightChecks {
+                link: !link_degraded,
+                landed: inp.flying_state == FlyingState::Landed,
+                battery: battery.is_some() && !battery_low,
+                camera_pose: camera_pose_fresh,
+                no_abort: !(inp.operator_abort || inp.sigterm),
+            };
+            let failed = if !checks.link {
                 Some(Preflight::NoLink)
-            } else if inp.flying_state != FlyingState::Landed {
+            } else if !checks.landed {
                 Some(Preflight::NotLanded)
-            } else if battery.is_none() || battery_low {
+            } else if !checks.battery {
                 Some(Preflight::Battery)
-            } else if !camera_pose_fresh {
+            } else if !checks.camera_pose {
                 Some(Preflight::NoCameraPose)
-            } else if inp.operator_abort || inp.sigterm {
+            } else if !checks.no_abort {
                 Some(Preflight::Aborted)
             } else {
                 None
@@ -393,10 +439,12 @@ impl Failsafe {
                     None => {
                         self.enter(now, FlightState::TakeOff);
                         reason = Some(Reason::MissionStart);
+                        self.preflight.get_or_insert(checks);
                     }
                     Some(check) if now.saturating_sub(asked) >= ms(c.preflight_timeout_ms) => {
                         self.preflight_failed = Some(check);
                         reason = Some(Reason::PreflightFailed(check));
+                        self.preflight.get_or_insert(checks);
                     }
                     Some(_) => {}
                 }

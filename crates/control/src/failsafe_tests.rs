@@ -208,6 +208,18 @@ fn m0_no_camera_pose_keeps_the_drone_on_the_ground_then_gives_up() {
         t >= t0 + timeout_ns && t < t0 + timeout_ns + Tick::PERIOD_NS,
         "{t}"
     );
+    // The record names every check: only the camera pose failed.
+    let checks = h.fs.preflight().expect("the checks are recorded");
+    assert_eq!(
+        checks.named().map(|(name, passed)| (name, passed)),
+        [
+            ("link", true),
+            ("landed", true),
+            ("battery", true),
+            ("camera pose", false),
+            ("no abort", true),
+        ]
+    );
     // Once given up, a pose coming after does not take off.
     h.camera_alive = true;
     h.inp.mission = MissionEvent::Start;
@@ -220,7 +232,13 @@ fn m0_no_camera_pose_keeps_the_drone_on_the_ground_then_gives_up() {
     assert_eq!(h.tick().state, FlightState::Idle);
     h.camera_alive = true;
     h.inp.mission = MissionEvent::Start;
+    assert_eq!(h.fs.preflight(), None, "nothing decided yet");
     h.expect_now(FlightState::TakeOff, Reason::MissionStart);
+    let checks = h.fs.preflight().expect("recorded at take-off");
+    assert!(
+        checks.named().iter().all(|(_, passed)| *passed),
+        "{checks:?}"
+    );
 }
 
 #[test]

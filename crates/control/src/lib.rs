@@ -34,7 +34,9 @@ use skyframe_msgs::Tick;
 use skyframe_msgs::link::{DroneCommand, FlyingState, PilotCommand, Telemetry};
 
 pub use config::{Aabb, ConfigError, ControlConfig};
-pub use failsafe::{Action, FlightState, MissionEvent, Preflight, Reason, Trigger};
+pub use failsafe::{
+    Action, FlightState, MissionEvent, Preflight, PreflightChecks, Reason, Trigger,
+};
 pub use mpc::{FastPathMiss, MpcError, MpcSolver, Subject};
 pub use servo::FramingMeasurement;
 
@@ -226,6 +228,12 @@ impl Controller {
 
     pub fn state(&self) -> FlightState {
         self.failsafe.state()
+    }
+
+    /// The pre-flight checks on the tick the mission took off or gave up
+    /// ([`PreflightChecks`]); `None` before either.
+    pub fn preflight(&self) -> Option<PreflightChecks> {
+        self.failsafe.preflight()
     }
 
     fn usable_pose(&self, now: u64, pose: Option<PoseEstimate>) -> Option<PoseEstimate> {

@@ -190,6 +190,8 @@ pub struct MissionReport {
     pub pose_honesty: PoseHonesty,
     /// The controller's state changes, with their reasons.
     pub state_changes: Vec<StateChange>,
+    /// Every pre-flight check on the tick the mission took off or gave up.
+    pub preflight: Option<skyframe_control::PreflightChecks>,
 }
 
 /// One tick of a lockstep mission, for the tick callback.
@@ -369,6 +371,7 @@ pub fn run_mission_with(
         max_geofence_excursion_m: fence_watch.worst_m(),
         max_geofence_excursion_once_inside_m: fence_watch.worst_once_inside_m(),
         expected_subjects: step.expected_subjects(),
+        preflight: step.controller().preflight(),
         pose_honesty,
         min_subject_distance_m,
         keep_out_m,

@@ -37,6 +37,13 @@ pub struct SummarySubject {
     pub floor_sigma_m: Option<f64>,
 }
 
+/// One pre-flight check as `summary.json` lists it.
+#[derive(Debug, Clone, Serialize)]
+pub struct SummaryCheck {
+    pub check: &'static str,
+    pub passed: bool,
+}
+
 /// `summary.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
@@ -64,6 +71,9 @@ pub struct Summary {
     /// How many people the photo was to show, as the mission counted them, beside
     /// the scene's true head count.
     pub expected_subjects: Option<usize>,
+    /// Every pre-flight check on the tick the mission took off or gave up on
+    /// the ground, in the order they run (empty when it did neither).
+    pub preflight: Vec<SummaryCheck>,
     pub true_head_count: usize,
     /// The poses the loop took, and the fraction of them outside their 3σ
     /// ellipse against the truth (`truth::PoseHonesty`).
@@ -144,6 +154,16 @@ impl Summary {
             max_geofence_excursion_m: report.max_geofence_excursion_m,
             max_geofence_excursion_once_inside_m: report.max_geofence_excursion_once_inside_m,
             expected_subjects: report.expected_subjects,
+            preflight: report
+                .preflight
+                .map(|checks| {
+                    checks
+                        .named()
+                        .into_iter()
+                        .map(|(check, passed)| SummaryCheck { check, passed })
+                        .collect()
+                })
+                .unwrap_or_default(),
             true_head_count: scene.people.len(),
             pose_samples: report.pose_honesty.samples,
             pose_beyond_3sigma_fraction: report.pose_honesty.beyond_3sigma_fraction(),
