@@ -34,6 +34,8 @@ enum Command {
     Locate(cli::locate::LocateArgs),
     /// Run the perception or slam-lite node as its own process on the daemon's bus.
     Node(cli::node::NodeArgs),
+    /// Download the photos on the configured drone that the local photos folder lacks.
+    FetchPhotos(cli::fetch_photos::FetchPhotosArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -54,6 +56,7 @@ fn main() -> std::process::ExitCode {
         Command::Emulate(args) => cli::emulate::run(args),
         Command::Locate(args) => cli::locate::run(args),
         Command::Node(args) => cli::node::run(args),
+        Command::FetchPhotos(args) => cli::fetch_photos::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

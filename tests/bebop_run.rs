@@ -38,6 +38,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use skyframe_bebop::emulator::DroneConfig;
+use skyframe_bebop::emulator_media::MediaOptions;
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions, EmulatorStatus};
 use skyframe_bebop::faults::LinkFaults;
 use skyframe_mission::DynamicsParams;
@@ -243,6 +244,9 @@ struct Flight {
     /// `skyframe run` exited with success.
     exit_ok: bool,
     exit_code: Option<i32>,
+    /// Each photo the emulator stored: whether the daemon saved the same
+    /// bytes under the same name (`Err`: what differed or was missing).
+    photos: Vec<Result<String, String>>,
 }
 
 /// slam-lite's config for one of a sim scene's markers (floor or board).
@@ -332,12 +336,15 @@ fn fly_with(name: &str, faults: LinkFaults, record: bool, video: bool) -> Flight
                 video_idr_interval_frames: 5,
                 ..DroneConfig::default()
             },
+            // The media store on a free FTP port, named in the handshake.
+            media: Some(MediaOptions::default()),
         },
         video.then_some(Watched::set_frame_output as fn(&mut Watched, bool)),
     )
     .unwrap();
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("bebop.toml");
+    let photos_dir = dir.path().join("photos");
     // The search is bounded at 30 s (the paper's 120 s would make each
     // flight minutes long); the scene's own stop_probability is kept.
     // The room as `skyframe emulate --write-config` writes it for a real
@@ -361,10 +368,13 @@ max_mission_s = 90.0
 d2c_port = 0
 bind_address = "127.0.0.1"
 video_port = 0
+[backend.bebop.media]
+local_dir = "{photos}"
 [search]
 timeout_s = 30.0
 "#,
         pid = std::process::id(),
+        photos = photos_dir.display(),
     )
     .parse()
     .unwrap();
@@ -442,6 +452,21 @@ timeout_s = 30.0
     std::thread::sleep(Duration::from_millis(500));
     let status = emu.status();
     emu.stop().unwrap();
+    let photos = status
+        .photos_stored
+        .iter()
+        .map(|name| {
+            let stored = status.media_folder.as_ref().unwrap().join(name);
+            let stored = std::fs::read(&stored).map_err(|e| format!("{name}: on the drone: {e}"))?;
+            let home = std::fs::read(photos_dir.join(name))
+                .map_err(|e| format!("{name}: not saved by the daemon: {e}"))?;
+            if home == stored {
+                Ok(format!("{name}: {} bytes, equal", home.len()))
+            } else {
+                Err(format!("{name}: {} bytes saved, {} on the drone", home.len(), stored.len()))
+            }
+        })
+        .collect();
     let truth = *truth.lock().unwrap_or_else(|p| p.into_inner());
     Flight {
         pose_check,
@@ -451,6 +476,7 @@ timeout_s = 30.0
         truth,
         exit_ok: exit.success(),
         exit_code: exit.code(),
+        photos,
     }
 }
 
@@ -472,6 +498,10 @@ fn report(name: &str, flight: &Flight) {
         ..
     } = flight;
     let drone = &status.drone;
+    for line in stdout.lines().filter(|l| l.starts_with("photo saved to")) {
+        println!("{name}: {line}");
+    }
+    println!("{name}: photos on the drone vs home: {:?}", flight.photos);
     println!("{name}: {}", stdout.trim());
     println!(
         "{name}: emulator: take-offs {}, landings {}, photos {}, PCMDs {}, camera tilts {} (at {:.1}°), \
@@ -583,6 +613,17 @@ fn photo_mission_done(flight: &Flight) -> Result<(), String> {
     }
     if !(flight.exit_ok && flight.stdout.contains("photo taken at")) {
         return Err("skyframe run did not report its photo".into());
+    }
+    // The photo came home: the emulator's file, byte for byte, under the
+    // daemon's photos folder (issue #21).
+    if flight.status.photos_stored.is_empty() {
+        return Err("the emulator stored no photo file".into());
+    }
+    if let Some(Err(why)) = flight.photos.iter().find(|p| p.is_err()) {
+        return Err(format!("the photo did not come home: {why}"));
+    }
+    if !flight.stdout.contains("photo saved to") {
+        return Err("skyframe run did not say where the photo is".into());
     }
     Ok(())
 }

@@ -2,14 +2,20 @@
 //! [--delay-ms D] [--duplicate-pct P] [--reorder-pct P] [--cut-at-s T]
 //! [--cut-for-s D] [--seed N] [--no-video] [--video-frame-interval-ms MS]
 //! [--idr-interval-frames N] [--exact-telemetry] [--duration-s S]
-//! [--write-config FILE]`: a Bebop 2 emulator, and the config that flies it.
+//! [--write-config FILE] [--ftp-port P] [--media-dir DIR] [--media-fault F]
+//! [--no-media]`: a Bebop 2 emulator, and the config that flies it.
 //!
 //! Serves the drone side of the real protocol (TCP 44444 handshake, UDP
 //! 54321, RTP H.264 video to the controller's stream port) for the
 //! simulator's `SimDrone` in the scene, in real time, with the injected
 //! faults and the scene's telemetry errors (by default a Bebop 2's indoors,
 //! `skyframe_sim::telemetry`; none with `--exact-telemetry`); any Bebop 2 client (skyframe's driver, pyparrot,
-//! node-bebop) can connect. Prints one status line a second on stderr; runs until killed,
+//! node-bebop) can connect. Each PictureV2 stores the newest streamed frame
+//! as a JPEG in the media folder (`--media-dir`, else a fresh temp folder),
+//! served over anonymous FTP on `--ftp-port` (0: any free port), the port
+//! the handshake reply names as `c2d_user_port`; `--media-fault` injects a
+//! full store, a vanished file or a dead FTP server.
+//! Prints one status line a second on stderr; runs until killed,
 //! or for `--duration-s`. The protocol and the failsafe behaviour are in
 //! docs/bebop.md.
 
@@ -19,6 +25,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use skyframe_bebop::emulator::{DroneConfig, DroneConfigError};
+use skyframe_bebop::emulator_media::{MediaFault, MediaOptions};
 use skyframe_bebop::emulator_server::{Emulator, EmulatorOptions};
 use skyframe_bebop::faults::LinkFaults;
 use skyframe_bebop::handshake::{DEFAULT_C2D_PORT, DISCOVERY_PORT};
@@ -87,6 +94,30 @@ pub struct EmulateArgs {
     /// port, the perception and slam-lite nodes on the video.
     #[arg(long, value_name = "FILE")]
     write_config: Option<std::path::PathBuf>,
+    /// The media store's FTP port (0: any free port; announced in the handshake).
+    #[arg(long, default_value_t = 0)]
+    ftp_port: u16,
+    /// The FTP root of the media store (default: a fresh folder under the temp dir).
+    #[arg(long)]
+    media_dir: Option<std::path::PathBuf>,
+    /// A media-store fault: none, memory-full, file-vanishes, ftp-down.
+    #[arg(long, default_value = "none", value_parser = parse_media_fault)]
+    media_fault: MediaFault,
+    /// No media store: photos are reported taken and stored nowhere.
+    #[arg(long)]
+    no_media: bool,
+}
+
+fn parse_media_fault(text: &str) -> Result<MediaFault, String> {
+    match text {
+        "none" => Ok(MediaFault::None),
+        "memory-full" => Ok(MediaFault::MemoryFull),
+        "file-vanishes" => Ok(MediaFault::FileVanishes),
+        "ftp-down" => Ok(MediaFault::FtpDown),
+        other => Err(format!(
+            "{other:?} is not a media fault (none, memory-full, file-vanishes, ftp-down)"
+        )),
+    }
 }
 
 /// The drone's settings from the flags, checked (an error names the flag).
@@ -152,6 +183,11 @@ pub fn run(args: EmulateArgs) -> Result<()> {
         drone: drone_config(&args)?,
         faults,
         seed: args.seed,
+        media: (!args.no_media).then(|| MediaOptions {
+            root: args.media_dir.clone(),
+            ftp_port: args.ftp_port,
+            fault: args.media_fault,
+        }),
     };
     let camera = (!args.no_video).then_some(SimDrone::set_frame_output as fn(&mut SimDrone, bool));
     let emulator = Emulator::start(world, &options, camera).context("cannot start the emulator")?;
@@ -162,6 +198,14 @@ pub fn run(args: EmulateArgs) -> Result<()> {
         emulator.c2d_port(),
         if args.no_video { "off" } else { "on request" }
     );
+    let status = emulator.status();
+    if let (Some(port), Some(folder)) = (status.media_ftp_port, &status.media_folder) {
+        eprintln!(
+            "photos: FTP {}:{port} (anonymous), stored in {}",
+            args.bind,
+            folder.display()
+        );
+    }
     if let Some(path) = &args.write_config {
         // A client on this machine reaches a wildcard bind on loopback.
         let address = if args.bind.is_unspecified() {

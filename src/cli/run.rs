@@ -141,6 +141,25 @@ pub fn run(args: RunArgs) -> Result<()> {
             }
         );
     }
+    for photo in &summary.photos {
+        match &photo.result {
+            Ok(stored) => {
+                for file in stored {
+                    println!(
+                        "photo saved to {} ({} bytes, {:.0} ms after the drone took it; metadata {}.json)",
+                        file.path.display(),
+                        file.bytes,
+                        photo.event_to_saved_ms,
+                        file.path.display()
+                    );
+                }
+            }
+            Err(error) => eprintln!(
+                "photo not downloaded: {error} (the flight went on; `skyframe fetch-photos --config {}` tries again)",
+                args.config.display()
+            ),
+        }
+    }
     // Every run ends with its outcome; a run without a photo fails, except
     // a stop someone asked for (SIGTERM from systemd is not a failure) and a
     // timing run (it measures the loop, not the mission).

@@ -19,11 +19,16 @@
 //! offered as `arstream2_client_stream_port`, the session asks for
 //! `VideoStreamMode(low_latency)` and `VideoEnable(1)` after its start-up
 //! sequence, and `poll` returns the newest decoded frame with its capture
-//! time moved onto the loop clock. Photos (`PictureV2`) stay on the drone's
-//! storage, so `LinkInputs::photo` is always `None`.
+//! time moved onto the loop clock. With `media.download` on (the default), a
+//! [`crate::media::PhotoWorker`] thread lists the drone's media folder at
+//! connect and downloads each photo the drone reports taken
+//! (`PictureEventChanged`) over FTP into `media.local_dir`; its outcomes
+//! come from [`Bebop2::take_photo_reports`], not from `poll`, so the loop's
+//! inputs stay what they were (`LinkInputs::photo` is always `None`).
 
 use std::io::{Read, Write};
 use std::net::{IpAddr, SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -36,6 +41,7 @@ use skyframe_msgs::link::{DroneCommand, DroneLink, LinkInputs, PilotCommand, Tel
 
 use crate::command::Command;
 use crate::event::Event;
+use crate::media::{MediaClient, MediaConfig, MediaError, PhotoReport, PhotoWorker, PictureEvents};
 use crate::handshake::{
     DEFAULT_D2C_PORT, DISCOVERY_PORT, HandshakeError, HandshakeReply, HandshakeRequest,
     reply_complete,
@@ -79,6 +85,8 @@ pub struct Bebop2Config {
     pub video_min_latency_ms: u32,
     /// Session timing and failsafe thresholds.
     pub link: SessionConfig,
+    /// The photos: FTP download from the drone's media store.
+    pub media: MediaConfig,
 }
 
 impl Default for Bebop2Config {
@@ -98,6 +106,7 @@ impl Default for Bebop2Config {
             video_max_damaged_fraction: 1.0,
             video_min_latency_ms: 0,
             link: SessionConfig::default(),
+            media: MediaConfig::default(),
         }
     }
 }
@@ -105,6 +114,7 @@ impl Default for Bebop2Config {
 impl Bebop2Config {
     pub fn validate(&self) -> Result<(), DriverError> {
         self.link.validate()?;
+        self.media.validate()?;
         for (field, value) in [
             ("handshake_timeout_ms", self.handshake_timeout_ms),
             ("reconnect_after_ms", self.reconnect_after_ms),
@@ -173,6 +183,8 @@ pub enum DriverError {
     HandshakeTimeout { address: SocketAddr },
     #[error(transparent)]
     Session(#[from] SessionError),
+    #[error(transparent)]
+    Media(#[from] MediaError),
     #[error("camera tilt {tilt_deg} is not finite")]
     NonFiniteTilt { tilt_deg: f32 },
     #[error("the session thread stopped: {reason}")]
@@ -334,6 +346,7 @@ pub struct Bebop2 {
     /// last moved onto the loop clock: a held field keeps the time it was
     /// given, to the nanosecond, however the loop's tick jitters.
     telemetry_stamps: [Option<(Instant, u64)>; 4],
+    photos: Option<PhotoWorker>,
     #[cfg(feature = "video")]
     epoch: Instant,
     #[cfg(feature = "video")]
@@ -427,6 +440,17 @@ impl Bebop2 {
         let request = HandshakeRequest::skyframe(local_port, stream_port);
         let timeout = Duration::from_millis(config.handshake_timeout_ms);
         let reply = handshake(discovery, &request, timeout)?;
+        let photos = if config.media.download {
+            let ftp = SocketAddr::new(drone_ip, config.media.port(reply.user_port));
+            let dir = match config.media.local_dir.as_str() {
+                "" => PathBuf::from("photos"),
+                dir => PathBuf::from(dir),
+            };
+            let client = MediaClient::new(ftp, config.media.clone())?;
+            Some(PhotoWorker::spawn(client, dir).map_err(io("spawn the photo thread"))?)
+        } else {
+            None
+        };
         let mut session = Session::new(&config.link, &startup, epoch.elapsed())?;
         if stream_port.is_some() {
             start_video(&mut session, epoch.elapsed())?;
@@ -449,6 +473,7 @@ impl Bebop2 {
             stop: Arc::clone(&stop),
             reconnect: None,
             next_reconnect: None,
+            photos: photos.as_ref().and_then(PhotoWorker::events),
         };
         let thread = std::thread::Builder::new()
             .name("bebop-session".into())
@@ -460,6 +485,7 @@ impl Bebop2 {
             thread: Some(thread),
             local_port,
             telemetry_stamps: [None; 4],
+            photos,
             #[cfg(feature = "video")]
             epoch,
             #[cfg(feature = "video")]
@@ -509,6 +535,24 @@ impl Bebop2 {
     /// AllSettingsChanged and AllStatesChanged arrived on this session.
     pub fn startup_complete(&self) -> bool {
         lock(&self.shared).startup_complete
+    }
+
+    /// What became of the photos the drone reported since the last call
+    /// (downloaded, or why not); empty with `media.download` off.
+    pub fn take_photo_reports(&self) -> Vec<PhotoReport> {
+        self.photos
+            .as_ref()
+            .map(PhotoWorker::take_reports)
+            .unwrap_or_default()
+    }
+
+    /// Wait for the photo downloads under way (bounded by their timeouts
+    /// and tries) and stop the photo thread; the reports not yet taken.
+    pub fn finish_photos(&mut self) -> Vec<PhotoReport> {
+        self.photos
+            .take()
+            .map(PhotoWorker::finish)
+            .unwrap_or_default()
     }
 
     /// The newest telemetry values, whether or not `poll` returned them.
@@ -638,6 +682,8 @@ struct Timer {
     stop: Arc<AtomicBool>,
     reconnect: Option<JoinHandle<Result<HandshakeReply, DriverError>>>,
     next_reconnect: Option<Duration>,
+    /// The photo thread's inbox (never blocks).
+    photos: Option<PictureEvents>,
 }
 
 /// Longest wait for a datagram, so `stop` is seen promptly.
@@ -759,6 +805,12 @@ impl Timer {
                 Event::BatteryStateChanged { percent } => {
                     t.battery_pct = percent;
                     true
+                }
+                Event::PictureEventChanged { event, error } => {
+                    if let Some(photos) = &self.photos {
+                        photos.report(at, event, error);
+                    }
+                    false
                 }
                 _ => false,
             };

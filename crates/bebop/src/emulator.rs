@@ -208,6 +208,10 @@ pub struct DroneCore<W> {
     camera_tilt_deg: f32,
     stream_mode: VideoStreamMode,
     status: DroneStatus,
+    /// A media store stores each photo before it is reported taken.
+    media_store: bool,
+    /// PictureV2s waiting for the media store.
+    photo_requests: u32,
 }
 
 fn ms(value: u64) -> Duration {
@@ -284,6 +288,8 @@ impl<W: DroneLink> DroneCore<W> {
             camera_tilt_deg: 0.0,
             stream_mode: VideoStreamMode::LowLatency,
             status: DroneStatus::default(),
+            media_store: false,
+            photo_requests: 0,
         })
     }
 
@@ -297,6 +303,38 @@ impl<W: DroneLink> DroneCore<W> {
 
     pub fn status(&self) -> DroneStatus {
         self.status
+    }
+
+    /// With a media store, a PictureV2 answers `busy` at once and waits for
+    /// [`DroneCore::photo_stored`] before `taken` (or `failed`) and `ready`,
+    /// as the drone reports a photo taken once its file is written; without
+    /// one (the default) the three events follow at once.
+    pub fn set_media_store(&mut self, on: bool) {
+        self.media_store = on;
+    }
+
+    /// The PictureV2s since the last call that the media store is to store.
+    pub fn take_photo_requests(&mut self) -> u32 {
+        std::mem::take(&mut self.photo_requests)
+    }
+
+    /// The media store's answer to one photo request: `taken` and `ready`,
+    /// or `failed` with `error` (e.g. `memoryFull`) and `ready`.
+    pub fn photo_stored(&mut self, result: Result<(), PictureEventError>) {
+        let (event, error, state_error) = match result {
+            Ok(()) => (PictureEvent::Taken, PictureEventError::Ok, PictureStateError::Ok),
+            Err(PictureEventError::MemoryFull) => (
+                PictureEvent::Failed,
+                PictureEventError::MemoryFull,
+                PictureStateError::MemoryFull,
+            ),
+            Err(error) => (PictureEvent::Failed, error, PictureStateError::Unknown),
+        };
+        self.event(Event::PictureEventChanged { event, error });
+        self.event(Event::PictureStateChangedV2 {
+            state: PictureState::Ready,
+            error: state_error,
+        });
     }
 
     /// A new controller completed the handshake at `now`: fresh counters,
@@ -460,14 +498,11 @@ impl<W: DroneLink> DroneCore<W> {
                     state: PictureState::Busy,
                     error: PictureStateError::Ok,
                 });
-                self.event(Event::PictureEventChanged {
-                    event: PictureEvent::Taken,
-                    error: PictureEventError::Ok,
-                });
-                self.event(Event::PictureStateChangedV2 {
-                    state: PictureState::Ready,
-                    error: PictureStateError::Ok,
-                });
+                if self.media_store {
+                    self.photo_requests += 1;
+                } else {
+                    self.photo_stored(Ok(()));
+                }
             }
             Command::MaxAltitude { current_m } => {
                 set_current(&mut self.max_altitude_m, current_m);

@@ -14,7 +14,12 @@
 //! Datagrams from anyone but the current controller are ignored. With a
 //! camera switch, a third thread encodes the world's frames (OpenH264) and
 //! streams them as RTP H.264 to the controller's offered stream port while
-//! video is enabled; video datagrams see the loss and the cut.
+//! video is enabled; video datagrams see the loss and the cut. With
+//! `media` (builds with the `emulator-media` feature), a fourth thread keeps
+//! the [`crate::emulator_media::MediaStore`]: each PictureV2 stores the
+//! newest streamed frame as a JPEG before the drone reports it taken, the
+//! store is served over FTP, and the handshake reply names that port as
+//! `c2d_user_port`.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -29,6 +34,8 @@ use std::time::{Duration, Instant};
 use skyframe_msgs::link::DroneLink;
 
 use crate::emulator::{CameraSwitch, DroneConfig, DroneCore, DroneError, DroneStatus};
+#[cfg(feature = "emulator-media")]
+use crate::emulator_media::media_thread;
 use crate::faults::{Direction, FaultInjector, FaultsError, LinkFaults};
 use crate::handshake::{
     DEFAULT_C2D_PORT, DISCOVERY_PORT, HandshakeError, HandshakeReply, HandshakeRequest,
@@ -46,6 +53,10 @@ pub struct EmulatorOptions {
     pub faults: LinkFaults,
     /// Seeds the fault draws (the world seeds its own telemetry errors).
     pub seed: u64,
+    /// The media store (photos as JPEG files over FTP); `None` = photos
+    /// are reported taken and stored nowhere.
+    #[cfg(feature = "emulator-media")]
+    pub media: Option<crate::emulator_media::MediaOptions>,
 }
 
 impl Default for EmulatorOptions {
@@ -57,6 +68,8 @@ impl Default for EmulatorOptions {
             drone: DroneConfig::default(),
             faults: LinkFaults::default(),
             seed: 1,
+            #[cfg(feature = "emulator-media")]
+            media: None,
         }
     }
 }
@@ -77,6 +90,9 @@ pub enum EmulatorError {
     Panicked(&'static str),
     #[error("video: {0}")]
     Video(String),
+    #[cfg(feature = "emulator-media")]
+    #[error(transparent)]
+    Media(#[from] crate::emulator_media::MediaStoreError),
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> EmulatorError {
@@ -104,6 +120,13 @@ pub struct EmulatorStatus {
     pub video_capture_to_send_min_ns: u64,
     pub video_capture_to_send_max_ns: u64,
     pub video_capture_to_send_total_ns: u64,
+    /// The media store's FTP port and folder, when it has one.
+    pub media_ftp_port: Option<u16>,
+    pub media_folder: Option<std::path::PathBuf>,
+    /// The photo files stored, by name, in order.
+    pub photos_stored: Vec<String>,
+    /// Photos the store refused (memoryFull, a failed write).
+    pub photo_failures: u64,
     pub error: Option<String>,
 }
 
@@ -160,9 +183,24 @@ impl Emulator {
         let stop = Arc::new(AtomicBool::new(false));
         let status = Arc::new(Mutex::new(EmulatorStatus::default()));
         let (controllers, new_controllers) = channel();
+        let mut threads = Vec::new();
+        #[cfg(feature = "emulator-media")]
+        let media = match &options.media {
+            Some(media) => {
+                let (link, thread) = media_thread(options.bind, media, &status)?;
+                threads.push(("bebop-emu-media", thread));
+                Some(link)
+            }
+            None => None,
+        };
+        #[cfg(feature = "emulator-media")]
+        let user_port = media.as_ref().map(|m| m.ftp_port);
+        #[cfg(not(feature = "emulator-media"))]
+        let user_port = None;
         let discovery = Discovery {
             listener,
             c2d_port,
+            user_port,
             faults: options.faults,
             started,
             controllers,
@@ -180,13 +218,20 @@ impl Emulator {
                 injector: FaultInjector::new(options.faults, options.seed ^ 0x5649_4445_4f00)?,
                 started,
                 status: Arc::clone(&status),
+                #[cfg(feature = "emulator-media")]
+                newest: media.as_ref().map(|m| Arc::clone(&m.newest_frame)),
             };
             (Some(frames), Some(streamer))
         } else {
             (None, None)
         };
+        let mut core = DroneCore::new(world, options.drone, camera)?;
+        #[cfg(feature = "emulator-media")]
+        core.set_media_store(media.is_some());
         let radio = Radio {
-            core: DroneCore::new(world, options.drone, camera)?,
+            core,
+            #[cfg(feature = "emulator-media")]
+            media,
             #[cfg(feature = "video")]
             video,
             socket,
@@ -200,7 +245,6 @@ impl Emulator {
             stop: Arc::clone(&stop),
             status: Arc::clone(&status),
         };
-        let mut threads = Vec::new();
         #[cfg(feature = "video")]
         if let Some(streamer) = video_thread {
             let handle = std::thread::Builder::new()
@@ -282,6 +326,8 @@ impl Drop for Emulator {
 struct Discovery {
     listener: TcpListener,
     c2d_port: u16,
+    /// The media store's FTP port, for `c2d_user_port`.
+    user_port: Option<u16>,
     faults: LinkFaults,
     started: Instant,
     controllers: Sender<Controller>,
@@ -352,7 +398,11 @@ impl Discovery {
                 Err(error) => return Err(error.into()),
             }
         };
-        let reply = HandshakeReply::accept(self.c2d_port).to_bytes()?;
+        let reply = HandshakeReply {
+            user_port: self.user_port,
+            ..HandshakeReply::accept(self.c2d_port)
+        }
+        .to_bytes()?;
         self.controllers
             .send(Controller {
                 d2c: SocketAddr::new(peer.ip(), parsed.d2c_port),
@@ -394,6 +444,8 @@ struct Radio<W> {
     stream_dest: Option<SocketAddr>,
     #[cfg(feature = "video")]
     video: Option<std::sync::mpsc::SyncSender<(crate::emulator::StreamFrame, SocketAddr)>>,
+    #[cfg(feature = "emulator-media")]
+    media: Option<crate::emulator_media::MediaLink>,
     in_flight: BinaryHeap<InFlight>,
     order: u64,
     stop: Arc<AtomicBool>,
@@ -514,6 +566,10 @@ impl<W: DroneLink> Radio<W> {
             }
             #[cfg(not(feature = "video"))]
             let _ = (frame, self.stream_dest);
+            #[cfg(feature = "emulator-media")]
+            if let Some(media) = &self.media {
+                media.exchange(&mut self.core);
+            }
             let mut status = lock(&self.status);
             status.drone = self.core.status();
             status.controller = self.controller;
@@ -561,6 +617,9 @@ struct Streamer {
     injector: FaultInjector,
     started: Instant,
     status: Arc<Mutex<EmulatorStatus>>,
+    /// Where the newest frame sent is kept for the media store's photo.
+    #[cfg(feature = "emulator-media")]
+    newest: Option<crate::emulator_media::NewestFrame>,
 }
 
 #[cfg(feature = "video")]
@@ -625,6 +684,11 @@ impl Streamer {
                 .video_capture_to_send_total_ns
                 .saturating_add(latency_ns);
             status.video_frames_sent += 1;
+            drop(status);
+            #[cfg(feature = "emulator-media")]
+            if let Some(newest) = &self.newest {
+                *crate::emulator_media::lock_frame(newest) = Some(frame);
+            }
         }
         Ok(())
     }

@@ -56,6 +56,8 @@ pub struct HandshakeReply {
     pub c2d_port: u16,
     pub stream_port: Option<u16>,
     pub control_port: Option<u16>,
+    /// `c2d_user_port`: the drone's FTP media service (21 on a Bebop 2).
+    pub user_port: Option<u16>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -88,6 +90,8 @@ struct ReplyJson {
     arstream2_server_stream_port: Option<PortValue>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     arstream2_server_control_port: Option<PortValue>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    c2d_user_port: Option<PortValue>,
 }
 
 fn port(field: &'static str, value: Option<PortValue>) -> Result<Option<u16>, HandshakeError> {
@@ -161,6 +165,7 @@ impl HandshakeReply {
             c2d_port,
             stream_port: Some(SERVER_STREAM_PORT),
             control_port: Some(SERVER_CONTROL_PORT),
+            user_port: None,
         }
     }
 
@@ -171,6 +176,7 @@ impl HandshakeReply {
             c2d_port: Some(PortValue::Number(i64::from(self.c2d_port))),
             arstream2_server_stream_port: self.stream_port.map(|p| PortValue::Number(p.into())),
             arstream2_server_control_port: self.control_port.map(|p| PortValue::Number(p.into())),
+            c2d_user_port: self.user_port.map(|p| PortValue::Number(p.into())),
         })
         .map_err(json_error)?;
         bytes.push(0);
@@ -198,6 +204,7 @@ impl HandshakeReply {
                 "arstream2_server_control_port",
                 json.arstream2_server_control_port,
             )?,
+            user_port: port("c2d_user_port", json.c2d_user_port)?,
         })
     }
 }
@@ -224,6 +231,7 @@ mod tests {
         assert_eq!(reply.c2d_port, 54321);
         assert_eq!(reply.stream_port, Some(5004));
         assert_eq!(reply.control_port, Some(5005));
+        assert_eq!(reply.user_port, Some(21));
     }
 
     #[test]

@@ -19,11 +19,14 @@
 //! drone's side flying any `DroneLink` world) and [`faults`] (seeded fault
 //! injection). The thin shells that open sockets and threads — this is the
 //! only crate that talks to a drone — are [`driver`] (`Bebop2`, the real
-//! drone's `DroneLink`) and [`emulator_server`], plus the video modules.
+//! drone's `DroneLink`) and [`emulator_server`], plus the video modules and
+//! [`media`] (the drone's photos over FTP).
 
 pub mod command;
 pub mod driver;
 pub mod emulator;
+#[cfg(feature = "emulator-media")]
+pub mod emulator_media;
 pub mod emulator_server;
 pub mod event;
 pub mod faults;
@@ -33,6 +36,7 @@ pub mod fuzz_checks;
 #[cfg(feature = "video")]
 pub mod h264;
 pub mod handshake;
+pub mod media;
 pub mod rtp;
 pub mod session;
 pub mod transport;

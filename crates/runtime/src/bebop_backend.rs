@@ -14,7 +14,9 @@
 //! When the backend is dropped (the daemon ends) it logs the video and link
 //! counters once, at `info` (frames decoded of the datagrams received, lost
 //! packets, concealed frames, sessions), so a flight's video health is on
-//! record.
+//! record. The photos the driver downloads (on its own thread) are logged
+//! and kept in the [`PhotoLog`] each tick; on drop the backend waits for the
+//! downloads under way (bounded by their timeouts) and keeps those too.
 
 use skyframe_bebop::driver::{Bebop2, Bebop2Config, DriverError};
 use skyframe_msgs::link::DroneLink;
@@ -22,6 +24,7 @@ use skyframe_msgs::{CameraFrameHeader, DroneCommandMsg, TelemetryMsg, Tick, topi
 
 use crate::bus::{Bus, BusError, FramePublisher, Queue, TopicPublisher};
 use crate::node::{Node, NodeError};
+use crate::photos::PhotoLog;
 
 #[derive(Debug, thiserror::Error)]
 pub enum BebopBackendError {
@@ -41,12 +44,18 @@ pub struct BebopBackend {
     commands: Queue<DroneCommandMsg>,
     telemetry: TopicPublisher<TelemetryMsg>,
     frames: FramePublisher,
+    photos: PhotoLog,
 }
 
 impl BebopBackend {
     /// Connect to the drone `config` names (handshake, start-up sequence,
-    /// video) and open the ports on `instance`'s bus.
-    pub fn connect(instance: &str, config: &Bebop2Config) -> Result<Self, BebopBackendError> {
+    /// video, the photo thread) and open the ports on `instance`'s bus; the
+    /// photo outcomes go to `photos`.
+    pub fn connect(
+        instance: &str,
+        config: &Bebop2Config,
+        photos: PhotoLog,
+    ) -> Result<Self, BebopBackendError> {
         let link = Bebop2::connect(config)?;
         tracing::info!(
             address = %config.address,
@@ -59,6 +68,7 @@ impl BebopBackend {
             commands: bus.queue(topics::COMMAND)?,
             telemetry: bus.publisher(topics::TELEMETRY)?,
             frames: bus.frame_publisher()?,
+            photos,
             _bus: bus,
         })
     }
@@ -75,6 +85,7 @@ impl BebopBackend {
             }
         }
         let inputs = self.link.poll(tick)?;
+        self.photos.add(self.link.take_photo_reports());
         if let Some(telemetry) = inputs.telemetry {
             self.telemetry.publish(TelemetryMsg::from(telemetry))?;
         }
@@ -95,6 +106,7 @@ impl BebopBackend {
 
 impl Drop for BebopBackend {
     fn drop(&mut self) {
+        self.photos.add(self.link.finish_photos());
         let link = self.link.stats();
         let sessions = self.link.sessions();
         match self.link.video_stats() {

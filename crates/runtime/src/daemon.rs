@@ -20,7 +20,9 @@ use crate::config::{ConfigErrors, DaemonConfig};
 use crate::mission::{MissionLogic, MissionOutputs, SimBackend, SimBackendError};
 use crate::node::Node;
 use crate::nodes::{NodeRunError, start_threads};
+use crate::logic::FlightOutcome;
 use crate::notify::Systemd;
+use crate::photos::{PhotoLog, PhotoRecord};
 use crate::record::{FlightRecorder, RecordError, RecordSettings};
 use crate::runner::{LoopRunner, RunError, RunOptions, RunSummary, StopHandle};
 use skyframe_mission::step::StepError;
@@ -75,11 +77,16 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
     if !options.real_time && (config.perception.enabled || config.slam.enabled) {
         return Err(FlyError::LockstepWithNodes);
     }
+    let photos = PhotoLog::default();
     let backend: Box<dyn Node> = if config.backend.kind == crate::config::BackendKind::Bebop {
         if !options.real_time {
             return Err(FlyError::LockstepWithDrone);
         }
-        Box::new(BebopBackend::connect(instance, &config.backend.bebop)?)
+        let mut bebop = config.backend.bebop.clone();
+        bebop.media.local_dir = crate::photos::photos_dir(&bebop.media.local_dir, options.record.as_deref())
+            .to_string_lossy()
+            .into_owned();
+        Box::new(BebopBackend::connect(instance, &bebop, photos.clone())?)
     } else {
         let sim = config.sim_mission()?;
         let backend = SimBackend::new(
@@ -154,6 +161,10 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
             options,
         )
     };
+    let summary = summary.map(|mut summary| {
+        summary.photos = with_metadata(photos.records(), summary.outcome.as_ref());
+        summary
+    });
     for node in nodes {
         let name = node.name();
         let status = node.stop()?;
@@ -167,6 +178,26 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
         );
     }
     summary
+}
+
+/// Write each saved photo's metadata file (the mission's facts with the
+/// download's); the records, a failed write noted in the record.
+fn with_metadata(records: Vec<PhotoRecord>, outcome: Option<&FlightOutcome>) -> Vec<PhotoRecord> {
+    let facts = outcome.and_then(|o| o.photo.as_ref());
+    records
+        .into_iter()
+        .map(|record| {
+            if let Ok(stored) = &record.result {
+                for photo in stored {
+                    match crate::photos::write_metadata(photo, record.event_to_saved_ms, facts) {
+                        Ok(path) => tracing::info!(path = %path.display(), "photo metadata written"),
+                        Err(error) => tracing::error!(photo = %photo.path.display(), %error, "photo metadata not written"),
+                    }
+                }
+            }
+            record
+        })
+        .collect()
 }
 
 #[allow(clippy::too_many_arguments)] // one call site, each argument a different part

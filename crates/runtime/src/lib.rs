@@ -31,6 +31,7 @@ pub mod mission;
 pub mod node;
 pub mod nodes;
 pub mod notify;
+pub mod photos;
 pub mod realtime;
 pub mod record;
 pub mod replay;

@@ -71,10 +71,27 @@ pub trait LoopLogic {
 }
 
 /// How a run ended: one line a person understands.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct FlightOutcome {
     pub photo_taken: bool,
     /// e.g. `photo taken at 41.2 s at (-0.50, -0.05, 1.40) m; landed at home
     /// at 49.8 s`, or `take-off refused, the drone stayed on the ground: …`.
     pub line: String,
+    /// What the mission knew when it took the photo (for the photo's
+    /// metadata file); `None` without a photo.
+    pub photo: Option<PhotoFacts>,
+}
+
+/// The mission's facts about its photo.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PhotoFacts {
+    /// When the photo was ordered, mission seconds (loop clock).
+    pub mission_time_s: f64,
+    /// The viewpoint it was taken from (the search's recommendation, flown
+    /// to), world metres.
+    pub viewpoint_m: Option<[f64; 3]>,
+    /// The model's D^c estimate there (`None` before any observation).
+    pub dc: Option<f64>,
+    /// The reference composition's name.
+    pub reference: String,
 }

@@ -25,7 +25,7 @@ use skyframe_sim::{MissionConfig, Scene, SimDrone};
 pub use skyframe_mission::step::MissionOutputs;
 
 use crate::bus::{Bus, BusError, FramePublisher, TopicPublisher};
-use crate::logic::{FlightOutcome, LoopLogic, LoopOutput, SceneView, TickView};
+use crate::logic::{FlightOutcome, LoopLogic, LoopOutput, PhotoFacts, SceneView, TickView};
 use crate::node::{Node, NodeError};
 use skyframe_msgs::LoopInputs;
 
@@ -223,6 +223,7 @@ pub fn flight_outcome(step: &MissionStep, now_s: f64) -> FlightOutcome {
         return FlightOutcome {
             photo_taken: false,
             line: format!("take-off refused, the drone stayed on the ground: {check}"),
+            photo: None,
         };
     }
     let changes = step.state_changes();
@@ -259,9 +260,16 @@ pub fn flight_outcome(step: &MissionStep, now_s: f64) -> FlightOutcome {
                     format!(" at ({x:.2}, {y:.2}, {z:.2}) m")
                 })
                 .unwrap_or_default();
+            let search = step.outcome();
             FlightOutcome {
                 photo_taken: true,
                 line: format!("photo taken at {:.1} s{at}; {down}", shot.t_s),
+                photo: Some(PhotoFacts {
+                    mission_time_s: shot.t_s,
+                    viewpoint_m: search.map(|o| o.best_position_m),
+                    dc: search.map(|o| o.best_dc).filter(|dc| dc.is_finite()),
+                    reference: step.spec().reference.name().to_string(),
+                }),
             }
         }
         _ => FlightOutcome {
@@ -270,6 +278,7 @@ pub fn flight_outcome(step: &MissionStep, now_s: f64) -> FlightOutcome {
                 "ok" => format!("no photo; {down}"),
                 status => format!("no photo ({status}); {down}"),
             },
+            photo: None,
         },
     }
 }

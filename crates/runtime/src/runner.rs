@@ -96,6 +96,9 @@ pub struct RunSummary {
     pub wake_ns: Vec<u64>,
     /// Loop-logic compute time of each tick, ns.
     pub compute_ns: Vec<u64>,
+    /// The photos the drone's media store gave (Bebop backend; empty on the
+    /// simulator), with their metadata files written.
+    pub photos: Vec<crate::photos::PhotoRecord>,
 }
 
 /// One loop: its clock, the nodes stepped before the logic, and the logic.
@@ -189,6 +192,7 @@ where
             outcome: None,
             wake_ns: Vec::new(),
             compute_ns: Vec::new(),
+            photos: Vec::new(),
         };
         let mut stop_tick: Option<u64> = None;
         let mut last_phase = None;
