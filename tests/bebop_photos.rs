@@ -93,7 +93,8 @@ fn until(link: &mut Bebop2, what: &str, limit_s: u64, mut done: impl FnMut(&mut 
 /// Take one photo; the driver's report of it.
 fn take_photo(link: &mut Bebop2) -> PhotoReport {
     until(link, "the start-up sequence", 20, |l| l.startup_complete());
-    link.send(Tick::at_index(1), DroneCommand::TakePhoto).unwrap();
+    link.send(Tick::at_index(1), DroneCommand::TakePhoto)
+        .unwrap();
     let mut reports = Vec::new();
     until(link, "the photo's report", 30, |l| {
         reports.extend(l.take_photo_reports());
@@ -158,7 +159,10 @@ fn ftp_down_is_a_connect_error_and_the_link_flies_on() {
             .starts_with("cannot connect to the drone's media store (FTP 127.0.0.1:"),
         "{error}"
     );
-    println!("ftp down: {error} ({:.1} ms after the event)", report.elapsed_ms);
+    println!(
+        "ftp down: {error} ({:.1} ms after the event)",
+        report.elapsed_ms
+    );
     assert_link_flies_on(&mut link, &emu);
 }
 
@@ -195,8 +199,14 @@ fn a_vanished_file_is_a_clear_error_and_the_link_flies_on() {
     let ftp = ([127, 0, 0, 1], emu.status().media_ftp_port.unwrap()).into();
     let client = MediaClient::new(ftp, MediaConfig::default()).unwrap();
     let missing = client.fetch(&emu.status().photos_stored[0]).unwrap_err();
-    assert!(matches!(missing, MediaError::FileMissing { .. }), "{missing:?}");
-    assert!(missing.to_string().starts_with("the photo Bebop_2_"), "{missing}");
+    assert!(
+        matches!(missing, MediaError::FileMissing { .. }),
+        "{missing:?}"
+    );
+    assert!(
+        missing.to_string().starts_with("the photo Bebop_2_"),
+        "{missing}"
+    );
     assert_link_flies_on(&mut link, &emu);
 }
 
@@ -215,7 +225,10 @@ fn fetch_config(dir: &Path, emu: &Emulator, ftp_port: u16, photos: &Path) -> std
     )
     .parse()
     .unwrap();
-    let bebop = table["backend"]["bebop"].as_table().cloned().unwrap_or_default();
+    let bebop = table["backend"]["bebop"]
+        .as_table()
+        .cloned()
+        .unwrap_or_default();
     let mut bebop = bebop;
     bebop.insert("media".into(), toml::Value::Table(media));
     table
@@ -246,8 +259,11 @@ fn fetch_photos_gets_what_the_flight_left_on_the_drone() {
     let home = dir.path().join("photos");
     // The flight did not download (as when the Wi-Fi was gone then).
     let mut link = driver(&emu, &home, false, false);
-    until(&mut link, "the start-up sequence", 20, |l| l.startup_complete());
-    link.send(Tick::at_index(1), DroneCommand::TakePhoto).unwrap();
+    until(&mut link, "the start-up sequence", 20, |l| {
+        l.startup_complete()
+    });
+    link.send(Tick::at_index(1), DroneCommand::TakePhoto)
+        .unwrap();
     until(&mut link, "the photo on the drone", 20, |_| {
         !emu.status().photos_stored.is_empty()
     });
@@ -267,11 +283,23 @@ fn fetch_photos_gets_what_the_flight_left_on_the_drone() {
         "{stderr}"
     );
 
-    let config = fetch_config(dir.path(), &emu, emu.status().media_ftp_port.unwrap(), &home);
+    let config = fetch_config(
+        dir.path(),
+        &emu,
+        emu.status().media_ftp_port.unwrap(),
+        &home,
+    );
     let first = fetch_photos(&config);
     let stdout = String::from_utf8_lossy(&first.stdout);
-    assert!(first.status.success(), "{stdout}{}", String::from_utf8_lossy(&first.stderr));
-    assert!(stdout.contains(&format!("fetched {}", home.join(&name).display())), "{stdout}");
+    assert!(
+        first.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    assert!(
+        stdout.contains(&format!("fetched {}", home.join(&name).display())),
+        "{stdout}"
+    );
     assert!(stdout.contains("1 new photo(s)"), "{stdout}");
     let on_drone = std::fs::read(emu.status().media_folder.unwrap().join(&name)).unwrap();
     assert_eq!(std::fs::read(home.join(&name)).unwrap(), on_drone);

@@ -457,13 +457,18 @@ timeout_s = 30.0
         .iter()
         .map(|name| {
             let stored = status.media_folder.as_ref().unwrap().join(name);
-            let stored = std::fs::read(&stored).map_err(|e| format!("{name}: on the drone: {e}"))?;
+            let stored =
+                std::fs::read(&stored).map_err(|e| format!("{name}: on the drone: {e}"))?;
             let home = std::fs::read(photos_dir.join(name))
                 .map_err(|e| format!("{name}: not saved by the daemon: {e}"))?;
             if home == stored {
                 Ok(format!("{name}: {} bytes, equal", home.len()))
             } else {
-                Err(format!("{name}: {} bytes saved, {} on the drone", home.len(), stored.len()))
+                Err(format!(
+                    "{name}: {} bytes saved, {} on the drone",
+                    home.len(),
+                    stored.len()
+                ))
             }
         })
         .collect();

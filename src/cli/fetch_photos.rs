@@ -41,10 +41,15 @@ pub fn run(args: FetchPhotosArgs) -> Result<()> {
         .to_socket_addrs()
         .with_context(|| format!("cannot resolve the drone's address {:?}", bebop.address))?
         .next()
-        .with_context(|| format!("the drone's address {:?} resolves to nothing", bebop.address))?;
-    let dir = args.dir.unwrap_or_else(|| {
-        photos_dir(&bebop.media.local_dir, config.record_path(None).as_deref())
-    });
+        .with_context(|| {
+            format!(
+                "the drone's address {:?} resolves to nothing",
+                bebop.address
+            )
+        })?;
+    let dir = args
+        .dir
+        .unwrap_or_else(|| photos_dir(&bebop.media.local_dir, config.record_path(None).as_deref()));
     let client = MediaClient::new(address, bebop.media.clone())?;
     let stored = client
         .download_missing(&dir)

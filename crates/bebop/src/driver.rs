@@ -41,11 +41,11 @@ use skyframe_msgs::link::{DroneCommand, DroneLink, LinkInputs, PilotCommand, Tel
 
 use crate::command::Command;
 use crate::event::Event;
-use crate::media::{MediaClient, MediaConfig, MediaError, PhotoReport, PhotoWorker, PictureEvents};
 use crate::handshake::{
     DEFAULT_D2C_PORT, DISCOVERY_PORT, HandshakeError, HandshakeReply, HandshakeRequest,
     reply_complete,
 };
+use crate::media::{MediaClient, MediaConfig, MediaError, PhotoReport, PhotoWorker, PictureEvents};
 use crate::session::{
     LinkState, Session, SessionConfig, SessionConfigError, SessionError, SessionStats, Startup,
 };

@@ -322,7 +322,11 @@ impl<W: DroneLink> DroneCore<W> {
     /// or `failed` with `error` (e.g. `memoryFull`) and `ready`.
     pub fn photo_stored(&mut self, result: Result<(), PictureEventError>) {
         let (event, error, state_error) = match result {
-            Ok(()) => (PictureEvent::Taken, PictureEventError::Ok, PictureStateError::Ok),
+            Ok(()) => (
+                PictureEvent::Taken,
+                PictureEventError::Ok,
+                PictureStateError::Ok,
+            ),
             Err(PictureEventError::MemoryFull) => (
                 PictureEvent::Failed,
                 PictureEventError::MemoryFull,

@@ -311,7 +311,9 @@ pub(crate) type NewestFrame = Arc<Mutex<Option<CameraFrame>>>;
 
 pub(crate) fn lock_frame(frame: &NewestFrame) -> MutexGuard<'_, Option<CameraFrame>> {
     // A plain value: a poisoned lock still holds a usable frame.
-    frame.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    frame
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 /// The radio thread's end of the media thread.

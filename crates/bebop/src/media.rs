@@ -112,7 +112,9 @@ pub enum MediaError {
     Config { field: &'static str, reason: String },
     #[error("cannot connect to the drone's media store (FTP {address}): {reason}")]
     Connect { address: SocketAddr, reason: String },
-    #[error("the connection to the drone's media store (FTP {address}) was lost while {doing}: {reason}")]
+    #[error(
+        "the connection to the drone's media store (FTP {address}) was lost while {doing}: {reason}"
+    )]
     Lost {
         address: SocketAddr,
         doing: String,
@@ -421,12 +423,18 @@ pub struct PhotoReport {
     pub result: Result<Vec<StoredPhoto>, MediaError>,
 }
 
-/// What the timer thread hands the worker.
+/// What the worker is handed, in order.
 #[derive(Debug)]
-struct PictureNews {
-    at: Instant,
-    event: PictureEvent,
-    error: PictureEventError,
+enum PictureNews {
+    /// The drone's `PictureEventChanged`, heard at `at` (from the timer thread).
+    Event {
+        at: Instant,
+        event: PictureEvent,
+        error: PictureEventError,
+    },
+    /// Finish what came before, then stop (from the driver; the timer
+    /// thread may still hold its sender, so the channel's end cannot say it).
+    Finish,
 }
 
 /// The timer thread's end of the worker: never blocks.
@@ -437,7 +445,7 @@ impl PictureEvents {
     /// The drone's `PictureEventChanged`, heard at `at`.
     pub fn report(&self, at: Instant, event: PictureEvent, error: PictureEventError) {
         // A worker that has stopped has nothing left to do with it.
-        let _ = self.0.send(PictureNews { at, event, error });
+        let _ = self.0.send(PictureNews::Event { at, event, error });
     }
 }
 
@@ -490,7 +498,10 @@ impl PhotoWorker {
     }
 
     fn stop(&mut self) {
-        self.events = None;
+        if let Some(events) = self.events.take() {
+            // A worker that has already stopped needs no telling.
+            let _ = events.0.send(PictureNews::Finish);
+        }
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
         }
@@ -518,8 +529,8 @@ fn photo_thread(
             None
         }
     };
-    // Ends when the driver drops its senders.
-    while let Ok(PictureNews { at, event, error }) = news.recv() {
+    // Ends on `Finish`, or when every sender is gone.
+    while let Ok(PictureNews::Event { at, event, error }) = news.recv() {
         let result = match (event, error) {
             (PictureEvent::Taken, _) => client.download_new(known.as_ref(), dir),
             (PictureEvent::Failed, PictureEventError::MemoryFull) => Err(MediaError::StoreFull),
@@ -587,6 +598,38 @@ mod tests {
         ));
         assert_eq!(MediaConfig::default().port(Some(2121)), 2121);
         assert_eq!(MediaConfig::default().port(None), 21);
+    }
+
+    /// `finish` returns while the timer thread still holds its sender (the
+    /// daemon finishes the photos before the driver stops that thread), and
+    /// the events sent before it are handled first.
+    #[test]
+    #[expect(clippy::disallowed_methods, reason = "a test's socket and clock")]
+    fn finish_returns_while_the_timer_still_holds_its_sender() {
+        let closed = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap();
+        let client = MediaClient::new(closed, MediaConfig::default()).unwrap();
+        let dir =
+            std::env::temp_dir().join(format!("skyframe-media-finish-{}", std::process::id()));
+        let worker = PhotoWorker::spawn(client, dir).unwrap();
+        let timer_end = worker.events().unwrap();
+        timer_end.report(
+            Instant::now(),
+            PictureEvent::Failed,
+            PictureEventError::MemoryFull,
+        );
+        let (done, finished) = channel();
+        std::thread::spawn(move || {
+            let _ = done.send(worker.finish());
+        });
+        let reports = finished
+            .recv_timeout(Duration::from_secs(30))
+            .expect("finish returned");
+        assert_eq!(reports.len(), 1);
+        assert!(matches!(reports[0].result, Err(MediaError::StoreFull)));
+        drop(timer_end);
     }
 
     #[test]

@@ -17,10 +17,10 @@ use crate::bebop_backend::{BebopBackend, BebopBackendError};
 use crate::bus::{Bus, BusError};
 use crate::clock::{Clock, RealClock, SimClock};
 use crate::config::{ConfigErrors, DaemonConfig};
+use crate::logic::FlightOutcome;
 use crate::mission::{MissionLogic, MissionOutputs, SimBackend, SimBackendError};
 use crate::node::Node;
 use crate::nodes::{NodeRunError, start_threads};
-use crate::logic::FlightOutcome;
 use crate::notify::Systemd;
 use crate::photos::{PhotoLog, PhotoRecord};
 use crate::record::{FlightRecorder, RecordError, RecordSettings};
@@ -83,9 +83,10 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
             return Err(FlyError::LockstepWithDrone);
         }
         let mut bebop = config.backend.bebop.clone();
-        bebop.media.local_dir = crate::photos::photos_dir(&bebop.media.local_dir, options.record.as_deref())
-            .to_string_lossy()
-            .into_owned();
+        bebop.media.local_dir =
+            crate::photos::photos_dir(&bebop.media.local_dir, options.record.as_deref())
+                .to_string_lossy()
+                .into_owned();
         Box::new(BebopBackend::connect(instance, &bebop, photos.clone())?)
     } else {
         let sim = config.sim_mission()?;

@@ -37,7 +37,9 @@ pub struct PhotoLog(Arc<Mutex<Vec<PhotoRecord>>>);
 impl PhotoLog {
     fn lock(&self) -> MutexGuard<'_, Vec<PhotoRecord>> {
         // Plain values: a poisoned lock still holds usable records.
-        self.0.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+        self.0
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
     }
 
     /// Log the driver's reports and keep them.
@@ -149,7 +151,8 @@ mod tests {
     #[test]
     fn metadata_names_the_file_and_the_mission_facts() {
         let dir = tempfile::tempdir().unwrap();
-        let photo = skyframe_bebop::media::save_photo(dir.path(), "Bebop_2_x.jpg", b"jpeg").unwrap();
+        let photo =
+            skyframe_bebop::media::save_photo(dir.path(), "Bebop_2_x.jpg", b"jpeg").unwrap();
         let facts = PhotoFacts {
             mission_time_s: 41.2,
             viewpoint_m: Some([-0.5, -0.05, 1.4]),
