@@ -182,12 +182,12 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
 }
 
 /// Write each saved photo's metadata file (the mission's facts with the
-/// download's); the records, a failed write noted in the record.
+/// download's); the records as they were (a failed write is logged).
 fn with_metadata(records: Vec<PhotoRecord>, outcome: Option<&FlightOutcome>) -> Vec<PhotoRecord> {
     let facts = outcome.and_then(|o| o.photo.as_ref());
     records
         .into_iter()
-        .map(|record| {
+        .inspect(|record| {
             if let Ok(stored) = &record.result {
                 for photo in stored {
                     match crate::photos::write_metadata(photo, record.event_to_saved_ms, facts) {
@@ -196,7 +196,6 @@ fn with_metadata(records: Vec<PhotoRecord>, outcome: Option<&FlightOutcome>) -> 
                     }
                 }
             }
-            record
         })
         .collect()
 }

@@ -149,6 +149,7 @@ mod tests {
     }
 
     #[test]
+    #[expect(clippy::disallowed_methods, reason = "a test reads the file it checks")]
     fn metadata_names_the_file_and_the_mission_facts() {
         let dir = tempfile::tempdir().unwrap();
         let photo =
