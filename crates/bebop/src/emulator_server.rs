@@ -225,6 +225,10 @@ impl Emulator {
         } else {
             (None, None)
         };
+        #[cfg_attr(
+            not(feature = "emulator-media"),
+            expect(unused_mut, reason = "only the media store sets the core up further")
+        )]
         let mut core = DroneCore::new(world, options.drone, camera)?;
         #[cfg(feature = "emulator-media")]
         core.set_media_store(media.is_some());
