@@ -4,6 +4,7 @@
 #![allow(clippy::disallowed_methods)] // the CLI is a shell: it owns the files, the terminal and the clock it reports with
 
 pub mod emulate;
+pub mod live;
 pub mod locate;
 pub mod node;
 pub mod plan;

@@ -1,6 +1,10 @@
 //! `skyframe replay FILE.mcap [--check] [--speed X]`: re-runs the loop on a
 //! recording's input snapshots.
 //!
+//! `--live ADDR` serves the recording's view channels (camera, annotations,
+//! transforms, scene, log) over the Foxglove WebSocket protocol as the
+//! replay reaches them, paced at `--speed` (1, real time, unless given).
+//!
 //! The logic is rebuilt from the config stored in the recording. With
 //! `--check` it exits 0 only if every tick's outputs match the recorded ones
 //! bit for bit, and otherwise names the first differing tick and field.
@@ -30,6 +34,10 @@ pub struct ReplayArgs {
     /// Pace the replay at this multiple of real time, in [1e-6, 1e6].
     #[arg(long)]
     speed: Option<f64>,
+    /// Serve the recording's view channels over the Foxglove WebSocket protocol on IP:PORT
+    /// (e.g. 127.0.0.1:8765) as the replay reaches them.
+    #[arg(long, value_name = "ADDR")]
+    live: Option<String>,
 }
 
 /// The `--speed` range. A tick time is a `u64` of nanoseconds (at most 1.8e10 s), so at
@@ -45,6 +53,17 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     {
         bail!("--speed must be in [{MIN_SPEED:e}, {MAX_SPEED:e}], got {speed:?}");
     }
+    let live = match &args.live {
+        Some(address) => Some(super::live::start(address, "--live")?),
+        None => None,
+    };
+    let mut views = match &live {
+        Some(_) => Some(super::live::RecordedViews::open(&args.file)?),
+        None => None,
+    };
+    // A live replay is watched: real time unless told otherwise.
+    let speed = args.speed.or(live.as_ref().map(|_| 1.0));
+    let mut live_error = None;
     let reader = RecordingReader::open(&args.file)?;
     let length = std::fs::metadata(&args.file).map(|m| m.len()).unwrap_or(0);
     let source = ReplaySource::new(reader)
@@ -66,15 +85,31 @@ pub fn run(args: ReplayArgs) -> Result<()> {
     let start = Instant::now();
     let report = source.replay(&mut logic, |inputs| {
         bar.set_position(inputs.tick.index + 1);
-        if let Some(speed) = args.speed {
+        if let Some(speed) = speed {
             // Pace on the recording's own tick times.
             let due = Duration::from_secs_f64(inputs.tick.t_s() / speed);
             if let Some(wait) = due.checked_sub(start.elapsed()) {
                 std::thread::sleep(wait);
             }
         }
+        if let (Some(views), Some(live)) = (&mut views, &live)
+            && live_error.is_none()
+            && let Err(error) = views.offer_until(inputs.tick.t_ns, live)
+        {
+            live_error = Some(error);
+        }
     });
     bar.finish_and_clear();
+    if let (Some(views), Some(live)) = (&mut views, live) {
+        if live_error.is_none() {
+            live_error = views.offer_until(u64::MAX, &live).err();
+        }
+        let clients = live.client_count();
+        super::live::print_stats(&live.stop(), clients);
+    }
+    if let Some(error) = live_error {
+        return Err(error.context("live view"));
+    }
     let report = report.with_context(|| format!("replay of {} failed", args.file.display()))?;
     let elapsed_s = start.elapsed().as_secs_f64();
     let flight_s = report.ticks as f64 / 30.0;

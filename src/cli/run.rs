@@ -7,7 +7,9 @@
 //! `--lockstep` runs the same loop on the simulated clock, as fast as the CPU
 //! allows (its loop outputs equal the real-time run's). `--measure-jitter S`
 //! runs S seconds in real time and prints the tick period jitter and the loop
-//! compute percentiles instead of flying to the end.
+//! compute percentiles instead of flying to the end. With `[live] address`
+//! set it serves the live view there (docs/runtime.md "Live view") and prints
+//! its URL first and its counts and frame latency at the end.
 
 use std::path::PathBuf;
 
@@ -16,6 +18,7 @@ use clap::Args;
 use skyframe_msgs::Tick;
 use skyframe_runtime::config::DaemonConfig;
 use skyframe_runtime::daemon::{FlyOptions, fly};
+use skyframe_runtime::live::LiveView;
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
@@ -87,7 +90,11 @@ pub fn run(args: RunArgs) -> Result<()> {
         None => args.max_ticks,
     };
     let record = config.record_path(args.record);
-    let summary = fly(
+    let live = match config.live.socket_addr() {
+        Some(_) => Some(super::live::start(&config.live.address, "[live] address")?),
+        None => None,
+    };
+    let flown = fly(
         &config,
         &FlyOptions {
             record: record.clone(),
@@ -96,9 +103,14 @@ pub fn run(args: RunArgs) -> Result<()> {
             max_ticks,
             stop: None,
             run_past_finish: args.measure_jitter.is_some(),
+            live: live.as_ref().map(LiveView::handle),
         },
-    )
-    .context("the loop stopped with an error")?;
+    );
+    if let Some(live) = live {
+        let clients = live.client_count();
+        super::live::print_stats(&live.stop(), clients);
+    }
+    let summary = flown.context("the loop stopped with an error")?;
 
     if args.measure_jitter.is_some() {
         let nominal_ns = 1e9 / Tick::RATE_HZ as f64;

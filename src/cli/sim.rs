@@ -73,6 +73,10 @@ pub struct SimArgs {
     /// measure what counting costs).
     #[arg(long, value_name = "detections|scene", default_value = "detections")]
     expected_subjects: String,
+    /// Serve the live view (Foxglove WebSocket) on IP:PORT, e.g. 127.0.0.1:8765; the mission
+    /// is then paced in real time.
+    #[arg(long, value_name = "ADDR", conflicts_with = "runs")]
+    live: Option<String>,
 }
 
 /// The scene of `arg` for `seed` (`random`: the seeded random scene).
@@ -155,6 +159,7 @@ fn fly_recorded(
     scene: &Scene,
     config: &MissionConfig,
     path: &Path,
+    live: Option<&skyframe_runtime::live::LiveView>,
 ) -> anyhow::Result<MissionReport> {
     // The camera frames travel to the recorder thread over this process's own bus.
     let instance = format!("sim-{}", std::process::id());
@@ -190,6 +195,7 @@ fn fly_recorded(
         &toml,
         RecordSettings {
             frames_instance: Some(instance.clone()),
+            live: live.map(|live| live.handle().feed()),
         },
     )
     .with_context(|| format!("creating {}", path.display()))?;
@@ -198,8 +204,18 @@ fn fly_recorded(
     let mut view = MissionView::default();
     let mut last_phase = None;
     let mut failure: Option<anyhow::Error> = None;
+    // Watched live, the lockstep mission is paced on a real clock (its
+    // outputs do not change: the loop never reads the clock).
+    let mut pace = live.map(|live| {
+        let clock = skyframe_runtime::clock::RealClock::new();
+        live.handle().flight_clock(&clock);
+        clock
+    });
     let mut record_tick = |record: &TickRecord| -> anyhow::Result<()> {
         let tick = record.inputs.tick;
+        if let Some(clock) = &mut pace {
+            skyframe_runtime::clock::Clock::wait_until(clock, tick.t_ns);
+        }
         if let Some(frame) = record.frame {
             let header = CameraFrameHeader {
                 t_ns: frame.t_ns,
@@ -361,7 +377,16 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     } else {
         args.scene.clone()
     };
-    let report = fly_recorded(&scene_arg, &scene, &config, &flight_path)?;
+    let live = match &args.live {
+        Some(address) => Some(super::live::start(address, "--live")?),
+        None => None,
+    };
+    let report = fly_recorded(&scene_arg, &scene, &config, &flight_path, live.as_ref());
+    if let Some(live) = live {
+        let clients = live.client_count();
+        super::live::print_stats(&live.stop(), clients);
+    }
+    let report = report?;
     progress.finish();
     let summary = Summary::new(&report, &truth, &scene);
     let summary_path = args.out.join("summary.json");

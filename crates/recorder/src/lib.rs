@@ -16,10 +16,13 @@
 //!   [`ReadError`] that says at which byte, in which record, reading broke.
 
 pub mod json;
+pub mod live;
+pub mod message;
 pub mod reader;
 pub mod view;
 pub mod writer;
 
+pub use message::{EncodeError, ViewMessage, ViewTopic};
 pub use reader::{ReadError, RecordedMessage, RecordingReader};
 pub use writer::{Compression, NodeKind, Recorder, RecorderOptions, WriteError};
 

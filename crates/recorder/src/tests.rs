@@ -198,7 +198,9 @@ fn foxglove_channels_carry_their_schema_names() {
         .expect("log");
     assert!(matches!(
         recorder.write_camera_frame(7, w, h, &bgr[1..]),
-        Err(crate::WriteError::FrameSize { .. })
+        Err(crate::WriteError::View(
+            crate::EncodeError::FrameSize { .. }
+        ))
     ));
     recorder.finish().expect("finish");
 

@@ -13,11 +13,11 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::Path;
 
-use foxglove::Encode;
 use serde::Serialize;
 
 use skyframe_msgs::NodeStatus;
 
+use crate::message::{EncodeError, ViewMessage, ViewTopic};
 use crate::{LOOP_FORMAT_VERSION, channels, json, metadata, view};
 
 /// Chunk compression.
@@ -72,15 +72,8 @@ pub enum WriteError {
     JpegQuality(u8),
     #[error("recorder option `chunk_size_bytes` must be at least 1024, got {0}")]
     ChunkSize(u64),
-    #[error(
-        "camera frame is {width_px}x{height_px} but carries {bytes} bytes (BGR needs {expected})"
-    )]
-    FrameSize {
-        width_px: u32,
-        height_px: u32,
-        bytes: usize,
-        expected: usize,
-    },
+    #[error(transparent)]
+    View(#[from] EncodeError),
 }
 
 /// A node beside the loop whose status the recording holds.
@@ -112,15 +105,10 @@ pub struct Recorder {
     jpeg_quality: u8,
     loop_inputs: ChannelSlot,
     loop_outputs: ChannelSlot,
-    image: ChannelSlot,
-    annotations: ChannelSlot,
-    transforms: ChannelSlot,
-    scene: ChannelSlot,
-    log: ChannelSlot,
+    /// The view channels, indexed by [`ViewTopic::index`].
+    view: Vec<ChannelSlot>,
     perception_status: ChannelSlot,
     slam_status: ChannelSlot,
-    /// Reused encode buffer (bounded by the largest message).
-    buffer: Vec<u8>,
 }
 
 impl Recorder {
@@ -191,21 +179,10 @@ impl Recorder {
         let loop_inputs = loop_channel(channels::LOOP_INPUTS)?;
         let loop_outputs = loop_channel(channels::LOOP_OUTPUTS)?;
 
-        let image = foxglove_channel::<foxglove::messages::CompressedImage>(
-            &mut writer,
-            channels::CAMERA_IMAGE,
-        )?;
-        let annotations = foxglove_channel::<foxglove::messages::ImageAnnotations>(
-            &mut writer,
-            channels::CAMERA_ANNOTATIONS,
-        )?;
-        let transforms = foxglove_channel::<foxglove::messages::FrameTransforms>(
-            &mut writer,
-            channels::TRANSFORMS,
-        )?;
-        let scene =
-            foxglove_channel::<foxglove::messages::SceneUpdate>(&mut writer, channels::SCENE)?;
-        let log = foxglove_channel::<foxglove::messages::Log>(&mut writer, channels::LOG)?;
+        let view = ViewTopic::ALL
+            .into_iter()
+            .map(|topic| view_channel(&mut writer, topic))
+            .collect::<Result<Vec<_>, _>>()?;
         let status_schema = json::node_status_schema().to_string();
         let status_schema_id = writer
             .add_schema(
@@ -233,14 +210,9 @@ impl Recorder {
             jpeg_quality: options.jpeg_quality,
             loop_inputs,
             loop_outputs,
-            image,
-            annotations,
-            transforms,
-            scene,
-            log,
+            view,
             perception_status,
             slam_status,
-            buffer: Vec::new(),
         })
     }
 
@@ -270,6 +242,24 @@ impl Recorder {
         )
     }
 
+    /// JPEG quality of the camera frames it records.
+    pub fn jpeg_quality(&self) -> u8 {
+        self.jpeg_quality
+    }
+
+    /// Records one encoded view message ([`ViewMessage`]: the bytes the
+    /// live view sends too).
+    pub fn write_view(&mut self, message: &ViewMessage) -> Result<(), WriteError> {
+        let slot = &mut self.view[message.topic.index()];
+        write_message(
+            &mut self.writer,
+            slot,
+            message.topic.topic(),
+            message.t_ns,
+            &message.data,
+        )
+    }
+
     /// Records a BGR camera frame as a JPEG `foxglove.CompressedImage`.
     pub fn write_camera_frame(
         &mut self,
@@ -278,58 +268,24 @@ impl Recorder {
         height_px: u32,
         bgr: &[u8],
     ) -> Result<(), WriteError> {
-        let expected = (width_px as usize) * (height_px as usize) * 3;
-        if bgr.len() != expected || expected == 0 {
-            return Err(WriteError::FrameSize {
-                width_px,
-                height_px,
-                bytes: bgr.len(),
-                expected,
-            });
-        }
-        let jpeg =
-            view::encode_jpeg(width_px, height_px, bgr, self.jpeg_quality).map_err(|error| {
-                WriteError::Encode {
-                    channel: channels::CAMERA_IMAGE,
-                    reason: error.to_string(),
-                }
-            })?;
-        let message = foxglove::messages::CompressedImage {
-            timestamp: Some(view::timestamp(t_ns)),
-            frame_id: view::CAMERA_FRAME_ID.into(),
-            data: jpeg.into(),
-            format: "jpeg".into(),
-        };
-        self.write_foxglove(Slot::Image, channels::CAMERA_IMAGE, t_ns, &message)
+        let message = ViewMessage::camera_frame(t_ns, width_px, height_px, bgr, self.jpeg_quality)?;
+        self.write_view(&message)
     }
 
     /// Records the image overlay: detections, the subject mixture's
     /// ellipses, the reference's ellipses and the score.
     pub fn write_annotations(&mut self, overlay: &view::Overlay<'_>) -> Result<(), WriteError> {
-        let message = view::image_annotations(overlay);
-        self.write_foxglove(
-            Slot::Annotations,
-            channels::CAMERA_ANNOTATIONS,
-            overlay.t_ns,
-            &message,
-        )
+        self.write_view(&ViewMessage::annotations(overlay)?)
     }
 
     /// Records world → body → camera.
     pub fn write_transforms(&mut self, frames: &view::Frames) -> Result<(), WriteError> {
-        let message = view::frame_transforms(frames);
-        self.write_foxglove(
-            Slot::Transforms,
-            channels::TRANSFORMS,
-            frames.t_ns,
-            &message,
-        )
+        self.write_view(&ViewMessage::transforms(frames)?)
     }
 
     /// Records the composition map, the observations and the target.
     pub fn write_scene(&mut self, scene: &view::SearchScene<'_>) -> Result<(), WriteError> {
-        let message = view::scene_update(scene);
-        self.write_foxglove(Slot::Scene, channels::SCENE, scene.t_ns, &message)
+        self.write_view(&ViewMessage::scene(scene)?)
     }
 
     /// Records a log line.
@@ -340,15 +296,7 @@ impl Recorder {
         name: &str,
         text: &str,
     ) -> Result<(), WriteError> {
-        let message = foxglove::messages::Log {
-            timestamp: Some(view::timestamp(t_ns)),
-            level: level.foxglove_code(),
-            message: text.into(),
-            name: name.into(),
-            file: String::new(),
-            line: 0,
-        };
-        self.write_foxglove(Slot::Log, channels::LOG, t_ns, &message)
+        self.write_view(&ViewMessage::log(t_ns, level, name, text)?)
     }
 
     /// Records a node's status as JSON at `t_ns` (the tick it was read at).
@@ -380,62 +328,25 @@ impl Recorder {
                 source,
             })
     }
-
-    fn write_foxglove<M: Encode>(
-        &mut self,
-        slot: Slot,
-        channel: &'static str,
-        t_ns: u64,
-        message: &M,
-    ) -> Result<(), WriteError> {
-        self.buffer.clear();
-        message
-            .encode(&mut self.buffer)
-            .map_err(|error| WriteError::Encode {
-                channel,
-                reason: error.to_string(),
-            })?;
-        let slot = match slot {
-            Slot::Image => &mut self.image,
-            Slot::Annotations => &mut self.annotations,
-            Slot::Transforms => &mut self.transforms,
-            Slot::Scene => &mut self.scene,
-            Slot::Log => &mut self.log,
-        };
-        write_message(&mut self.writer, slot, channel, t_ns, &self.buffer)
-    }
 }
 
-#[derive(Clone, Copy)]
-enum Slot {
-    Image,
-    Annotations,
-    Transforms,
-    Scene,
-    Log,
-}
-
-fn foxglove_channel<M: Encode>(
+fn view_channel(
     writer: &mut mcap::Writer<File>,
-    topic: &'static str,
+    view: ViewTopic,
 ) -> Result<ChannelSlot, WriteError> {
+    let topic = view.topic();
     let mcap_err = |source| WriteError::Mcap {
         channel: topic,
         source,
     };
-    let schema_id = match M::get_schema() {
+    let schema_id = match view.schema() {
         Some(schema) => writer
             .add_schema(&schema.name, &schema.encoding, &schema.data)
             .map_err(mcap_err)?,
         None => 0,
     };
     let id = writer
-        .add_channel(
-            schema_id,
-            topic,
-            &M::get_message_encoding(),
-            &BTreeMap::new(),
-        )
+        .add_channel(schema_id, topic, &view.message_encoding(), &BTreeMap::new())
         .map_err(mcap_err)?;
     Ok(ChannelSlot { id, sequence: 0 })
 }

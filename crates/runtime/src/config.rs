@@ -1,5 +1,5 @@
-//! The daemon's config: the `[runtime]`, `[mission]`, `[backend]` and
-//! `[recorder]` tables of `skyframe.toml`, the `[perception]` and `[slam]` node
+//! The daemon's config: the `[runtime]`, `[mission]`, `[backend]`,
+//! `[recorder]` and `[live]` tables of `skyframe.toml`, the `[perception]` and `[slam]` node
 //! tables ([`crate::nodes`]), plus the `[search]` table the viewpoint crate
 //! defines.
 //!
@@ -205,6 +205,27 @@ impl RecorderSection {
     }
 }
 
+/// `[live]`: the live view over the Foxglove WebSocket protocol
+/// (`skyframe_recorder::live`, docs/runtime.md "Live view").
+#[derive(Debug, Clone, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LiveSection {
+    /// `IP:PORT` to serve on (e.g. `127.0.0.1:8765`); empty: no live view.
+    pub address: String,
+}
+
+impl LiveSection {
+    /// The address to serve on, when the live view is on.
+    pub fn socket_addr(&self) -> Option<std::net::SocketAddr> {
+        // Checked by `from_toml_str`.
+        skyframe_recorder::live::parse_address(&self.address).ok()
+    }
+
+    fn is_off(&self) -> bool {
+        self.address.is_empty()
+    }
+}
+
 /// The tables the daemon reads.
 #[derive(Debug, Clone, PartialEq, Default, Serialize)]
 pub struct DaemonConfig {
@@ -212,6 +233,9 @@ pub struct DaemonConfig {
     pub mission: MissionSection,
     pub backend: BackendSection,
     pub recorder: RecorderSection,
+    /// Not stored in recordings while off (they stay as they were).
+    #[serde(skip_serializing_if = "LiveSection::is_off")]
+    pub live: LiveSection,
     pub perception: PerceptionSection,
     pub slam: SlamSection,
     pub search: Option<SearchConfig>,
@@ -269,6 +293,7 @@ impl DaemonConfig {
         let mission = section::<MissionSection>(&table, "mission", &mut errors);
         let backend = section::<BackendSection>(&table, "backend", &mut errors);
         let recorder = section::<RecorderSection>(&table, "recorder", &mut errors);
+        let live = section::<LiveSection>(&table, "live", &mut errors);
         let perception = node_section(
             &table,
             "perception",
@@ -345,6 +370,12 @@ impl DaemonConfig {
                 ));
             }
         }
+        if let Some(live) = &live
+            && !live.is_off()
+            && let Err(error) = skyframe_recorder::live::parse_address(&live.address)
+        {
+            errors.push(format!("[live] address: {error}"));
+        }
         if let (Some(backend), Some(perception), Some(slam)) = (&backend, &perception, &slam) {
             for (name, enabled) in [("perception", perception.enabled), ("slam", slam.enabled)] {
                 if enabled && backend.kind == BackendKind::Sim && backend.frame_every_ticks == 0 {
@@ -355,13 +386,14 @@ impl DaemonConfig {
             }
         }
         match (
-            runtime, mission, backend, recorder, perception, slam, search,
+            runtime, mission, backend, recorder, live, perception, slam, search,
         ) {
             (
                 Some(runtime),
                 Some(mission),
                 Some(backend),
                 Some(recorder),
+                Some(live),
                 Some(perception),
                 Some(slam),
                 Some(search),
@@ -370,6 +402,7 @@ impl DaemonConfig {
                 mission,
                 backend,
                 recorder,
+                live,
                 perception,
                 slam,
                 search,
@@ -519,6 +552,33 @@ mod tests {
         let again = DaemonConfig::from_toml_str(&config.resolved_toml().expect("render"))
             .expect("round trip");
         assert_eq!(again, config);
+    }
+
+    #[test]
+    fn the_live_address_is_off_by_default_and_checked() {
+        let off = DaemonConfig::from_toml_str("").expect("defaults");
+        assert_eq!(off.live.socket_addr(), None);
+        assert!(!off.resolved_toml().expect("render").contains("[live]"));
+
+        let on = DaemonConfig::from_toml_str("[live]\naddress = \"127.0.0.1:8765\"\n")
+            .expect("loopback");
+        assert_eq!(
+            on.live.socket_addr(),
+            Some(std::net::SocketAddr::from(([127, 0, 0, 1], 8765)))
+        );
+        let again =
+            DaemonConfig::from_toml_str(&on.resolved_toml().expect("render")).expect("round trip");
+        assert_eq!(again, on);
+
+        let errors = DaemonConfig::from_toml_str("[live]\naddress = \"localhost\"\n")
+            .expect_err("not IP:PORT")
+            .0;
+        assert_eq!(errors.len(), 1, "{errors:?}");
+        assert!(
+            errors[0].starts_with("[live] address") && errors[0].contains("\"localhost\""),
+            "{}",
+            errors[0]
+        );
     }
 
     #[test]

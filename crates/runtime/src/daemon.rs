@@ -8,6 +8,10 @@
 //! The perception and slam-lite nodes the config enables as threads start
 //! first (at normal priority, before the loop thread may turn real-time) and
 //! stop after the loop; the sim then leaves their topics to them.
+//! The recorder thread runs when there is a file to write or a live view to
+//! feed ([`FlyOptions::live`], started by the caller so its address is known
+//! before take-off); on the real clock the live view measures its frame
+//! latency on the loop's own clock.
 
 use std::path::PathBuf;
 
@@ -17,6 +21,7 @@ use crate::bebop_backend::{BebopBackend, BebopBackendError};
 use crate::bus::{Bus, BusError};
 use crate::clock::{Clock, RealClock, SimClock};
 use crate::config::{ConfigErrors, DaemonConfig};
+use crate::live::LiveHandle;
 use crate::mission::{MissionLogic, MissionOutputs, SimBackend, SimBackendError};
 use crate::node::Node;
 use crate::nodes::{NodeRunError, start_threads};
@@ -66,6 +71,8 @@ pub struct FlyOptions {
     pub stop: Option<StopHandle>,
     /// Keep ticking after the mission finished (for timing measurements).
     pub run_past_finish: bool,
+    /// Feed this live view (started by the caller, e.g. from `[live] address`).
+    pub live: Option<LiveHandle>,
 }
 
 /// Flies the config's mission; returns what the loop did.
@@ -102,16 +109,18 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
         search: Some(logic.mission().spec().search.clone()),
         ..config.clone()
     };
-    let recorder = match &options.record {
-        Some(path) => Some(FlightRecorder::<MissionOutputs>::start(
-            path,
+    let recorder = if options.record.is_some() || options.live.is_some() {
+        Some(FlightRecorder::<MissionOutputs>::start_with(
+            options.record.as_deref(),
             &config.recorder.options(),
             &resolved.resolved_toml()?,
             RecordSettings {
                 frames_instance: (config.backend.frame_every_ticks > 0).then(|| instance.clone()),
+                live: options.live.as_ref().map(LiveHandle::feed),
             },
-        )?),
-        None => None,
+        )?)
+    } else {
+        None
     };
     let systemd = if options.systemd {
         Systemd::from_env()
@@ -132,16 +141,11 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
     }
     let bus = Bus::new(instance, "loop")?;
     let summary = if options.real_time {
-        run_with(
-            RealClock::new(),
-            bus,
-            backend,
-            logic,
-            recorder,
-            systemd,
-            &run,
-            options,
-        )
+        let clock = RealClock::new();
+        if let Some(live) = &options.live {
+            live.flight_clock(&clock);
+        }
+        run_with(clock, bus, backend, logic, recorder, systemd, &run, options)
     } else {
         run_with(
             SimClock::new(),

@@ -16,6 +16,7 @@
 //! - [`logic`]: `LoopInputs`, `LoopLogic`;
 //! - [`runner`]: the tick scheduler, deadline misses, watchdog, stop;
 //! - [`record`]: the recorder thread;
+//! - [`live`]: the live view (Foxglove WebSocket) a flight feeds;
 //! - [`replay`]: replay and bit-exact check;
 //! - [`notify`]: systemd `READY=1` / `WATCHDOG=1`;
 //! - [`realtime`]: `SCHED_FIFO` for the loop thread.
@@ -26,6 +27,7 @@ pub mod clock;
 pub mod config;
 pub mod daemon;
 pub mod emulated;
+pub mod live;
 pub mod logic;
 pub mod mission;
 pub mod node;

@@ -12,6 +12,12 @@
 //! one message per node per tick, none while nothing changes. They are not
 //! part of the loop's snapshot (the loop does not read them), so replay
 //! ignores them.
+//!
+//! The same thread feeds the live view ([`RecordSettings::live`]): each view
+//! message is encoded once and both written to the file and offered to the
+//! live queue, which never blocks (newest wins, `skyframe_recorder::live`).
+//! With a live view and no file, the thread runs the same way and only the
+//! file is missing.
 
 use std::path::Path;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
@@ -19,8 +25,11 @@ use std::thread::JoinHandle;
 
 use serde::Serialize;
 use skyframe_msgs::{NodeStatus, topics};
+use skyframe_recorder::live::LiveFeed;
 use skyframe_recorder::view::{Frames, LogLevel, Overlay, Rigid, SearchScene};
-use skyframe_recorder::{NodeKind, Recorder, RecorderOptions, WriteError};
+use skyframe_recorder::{
+    EncodeError, NodeKind, Recorder, RecorderOptions, ViewMessage, WriteError,
+};
 
 use crate::bus::{Bus, BusError, Latest};
 use crate::logic::TickView;
@@ -42,6 +51,8 @@ pub enum RecordError {
     Write(#[from] WriteError),
     #[error("recording failed: {0}")]
     Bus(#[from] BusError),
+    #[error("recording failed: {0}")]
+    Encode(#[from] EncodeError),
     #[error("the recorder thread stopped unexpectedly")]
     ThreadGone,
 }
@@ -60,11 +71,13 @@ enum Item<O> {
 }
 
 /// What the recorder thread records besides the loop channels.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone)]
 pub struct RecordSettings {
     /// Record the camera frames published on this instance's bus, and the
     /// status of the nodes beside the loop (which need frames to run).
     pub frames_instance: Option<String>,
+    /// Offer the view messages to this live view too.
+    pub live: Option<LiveFeed>,
 }
 
 /// A handle to the recorder thread.
@@ -81,11 +94,29 @@ impl<O: Serialize + Send + 'static> FlightRecorder<O> {
         resolved_config_toml: &str,
         settings: RecordSettings,
     ) -> Result<Self, RecordError> {
-        let recorder = Recorder::create(path, options, resolved_config_toml)?;
+        Self::start_with(Some(path), options, resolved_config_toml, settings)
+    }
+
+    /// As [`Self::start`], with the file optional (a live view alone).
+    pub fn start_with(
+        path: Option<&Path>,
+        options: &RecorderOptions,
+        resolved_config_toml: &str,
+        settings: RecordSettings,
+    ) -> Result<Self, RecordError> {
+        let recorder = match path {
+            Some(path) => Some(Recorder::create(path, options, resolved_config_toml)?),
+            None => None,
+        };
+        let outlets = Outlets {
+            recorder,
+            live: settings.live.clone(),
+            jpeg_quality: options.jpeg_quality,
+        };
         let (sender, receiver) = sync_channel(QUEUE_TICKS);
         let thread = std::thread::Builder::new()
             .name("skyframe-recorder".into())
-            .spawn(move || record_thread(recorder, receiver, settings))
+            .spawn(move || record_thread(outlets, receiver, settings))
             .map_err(|_| RecordError::ThreadGone)?;
         Ok(Self {
             sender: Some(sender),
@@ -149,8 +180,36 @@ impl<O> Drop for FlightRecorder<O> {
     }
 }
 
+/// Where the recorder thread's messages go: the file, the live view, or both.
+struct Outlets {
+    recorder: Option<Recorder>,
+    live: Option<LiveFeed>,
+    jpeg_quality: u8,
+}
+
+impl Outlets {
+    /// Writes and offers one view message, encoded once.
+    fn view(&mut self, message: Result<ViewMessage, EncodeError>) -> Result<(), RecordError> {
+        let message = message?;
+        if let Some(recorder) = &mut self.recorder {
+            recorder.write_view(&message)?;
+        }
+        if let Some(live) = &self.live {
+            live.offer(message);
+        }
+        Ok(())
+    }
+
+    fn finish(self) -> Result<(), RecordError> {
+        match self.recorder {
+            Some(recorder) => Ok(recorder.finish()?),
+            None => Ok(()),
+        }
+    }
+}
+
 fn record_thread<O: Serialize>(
-    mut recorder: Recorder,
+    mut outlets: Outlets,
     receiver: Receiver<Item<O>>,
     settings: RecordSettings,
 ) -> Result<(), RecordError> {
@@ -174,67 +233,74 @@ fn record_thread<O: Serialize>(
     let mut last_detections_ns = None;
     while let Ok(item) = receiver.recv() {
         match item {
-            Item::Log { t_ns, level, text } => recorder.write_log(t_ns, level, "loop", &text)?,
+            Item::Log { t_ns, level, text } => {
+                outlets.view(ViewMessage::log(t_ns, level, "loop", &text))?;
+            }
             Item::Tick {
                 inputs,
                 outputs,
                 view,
             } => {
                 let t_ns = inputs.tick.t_ns;
-                recorder.write_loop_tick(t_ns, &*inputs, &outputs)?;
+                if let Some(recorder) = &mut outlets.recorder {
+                    recorder.write_loop_tick(t_ns, &*inputs, &outputs)?;
+                }
                 if let Some(pose) = inputs.pose.filter(|pose| last_pose_ns != Some(pose.t_ns)) {
                     last_pose_ns = Some(pose.t_ns);
-                    recorder.write_transforms(&Frames {
+                    outlets.view(ViewMessage::transforms(&Frames {
                         t_ns: pose.t_ns,
                         world_from_body: Rigid {
                             translation_m: pose.world_from_body_translation_m,
                             rotation_xyzw: pose.world_from_body_rotation_xyzw,
                         },
                         body_from_camera: BODY_FROM_CAMERA,
-                    })?;
+                    }))?;
                 }
                 if let Some(detections) = inputs
                     .detections
                     .filter(|d| last_detections_ns != Some(d.t_ns))
                 {
                     last_detections_ns = Some(detections.t_ns);
-                    recorder.write_annotations(&Overlay {
+                    outlets.view(ViewMessage::annotations(&Overlay {
                         t_ns: detections.t_ns,
                         boxes: detections.boxes(),
                         subjects: &view.subjects,
                         reference: &view.reference,
                         score_dc: view.score_dc,
                         label: &view.label,
-                    })?;
+                    }))?;
                 }
                 if let Some(scene) = &view.scene {
-                    recorder.write_scene(&SearchScene {
+                    outlets.view(ViewMessage::scene(&SearchScene {
                         t_ns,
                         box_min_m: scene.box_min_m,
                         box_max_m: scene.box_max_m,
                         map: &scene.map,
                         observations: &scene.observations,
                         target_m: scene.target_m,
-                    })?;
+                    }))?;
                 }
                 if let Some(frames) = &mut frames
                     && let Some((header, bgr)) = frames.take_newest()?
                 {
-                    recorder.write_camera_frame(
+                    let quality = outlets.jpeg_quality;
+                    outlets.view(ViewMessage::camera_frame(
                         header.t_ns,
                         header.width_px,
                         header.height_px,
                         &bgr,
-                    )?;
+                        quality,
+                    ))?;
                 }
-                for feed in &mut statuses {
-                    feed.record_change(&mut recorder, t_ns)?;
+                if let Some(recorder) = &mut outlets.recorder {
+                    for feed in &mut statuses {
+                        feed.record_change(recorder, t_ns)?;
+                    }
                 }
             }
         }
     }
-    recorder.finish()?;
-    Ok(())
+    outlets.finish()
 }
 
 /// One node's status topic and the last status written for it.
