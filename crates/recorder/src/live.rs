@@ -300,3 +300,51 @@ fn send_thread(
     }
     counts
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn message(t_ns: u64) -> ViewMessage {
+        ViewMessage {
+            topic: ViewTopic::Log,
+            t_ns,
+            data: vec![1, 2, 3],
+        }
+    }
+
+    #[test]
+    fn a_full_queue_drops_its_oldest_and_counts_it() {
+        let feed = LiveFeed {
+            queue: Arc::new(Queue::default()),
+        };
+        let offered = QUEUE_MESSAGES as u64 + 5;
+        for t_ns in 0..offered {
+            feed.offer(message(t_ns));
+        }
+        let state = feed.queue.lock();
+        assert_eq!(state.offered, offered);
+        assert_eq!(state.dropped, 5);
+        let kept: Vec<u64> = state.messages.iter().map(|m| m.t_ns).collect();
+        assert_eq!(kept, (5..offered).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_closed_queue_is_drained_then_ends() {
+        let queue = Queue::default();
+        queue.lock().messages.push_back(message(7));
+        queue.lock().closed = true;
+        assert_eq!(queue.next().map(|m| m.t_ns), Some(7));
+        assert_eq!(queue.next(), None);
+    }
+
+    #[test]
+    fn a_bad_address_names_itself() {
+        let error = parse_address("localhost:8765").expect_err("not an IP");
+        assert!(error.to_string().contains("\"localhost:8765\""), "{error}");
+        assert_eq!(
+            parse_address("0.0.0.0:8765").expect("every interface"),
+            SocketAddr::from(([0, 0, 0, 0], 8765))
+        );
+    }
+}
