@@ -37,13 +37,14 @@ if ! command -v npm >/dev/null 2>&1; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends nodejs npm
 fi
 
-# The independent MCAP reader the recording tests use (tests/mcap_reader.py).
-if command -v python3 >/dev/null 2>&1 && ! python3 -c "import mcap, mcap_protobuf, google.protobuf" 2>/dev/null; then
-  echo "setup: installing the Python mcap reader" >&2
+# The independent MCAP reader the recording tests use (tests/mcap_reader.py), and the
+# independent Foxglove WebSocket client of the live-view tests (tests/live_client.py).
+if command -v python3 >/dev/null 2>&1 && ! python3 -c "import mcap, mcap_protobuf, google.protobuf, websockets" 2>/dev/null; then
+  echo "setup: installing the Python mcap reader and websockets" >&2
   # Debian 12's own python3 is "externally managed" (PEP 668): a --user install
   # there needs --break-system-packages; it only touches ~/.local.
-  python3 -m pip install --quiet --user mcap mcap-protobuf-support protobuf 2>/dev/null ||
-    python3 -m pip install --quiet --user --break-system-packages mcap mcap-protobuf-support protobuf
+  python3 -m pip install --quiet --user mcap mcap-protobuf-support protobuf websockets 2>/dev/null ||
+    python3 -m pip install --quiet --user --break-system-packages mcap mcap-protobuf-support protobuf websockets
 fi
 
 # A third-party Bebop 2 client the emulator test flies (tests/bebop_pyparrot.rs).

@@ -25,18 +25,16 @@ pub fn print_stats(stats: &LiveStats, clients_at_end: usize) {
         "live view: {} messages sent, {} dropped of {} offered, {} client(s) connected at the end",
         stats.sent, stats.dropped, stats.offered, clients_at_end
     );
-    let percentile = |p| {
-        stats
-            .frame_latency_percentile_ms(p)
-            .map_or("-".to_string(), |ms| format!("{ms:.3} ms"))
-    };
+    let ms = |value: Option<f64>| value.map_or("-".to_string(), |ms| format!("{ms:.3} ms"));
     if !stats.frame_latency_ns.is_empty() {
         println!(
-            "live frame latency capture -> send: p50 {}  p99 {}  max {}  ({} frames)",
-            percentile(50.0),
-            percentile(99.0),
-            percentile(100.0),
-            stats.frame_latency_ns.len()
+            "live frame latency capture -> send: p50 {}  p99 {}  max {}  ({} frames; of it in the live queue: p50 {}  max {})",
+            ms(stats.frame_latency_percentile_ms(50.0)),
+            ms(stats.frame_latency_percentile_ms(99.0)),
+            ms(stats.frame_latency_percentile_ms(100.0)),
+            stats.frame_latency_ns.len(),
+            ms(stats.frame_queue_percentile_ms(50.0)),
+            ms(stats.frame_queue_percentile_ms(100.0)),
         );
     }
 }

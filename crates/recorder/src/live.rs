@@ -74,22 +74,35 @@ pub struct LiveStats {
     pub sent: u64,
     /// Camera frames' capture → send latency, ns, while a client watched.
     pub frame_latency_ns: Vec<u64>,
+    /// The part of it the frames spent in the live queue (offer → send), ns.
+    pub frame_queue_ns: Vec<u64>,
 }
 
 impl LiveStats {
     /// The `p`-th percentile (0–100, nearest rank) of the frame latency, ms.
     pub fn frame_latency_percentile_ms(&self, p: f64) -> Option<f64> {
-        let mut sorted = self.frame_latency_ns.clone();
-        sorted.sort_unstable();
-        let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
-        let index = rank.clamp(1, sorted.len().max(1)) - 1;
-        sorted.get(index).map(|&ns| ns as f64 * 1e-6)
+        percentile_ms(&self.frame_latency_ns, p)
     }
+
+    /// The `p`-th percentile of the frames' time in the live queue, ms.
+    pub fn frame_queue_percentile_ms(&self, p: f64) -> Option<f64> {
+        percentile_ms(&self.frame_queue_ns, p)
+    }
+}
+
+/// Nearest rank, as `skyframe run --measure-jitter` reports its percentiles.
+fn percentile_ms(values_ns: &[u64], p: f64) -> Option<f64> {
+    let mut sorted = values_ns.to_vec();
+    sorted.sort_unstable();
+    let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
+    let index = rank.clamp(1, sorted.len().max(1)) - 1;
+    sorted.get(index).map(|&ns| ns as f64 * 1e-6)
 }
 
 #[derive(Default)]
 struct QueueState {
-    messages: VecDeque<ViewMessage>,
+    /// Each with the flight-clock time it was offered (camera frames).
+    messages: VecDeque<(ViewMessage, Option<u64>)>,
     closed: bool,
     offered: u64,
     dropped: u64,
@@ -108,7 +121,7 @@ impl Queue {
     }
 
     /// The next message, waiting for one; `None` once closed and drained.
-    fn next(&self) -> Option<ViewMessage> {
+    fn next(&self) -> Option<(ViewMessage, Option<u64>)> {
         let mut state = self.lock();
         loop {
             if let Some(message) = state.messages.pop_front() {
@@ -129,12 +142,17 @@ impl Queue {
 #[derive(Clone)]
 pub struct LiveFeed {
     queue: Arc<Queue>,
+    flight_clock: Option<FlightClock>,
 }
 
 impl LiveFeed {
     /// Queues `message` for the clients; drops the oldest queued one when
     /// the queue is full.
     pub fn offer(&self, message: ViewMessage) {
+        let offered_ns = match (&self.flight_clock, message.topic) {
+            (Some(clock), ViewTopic::CameraImage) => clock(),
+            _ => None,
+        };
         let mut state = self.queue.lock();
         if state.closed {
             return;
@@ -144,7 +162,7 @@ impl LiveFeed {
             state.messages.pop_front();
             state.dropped += 1;
         }
-        state.messages.push_back(message);
+        state.messages.push_back((message, offered_ns));
         drop(state);
         self.queue.ready.notify_one();
     }
@@ -168,6 +186,7 @@ pub struct LiveServer {
 struct SenderCounts {
     sent: u64,
     frame_latency_ns: Vec<u64>,
+    frame_queue_ns: Vec<u64>,
 }
 
 impl LiveServer {
@@ -199,17 +218,21 @@ impl LiveServer {
         let local_addr = SocketAddr::new(address.ip(), server.port());
         let queue = Arc::new(Queue::default());
         let sender_queue = Arc::clone(&queue);
+        let sender_clock = flight_clock.clone();
         let sender = std::thread::Builder::new()
             .name("skyframe-live".into())
             .spawn(move || {
                 // The channels close when their context drops: it lives as
                 // long as the thread that logs to them.
                 let _context = context;
-                send_thread(&sender_queue, &channels, flight_clock.as_ref())
+                send_thread(&sender_queue, &channels, sender_clock.as_ref())
             })
             .map_err(LiveError::Thread)?;
         Ok(Self {
-            feed: LiveFeed { queue },
+            feed: LiveFeed {
+                queue,
+                flight_clock,
+            },
             server: Some(server),
             sender: Some(sender),
             local_addr,
@@ -263,6 +286,7 @@ impl LiveServer {
             dropped: state.dropped,
             sent: counts.sent,
             frame_latency_ns: counts.frame_latency_ns,
+            frame_queue_ns: counts.frame_queue_ns,
         }
     }
 }
@@ -281,7 +305,7 @@ fn send_thread(
     flight_clock: Option<&FlightClock>,
 ) -> SenderCounts {
     let mut counts = SenderCounts::default();
-    while let Some(message) = queue.next() {
+    while let Some((message, offered_ns)) = queue.next() {
         let Some(channel) = channels.get(message.topic.index()) else {
             continue;
         };
@@ -296,6 +320,11 @@ fn send_thread(
             counts
                 .frame_latency_ns
                 .push(now_ns.saturating_sub(message.t_ns));
+            if let Some(offered_ns) = offered_ns {
+                counts
+                    .frame_queue_ns
+                    .push(now_ns.saturating_sub(offered_ns));
+            }
         }
     }
     counts
@@ -317,6 +346,7 @@ mod tests {
     fn a_full_queue_drops_its_oldest_and_counts_it() {
         let feed = LiveFeed {
             queue: Arc::new(Queue::default()),
+            flight_clock: None,
         };
         let offered = QUEUE_MESSAGES as u64 + 5;
         for t_ns in 0..offered {
@@ -325,16 +355,16 @@ mod tests {
         let state = feed.queue.lock();
         assert_eq!(state.offered, offered);
         assert_eq!(state.dropped, 5);
-        let kept: Vec<u64> = state.messages.iter().map(|m| m.t_ns).collect();
+        let kept: Vec<u64> = state.messages.iter().map(|(m, _)| m.t_ns).collect();
         assert_eq!(kept, (5..offered).collect::<Vec<_>>());
     }
 
     #[test]
     fn a_closed_queue_is_drained_then_ends() {
         let queue = Queue::default();
-        queue.lock().messages.push_back(message(7));
+        queue.lock().messages.push_back((message(7), None));
         queue.lock().closed = true;
-        assert_eq!(queue.next().map(|m| m.t_ns), Some(7));
+        assert_eq!(queue.next().map(|(m, _)| m.t_ns), Some(7));
         assert_eq!(queue.next(), None);
     }
 
