@@ -28,13 +28,13 @@ pub fn print_stats(stats: &LiveStats, clients_at_end: usize) {
     let ms = |value: Option<f64>| value.map_or("-".to_string(), |ms| format!("{ms:.3} ms"));
     if !stats.frame_latency_ns.is_empty() {
         println!(
-            "live frame latency capture -> send: p50 {}  p99 {}  max {}  ({} frames; of it in the live queue: p50 {}  max {})",
+            "live frame latency capture -> send: p50 {}  p99 {}  max {}  ({} frames; of it after the recorder took the frame: p50 {}  max {})",
             ms(stats.frame_latency_percentile_ms(50.0)),
             ms(stats.frame_latency_percentile_ms(99.0)),
             ms(stats.frame_latency_percentile_ms(100.0)),
             stats.frame_latency_ns.len(),
-            ms(stats.frame_queue_percentile_ms(50.0)),
-            ms(stats.frame_queue_percentile_ms(100.0)),
+            ms(stats.frame_since_taken_percentile_ms(50.0)),
+            ms(stats.frame_since_taken_percentile_ms(100.0)),
         );
     }
 }

@@ -74,8 +74,10 @@ pub struct LiveStats {
     pub sent: u64,
     /// Camera frames' capture → send latency, ns, while a client watched.
     pub frame_latency_ns: Vec<u64>,
-    /// The part of it the frames spent in the live queue (offer → send), ns.
-    pub frame_queue_ns: Vec<u64>,
+    /// The part of it after the frame was taken from the camera's bus
+    /// (JPEG encoding, the live queue, the hand-off), ns, for frames offered
+    /// with [`LiveFeed::offer_taken`].
+    pub frame_since_taken_ns: Vec<u64>,
 }
 
 impl LiveStats {
@@ -84,9 +86,9 @@ impl LiveStats {
         percentile_ms(&self.frame_latency_ns, p)
     }
 
-    /// The `p`-th percentile of the frames' time in the live queue, ms.
-    pub fn frame_queue_percentile_ms(&self, p: f64) -> Option<f64> {
-        percentile_ms(&self.frame_queue_ns, p)
+    /// The `p`-th percentile of the frames' take → send time, ms.
+    pub fn frame_since_taken_percentile_ms(&self, p: f64) -> Option<f64> {
+        percentile_ms(&self.frame_since_taken_ns, p)
     }
 }
 
@@ -101,7 +103,7 @@ fn percentile_ms(values_ns: &[u64], p: f64) -> Option<f64> {
 
 #[derive(Default)]
 struct QueueState {
-    /// Each with the flight-clock time it was offered (camera frames).
+    /// Each with the flight-clock time its frame was taken, if given.
     messages: VecDeque<(ViewMessage, Option<u64>)>,
     closed: bool,
     offered: u64,
@@ -149,10 +151,17 @@ impl LiveFeed {
     /// Queues `message` for the clients; drops the oldest queued one when
     /// the queue is full.
     pub fn offer(&self, message: ViewMessage) {
-        let offered_ns = match (&self.flight_clock, message.topic) {
-            (Some(clock), ViewTopic::CameraImage) => clock(),
-            _ => None,
-        };
+        self.offer_taken(message, None);
+    }
+
+    /// Now on the flight clock, ns (`None` without a real one).
+    pub fn now_ns(&self) -> Option<u64> {
+        self.flight_clock.as_ref().and_then(|clock| clock())
+    }
+
+    /// As [`Self::offer`], for a camera frame taken from the camera's bus at
+    /// `taken_ns` ([`Self::now_ns`]): its latency is also measured from there.
+    pub fn offer_taken(&self, message: ViewMessage, taken_ns: Option<u64>) {
         let mut state = self.queue.lock();
         if state.closed {
             return;
@@ -162,7 +171,7 @@ impl LiveFeed {
             state.messages.pop_front();
             state.dropped += 1;
         }
-        state.messages.push_back((message, offered_ns));
+        state.messages.push_back((message, taken_ns));
         drop(state);
         self.queue.ready.notify_one();
     }
@@ -186,7 +195,7 @@ pub struct LiveServer {
 struct SenderCounts {
     sent: u64,
     frame_latency_ns: Vec<u64>,
-    frame_queue_ns: Vec<u64>,
+    frame_since_taken_ns: Vec<u64>,
 }
 
 impl LiveServer {
@@ -286,7 +295,7 @@ impl LiveServer {
             dropped: state.dropped,
             sent: counts.sent,
             frame_latency_ns: counts.frame_latency_ns,
-            frame_queue_ns: counts.frame_queue_ns,
+            frame_since_taken_ns: counts.frame_since_taken_ns,
         }
     }
 }
@@ -305,7 +314,7 @@ fn send_thread(
     flight_clock: Option<&FlightClock>,
 ) -> SenderCounts {
     let mut counts = SenderCounts::default();
-    while let Some((message, offered_ns)) = queue.next() {
+    while let Some((message, taken_ns)) = queue.next() {
         let Some(channel) = channels.get(message.topic.index()) else {
             continue;
         };
@@ -320,10 +329,10 @@ fn send_thread(
             counts
                 .frame_latency_ns
                 .push(now_ns.saturating_sub(message.t_ns));
-            if let Some(offered_ns) = offered_ns {
+            if let Some(taken_ns) = taken_ns {
                 counts
-                    .frame_queue_ns
-                    .push(now_ns.saturating_sub(offered_ns));
+                    .frame_since_taken_ns
+                    .push(now_ns.saturating_sub(taken_ns));
             }
         }
     }

@@ -283,14 +283,20 @@ fn record_thread<O: Serialize>(
                 if let Some(frames) = &mut frames
                     && let Some((header, bgr)) = frames.take_newest()?
                 {
-                    let quality = outlets.jpeg_quality;
-                    outlets.view(ViewMessage::camera_frame(
+                    let taken_ns = outlets.live.as_ref().and_then(LiveFeed::now_ns);
+                    let message = ViewMessage::camera_frame(
                         header.t_ns,
                         header.width_px,
                         header.height_px,
                         &bgr,
-                        quality,
-                    ))?;
+                        outlets.jpeg_quality,
+                    )?;
+                    if let Some(recorder) = &mut outlets.recorder {
+                        recorder.write_view(&message)?;
+                    }
+                    if let Some(live) = &outlets.live {
+                        live.offer_taken(message, taken_ns);
+                    }
                 }
                 if let Some(recorder) = &mut outlets.recorder {
                     for feed in &mut statuses {
