@@ -5,6 +5,7 @@
 
 pub mod emulate;
 pub mod fetch_photos;
+pub mod live;
 pub mod locate;
 pub mod marker;
 pub mod node;
