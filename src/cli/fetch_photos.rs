@@ -16,6 +16,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
 use skyframe_bebop::media::MediaClient;
 use skyframe_runtime::config::DaemonConfig;
 use skyframe_runtime::photos::photos_dir;
@@ -51,9 +52,20 @@ pub fn run(args: FetchPhotosArgs) -> Result<()> {
         .dir
         .unwrap_or_else(|| photos_dir(&bebop.media.local_dir, config.record_path(None).as_deref()));
     let client = MediaClient::new(address, bebop.media.clone())?;
-    let stored = client
-        .download_missing(&dir)
-        .with_context(|| format!("fetching photos from {address} into {}", dir.display()))?;
+    // A bar on a terminal only (indicatif hides itself in pipes and CI).
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template("[{elapsed_precise}] {bar:30} {pos}/{len} photos {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let stored = client.download_missing(&dir, &mut |done, total, name| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        bar.set_message(name.to_owned());
+    });
+    bar.finish_and_clear();
+    let stored =
+        stored.with_context(|| format!("fetching photos from {address} into {}", dir.display()))?;
     for photo in &stored {
         println!(
             "fetched {} ({} bytes, sha256 {})",

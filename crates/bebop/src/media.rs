@@ -355,16 +355,26 @@ impl MediaClient {
 
     /// Download every photo on the drone that `dir` does not have yet (by
     /// name), with retries: what `skyframe fetch-photos` does.
-    pub fn download_missing(&self, dir: &Path) -> Result<Vec<StoredPhoto>, MediaError> {
+    ///
+    /// `progress(done, total, name)` is called before each download (and
+    /// once with `done == total` at the end), for a progress display.
+    pub fn download_missing(
+        &self,
+        dir: &Path,
+        progress: &mut dyn FnMut(usize, usize, &str),
+    ) -> Result<Vec<StoredPhoto>, MediaError> {
         let listed = self.with_retries(|| self.list())?;
+        let missing: Vec<String> = listed
+            .into_iter()
+            .filter(|name| !local_photo_exists(dir, name))
+            .collect();
         let mut stored = Vec::new();
-        for name in listed {
-            if local_photo_exists(dir, &name) {
-                continue;
-            }
-            let bytes = self.with_retries(|| self.fetch(&name))?;
-            stored.push(save_photo(dir, &name, &bytes)?);
+        for (done, name) in missing.iter().enumerate() {
+            progress(done, missing.len(), name);
+            let bytes = self.with_retries(|| self.fetch(name))?;
+            stored.push(save_photo(dir, name, &bytes)?);
         }
+        progress(missing.len(), missing.len(), "");
         Ok(stored)
     }
 }
