@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
+use skyframe_mission::scorer::Scorer;
 use skyframe_mission::{ExpectedSubjects, PlannerKind};
 use skyframe_msgs::CameraFrameHeader;
 use skyframe_recorder::view::LogLevel;
@@ -304,99 +305,165 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         "skyframe sim: computing the true optimum of {}",
         scene.name
     ));
-    if let Some(runs) = args.runs {
-        if runs == 0 {
-            bail!("--runs must be at least 1");
-        }
-        let count = usize::try_from(runs).context("--runs")?;
-        let scenes = if args.scene == "random" {
-            progress.line(&format!(
-                "skyframe sim: {runs} random scenes and their true optima"
-            ));
-            random_scenes(args.seed, count, args.threads).context("random scenes")?
-        } else {
-            let truth = TruthGrid::compute(&scene, &scorer, &intrinsics, TRUTH_DIMS)
-                .context("computing the scene's noise-free optimum")?;
-            vec![(scene.clone(), truth)]
-        };
-        if args.objective {
-            let noise = match args.noise.as_str() {
-                "on" => true,
-                "off" => false,
-                other => bail!("--noise must be on or off, got {other:?}"),
-            };
-            let mut config = scene.search.clone().unwrap_or_default();
-            config.search_box = scene.search_box;
-            let arms: Vec<Arm> = Arm::all()
-                .into_iter()
-                .filter(|a| method.is_none_or(|m| m == a.method))
-                .collect();
-            // One scene: every run on it; random: one scene per run.
-            let scenes: Vec<_> = (0..count)
-                .map(|k| scenes[k % scenes.len()].clone())
-                .collect();
-            let show = |done: usize, total: usize| {
-                progress.count("searches", done, total);
-            };
-            let study = objective_study(
-                &scenes,
-                &arms,
-                &config,
-                noise,
-                args.seed,
-                args.threads,
-                &show,
-            )
-            .context("objective benchmark")?;
-            progress.finish();
-            let path = args.out.join("objective.json");
-            let json = serde_json::to_string_pretty(&study).context("encoding objective.json")?;
-            std::fs::write(&path, json + "\n")
-                .with_context(|| format!("writing {}", path.display()))?;
-            print!("{}", study.table());
-            println!("wrote {}", path.display());
-            return Ok(());
-        }
-        let mut base = MissionConfig::for_scene(&scene, planner, args.seed);
-        base.faults = faults;
-        base.oracle_head_count = oracle_head_count;
-        let methods: Vec<PlannerKind> = match method {
-            Some(m) => vec![m],
-            None => PlannerKind::ALL.to_vec(),
-        };
-        let show = |done: usize, total: usize| {
-            progress.count("missions", done, total);
-        };
-        let comparison = compare(
-            &scenes,
-            &base,
-            &methods,
-            Runs {
-                seed0: args.seed,
-                runs,
-                threads: args.threads,
-            },
-            &show,
-        )
-        .context("comparison")?;
-        progress.finish();
-        let path = args.out.join("comparison.json");
-        let json = serde_json::to_string_pretty(&comparison).context("encoding comparison.json")?;
-        std::fs::write(&path, json + "\n")
-            .with_context(|| format!("writing {}", path.display()))?;
-        print!("{}", comparison.table());
-        println!("wrote {}", path.display());
-        return Ok(());
+    let common = Common {
+        args: &args,
+        scene: &scene,
+        scorer: &scorer,
+        method,
+        planner,
+        faults,
+        oracle_head_count,
+        progress: &progress,
+    };
+    match args.runs {
+        Some(runs) => run_many(&common, runs),
+        None => fly_one(&common),
     }
+}
 
-    let truth = TruthGrid::compute(&scene, &scorer, &intrinsics, TRUTH_DIMS)
+/// What every form of `sim` shares, parsed once by [`run`].
+struct Common<'a> {
+    args: &'a SimArgs,
+    scene: &'a Scene,
+    scorer: &'a Scorer,
+    method: Option<PlannerKind>,
+    planner: PlannerKind,
+    faults: Faults,
+    oracle_head_count: bool,
+    progress: &'a Progress,
+}
+
+/// `--runs N`: the planners' comparison over N seeds (or, with
+/// `--objective`, the viewpoint benchmark).
+fn run_many(c: &Common<'_>, runs: u64) -> anyhow::Result<()> {
+    let Common {
+        args,
+        scene,
+        scorer,
+        method,
+        planner,
+        progress,
+        ..
+    } = *c;
+    let intrinsics = Intrinsics::BEBOP2;
+    if runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let count = usize::try_from(runs).context("--runs")?;
+    let scenes = if args.scene == "random" {
+        progress.line(&format!(
+            "skyframe sim: {runs} random scenes and their true optima"
+        ));
+        random_scenes(args.seed, count, args.threads).context("random scenes")?
+    } else {
+        let truth = TruthGrid::compute(scene, scorer, &intrinsics, TRUTH_DIMS)
+            .context("computing the scene's noise-free optimum")?;
+        vec![(scene.clone(), truth)]
+    };
+    if args.objective {
+        return run_objective(c, &scenes, count);
+    }
+    let mut base = MissionConfig::for_scene(scene, planner, args.seed);
+    base.faults = c.faults.clone();
+    base.oracle_head_count = c.oracle_head_count;
+    let methods: Vec<PlannerKind> = match method {
+        Some(m) => vec![m],
+        None => PlannerKind::ALL.to_vec(),
+    };
+    let show = |done: usize, total: usize| {
+        progress.count("missions", done, total);
+    };
+    let comparison = compare(
+        &scenes,
+        &base,
+        &methods,
+        Runs {
+            seed0: args.seed,
+            runs,
+            threads: args.threads,
+        },
+        &show,
+    )
+    .context("comparison")?;
+    progress.finish();
+    let path = args.out.join("comparison.json");
+    let json = serde_json::to_string_pretty(&comparison).context("encoding comparison.json")?;
+    std::fs::write(&path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+    print!("{}", comparison.table());
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+/// `--objective`: each planner alone on the scenes' objectives.
+fn run_objective(
+    c: &Common<'_>,
+    scenes: &[(Scene, TruthGrid)],
+    count: usize,
+) -> anyhow::Result<()> {
+    let Common {
+        args,
+        scene,
+        method,
+        progress,
+        ..
+    } = *c;
+    let noise = match args.noise.as_str() {
+        "on" => true,
+        "off" => false,
+        other => bail!("--noise must be on or off, got {other:?}"),
+    };
+    let mut config = scene.search.clone().unwrap_or_default();
+    config.search_box = scene.search_box;
+    let arms: Vec<Arm> = Arm::all()
+        .into_iter()
+        .filter(|a| method.is_none_or(|m| m == a.method))
+        .collect();
+    // One scene: every run on it; random: one scene per run.
+    let scenes: Vec<_> = (0..count)
+        .map(|k| scenes[k % scenes.len()].clone())
+        .collect();
+    let show = |done: usize, total: usize| {
+        progress.count("searches", done, total);
+    };
+    let study = objective_study(
+        &scenes,
+        &arms,
+        &config,
+        noise,
+        args.seed,
+        args.threads,
+        &show,
+    )
+    .context("objective benchmark")?;
+    progress.finish();
+    let path = args.out.join("objective.json");
+    let json = serde_json::to_string_pretty(&study).context("encoding objective.json")?;
+    std::fs::write(&path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+    print!("{}", study.table());
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+/// One mission, recorded, with its summary and pictures.
+fn fly_one(c: &Common<'_>) -> anyhow::Result<()> {
+    let Common {
+        args,
+        scene,
+        scorer,
+        planner,
+        progress,
+        oracle_head_count,
+        ..
+    } = *c;
+    let intrinsics = Intrinsics::BEBOP2;
+    let truth = TruthGrid::compute(scene, scorer, &intrinsics, TRUTH_DIMS)
         .context("computing the scene's noise-free optimum")?;
     progress.line(&format!(
         "skyframe sim: flying {} with {planner}, seed {}",
         scene.name, args.seed
     ));
-    let mut config = MissionConfig::for_scene(&scene, planner, args.seed);
-    config.faults = faults;
+    let mut config = MissionConfig::for_scene(scene, planner, args.seed);
+    config.faults = c.faults.clone();
     config.oracle_head_count = oracle_head_count;
     config.frame_every_ticks = RECORD_FRAME_EVERY_TICKS;
     let flight_path = args.out.join("flight.mcap");
@@ -413,7 +480,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let report = fly_recorded(
         &scene_arg,
         args.reference.as_deref(),
-        &scene,
+        scene,
         &config,
         &flight_path,
         live.as_ref(),
@@ -424,7 +491,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     }
     let report = report?;
     progress.finish();
-    let summary = Summary::new(&report, &truth, &scene);
+    let summary = Summary::new(&report, &truth, scene);
     let summary_path = args.out.join("summary.json");
     let json = serde_json::to_string_pretty(&summary).context("encoding summary.json")?;
     std::fs::write(&summary_path, json + "\n")
@@ -441,7 +508,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let trajectory_path = args.out.join("trajectory.png");
     plots::write_trajectory(
         &trajectory_path,
-        &scene,
+        scene,
         &report.path,
         &report.observations,
         report.final_position_m,
