@@ -284,7 +284,6 @@ impl Failsafe {
         let now = now_ns;
         let c = self.cfg;
         let mut reason = None;
-        let mut command = None;
 
         // Derived conditions.
         let link_age = inp.link_last_rx_t_ns.map(|t| now.saturating_sub(t));
@@ -408,89 +407,19 @@ impl Failsafe {
                 }
             }
         } else if self.state == FlightState::Idle {
-            // Pre-flight (M0, M1): the first check that fails keeps the
-            // drone on the ground.
-            let camera_pose_fresh = inp
-                .camera_pose_t_ns
-                .is_some_and(|t| now.saturating_sub(t) <= ms(c.preflight_pose_age_ms));
-            let checks = PreflightChecks {
-                link: !link_degraded,
-                landed: inp.flying_state == FlyingState::Landed,
-                battery: battery.is_some() && !battery_low,
-                camera_pose: camera_pose_fresh,
-                no_abort: !(inp.operator_abort || inp.sigterm),
-            };
-            let failed = if !checks.link {
-                Some(Preflight::NoLink)
-            } else if !checks.landed {
-                Some(Preflight::NotLanded)
-            } else if !checks.battery {
-                Some(Preflight::Battery)
-            } else if !checks.camera_pose {
-                Some(Preflight::NoCameraPose)
-            } else if !checks.no_abort {
-                Some(Preflight::Aborted)
-            } else {
-                None
-            };
-            if inp.mission == MissionEvent::Start && self.preflight_failed.is_none() {
-                let asked = *self.start_asked_t_ns.get_or_insert(now);
-                match failed {
-                    None => {
-                        self.enter(now, FlightState::TakeOff);
-                        reason = Some(Reason::MissionStart);
-                        self.preflight.get_or_insert(checks);
-                    }
-                    Some(check) if now.saturating_sub(asked) >= ms(c.preflight_timeout_ms) => {
-                        self.preflight_failed = Some(check);
-                        reason = Some(Reason::PreflightFailed(check));
-                        self.preflight.get_or_insert(checks);
-                    }
-                    Some(_) => {}
-                }
-            }
+            reason =
+                self.preflight_step(now, inp, link_degraded, battery.is_some() && !battery_low);
         } else if inp.flying_state == FlyingState::Landed {
             // Land or Emergency, and the drone is down.
             self.enter(now, FlightState::Idle);
             reason = Some(Reason::Landed);
         }
 
-        // One-shot commands, re-sent until the drone's state confirms them.
-        let resend_due = self
-            .last_sent_t_ns
-            .is_none_or(|t| now.saturating_sub(t) >= ms(c.resend_ms));
-        match self.state {
-            FlightState::TakeOff if inp.flying_state == FlyingState::Landed && resend_due => {
-                command = Some(DroneCommand::TakeOff);
-            }
-            FlightState::Land
-                if !matches!(inp.flying_state, FlyingState::Landing | FlyingState::Landed)
-                    && resend_due =>
-            {
-                command = Some(DroneCommand::Land);
-            }
-            FlightState::Shoot if self.last_sent_t_ns.is_none() => {
-                command = Some(DroneCommand::TakePhoto);
-            }
-            _ => {}
-        }
-        if command.is_some() {
-            self.last_sent_t_ns = Some(now);
-        }
+        let command = self.one_shot_command(now, inp);
 
-        let action = match self.state {
-            FlightState::Idle | FlightState::Emergency => Action::Ground,
-            FlightState::TakeOff => Action::TakeOff,
-            FlightState::Search | FlightState::Frame => Action::FlyToTarget,
-            FlightState::Shoot => Action::HoldTarget,
-            FlightState::Return => Action::ReturnHome,
-            FlightState::Land => Action::Land,
-            FlightState::Hold if pose_lost => Action::HoverAttitude,
-            FlightState::Hold => Action::HoldPosition,
-        };
         FailsafeOutput {
             state: self.state,
-            action,
+            action: self.action(pose_lost),
             command,
             reason,
             ready_to_exit: inp.sigterm && self.state == FlightState::Idle,
@@ -499,6 +428,98 @@ impl Failsafe {
     }
 
     /// Mission progress (M1–M6) when no failsafe rule applies.
+    /// Pre-flight (M0, M1), while `Idle`: the first check that fails keeps
+    /// the drone on the ground; after `preflight_timeout_ms` the mission
+    /// gives up there. Records the checks on the tick it decides.
+    fn preflight_step(
+        &mut self,
+        now: u64,
+        inp: &FailsafeInputs,
+        link_degraded: bool,
+        battery_ok: bool,
+    ) -> Option<Reason> {
+        let c = self.cfg;
+        let camera_pose_fresh = inp
+            .camera_pose_t_ns
+            .is_some_and(|t| now.saturating_sub(t) <= ms(c.preflight_pose_age_ms));
+        let checks = PreflightChecks {
+            link: !link_degraded,
+            landed: inp.flying_state == FlyingState::Landed,
+            battery: battery_ok,
+            camera_pose: camera_pose_fresh,
+            no_abort: !(inp.operator_abort || inp.sigterm),
+        };
+        let failed = if !checks.link {
+            Some(Preflight::NoLink)
+        } else if !checks.landed {
+            Some(Preflight::NotLanded)
+        } else if !checks.battery {
+            Some(Preflight::Battery)
+        } else if !checks.camera_pose {
+            Some(Preflight::NoCameraPose)
+        } else if !checks.no_abort {
+            Some(Preflight::Aborted)
+        } else {
+            None
+        };
+        if inp.mission != MissionEvent::Start || self.preflight_failed.is_some() {
+            return None;
+        }
+        let asked = *self.start_asked_t_ns.get_or_insert(now);
+        match failed {
+            None => {
+                self.enter(now, FlightState::TakeOff);
+                self.preflight.get_or_insert(checks);
+                Some(Reason::MissionStart)
+            }
+            Some(check) if now.saturating_sub(asked) >= ms(c.preflight_timeout_ms) => {
+                self.preflight_failed = Some(check);
+                self.preflight.get_or_insert(checks);
+                Some(Reason::PreflightFailed(check))
+            }
+            Some(_) => None,
+        }
+    }
+
+    /// What the controller does in the current state.
+    fn action(&self, pose_lost: bool) -> Action {
+        match self.state {
+            FlightState::Idle | FlightState::Emergency => Action::Ground,
+            FlightState::TakeOff => Action::TakeOff,
+            FlightState::Search | FlightState::Frame => Action::FlyToTarget,
+            FlightState::Shoot => Action::HoldTarget,
+            FlightState::Return => Action::ReturnHome,
+            FlightState::Land => Action::Land,
+            FlightState::Hold if pose_lost => Action::HoverAttitude,
+            FlightState::Hold => Action::HoldPosition,
+        }
+    }
+
+    /// The one-shot command of this tick (TakeOff, Land, TakePhoto), re-sent
+    /// every `resend_ms` until the drone's state confirms it.
+    fn one_shot_command(&mut self, now: u64, inp: &FailsafeInputs) -> Option<DroneCommand> {
+        let resend_due = self
+            .last_sent_t_ns
+            .is_none_or(|t| now.saturating_sub(t) >= ms(self.cfg.resend_ms));
+        let command = match self.state {
+            FlightState::TakeOff if inp.flying_state == FlyingState::Landed && resend_due => {
+                Some(DroneCommand::TakeOff)
+            }
+            FlightState::Land
+                if !matches!(inp.flying_state, FlyingState::Landing | FlyingState::Landed)
+                    && resend_due =>
+            {
+                Some(DroneCommand::Land)
+            }
+            FlightState::Shoot if self.last_sent_t_ns.is_none() => Some(DroneCommand::TakePhoto),
+            _ => None,
+        };
+        if command.is_some() {
+            self.last_sent_t_ns = Some(now);
+        }
+        command
+    }
+
     fn mission_step(&mut self, now: u64, inp: &FailsafeInputs) -> Option<Reason> {
         let c = self.cfg;
         let (next, reason) = match self.state {
