@@ -19,8 +19,14 @@ pub fn start(address: &str, what: &str) -> Result<LiveView> {
     Ok(live)
 }
 
-/// Prints what the live view did, and the frames' capture → send latency.
-pub fn print_stats(stats: &LiveStats, clients_at_end: usize) {
+/// Stops the live view and prints what it did, and the frames' capture →
+/// send latency.
+pub fn stop(live: LiveView) {
+    let clients_at_end = live.client_count();
+    print_stats(&live.stop(), clients_at_end);
+}
+
+fn print_stats(stats: &LiveStats, clients_at_end: usize) {
     println!(
         "live view: {} messages sent, {} dropped of {} offered, {} client(s) connected at the end",
         stats.sent, stats.dropped, stats.offered, clients_at_end

@@ -104,8 +104,7 @@ pub fn run(args: ReplayArgs) -> Result<()> {
         if live_error.is_none() {
             live_error = views.offer_until(u64::MAX, &live).err();
         }
-        let clients = live.client_count();
-        super::live::print_stats(&live.stop(), clients);
+        super::live::stop(live);
     }
     if let Some(error) = live_error {
         return Err(error.context("live view"));

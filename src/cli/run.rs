@@ -107,8 +107,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         },
     );
     if let Some(live) = live {
-        let clients = live.client_count();
-        super::live::print_stats(&live.stop(), clients);
+        super::live::stop(live);
     }
     let summary = flown.context("the loop stopped with an error")?;
 

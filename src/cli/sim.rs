@@ -169,6 +169,14 @@ impl Progress {
     }
 }
 
+/// Writes `value` as pretty JSON to `dir/name`; returns the path.
+fn write_json(dir: &Path, name: &str, value: &impl serde::Serialize) -> anyhow::Result<PathBuf> {
+    let path = dir.join(name);
+    let json = serde_json::to_string_pretty(value).with_context(|| format!("encoding {name}"))?;
+    std::fs::write(&path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
 /// Flies the mission in lockstep and records every tick to `path` with the
 /// runtime's flight recorder. The recording's config names `scene_arg` (and
 /// `reference`, when given instead of the scene's), so `skyframe replay`
@@ -386,9 +394,7 @@ fn run_many(c: &Common<'_>, runs: u64) -> anyhow::Result<()> {
     )
     .context("comparison")?;
     progress.finish();
-    let path = args.out.join("comparison.json");
-    let json = serde_json::to_string_pretty(&comparison).context("encoding comparison.json")?;
-    std::fs::write(&path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+    let path = write_json(&args.out, "comparison.json", &comparison)?;
     print!("{}", comparison.table());
     println!("wrote {}", path.display());
     Ok(())
@@ -436,9 +442,7 @@ fn run_objective(
     )
     .context("objective benchmark")?;
     progress.finish();
-    let path = args.out.join("objective.json");
-    let json = serde_json::to_string_pretty(&study).context("encoding objective.json")?;
-    std::fs::write(&path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+    let path = write_json(&args.out, "objective.json", &study)?;
     print!("{}", study.table());
     println!("wrote {}", path.display());
     Ok(())
@@ -486,16 +490,12 @@ fn fly_one(c: &Common<'_>) -> anyhow::Result<()> {
         live.as_ref(),
     );
     if let Some(live) = live {
-        let clients = live.client_count();
-        super::live::print_stats(&live.stop(), clients);
+        super::live::stop(live);
     }
     let report = report?;
     progress.finish();
     let summary = Summary::new(&report, &truth, scene);
-    let summary_path = args.out.join("summary.json");
-    let json = serde_json::to_string_pretty(&summary).context("encoding summary.json")?;
-    std::fs::write(&summary_path, json + "\n")
-        .with_context(|| format!("writing {}", summary_path.display()))?;
+    let summary_path = write_json(&args.out, "summary.json", &summary)?;
 
     let map_path = args.out.join("map.png");
     plots::write_map(

@@ -167,7 +167,8 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
         )
     };
     let summary = summary.map(|mut summary| {
-        summary.photos = with_metadata(photos.records(), summary.outcome.as_ref());
+        summary.photos = photos.records();
+        write_photo_metadata(&summary.photos, summary.outcome.as_ref());
         summary
     });
     for node in nodes {
@@ -185,23 +186,21 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
     summary
 }
 
-/// Write each saved photo's metadata file (the mission's facts with the
-/// download's); the records as they were (a failed write is logged).
-fn with_metadata(records: Vec<PhotoRecord>, outcome: Option<&FlightOutcome>) -> Vec<PhotoRecord> {
+/// Writes each saved photo's metadata file (the mission's facts with the
+/// download's); a failed write is logged, the records stay as they were.
+fn write_photo_metadata(records: &[PhotoRecord], outcome: Option<&FlightOutcome>) {
     let facts = outcome.and_then(|o| o.photo.as_ref());
-    records
-        .into_iter()
-        .inspect(|record| {
-            if let Ok(stored) = &record.result {
-                for photo in stored {
-                    match crate::photos::write_metadata(photo, record.event_to_saved_ms, facts) {
-                        Ok(path) => tracing::info!(path = %path.display(), "photo metadata written"),
-                        Err(error) => tracing::error!(photo = %photo.path.display(), %error, "photo metadata not written"),
-                    }
+    for record in records {
+        let Ok(stored) = &record.result else { continue };
+        for photo in stored {
+            match crate::photos::write_metadata(photo, record.event_to_saved_ms, facts) {
+                Ok(path) => tracing::info!(path = %path.display(), "photo metadata written"),
+                Err(error) => {
+                    tracing::error!(photo = %photo.path.display(), %error, "photo metadata not written")
                 }
             }
-        })
-        .collect()
+        }
+    }
 }
 
 #[allow(clippy::too_many_arguments)] // one call site, each argument a different part
