@@ -12,23 +12,24 @@
 //!   centroid, turned by a learned angle); `samples` draws of the map (floor positions and
 //!   heights from their covariances, drawn once per step from the search's RNG) give its
 //!   uncertainty;
-//! - belief: a GP with prior mean m(x) and covariance k = σ_r²·RBF(ℓ, box-normalised) +
-//!   σ_c² (a constant offset between model and observations) + the empirical covariance of
-//!   the sampled predictions, so observations correct the map's shared error where it
-//!   matters instead of adding to it; σ_r² and the single-frame noise are chosen by
-//!   marginal likelihood (with a weak prior) on a small grid once 3 observations exist;
+//! - belief: a mixture of GPs, one per hypothesis of the map (its mean and each draw), with
+//!   prior mean that map's prediction and the shared covariance k = σ_r²·RBF(ℓ,
+//!   box-normalised) + σ_c² (a constant offset between model and observations), weighted
+//!   by marginal likelihood (`posterior`); σ_r² and the single-frame noise are chosen by
+//!   the mixture's marginal likelihood (with a weak prior) on a small grid once 3
+//!   observations exist;
 //! - an observation's value is ln(median D^c + offset) of its frames with the most common
 //!   box count (the detector's usual output there); with fewer than 3 frames and a count
 //!   other than the predicted one (a missed person, a false positive) it gets
 //!   `mismatch_noise_variance` more noise;
-//! - candidates: the `grid` nodes screened by the lower confidence bound of the GP without
-//!   the sample term, the best refined by pattern search on the mean, plus the observed
-//!   points (clamped into the box); on them the full joint posterior;
+//! - candidates: the `grid` nodes screened by the lower confidence bound of the belief at
+//!   the mean map's prediction, the best refined by pattern search on the mean, plus the observed
+//!   points (clamped into the box); on them the full belief;
 //! - recommendation: argmin μ + κσ over the candidates — the model's confident best, never a
 //!   lucky frame; next target: the largest expected improvement below μ(recommendation) per
 //!   second of flight and hover;
 //! - stop: the largest probability, over the candidates, that D^c there is more than
-//!   `stop_margin` below the recommendation's, computed on the joint posterior of the pair,
+//!   `stop_margin` below the recommendation's, computed on the pair's joint belief,
 //!   is below `stop_probability`.
 
 use rand::RngExt;
@@ -41,7 +42,7 @@ mod posterior;
 
 use posterior::{GpPoint, Posterior};
 
-use crate::acquisition::{expected_improvement, normal_cdf};
+use crate::acquisition::normal_cdf;
 use crate::camera::{CameraPose, Intrinsics};
 use crate::config::{ModelTuning, SkyframeTuning};
 use crate::design::distance_m;
@@ -540,7 +541,7 @@ impl ModelEngine {
         let (posterior, cliffs) = self.posterior(&people, &maps, rule)?;
         let t = &self.tuning;
 
-        // Screening: the grid nodes on the GP without the sample term.
+        // Screening: the grid nodes on the belief at the mean map's prediction.
         let grid = self.search_box.grid(t.grid);
         let screened: Vec<(usize, f64, f64)> =
             par_map(&grid, t.threads, PREDICTIONS_PER_THREAD, &|p| {
@@ -588,14 +589,14 @@ impl ModelEngine {
         let points: Vec<GpPoint> = par_map(&unique, t.threads, PREDICTIONS_PER_THREAD, &|p| {
             self.point(&people, &maps, *p, rule).0
         });
-        let (means, cov) = posterior.joint(&points);
+        let joint = posterior.joint(&points);
         let beliefs: Vec<Belief> = unique
             .iter()
             .enumerate()
             .map(|(i, p)| Belief {
                 position_m: *p,
-                mean: means[i],
-                std: cov[(i, i)].max(0.0).sqrt(),
+                mean: joint.mean(i),
+                std: joint.std(i),
             })
             .collect();
         // The recommendation: the best μ + κσ that stays good `hold_margin_m` around it (the
@@ -640,10 +641,7 @@ impl ModelEngine {
             .iter()
             .enumerate()
             .filter(|(i, _)| *i != rec_index)
-            .map(|(i, b)| {
-                let var = cov[(i, i)] + cov[(rec_index, rec_index)] - 2.0 * cov[(i, rec_index)];
-                normal_cdf((goal - (b.mean - rec.mean)) / var.max(1e-12).sqrt())
-            })
+            .map(|(i, _)| joint.probability_below(i, rec_index, goal))
             .fold(0.0, f64::max);
         self.model_steps += 1;
         // The photo is taken where the search has looked: an unmeasured recommendation is a
@@ -666,10 +664,11 @@ impl ModelEngine {
             |p: [f64; 3]| c.observation_overhead_s + distance_m(p, current_m) / c.travel_speed_m_s;
         let target = beliefs
             .iter()
-            .map(|b| {
+            .enumerate()
+            .map(|(i, b)| {
                 (
                     b.position_m,
-                    expected_improvement(b.mean, b.std, rec.mean) / cost_s(b.position_m),
+                    joint.expected_improvement(i, rec.mean) / cost_s(b.position_m),
                 )
             })
             .max_by(|a, b| a.1.total_cmp(&b.1))
@@ -739,7 +738,7 @@ impl ModelEngine {
             .map(|r| (r.position_m, r.mean.exp() - self.costs.log_offset))
     }
 
-    /// The predicted D^c on the 10×10×10 grid (the GP's mean without the sample term, and
+    /// The predicted D^c on the 10×10×10 grid (the belief at the mean map's prediction, and
     /// its standard deviation by the delta method) and the probability of beating the
     /// recommendation there.
     pub(crate) fn map(&self) -> Option<CompositionMap> {
