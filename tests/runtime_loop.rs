@@ -130,12 +130,21 @@ fn lockstep_recordings_are_identical_and_replay_bit_for_bit() {
         "two runs of one seed differ"
     );
 
-    // The mission got somewhere in 15 s: it took off and is searching.
+    // The mission got somewhere in 15 s: it took off and is searching, or
+    // has already taken its photo (the three-people search takes 10 s) —
+    // never idle, failsafe or still on the ground.
     let last: MissionOutputs = postcard_decode(first.last().expect("ticks"));
     assert!(
         matches!(
             MissionPhase::from_code(last.phase),
-            Some(MissionPhase::Searching | MissionPhase::Framing | MissionPhase::Climbing)
+            Some(
+                MissionPhase::Climbing
+                    | MissionPhase::Searching
+                    | MissionPhase::Framing
+                    | MissionPhase::TakingPhoto
+                    | MissionPhase::Landing
+                    | MissionPhase::Done
+            )
         ),
         "phase {}",
         last.phase
