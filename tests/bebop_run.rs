@@ -630,6 +630,28 @@ fn photo_mission_done(flight: &Flight) -> Result<(), String> {
     if !flight.stdout.contains("photo saved to") {
         return Err("skyframe run did not say where the photo is".into());
     }
+    // A recorded flight's summary beside the recording says the same (the
+    // files themselves went with the flight's temporary folder).
+    if let Some(path) = flight
+        .stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("summary: "))
+    {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{path}: {e}"))?;
+        let summary: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| format!("{path}: {e}"))?;
+        let photos = summary["photos"].as_array().cloned().unwrap_or_default();
+        if summary["photo_taken"] != true
+            || photos.is_empty()
+            || !photos.iter().all(|p| {
+                p["path"]
+                    .as_str()
+                    .is_some_and(|f| flight.stdout.contains(&format!("photo saved to {f} ")))
+            })
+        {
+            return Err(format!("{path} does not list the photo: {summary}"));
+        }
+    }
     Ok(())
 }
 

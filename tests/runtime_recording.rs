@@ -116,6 +116,24 @@ fn python_mcap_reads_the_foxglove_channels() {
         .output()
         .expect("run skyframe");
     assert_cut_short(&output);
+    // The summary beside the recording says what the run did.
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("flight-summary.json")).expect("summary"),
+    )
+    .expect("summary json");
+    assert_eq!(summary["ticks"], 300, "{summary}");
+    assert_eq!(summary["photo_taken"], false, "{summary}");
+    assert_eq!(summary["photos"], serde_json::json!([]), "{summary}");
+    assert!(
+        summary["outcome"]
+            .as_str()
+            .is_some_and(|o| o.contains("the run stopped at")),
+        "{summary}"
+    );
+    assert!(
+        String::from_utf8_lossy(&output.stdout).contains("summary: "),
+        "{output:?}"
+    );
 
     let report = python_report(&recording);
     let channel = |topic: &str| report["channels"][topic].clone();

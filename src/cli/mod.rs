@@ -16,3 +16,17 @@ pub mod run;
 pub mod score;
 pub mod score_media;
 pub mod sim;
+
+use anyhow::Context;
+
+/// Writes `value` as pretty JSON to `dir/name`; returns the path.
+pub(crate) fn write_json(
+    dir: &std::path::Path,
+    name: &str,
+    value: &impl serde::Serialize,
+) -> anyhow::Result<std::path::PathBuf> {
+    let path = dir.join(name);
+    let json = serde_json::to_string_pretty(value).with_context(|| format!("encoding {name}"))?;
+    std::fs::write(&path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}

@@ -9,9 +9,12 @@
 //! runs S seconds in real time and prints the tick period jitter and the loop
 //! compute percentiles instead of flying to the end. With `[live] address`
 //! set it serves the live view there (docs/runtime.md "Live view") and prints
-//! its URL first and its counts and frame latency at the end.
+//! its URL first and its counts and frame latency at the end. A recorded
+//! flight also writes `<recording stem>-summary.json` beside the recording:
+//! ticks, final phase, the outcome, the photo's facts and where each photo
+//! was saved (or why not).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -89,7 +92,7 @@ pub fn run(args: RunArgs) -> Result<()> {
         Some(seconds) => Some(seconds * Tick::RATE_HZ),
         None => args.max_ticks,
     };
-    let record = config.record_path(args.record);
+    let record = config.record_path(args.record.clone());
     let live = match config.live.socket_addr() {
         Some(_) => Some(super::live::start(&config.live.address, "[live] address")?),
         None => None,
@@ -171,6 +174,10 @@ pub fn run(args: RunArgs) -> Result<()> {
             ),
         }
     }
+    if let (Some(path), None) = (&record, args.measure_jitter) {
+        let written = write_summary(path, &args, &summary)?;
+        println!("summary: {}", written.display());
+    }
     // Every run ends with its outcome; a run without a photo fails, except
     // a stop someone asked for (SIGTERM from systemd is not a failure) and a
     // timing run (it measures the loop, not the mission).
@@ -184,6 +191,56 @@ pub fn run(args: RunArgs) -> Result<()> {
         None => {}
     }
     Ok(())
+}
+
+/// Writes `<recording stem>-summary.json` beside the recording: what the
+/// flight did and where its photos went (the simulator's `summary.json` is
+/// the same idea for `skyframe sim`).
+fn write_summary(
+    recording: &Path,
+    args: &RunArgs,
+    summary: &skyframe_runtime::runner::RunSummary,
+) -> Result<PathBuf> {
+    let stem = recording
+        .file_stem()
+        .map_or_else(|| "flight".into(), |s| s.to_string_lossy());
+    let dir = match recording.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent,
+        _ => Path::new("."),
+    };
+    let mut saved = Vec::new();
+    let mut errors = Vec::new();
+    for photo in &summary.photos {
+        match &photo.result {
+            Ok(stored) => saved.extend(stored.iter().map(|file| {
+                serde_json::json!({
+                    "path": file.path,
+                    "metadata": format!("{}.json", file.path.display()),
+                    "bytes": file.bytes,
+                    "sha256": file.sha256,
+                    "event_to_saved_ms": photo.event_to_saved_ms,
+                })
+            })),
+            Err(error) => errors.push(error.clone()),
+        }
+    }
+    let outcome = summary.outcome.as_ref();
+    let value = serde_json::json!({
+        "config": args.config,
+        "recording": recording,
+        "lockstep": args.lockstep,
+        "ticks": summary.ticks,
+        "flight_time_s": Tick::at_index(summary.ticks).t_s(),
+        "final_phase": format!("{:?}", summary.final_phase),
+        "deadline_misses": summary.deadline_misses,
+        "stop_requested": summary.stop_requested,
+        "photo_taken": outcome.is_some_and(|o| o.photo_taken),
+        "outcome": outcome.map(|o| o.line.clone()),
+        "photo": outcome.and_then(|o| o.photo.clone()),
+        "photos": saved,
+        "photo_errors": errors,
+    });
+    super::write_json(dir, &format!("{stem}-summary.json"), &value)
 }
 
 #[cfg(test)]

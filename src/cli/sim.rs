@@ -169,14 +169,6 @@ impl Progress {
     }
 }
 
-/// Writes `value` as pretty JSON to `dir/name`; returns the path.
-fn write_json(dir: &Path, name: &str, value: &impl serde::Serialize) -> anyhow::Result<PathBuf> {
-    let path = dir.join(name);
-    let json = serde_json::to_string_pretty(value).with_context(|| format!("encoding {name}"))?;
-    std::fs::write(&path, json + "\n").with_context(|| format!("writing {}", path.display()))?;
-    Ok(path)
-}
-
 /// Flies the mission in lockstep and records every tick to `path` with the
 /// runtime's flight recorder. The recording's config names `scene_arg` (and
 /// `reference`, when given instead of the scene's), so `skyframe replay`
@@ -394,7 +386,7 @@ fn run_many(c: &Common<'_>, runs: u64) -> anyhow::Result<()> {
     )
     .context("comparison")?;
     progress.finish();
-    let path = write_json(&args.out, "comparison.json", &comparison)?;
+    let path = super::write_json(&args.out, "comparison.json", &comparison)?;
     print!("{}", comparison.table());
     println!("wrote {}", path.display());
     Ok(())
@@ -442,7 +434,7 @@ fn run_objective(
     )
     .context("objective benchmark")?;
     progress.finish();
-    let path = write_json(&args.out, "objective.json", &study)?;
+    let path = super::write_json(&args.out, "objective.json", &study)?;
     print!("{}", study.table());
     println!("wrote {}", path.display());
     Ok(())
@@ -495,7 +487,7 @@ fn fly_one(c: &Common<'_>) -> anyhow::Result<()> {
     let report = report?;
     progress.finish();
     let summary = Summary::new(&report, &truth, scene);
-    let summary_path = write_json(&args.out, "summary.json", &summary)?;
+    let summary_path = super::write_json(&args.out, "summary.json", &summary)?;
 
     let map_path = args.out.join("map.png");
     plots::write_map(
