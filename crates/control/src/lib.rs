@@ -249,16 +249,7 @@ impl Controller {
     /// One tick of the loop.
     pub fn step(&mut self, tick: Tick, inputs: &ControlInputs) -> ControlOutput {
         let now = tick.t_ns;
-        // The drone followed last tick's command since then: advance the tilt estimate.
-        let dt_s = self
-            .last_tick_t_ns
-            .map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
-        self.last_tick_t_ns = Some(now);
-        let decay = (-dt_s / self.cfg.airframe.tau_tilt_s).exp();
-        for i in 0..2 {
-            self.tilt_body_rad[i] = self.tilt_cmd_body_rad[i]
-                + (self.tilt_body_rad[i] - self.tilt_cmd_body_rad[i]) * decay;
-        }
+        self.advance_tilt(now);
 
         let pose = self.usable_pose(now, inputs.pose);
         let subjects: Vec<Subject> = inputs
@@ -318,7 +309,99 @@ impl Controller {
             self.home_target_m = None;
         }
         let here = pose.map(|p| p.position_world_m);
-        let target = match decision.action {
+        let target = self.action_target(decision.action, valid_target, here, &reachable);
+        let servo_on = matches!(decision.action, Action::FlyToTarget | Action::HoldTarget);
+
+        let mut diagnostics = Diagnostics {
+            solver_rebuilds: self.mpc.rebuilds,
+            position_target_m: target,
+            geofence_excursion_m: excursion,
+            min_subject_distance_m: here.and_then(|p| min_subject_distance(p, &subjects)),
+            ..Default::default()
+        };
+
+        if matches!(decision.action, Action::Ground | Action::TakeOff) {
+            self.disturbance_m_s2 = [0.0; 3];
+        }
+        if let (Some(p), Some((t_pred, v_pred))) = (pose, self.predicted_velocity.take())
+            && t_pred == now
+        {
+            self.update_disturbance(p.velocity_world_m_s, v_pred);
+        }
+        diagnostics.disturbance_m_s2 = self.disturbance_m_s2;
+
+        let mut world = WorldCommand::default();
+        let mut attitude_hover = true;
+        if let (Some(target), Some(p)) = (target, pose) {
+            attitude_hover = false;
+            let cmd = self.position_command(
+                &p,
+                target,
+                &subjects,
+                excursion,
+                planning_fence,
+                reachable,
+                &mut diagnostics,
+            );
+            diagnostics.solver_rebuilds = self.mpc.rebuilds;
+            world.tilt_world_rad = [cmd[0], cmd[1]];
+            world.vertical_speed_m_s = cmd[2];
+            if servo_on {
+                world.yaw_rate_rad_s = self.servo.yaw_rate_rad_s(now, framing);
+            }
+        } else if target.is_some() {
+            diagnostics.fallback = Some(Fallback::NoPose);
+        }
+        if diagnostics.fallback.is_some() || attitude_hover {
+            self.mpc.reset_plan();
+        }
+
+        let camera_tilt_deg = if servo_on {
+            self.servo.update_camera_tilt(now, framing)
+        } else {
+            None
+        };
+
+        let pilot = self.pilot_command(now, attitude_hover, pose, &world);
+        diagnostics.world_command = world;
+
+        self.update_settled(target, pose);
+
+        ControlOutput {
+            pilot,
+            command: decision.command,
+            camera_tilt_deg,
+            state: decision.state,
+            reason: decision.reason,
+            settled: self.settled,
+            ready_to_exit: decision.ready_to_exit,
+            preflight_failed: decision.preflight_failed,
+            diagnostics,
+        }
+    }
+
+    /// The drone followed last tick's command since then: advance the tilt estimate.
+    fn advance_tilt(&mut self, now: u64) {
+        let dt_s = self
+            .last_tick_t_ns
+            .map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
+        self.last_tick_t_ns = Some(now);
+        let decay = (-dt_s / self.cfg.airframe.tau_tilt_s).exp();
+        for i in 0..2 {
+            self.tilt_body_rad[i] = self.tilt_cmd_body_rad[i]
+                + (self.tilt_body_rad[i] - self.tilt_cmd_body_rad[i]) * decay;
+        }
+    }
+
+    /// The position target of this tick's action (`None`: no position control).
+    fn action_target(
+        &mut self,
+        action: Action,
+        valid_target: Option<[f64; 3]>,
+        here: Option<[f64; 3]>,
+        reachable: &Aabb,
+    ) -> Option<[f64; 3]> {
+        match action {
             Action::FlyToTarget => {
                 let t = valid_target.or(self.last_fly_target_m).or(here);
                 self.last_fly_target_m = t;
@@ -345,116 +428,100 @@ impl Controller {
                 self.home_target_m
             }
             Action::Ground | Action::TakeOff | Action::HoverAttitude | Action::Land => None,
-        };
-        let servo_on = matches!(decision.action, Action::FlyToTarget | Action::HoldTarget);
-
-        let mut diagnostics = Diagnostics {
-            solver_rebuilds: self.mpc.rebuilds,
-            position_target_m: target,
-            geofence_excursion_m: excursion,
-            min_subject_distance_m: here.and_then(|p| min_subject_distance(p, &subjects)),
-            ..Default::default()
-        };
-
-        if matches!(decision.action, Action::Ground | Action::TakeOff) {
-            self.disturbance_m_s2 = [0.0; 3];
         }
-        if let (Some(p), Some((t_pred, v_pred))) = (pose, self.predicted_velocity.take())
-            && t_pred == now
-        {
-            self.update_disturbance(p.velocity_world_m_s, v_pred);
-        }
-        diagnostics.disturbance_m_s2 = self.disturbance_m_s2;
+    }
 
-        let mut world = WorldCommand::default();
-        let mut attitude_hover = true;
-        if let (Some(target), Some(p)) = (target, pose) {
-            attitude_hover = false;
-            let tilt_world = pcmd::body_to_world_tilt(p.yaw_rad, self.tilt_body_rad);
-            let cmd = if self.fence_armed && excursion.is_some_and(|e| e > 0.0) {
-                diagnostics.fallback = Some(Fallback::OutsideFence);
-                self.brake_command(&p, &reachable)
-            } else {
-                // Before the fence is armed (climbing in after take-off) the
-                // fence is widened to hold the current position, so the QP stays feasible.
-                let t = self.cfg.mpc.tightening_m + 1e-3;
-                let fence = if self.fence_armed {
-                    planning_fence
-                } else {
-                    let q = p.position_world_m;
-                    planning_fence
-                        .including([q[0] - t, q[1] - t, q[2] - t])
-                        .including([q[0] + t, q[1] + t, q[2] + t])
-                };
-                diagnostics.mpc_fence = Some(fence);
-                let req = MpcRequest {
-                    state: MpcState {
-                        position_m: p.position_world_m,
-                        velocity_m_s: p.velocity_world_m_s,
-                        tilt_world_rad: tilt_world,
-                    },
-                    target_m: target,
-                    previous_command: self.prev_world_command,
-                    subjects: &subjects,
-                    fence,
-                    disturbance_m_s2: self.disturbance_m_s2,
-                    max_speed_m_s: self.cfg.max_speed_m_s(p.position_sigma_m),
-                };
-                match self.mpc.solve(&req) {
-                    Ok(plan) => {
-                        diagnostics.mpc_iterations = Some(plan.solver.iterations());
-                        diagnostics.mpc_solver = Some(plan.solver);
-                        diagnostics.mpc_max_slack = Some(plan.max_slack);
-                        diagnostics.mpc_predicted_positions_m = plan.predicted_positions_m;
-                        let mut command = plan.command;
-                        if self.fence_armed {
-                            let ([x, y], limited) = link_loss::limit_for_link_loss(
-                                self.mpc.model(),
-                                &self.cfg.airframe,
-                                self.cfg.limits.max_tilt_deg.to_radians(),
-                                &req.state,
-                                [command[0], command[1]],
-                                self.disturbance_m_s2,
-                                &fence,
-                            );
-                            command[0] = x;
-                            command[1] = y;
-                            diagnostics.link_loss_limited = limited;
-                        }
-                        command
-                    }
-                    Err(e) => {
-                        diagnostics.fallback = Some(Fallback::Solver(e));
-                        self.brake_command(&p, &reachable)
-                    }
-                }
-            };
-            diagnostics.solver_rebuilds = self.mpc.rebuilds;
-            world.tilt_world_rad = [cmd[0], cmd[1]];
-            world.vertical_speed_m_s = cmd[2];
-            if servo_on {
-                world.yaw_rate_rad_s = self.servo.yaw_rate_rad_s(now, framing);
-            }
-        } else if target.is_some() {
-            diagnostics.fallback = Some(Fallback::NoPose);
-        }
-        if diagnostics.fallback.is_some() || attitude_hover {
-            self.mpc.reset_plan();
-        }
-
-        let camera_tilt_deg = if servo_on {
-            self.servo.update_camera_tilt(now, framing)
+    /// The world command (tilt x, tilt y, vertical speed) towards `target` from pose
+    /// `p`: the MPC's, limited for a lost link, or the brake outside the fence or when
+    /// the solver fails (recorded in `diagnostics`).
+    #[allow(clippy::too_many_arguments)] // one tick's facts, each needed once
+    fn position_command(
+        &mut self,
+        p: &PoseEstimate,
+        target: [f64; 3],
+        subjects: &[Subject],
+        excursion: Option<f64>,
+        planning_fence: Aabb,
+        reachable: Aabb,
+        diagnostics: &mut Diagnostics,
+    ) -> [f64; 3] {
+        let tilt_world = pcmd::body_to_world_tilt(p.yaw_rad, self.tilt_body_rad);
+        if self.fence_armed && excursion.is_some_and(|e| e > 0.0) {
+            diagnostics.fallback = Some(Fallback::OutsideFence);
+            self.brake_command(p, &reachable)
         } else {
-            None
-        };
+            // Before the fence is armed (climbing in after take-off) the
+            // fence is widened to hold the current position, so the QP stays feasible.
+            let t = self.cfg.mpc.tightening_m + 1e-3;
+            let fence = if self.fence_armed {
+                planning_fence
+            } else {
+                let q = p.position_world_m;
+                planning_fence
+                    .including([q[0] - t, q[1] - t, q[2] - t])
+                    .including([q[0] + t, q[1] + t, q[2] + t])
+            };
+            diagnostics.mpc_fence = Some(fence);
+            let req = MpcRequest {
+                state: MpcState {
+                    position_m: p.position_world_m,
+                    velocity_m_s: p.velocity_world_m_s,
+                    tilt_world_rad: tilt_world,
+                },
+                target_m: target,
+                previous_command: self.prev_world_command,
+                subjects,
+                fence,
+                disturbance_m_s2: self.disturbance_m_s2,
+                max_speed_m_s: self.cfg.max_speed_m_s(p.position_sigma_m),
+            };
+            match self.mpc.solve(&req) {
+                Ok(plan) => {
+                    diagnostics.mpc_iterations = Some(plan.solver.iterations());
+                    diagnostics.mpc_solver = Some(plan.solver);
+                    diagnostics.mpc_max_slack = Some(plan.max_slack);
+                    diagnostics.mpc_predicted_positions_m = plan.predicted_positions_m;
+                    let mut command = plan.command;
+                    if self.fence_armed {
+                        let ([x, y], limited) = link_loss::limit_for_link_loss(
+                            self.mpc.model(),
+                            &self.cfg.airframe,
+                            self.cfg.limits.max_tilt_deg.to_radians(),
+                            &req.state,
+                            [command[0], command[1]],
+                            self.disturbance_m_s2,
+                            &fence,
+                        );
+                        command[0] = x;
+                        command[1] = y;
+                        diagnostics.link_loss_limited = limited;
+                    }
+                    command
+                }
+                Err(e) => {
+                    diagnostics.fallback = Some(Fallback::Solver(e));
+                    self.brake_command(p, &reachable)
+                }
+            }
+        }
+    }
 
-        let pilot = if attitude_hover {
+    /// The pilot command for `world` (hover when `attitude_hover`), and the state the
+    /// next tick's tilt and disturbance estimates start from.
+    fn pilot_command(
+        &mut self,
+        now: u64,
+        attitude_hover: bool,
+        pose: Option<PoseEstimate>,
+        world: &WorldCommand,
+    ) -> PilotCommand {
+        if attitude_hover {
             self.tilt_cmd_body_rad = [0.0; 2];
             self.prev_world_command = [0.0; 3];
             PilotCommand::HOVER
         } else {
             let yaw = pose.map_or(0.0, |p| p.yaw_rad);
-            let mapped = pcmd::map(&self.cfg.limits, yaw, &world);
+            let mapped = pcmd::map(&self.cfg.limits, yaw, world);
             self.tilt_cmd_body_rad = mapped.tilt_body_rad;
             let tw = pcmd::body_to_world_tilt(yaw, mapped.tilt_body_rad);
             self.prev_world_command = [
@@ -469,21 +536,6 @@ impl Controller {
                 ));
             }
             mapped.pilot
-        };
-        diagnostics.world_command = world;
-
-        self.update_settled(target, pose);
-
-        ControlOutput {
-            pilot,
-            command: decision.command,
-            camera_tilt_deg,
-            state: decision.state,
-            reason: decision.reason,
-            settled: self.settled,
-            ready_to_exit: decision.ready_to_exit,
-            preflight_failed: decision.preflight_failed,
-            diagnostics,
         }
     }
 
