@@ -413,63 +413,16 @@ impl PoseTracker {
         let search = !self.last_vo_good
             || self.frames_since_marker_search >= self.config.marker_search_interval_frames;
         let fixes = if search {
-            self.frames_since_marker_search = 0;
-            self.counts.searched_frames += 1;
-            let mut fixes = self.locator.locate_all(&gray)?;
-            let min_view_cos = self.config.marker_max_view_angle_deg.to_radians().cos();
-            let counts = &mut self.counts;
-            fixes.retain(|fix| {
-                let usable_geometry = fix.reprojection_rms_px
-                    <= self.config.marker_max_reprojection_px
-                    && fix.camera_from_marker.translation.vector.norm()
-                        <= self.config.marker_max_distance_m
-                    && view_cos(fix) >= min_view_cos;
-                if !usable_geometry {
-                    counts.ignored_geometry += 1;
-                    return false;
-                }
-                if touches_damage(fix, damaged_mbs) {
-                    counts.ignored_damaged += 1;
-                    return false;
-                }
-                true
-            });
-            // The best-measured fix first: it anchors, and the gate then
-            // holds the others to it.
-            fixes.sort_by(|a, b| {
-                self.marker_rotation_sigma_rad(a)
-                    .total_cmp(&self.marker_rotation_sigma_rad(b))
-            });
-            fixes
+            self.usable_fixes(&gray, damaged_mbs)?
         } else {
             Vec::new()
         };
         self.apply_telemetry_until(t_ns);
         let found_marker = !fixes.is_empty();
         let body_from_camera = self.camera.body_from_camera();
-        // Each marker seen is checked and fused in turn. VO's map is anchored
-        // where the fixes put the camera: the first fix's own pose that
-        // entered the filter as a pose, else the fused pose if one entered as
-        // a landmark (a far marker's rotation, and so its pose, can be
-        // decimetres off).
-        let mut pose_anchor = None;
-        let mut landmark_used = false;
-        for fix in &fixes {
-            match self.apply_marker_fix(t_ns, fix) {
-                MarkerUse::Inconsistent => self.counts.rejected_attitude += 1,
-                MarkerUse::Refused => self.counts.rejected_gate += 1,
-                MarkerUse::Pose => {
-                    self.counts.used_pose += 1;
-                    pose_anchor = pose_anchor.or(Some(fix.world_from_camera));
-                }
-                MarkerUse::Landmark => {
-                    self.counts.used_landmark += 1;
-                    landmark_used = true;
-                }
-            }
-        }
-        let marker_anchor =
-            pose_anchor.or_else(|| landmark_used.then(|| self.filter_world_from_camera()));
+        // Each marker seen is checked and fused in turn; VO's map is anchored
+        // where the fixes put the camera.
+        let marker_anchor = self.fuse_marker_fixes(t_ns, &fixes);
         let marker_rejected = found_marker && marker_anchor.is_none();
         // Otherwise VO is seeded from the filter while it still knows where
         // it is (a dead-reckoned keyframe), never from a lost pose.
@@ -481,132 +434,20 @@ impl PoseTracker {
             self.vo
                 .process_damaged(&gray, damaged_mbs, marker_anchor, prior_world_from_camera)?;
         self.last_vo_good = vo.quality == VoQuality::Good;
-        let mut source = PoseSource::Prediction;
-        let mut weak = false;
-        let mut vo_rejected = false;
-        if marker_anchor.is_some() {
-            self.last_good_fix_ns = Some(t_ns);
-            source = PoseSource::Marker;
-            // The marker re-anchored VO's map: its drift starts again.
-            self.vo_path_m = 0.0;
-            self.vo_anchor_sigma_m = self.filter.position_sigma_m();
-            self.last_vo_position_m = vo
-                .world_from_camera
-                .map(|w| (w * body_from_camera.inverse()).translation.vector);
-            self.restart_vo_motion();
-            if let Some(position_m) = self.last_vo_position_m {
-                self.vo_motion_from.push_back(MotionFrom {
-                    t_ns,
-                    position_m,
-                    dead_reckoning: self.filter.dead_reckoning(),
-                });
-            }
-            self.vo_rejections_in_row = 0;
+        let (source, weak, vo_rejected) = if marker_anchor.is_some() {
+            self.reanchor_vo(t_ns, &vo, &body_from_camera);
+            (PoseSource::Marker, false, false)
         } else if let Some(world_from_camera) = vo.world_from_camera {
-            let world_from_body = world_from_camera * body_from_camera.inverse();
-            let position_m = world_from_body.translation.vector;
-            let path_m = self.vo_path_m
-                + self
-                    .last_vo_position_m
-                    .map_or(0.0, |last| (position_m - last).norm());
-            let drift_m = self.config.vo_drift_fraction * path_m;
-            // Weak VO still informs the filter, with less weight.
-            let scale = if vo.quality == VoQuality::Good {
-                1.0
-            } else {
-                4.0
-            };
-            self.filter.predict(t_ns);
-            if !vo_was_tracking || self.vo_motion_from.is_empty() {
-                // A new map: its motion is checked from here, and it stands
-                // on the filter's pose, as uncertain as that is.
-                self.vo_anchor_sigma_m = self.filter.position_sigma_m();
-                self.restart_vo_motion();
-                self.vo_motion_from.push_back(MotionFrom {
-                    t_ns,
-                    position_m,
-                    dead_reckoning: self.filter.dead_reckoning(),
-                });
-            }
-            // Without the anchor's sigma a map built from a dead-reckoned
-            // pose 0.4 m off at sigma 0.25 m shrank the sigma to 0.15 m and
-            // held the error: 7.6 sigmas on the emulator at 20 % loss.
-            let anchor_m = self.vo_anchor_sigma_m;
-            let position_sigma_m =
-                (scale * self.config.vo_position_sigma_m + drift_m).hypot(anchor_m);
-            let motion = self.vo_motion_check(&position_m);
-            let update = if let MotionCheck::Disagrees {
-                dead_reckoned_m,
-                sigma_m,
-            } = motion
-            {
-                // The map's poses since it began pulled the filter along
-                // its wrong path: that pull goes too. From the map's start
-                // the telemetry's path is the best left, at its own sigma.
-                self.counts.vo_rejected_motion += 1;
-                self.filter
-                    .reset_horizontal_position(dead_reckoned_m, sigma_m);
-                self.vo.reset();
-                self.last_vo_position_m = None;
-                self.restart_vo_motion();
-                self.vo_rejections_in_row = 0;
-                VisionUpdate {
-                    nis: f64::INFINITY,
-                    applied: false,
-                }
-            } else if self.filter.has_telemetry() {
-                // With telemetry the heading is the drone's: VO gives position only.
-                self.filter.update_position_gated(
-                    t_ns,
-                    &position_m,
-                    position_sigma_m,
-                    self.config.vision_gate_chi2,
-                )
-            } else {
-                self.filter.update_vision_gated(
-                    t_ns,
-                    &VisionMeasurement {
-                        position_m,
-                        rotation: world_from_body.rotation,
-                        position_sigma_m,
-                        yaw_sigma_rad: scale * self.config.vo_yaw_sigma_rad,
-                    },
-                    self.config.vision_gate_chi2,
-                )
-            };
-            if update.applied {
-                self.vo_path_m = path_m;
-                self.last_vo_position_m = Some(position_m);
-                self.vo_rejections_in_row = 0;
-                if let MotionCheck::Agrees { excess_m } = motion {
-                    self.vo_motion_excess_m = self.vo_motion_excess_m.max(excess_m);
-                }
-                let excess_m = self.vo_motion_excess_m;
-                self.filter.floor_position_variance(
-                    drift_m * drift_m + anchor_m * anchor_m + excess_m * excess_m,
-                );
-                self.record_vo_motion(t_ns, position_m);
-                if vo.quality == VoQuality::Good {
-                    self.last_good_fix_ns = Some(t_ns);
-                } else {
-                    weak = true;
-                }
-                source = PoseSource::VisualOdometry;
-            } else if matches!(motion, MotionCheck::Disagrees { .. }) {
-                vo_rejected = true;
-            } else {
-                vo_rejected = true;
-                self.vo_rejections_in_row += 1;
-                if self.vo_rejections_in_row >= self.config.vo_max_rejections {
-                    // The map disagrees with telemetry and the filter: a new
-                    // one is built from the filter's pose.
-                    self.vo.reset();
-                    self.last_vo_position_m = None;
-                    self.restart_vo_motion();
-                    self.vo_rejections_in_row = 0;
-                }
-            }
-        }
+            self.fuse_vo(
+                t_ns,
+                &vo,
+                world_from_camera,
+                vo_was_tracking,
+                &body_from_camera,
+            )
+        } else {
+            (PoseSource::Prediction, false, false)
+        };
         let mut state = self.state_at(t_ns);
         if weak && state == TrackingState::Tracking {
             state = TrackingState::Degraded;
@@ -625,6 +466,213 @@ impl PoseTracker {
             vo_rejected,
             marker_rejected,
         })
+    }
+
+    /// The marker fixes of `gray` this frame may use: usable geometry, clear of damaged
+    /// macroblocks, the best-measured first.
+    fn usable_fixes(
+        &mut self,
+        gray: &Mat,
+        damaged_mbs: &DamagedMacroblocks,
+    ) -> Result<Vec<crate::MarkerFix>, SlamError> {
+        self.frames_since_marker_search = 0;
+        self.counts.searched_frames += 1;
+        let mut fixes = self.locator.locate_all(gray)?;
+        let min_view_cos = self.config.marker_max_view_angle_deg.to_radians().cos();
+        let counts = &mut self.counts;
+        fixes.retain(|fix| {
+            let usable_geometry = fix.reprojection_rms_px <= self.config.marker_max_reprojection_px
+                && fix.camera_from_marker.translation.vector.norm()
+                    <= self.config.marker_max_distance_m
+                && view_cos(fix) >= min_view_cos;
+            if !usable_geometry {
+                counts.ignored_geometry += 1;
+                return false;
+            }
+            if touches_damage(fix, damaged_mbs) {
+                counts.ignored_damaged += 1;
+                return false;
+            }
+            true
+        });
+        // The best-measured fix first: it anchors, and the gate then
+        // holds the others to it.
+        fixes.sort_by(|a, b| {
+            self.marker_rotation_sigma_rad(a)
+                .total_cmp(&self.marker_rotation_sigma_rad(b))
+        });
+        Ok(fixes)
+    }
+
+    /// Checks and fuses each fix in turn; the pose VO's map is anchored to: the first fix's
+    /// own pose that entered the filter as a pose, else the fused pose if one entered as a
+    /// landmark (a far marker's rotation, and so its pose, can be decimetres off).
+    fn fuse_marker_fixes(
+        &mut self,
+        t_ns: u64,
+        fixes: &[crate::MarkerFix],
+    ) -> Option<Isometry3<f64>> {
+        let mut pose_anchor = None;
+        let mut landmark_used = false;
+        for fix in fixes {
+            match self.apply_marker_fix(t_ns, fix) {
+                MarkerUse::Inconsistent => self.counts.rejected_attitude += 1,
+                MarkerUse::Refused => self.counts.rejected_gate += 1,
+                MarkerUse::Pose => {
+                    self.counts.used_pose += 1;
+                    pose_anchor = pose_anchor.or(Some(fix.world_from_camera));
+                }
+                MarkerUse::Landmark => {
+                    self.counts.used_landmark += 1;
+                    landmark_used = true;
+                }
+            }
+        }
+        pose_anchor.or_else(|| landmark_used.then(|| self.filter_world_from_camera()))
+    }
+
+    /// A marker re-anchored VO's map this frame: its drift and motion check start again.
+    fn reanchor_vo(
+        &mut self,
+        t_ns: u64,
+        vo: &crate::vo::VoOutput,
+        body_from_camera: &Isometry3<f64>,
+    ) {
+        self.last_good_fix_ns = Some(t_ns);
+        // The marker re-anchored VO's map: its drift starts again.
+        self.vo_path_m = 0.0;
+        self.vo_anchor_sigma_m = self.filter.position_sigma_m();
+        self.last_vo_position_m = vo
+            .world_from_camera
+            .map(|w| (w * body_from_camera.inverse()).translation.vector);
+        self.restart_vo_motion();
+        if let Some(position_m) = self.last_vo_position_m {
+            self.vo_motion_from.push_back(MotionFrom {
+                t_ns,
+                position_m,
+                dead_reckoning: self.filter.dead_reckoning(),
+            });
+        }
+        self.vo_rejections_in_row = 0;
+    }
+
+    /// Fuses VO's pose (no marker this frame): gated, checked against the telemetry's
+    /// motion, its sigma grown with the path since the anchor. Returns the pose's source,
+    /// whether the fix was weak, and whether VO was rejected.
+    fn fuse_vo(
+        &mut self,
+        t_ns: u64,
+        vo: &crate::vo::VoOutput,
+        world_from_camera: Isometry3<f64>,
+        vo_was_tracking: bool,
+        body_from_camera: &Isometry3<f64>,
+    ) -> (PoseSource, bool, bool) {
+        let mut source = PoseSource::Prediction;
+        let mut weak = false;
+        let mut vo_rejected = false;
+        let world_from_body = world_from_camera * body_from_camera.inverse();
+        let position_m = world_from_body.translation.vector;
+        let path_m = self.vo_path_m
+            + self
+                .last_vo_position_m
+                .map_or(0.0, |last| (position_m - last).norm());
+        let drift_m = self.config.vo_drift_fraction * path_m;
+        // Weak VO still informs the filter, with less weight.
+        let scale = if vo.quality == VoQuality::Good {
+            1.0
+        } else {
+            4.0
+        };
+        self.filter.predict(t_ns);
+        if !vo_was_tracking || self.vo_motion_from.is_empty() {
+            // A new map: its motion is checked from here, and it stands
+            // on the filter's pose, as uncertain as that is.
+            self.vo_anchor_sigma_m = self.filter.position_sigma_m();
+            self.restart_vo_motion();
+            self.vo_motion_from.push_back(MotionFrom {
+                t_ns,
+                position_m,
+                dead_reckoning: self.filter.dead_reckoning(),
+            });
+        }
+        // Without the anchor's sigma a map built from a dead-reckoned
+        // pose 0.4 m off at sigma 0.25 m shrank the sigma to 0.15 m and
+        // held the error: 7.6 sigmas on the emulator at 20 % loss.
+        let anchor_m = self.vo_anchor_sigma_m;
+        let position_sigma_m = (scale * self.config.vo_position_sigma_m + drift_m).hypot(anchor_m);
+        let motion = self.vo_motion_check(&position_m);
+        let update = if let MotionCheck::Disagrees {
+            dead_reckoned_m,
+            sigma_m,
+        } = motion
+        {
+            // The map's poses since it began pulled the filter along
+            // its wrong path: that pull goes too. From the map's start
+            // the telemetry's path is the best left, at its own sigma.
+            self.counts.vo_rejected_motion += 1;
+            self.filter
+                .reset_horizontal_position(dead_reckoned_m, sigma_m);
+            self.vo.reset();
+            self.last_vo_position_m = None;
+            self.restart_vo_motion();
+            self.vo_rejections_in_row = 0;
+            VisionUpdate {
+                nis: f64::INFINITY,
+                applied: false,
+            }
+        } else if self.filter.has_telemetry() {
+            // With telemetry the heading is the drone's: VO gives position only.
+            self.filter.update_position_gated(
+                t_ns,
+                &position_m,
+                position_sigma_m,
+                self.config.vision_gate_chi2,
+            )
+        } else {
+            self.filter.update_vision_gated(
+                t_ns,
+                &VisionMeasurement {
+                    position_m,
+                    rotation: world_from_body.rotation,
+                    position_sigma_m,
+                    yaw_sigma_rad: scale * self.config.vo_yaw_sigma_rad,
+                },
+                self.config.vision_gate_chi2,
+            )
+        };
+        if update.applied {
+            self.vo_path_m = path_m;
+            self.last_vo_position_m = Some(position_m);
+            self.vo_rejections_in_row = 0;
+            if let MotionCheck::Agrees { excess_m } = motion {
+                self.vo_motion_excess_m = self.vo_motion_excess_m.max(excess_m);
+            }
+            let excess_m = self.vo_motion_excess_m;
+            self.filter.floor_position_variance(
+                drift_m * drift_m + anchor_m * anchor_m + excess_m * excess_m,
+            );
+            self.record_vo_motion(t_ns, position_m);
+            if vo.quality == VoQuality::Good {
+                self.last_good_fix_ns = Some(t_ns);
+            } else {
+                weak = true;
+            }
+            source = PoseSource::VisualOdometry;
+        } else if matches!(motion, MotionCheck::Disagrees { .. }) {
+            vo_rejected = true;
+        } else {
+            vo_rejected = true;
+            self.vo_rejections_in_row += 1;
+            if self.vo_rejections_in_row >= self.config.vo_max_rejections {
+                // The map disagrees with telemetry and the filter: a new
+                // one is built from the filter's pose.
+                self.vo.reset();
+                self.last_vo_position_m = None;
+                self.restart_vo_motion();
+                self.vo_rejections_in_row = 0;
+            }
+        }
+        (source, weak, vo_rejected)
     }
 
     /// A marker fix's rotation agrees with the telemetry's roll and pitch
