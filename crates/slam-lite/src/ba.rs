@@ -152,6 +152,167 @@ fn total_cost(
     Some(cost)
 }
 
+/// The Gauss–Newton blocks of one iteration: per free pose U and its gradient, per point
+/// V and its gradient, per observation the pose–point block W (zero for a fixed pose).
+struct NormalEquations {
+    u_blocks: Vec<Matrix6<f64>>,
+    g_pose: Vec<Vector6<f64>>,
+    v_blocks: Vec<Matrix3<f64>>,
+    g_point: Vec<Vector3<f64>>,
+    w_blocks: Vec<Matrix6x3<f64>>,
+}
+
+/// The Huber-weighted normal equations at the current estimate.
+fn normal_equations(
+    k: &Intrinsics,
+    poses: &[BaPose],
+    points: &[Point3<f64>],
+    used: &[BaObservation],
+    block_of_pose: &[Option<usize>],
+    free_count: usize,
+    settings: &BaSettings,
+) -> NormalEquations {
+    let mut u_blocks = vec![Matrix6::<f64>::zeros(); free_count];
+    let mut g_pose = vec![Vector6::<f64>::zeros(); free_count];
+    let mut v_blocks = vec![Matrix3::<f64>::zeros(); points.len()];
+    let mut g_point = vec![Vector3::<f64>::zeros(); points.len()];
+    let mut w_blocks = vec![Matrix6x3::<f64>::zeros(); used.len()];
+    for (index, o) in used.iter().enumerate() {
+        let pose = &poses[o.pose].camera_from_world;
+        let Some((r, p)) = residual(
+            k,
+            pose,
+            &points[o.point],
+            &o.observed_px,
+            settings.min_depth_m,
+        ) else {
+            continue;
+        };
+        let weight = huber_weight(r.norm(), settings.huber_px);
+        let inv_z = 1.0 / p.z;
+        let d_proj = Matrix2x3::new(
+            k.fx_px * inv_z,
+            0.0,
+            -k.fx_px * p.x * inv_z * inv_z,
+            0.0,
+            k.fy_px * inv_z,
+            -k.fy_px * p.y * inv_z * inv_z,
+        );
+        let j_point = d_proj * pose.rotation.to_rotation_matrix().matrix();
+        v_blocks[o.point] += weight * j_point.transpose() * j_point;
+        g_point[o.point] += weight * j_point.transpose() * r;
+        if let Some(block) = block_of_pose[o.pose] {
+            let mut d_pose = Matrix3x6::<f64>::zeros();
+            d_pose
+                .fixed_view_mut::<3, 3>(0, 0)
+                .copy_from(&(-skew(&p.coords)));
+            d_pose
+                .fixed_view_mut::<3, 3>(0, 3)
+                .copy_from(&Matrix3::identity());
+            let j_pose = d_proj * d_pose;
+            u_blocks[block] += weight * j_pose.transpose() * j_pose;
+            g_pose[block] += weight * j_pose.transpose() * r;
+            w_blocks[index] = weight * j_pose.transpose() * j_point;
+        }
+    }
+    NormalEquations {
+        u_blocks,
+        g_pose,
+        v_blocks,
+        g_point,
+        w_blocks,
+    }
+}
+
+/// The reduced camera system (S, b) of S δc = −b: the damped pose blocks with the points
+/// eliminated by their Schur complement (a point without an inverse stays out).
+#[allow(clippy::too_many_arguments)] // the blocks of one iteration, each needed once
+fn reduced_camera_system(
+    u_blocks: &[Matrix6<f64>],
+    g_pose: &[Vector6<f64>],
+    g_point: &[Vector3<f64>],
+    w_blocks: &[Matrix6x3<f64>],
+    v_inverse: &[Option<Matrix3<f64>>],
+    observations_of_point: &[Vec<usize>],
+    used: &[BaObservation],
+    block_of_pose: &[Option<usize>],
+    lambda: f64,
+) -> (DMatrix<f64>, DVector<f64>) {
+    let dim = 6 * u_blocks.len();
+    let mut s = DMatrix::<f64>::zeros(dim, dim);
+    let mut b = DVector::<f64>::zeros(dim);
+    for (block, (u, g)) in u_blocks.iter().zip(g_pose).enumerate() {
+        let mut damped = *u;
+        for d in 0..6 {
+            damped[(d, d)] += lambda * u[(d, d)] + 1e-12;
+        }
+        s.fixed_view_mut::<6, 6>(6 * block, 6 * block)
+            .copy_from(&damped);
+        b.fixed_rows_mut::<6>(6 * block).copy_from(g);
+    }
+    for (point, indices) in observations_of_point.iter().enumerate() {
+        let Some(v_inv) = v_inverse[point] else {
+            continue;
+        };
+        for &a in indices {
+            let Some(block_a) = block_of_pose[used[a].pose] else {
+                continue;
+            };
+            let wv = w_blocks[a] * v_inv;
+            let mut rows = b.fixed_rows_mut::<6>(6 * block_a);
+            rows -= wv * g_point[point];
+            for &c in indices {
+                let Some(block_c) = block_of_pose[used[c].pose] else {
+                    continue;
+                };
+                let mut view = s.fixed_view_mut::<6, 6>(6 * block_a, 6 * block_c);
+                view -= wv * w_blocks[c].transpose();
+            }
+        }
+    }
+    (s, b)
+}
+
+/// The poses and points one step `delta_pose` away: each free pose moved by its twist, each
+/// point by back-substitution.
+#[allow(clippy::too_many_arguments)] // the blocks of one iteration, each needed once
+fn candidate_step(
+    poses: &[BaPose],
+    points: &[Point3<f64>],
+    delta_pose: &DVector<f64>,
+    block_of_pose: &[Option<usize>],
+    g_point: &[Vector3<f64>],
+    w_blocks: &[Matrix6x3<f64>],
+    v_inverse: &[Option<Matrix3<f64>>],
+    observations_of_point: &[Vec<usize>],
+    used: &[BaObservation],
+) -> (Vec<BaPose>, Vec<Point3<f64>>) {
+    let mut candidate_poses = poses.to_vec();
+    for (i, block) in block_of_pose.iter().enumerate() {
+        let Some(block) = block else { continue };
+        let xi = delta_pose.fixed_rows::<6>(6 * block);
+        let step = nalgebra::Isometry3::from_parts(
+            Translation3::new(xi[3], xi[4], xi[5]),
+            UnitQuaternion::from_scaled_axis(Vector3::new(xi[0], xi[1], xi[2])),
+        );
+        candidate_poses[i].camera_from_world = step * poses[i].camera_from_world;
+    }
+    let mut candidate_points = points.to_vec();
+    for (point, indices) in observations_of_point.iter().enumerate() {
+        let Some(v_inv) = v_inverse[point] else {
+            continue;
+        };
+        let mut rhs = g_point[point];
+        for &a in indices {
+            if let Some(block) = block_of_pose[used[a].pose] {
+                rhs += w_blocks[a].transpose() * delta_pose.fixed_rows::<6>(6 * block);
+            }
+        }
+        candidate_points[point] = points[point] - v_inv * rhs;
+    }
+    (candidate_poses, candidate_points)
+}
+
 /// Refines the free poses and the points in place; see the module doc.
 pub fn bundle_adjust(
     k: &Intrinsics,
@@ -218,50 +379,21 @@ pub fn bundle_adjust(
     let dim = 6 * free_count;
     while report.iterations < settings.max_iterations {
         report.iterations += 1;
-        // Normal equations at the current estimate.
-        let mut u_blocks = vec![Matrix6::<f64>::zeros(); free_count];
-        let mut g_pose = vec![Vector6::<f64>::zeros(); free_count];
-        let mut v_blocks = vec![Matrix3::<f64>::zeros(); points.len()];
-        let mut g_point = vec![Vector3::<f64>::zeros(); points.len()];
-        let mut w_blocks = vec![Matrix6x3::<f64>::zeros(); used.len()];
-        for (index, o) in used.iter().enumerate() {
-            let pose = &poses[o.pose].camera_from_world;
-            let Some((r, p)) = residual(
-                k,
-                pose,
-                &points[o.point],
-                &o.observed_px,
-                settings.min_depth_m,
-            ) else {
-                continue;
-            };
-            let weight = huber_weight(r.norm(), settings.huber_px);
-            let inv_z = 1.0 / p.z;
-            let d_proj = Matrix2x3::new(
-                k.fx_px * inv_z,
-                0.0,
-                -k.fx_px * p.x * inv_z * inv_z,
-                0.0,
-                k.fy_px * inv_z,
-                -k.fy_px * p.y * inv_z * inv_z,
-            );
-            let j_point = d_proj * pose.rotation.to_rotation_matrix().matrix();
-            v_blocks[o.point] += weight * j_point.transpose() * j_point;
-            g_point[o.point] += weight * j_point.transpose() * r;
-            if let Some(block) = block_of_pose[o.pose] {
-                let mut d_pose = Matrix3x6::<f64>::zeros();
-                d_pose
-                    .fixed_view_mut::<3, 3>(0, 0)
-                    .copy_from(&(-skew(&p.coords)));
-                d_pose
-                    .fixed_view_mut::<3, 3>(0, 3)
-                    .copy_from(&Matrix3::identity());
-                let j_pose = d_proj * d_pose;
-                u_blocks[block] += weight * j_pose.transpose() * j_pose;
-                g_pose[block] += weight * j_pose.transpose() * r;
-                w_blocks[index] = weight * j_pose.transpose() * j_point;
-            }
-        }
+        let NormalEquations {
+            u_blocks,
+            g_pose,
+            v_blocks,
+            g_point,
+            w_blocks,
+        } = normal_equations(
+            k,
+            poses,
+            points,
+            &used,
+            &block_of_pose,
+            free_count,
+            settings,
+        );
         // Damped point blocks and their inverses (None: the point stays).
         let v_inverse: Vec<Option<Matrix3<f64>>> = v_blocks
             .iter()
@@ -277,37 +409,17 @@ pub fn bundle_adjust(
             })
             .collect();
         // Reduced camera system S δc = −b.
-        let mut s = DMatrix::<f64>::zeros(dim, dim);
-        let mut b = DVector::<f64>::zeros(dim);
-        for (block, (u, g)) in u_blocks.iter().zip(&g_pose).enumerate() {
-            let mut damped = *u;
-            for d in 0..6 {
-                damped[(d, d)] += lambda * u[(d, d)] + 1e-12;
-            }
-            s.fixed_view_mut::<6, 6>(6 * block, 6 * block)
-                .copy_from(&damped);
-            b.fixed_rows_mut::<6>(6 * block).copy_from(g);
-        }
-        for (point, indices) in observations_of_point.iter().enumerate() {
-            let Some(v_inv) = v_inverse[point] else {
-                continue;
-            };
-            for &a in indices {
-                let Some(block_a) = block_of_pose[used[a].pose] else {
-                    continue;
-                };
-                let wv = w_blocks[a] * v_inv;
-                let mut rows = b.fixed_rows_mut::<6>(6 * block_a);
-                rows -= wv * g_point[point];
-                for &c in indices {
-                    let Some(block_c) = block_of_pose[used[c].pose] else {
-                        continue;
-                    };
-                    let mut view = s.fixed_view_mut::<6, 6>(6 * block_a, 6 * block_c);
-                    view -= wv * w_blocks[c].transpose();
-                }
-            }
-        }
+        let (s, b) = reduced_camera_system(
+            &u_blocks,
+            &g_pose,
+            &g_point,
+            &w_blocks,
+            &v_inverse,
+            &observations_of_point,
+            &used,
+            &block_of_pose,
+            lambda,
+        );
         let delta_pose = if dim == 0 {
             DVector::zeros(0)
         } else {
@@ -320,29 +432,17 @@ pub fn bundle_adjust(
             }
         };
         // Candidate: poses then points by back-substitution.
-        let mut candidate_poses = poses.to_vec();
-        for (i, block) in block_of_pose.iter().enumerate() {
-            let Some(block) = block else { continue };
-            let xi = delta_pose.fixed_rows::<6>(6 * block);
-            let step = nalgebra::Isometry3::from_parts(
-                Translation3::new(xi[3], xi[4], xi[5]),
-                UnitQuaternion::from_scaled_axis(Vector3::new(xi[0], xi[1], xi[2])),
-            );
-            candidate_poses[i].camera_from_world = step * poses[i].camera_from_world;
-        }
-        let mut candidate_points = points.to_vec();
-        for (point, indices) in observations_of_point.iter().enumerate() {
-            let Some(v_inv) = v_inverse[point] else {
-                continue;
-            };
-            let mut rhs = g_point[point];
-            for &a in indices {
-                if let Some(block) = block_of_pose[used[a].pose] {
-                    rhs += w_blocks[a].transpose() * delta_pose.fixed_rows::<6>(6 * block);
-                }
-            }
-            candidate_points[point] = points[point] - v_inv * rhs;
-        }
+        let (candidate_poses, candidate_points) = candidate_step(
+            poses,
+            points,
+            &delta_pose,
+            &block_of_pose,
+            &g_point,
+            &w_blocks,
+            &v_inverse,
+            &observations_of_point,
+            &used,
+        );
         let candidate_cost = total_cost(k, &candidate_poses, &candidate_points, &used, settings);
         match candidate_cost {
             Some(new_cost) if new_cost.is_finite() && new_cost < cost => {
