@@ -528,24 +528,21 @@ impl ModelEngine {
             .collect()
     }
 
-    /// One step: refits, recommends, updates the stop statistic and returns the next target.
-    pub(crate) fn plan(
-        &mut self,
-        current_m: [f64; 3],
-        rng: &mut ChaCha8Rng,
-    ) -> Result<[f64; 3], ViewpointError> {
-        let subjects = self.map.subjects();
-        let people: Vec<StandingPerson> = subjects.iter().map(|s| s.person).collect();
-        let maps = self.sample_maps(&subjects, rng);
-        let rule = self.heading_rule(&people);
-        let (posterior, cliffs) = self.posterior(&people, &maps, rule)?;
+    /// The step's candidates: the grid screened on the belief at the mean map's prediction,
+    /// the best by mean and by lower bound refined by pattern search, the best by bound, the
+    /// previous recommendation and the observed points, without duplicates.
+    fn candidates(
+        &self,
+        people: &[StandingPerson],
+        posterior: &Posterior,
+        rule: HeadingRule,
+    ) -> Vec<[f64; 3]> {
         let t = &self.tuning;
-
         // Screening: the grid nodes on the belief at the mean map's prediction.
         let grid = self.search_box.grid(t.grid);
         let screened: Vec<(usize, f64, f64)> =
             par_map(&grid, t.threads, PREDICTIONS_PER_THREAD, &|p| {
-                let (point, _) = self.point(&people, &[], *p, rule);
+                let (point, _) = self.point(people, &[], *p, rule);
                 posterior.marginal(&point)
             })
             .into_iter()
@@ -558,7 +555,7 @@ impl ModelEngine {
         by_bound.sort_by(|a, b| a.2.total_cmp(&b.2).then(a.0.cmp(&b.0)));
         let extent = self.search_box.extent_m();
         let spacing: [f64; 3] = std::array::from_fn(|d| extent[d] / (t.grid[d].max(2) - 1) as f64);
-        let mean_at = |p: [f64; 3]| posterior.marginal(&self.point(&people, &[], p, rule).0).0;
+        let mean_at = |p: [f64; 3]| posterior.marginal(&self.point(people, &[], p, rule).0).0;
         let starts: Vec<[f64; 3]> = by_mean
             .iter()
             .take(t.refine_starts)
@@ -584,6 +581,24 @@ impl ModelEngine {
                 unique.push(c);
             }
         }
+        unique
+    }
+
+    /// One step: refits, recommends, updates the stop statistic and returns the next target.
+    pub(crate) fn plan(
+        &mut self,
+        current_m: [f64; 3],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<[f64; 3], ViewpointError> {
+        let subjects = self.map.subjects();
+        let people: Vec<StandingPerson> = subjects.iter().map(|s| s.person).collect();
+        let maps = self.sample_maps(&subjects, rng);
+        let rule = self.heading_rule(&people);
+        let (posterior, cliffs) = self.posterior(&people, &maps, rule)?;
+        let t = &self.tuning;
+
+        let unique = self.candidates(&people, &posterior, rule);
+        let mean_at = |p: [f64; 3]| posterior.marginal(&self.point(&people, &[], p, rule).0).0;
 
         // The joint posterior on the candidates.
         let points: Vec<GpPoint> = par_map(&unique, t.threads, PREDICTIONS_PER_THREAD, &|p| {
