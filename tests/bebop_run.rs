@@ -762,8 +762,12 @@ fn skyframe_run_ends_safely_across_a_link_cut() {
     let cut = fly(
         "cut",
         LinkFaults {
-            // During the climb: the mission is airborne from about 1 s.
-            cut_at_s: Some(2.0),
+            // During the climb. The emulator's clock starts before the
+            // daemon does: on a loaded CI machine the daemon connected at
+            // 1.9 s, its TakeOff was lost in a cut at 2.0 s and the drone
+            // (safely) never left the ground. At 3 s a daemon up to 2.5 s
+            // late still takes off first.
+            cut_at_s: Some(3.0),
             cut_for_s: Some(6.0),
             ..LinkFaults::default()
         },
