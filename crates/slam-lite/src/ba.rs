@@ -226,22 +226,18 @@ fn normal_equations(
 
 /// The reduced camera system (S, b) of S δc = −b: the damped pose blocks with the points
 /// eliminated by their Schur complement (a point without an inverse stays out).
-#[allow(clippy::too_many_arguments)] // the blocks of one iteration, each needed once
 fn reduced_camera_system(
-    u_blocks: &[Matrix6<f64>],
-    g_pose: &[Vector6<f64>],
-    g_point: &[Vector3<f64>],
-    w_blocks: &[Matrix6x3<f64>],
+    eq: &NormalEquations,
     v_inverse: &[Option<Matrix3<f64>>],
     observations_of_point: &[Vec<usize>],
     used: &[BaObservation],
     block_of_pose: &[Option<usize>],
     lambda: f64,
 ) -> (DMatrix<f64>, DVector<f64>) {
-    let dim = 6 * u_blocks.len();
+    let dim = 6 * eq.u_blocks.len();
     let mut s = DMatrix::<f64>::zeros(dim, dim);
     let mut b = DVector::<f64>::zeros(dim);
-    for (block, (u, g)) in u_blocks.iter().zip(g_pose).enumerate() {
+    for (block, (u, g)) in eq.u_blocks.iter().zip(&eq.g_pose).enumerate() {
         let mut damped = *u;
         for d in 0..6 {
             damped[(d, d)] += lambda * u[(d, d)] + 1e-12;
@@ -258,15 +254,15 @@ fn reduced_camera_system(
             let Some(block_a) = block_of_pose[used[a].pose] else {
                 continue;
             };
-            let wv = w_blocks[a] * v_inv;
+            let wv = eq.w_blocks[a] * v_inv;
             let mut rows = b.fixed_rows_mut::<6>(6 * block_a);
-            rows -= wv * g_point[point];
+            rows -= wv * eq.g_point[point];
             for &c in indices {
                 let Some(block_c) = block_of_pose[used[c].pose] else {
                     continue;
                 };
                 let mut view = s.fixed_view_mut::<6, 6>(6 * block_a, 6 * block_c);
-                view -= wv * w_blocks[c].transpose();
+                view -= wv * eq.w_blocks[c].transpose();
             }
         }
     }
@@ -281,8 +277,7 @@ fn candidate_step(
     points: &[Point3<f64>],
     delta_pose: &DVector<f64>,
     block_of_pose: &[Option<usize>],
-    g_point: &[Vector3<f64>],
-    w_blocks: &[Matrix6x3<f64>],
+    eq: &NormalEquations,
     v_inverse: &[Option<Matrix3<f64>>],
     observations_of_point: &[Vec<usize>],
     used: &[BaObservation],
@@ -302,10 +297,10 @@ fn candidate_step(
         let Some(v_inv) = v_inverse[point] else {
             continue;
         };
-        let mut rhs = g_point[point];
+        let mut rhs = eq.g_point[point];
         for &a in indices {
             if let Some(block) = block_of_pose[used[a].pose] {
-                rhs += w_blocks[a].transpose() * delta_pose.fixed_rows::<6>(6 * block);
+                rhs += eq.w_blocks[a].transpose() * delta_pose.fixed_rows::<6>(6 * block);
             }
         }
         candidate_points[point] = points[point] - v_inv * rhs;
@@ -379,13 +374,7 @@ pub fn bundle_adjust(
     let dim = 6 * free_count;
     while report.iterations < settings.max_iterations {
         report.iterations += 1;
-        let NormalEquations {
-            u_blocks,
-            g_pose,
-            v_blocks,
-            g_point,
-            w_blocks,
-        } = normal_equations(
+        let eq = normal_equations(
             k,
             poses,
             points,
@@ -395,7 +384,8 @@ pub fn bundle_adjust(
             settings,
         );
         // Damped point blocks and their inverses (None: the point stays).
-        let v_inverse: Vec<Option<Matrix3<f64>>> = v_blocks
+        let v_inverse: Vec<Option<Matrix3<f64>>> = eq
+            .v_blocks
             .iter()
             .map(|v| {
                 let mut damped = *v;
@@ -410,10 +400,7 @@ pub fn bundle_adjust(
             .collect();
         // Reduced camera system S δc = −b.
         let (s, b) = reduced_camera_system(
-            &u_blocks,
-            &g_pose,
-            &g_point,
-            &w_blocks,
+            &eq,
             &v_inverse,
             &observations_of_point,
             &used,
@@ -437,8 +424,7 @@ pub fn bundle_adjust(
             points,
             &delta_pose,
             &block_of_pose,
-            &g_point,
-            &w_blocks,
+            &eq,
             &v_inverse,
             &observations_of_point,
             &used,
