@@ -75,6 +75,15 @@ const REMEASURE_RADIUS_M: f64 = 0.05;
 /// Observations needed before those variances are chosen by the data.
 const MIN_POINTS_TO_FIT: usize = 3;
 
+/// What the observations say beyond the GP's fit.
+struct Evidence {
+    /// Where an observation was worse than predicted by more than the residual cap.
+    cliffs: Vec<[f64; 3]>,
+    /// Per observation: its box count differed from the predicted one (one or two frames),
+    /// so it carries the mismatch noise.
+    mismatched: Vec<bool>,
+}
+
 /// How the drone turns at a viewpoint.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum HeadingRule {
@@ -424,13 +433,14 @@ impl ModelEngine {
             .collect()
     }
 
-    /// The joint GP on the observations, its variances chosen by marginal likelihood.
+    /// The joint GP on the observations, its variances chosen by marginal likelihood, and
+    /// what the observations say beyond it.
     fn posterior(
         &self,
         people: &[StandingPerson],
         maps: &[Vec<StandingPerson>],
         rule: HeadingRule,
-    ) -> Result<(Posterior, Vec<[f64; 3]>), ViewpointError> {
+    ) -> Result<(Posterior, Evidence), ViewpointError> {
         let t = &self.tuning;
         let (points, counts): (Vec<GpPoint>, Vec<usize>) =
             par_map(&self.records, t.threads, PREDICTIONS_PER_THREAD, &|r| {
@@ -491,7 +501,8 @@ impl ModelEngine {
                 best = Some((posterior, lml + prior));
             }
         }
-        best.map(|(p, _)| (p, cliffs))
+        let mismatched = values.iter().map(|v| v.2 > 0.0).collect();
+        best.map(|(p, _)| (p, Evidence { cliffs, mismatched }))
             .ok_or(ViewpointError::NoCandidates)
     }
 
@@ -566,6 +577,25 @@ impl ModelEngine {
             par_map(&starts, t.threads, SEARCHES_PER_THREAD, &|s| {
                 self.refine(*s, spacing, &mean_at)
             });
+        // The recommendation must hold ± `hold_margin_m`: the best mean is often on a cliff's
+        // edge, and the best viewpoint that holds lies a few centimetres inside it.
+        let hold_at = |p: [f64; 3]| {
+            (0..6)
+                .map(|k| {
+                    let mut q = p;
+                    q[k / 2] += if k % 2 == 0 { -1.0 } else { 1.0 } * t.hold_margin_m;
+                    mean_at(self.search_box.clamp(q))
+                })
+                .fold(mean_at(p), f64::max)
+        };
+        let hold_starts: Vec<[f64; 3]> =
+            candidates[..t.refine_starts.min(candidates.len())].to_vec();
+        candidates.extend(par_map(
+            &hold_starts,
+            t.threads,
+            SEARCHES_PER_THREAD,
+            &|s| self.refine(*s, spacing, &hold_at),
+        ));
         candidates.extend(by_bound.iter().take(t.top_candidates).map(|c| grid[c.0]));
         if let Some(r) = &self.recommendation {
             candidates.push(r.position_m);
@@ -594,7 +624,8 @@ impl ModelEngine {
         let people: Vec<StandingPerson> = subjects.iter().map(|s| s.person).collect();
         let maps = self.sample_maps(&subjects, rng);
         let rule = self.heading_rule(&people);
-        let (posterior, cliffs) = self.posterior(&people, &maps, rule)?;
+        let (posterior, evidence) = self.posterior(&people, &maps, rule)?;
+        let cliffs = &evidence.cliffs;
         let t = &self.tuning;
 
         let unique = self.candidates(&people, &posterior, rule);
@@ -689,11 +720,16 @@ impl ModelEngine {
             .max_by(|a, b| a.1.total_cmp(&b.1))
             .map_or(rec.position_m, |(p, _)| p);
         // A search that would only measure its recommendation a third time has nothing left
-        // to learn elsewhere: it is done.
+        // to learn elsewhere: it is done. A frame with another box count than predicted is
+        // weighted down to almost nothing (the mismatch noise), so it is no measurement here:
+        // counting it stopped searches on one lucky frame beside a mismatched one.
         let near = |p: [f64; 3]| {
             self.records
                 .iter()
-                .filter(|r| distance_m(r.position_m, p) <= REMEASURE_RADIUS_M)
+                .zip(&evidence.mismatched)
+                .filter(|(r, mismatched)| {
+                    !**mismatched && distance_m(r.position_m, p) <= REMEASURE_RADIUS_M
+                })
                 .count()
         };
         if self.model_steps >= 2
