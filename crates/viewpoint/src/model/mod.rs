@@ -575,27 +575,28 @@ impl ModelEngine {
             .collect();
         let mut candidates: Vec<[f64; 3]> =
             par_map(&starts, t.threads, SEARCHES_PER_THREAD, &|s| {
-                self.refine(*s, spacing, &mean_at)
+                self.refine(*s, spacing, &|p, _| mean_at(p))
             });
-        // The recommendation must hold ± `hold_margin_m`: the best mean is often on a cliff's
-        // edge, and the best viewpoint that holds lies a few centimetres inside it.
-        let hold_at = |p: [f64; 3]| {
-            (0..6)
-                .map(|k| {
-                    let mut q = p;
-                    q[k / 2] += if k % 2 == 0 { -1.0 } else { 1.0 } * t.hold_margin_m;
-                    mean_at(self.search_box.clamp(q))
-                })
-                .fold(mean_at(p), f64::max)
+        // The recommendation must hold ± `hold_margin_m` (its rule, in `plan`): the best mean
+        // is often on a cliff's edge, and the best viewpoint that holds lies a few
+        // centimetres inside it. Refined from the best mean's optimum; a probe stops at the
+        // first neighbour no better than the best so far.
+        let hold_at = |p: [f64; 3], bound: f64| {
+            let mut worst = mean_at(p);
+            for k in 0..6 {
+                if worst >= bound {
+                    break;
+                }
+                let mut q = p;
+                q[k / 2] += if k % 2 == 0 { -1.0 } else { 1.0 } * t.hold_margin_m;
+                worst = worst.max(mean_at(self.search_box.clamp(q)));
+            }
+            worst
         };
-        let hold_starts: Vec<[f64; 3]> =
-            candidates[..t.refine_starts.min(candidates.len())].to_vec();
-        candidates.extend(par_map(
-            &hold_starts,
-            t.threads,
-            SEARCHES_PER_THREAD,
-            &|s| self.refine(*s, spacing, &hold_at),
-        ));
+        if let Some(&start) = candidates.first() {
+            let held = self.refine(start, spacing, &hold_at);
+            candidates.push(held);
+        }
         candidates.extend(by_bound.iter().take(t.top_candidates).map(|c| grid[c.0]));
         if let Some(r) = &self.recommendation {
             candidates.push(r.position_m);
@@ -743,15 +744,16 @@ impl ModelEngine {
         Ok(self.search_box.clamp(target))
     }
 
-    /// Pattern search on `mean` from `start`: steps of half, a quarter and an eighth of the
-    /// grid spacing along each axis, moving while it improves.
+    /// Pattern search on `value` from `start`: steps of half, a quarter and an eighth of the
+    /// grid spacing along each axis, moving while it improves. `value(p, bound)` may stop
+    /// early and return anything ≥ `bound` once it knows the value there is no lower.
     fn refine(
         &self,
         start: [f64; 3],
         spacing: [f64; 3],
-        mean: &dyn Fn([f64; 3]) -> f64,
+        value: &dyn Fn([f64; 3], f64) -> f64,
     ) -> [f64; 3] {
-        let mut best = (start, mean(start));
+        let mut best = (start, value(start, f64::INFINITY));
         for scale in [0.5, 0.25, 0.125] {
             for _ in 0..8 {
                 let mut improved = false;
@@ -760,7 +762,7 @@ impl ModelEngine {
                         let mut p = best.0;
                         p[d] += sign * scale * spacing[d];
                         let p = self.search_box.clamp(p);
-                        let v = mean(p);
+                        let v = value(p, best.1);
                         if v < best.1 {
                             best = (p, v);
                             improved = true;
