@@ -137,6 +137,168 @@ impl Section {
     }
 }
 
+/// The layers after `[net]`, walked in order: each layer's output channels (for
+/// `[route]` and `[shortcut]`), the convolutions' shapes, the parameter total and the
+/// classes the detection layers agree on.
+struct LayerWalk<'a> {
+    path: &'a Path,
+    input_channels: usize,
+    /// Output channels of every layer so far.
+    out_channels: Vec<usize>,
+    convolutions: Vec<ConvShape>,
+    parameters: u64,
+    classes: Option<usize>,
+}
+
+impl LayerWalk<'_> {
+    fn err(&self, line: usize, reason: String) -> PerceptionError {
+        PerceptionError::DarknetCfg {
+            path: self.path.to_owned(),
+            line,
+            reason,
+        }
+    }
+
+    /// A `[route]`/`[shortcut]` reference (relative if negative) as an earlier layer's
+    /// index.
+    fn resolve(
+        &self,
+        index: usize,
+        s: &Section,
+        raw: &str,
+        line: usize,
+    ) -> Result<usize, PerceptionError> {
+        let rel: i64 = raw.trim().parse().map_err(|_| {
+            self.err(
+                line,
+                format!("[{}] layer reference `{raw}` is not an integer", s.kind),
+            )
+        })?;
+        let abs = if rel < 0 { index as i64 + rel } else { rel };
+        if abs < 0 || abs >= index as i64 {
+            return Err(self.err(
+                line,
+                format!("[{}] refers to layer {abs}, outside 0..{index}", s.kind),
+            ));
+        }
+        Ok(abs as usize)
+    }
+
+    /// Layer `index`'s output channels.
+    fn layer(&mut self, index: usize, s: &Section) -> Result<usize, PerceptionError> {
+        let path = self.path;
+        let prev = self
+            .out_channels
+            .last()
+            .copied()
+            .unwrap_or(self.input_channels);
+        match s.kind.as_str() {
+            "convolutional" => self.convolutional(index, s, prev),
+            "maxpool" | "upsample" | "dropout" | "softmax" => Ok(prev),
+            "reorg" => {
+                let stride = s.usize_or("stride", 2, path)?;
+                prev.checked_mul(stride)
+                    .and_then(|c| c.checked_mul(stride))
+                    .ok_or_else(|| {
+                        self.err(
+                            s.line,
+                            format!("[reorg] stride={stride} on {prev} channels overflows"),
+                        )
+                    })
+            }
+            "yolo" | "region" => {
+                let c = s.usize_or("classes", 20, path)?;
+                if c == 0 {
+                    return Err(self.err(s.line, format!("[{}] classes must be positive", s.kind)));
+                }
+                if let Some(seen) = self.classes
+                    && seen != c
+                {
+                    return Err(self.err(
+                        s.line,
+                        format!("[{}] classes={c}, an earlier layer said {seen}", s.kind),
+                    ));
+                }
+                self.classes = Some(c);
+                Ok(prev)
+            }
+            "shortcut" => {
+                let (raw, line) = s
+                    .get("from")
+                    .ok_or_else(|| self.err(s.line, "[shortcut] needs `from`".to_owned()))?;
+                self.resolve(index, s, raw, line)?;
+                Ok(prev)
+            }
+            "route" => {
+                let (raw, line) = s
+                    .get("layers")
+                    .ok_or_else(|| self.err(s.line, "[route] needs `layers`".to_owned()))?;
+                let mut sum: usize = 0;
+                for part in raw.split(',') {
+                    sum = sum
+                        .checked_add(self.out_channels[self.resolve(index, s, part, line)?])
+                        .ok_or_else(|| {
+                            self.err(line, format!("[route] layers={raw}: channels overflow"))
+                        })?;
+                }
+                let groups = s.usize_or("groups", 1, path)?;
+                if groups == 0 || !sum.is_multiple_of(groups) {
+                    return Err(self.err(
+                        s.line,
+                        format!("[route] groups={groups} does not divide {sum} channels"),
+                    ));
+                }
+                Ok(sum / groups)
+            }
+            other => Err(self.err(s.line, format!("layer type [{other}] is not supported"))),
+        }
+    }
+
+    /// A `[convolutional]` layer on `prev` channels: its shape, counted against
+    /// `MAX_PARAMETERS`.
+    fn convolutional(
+        &mut self,
+        index: usize,
+        s: &Section,
+        prev: usize,
+    ) -> Result<usize, PerceptionError> {
+        let path = self.path;
+        let filters = s.usize_or("filters", 1, path)?;
+        let size = s.usize_or("size", 1, path)?;
+        let groups = s.usize_or("groups", 1, path)?;
+        if filters == 0 || size == 0 || groups == 0 || !prev.is_multiple_of(groups) {
+            return Err(self.err(
+                s.line,
+                format!(
+                    "[convolutional] filters={filters} size={size} groups={groups} on {prev} channels"
+                ),
+            ));
+        }
+        let shape = ConvShape {
+            layer: index,
+            filters,
+            in_channels: prev,
+            size,
+            groups,
+            batch_normalize: s.usize_or("batch_normalize", 0, path)? != 0,
+        };
+        self.parameters = shape
+            .checked_parameter_count()
+            .and_then(|n| self.parameters.checked_add(n as u64))
+            .filter(|&total| total <= MAX_PARAMETERS)
+            .ok_or_else(|| {
+                self.err(
+                    s.line,
+                    format!(
+                        "[convolutional] filters={filters} size={size} groups={groups} on {prev} channels: the network would exceed {MAX_PARAMETERS} parameters"
+                    ),
+                )
+            })?;
+        self.convolutions.push(shape);
+        Ok(filters)
+    }
+}
+
 impl DarknetCfg {
     /// Parses a cfg file's text. `path` only names the file in errors.
     pub fn parse(text: &str, path: &Path) -> Result<Self, PerceptionError> {
@@ -165,142 +327,24 @@ impl DarknetCfg {
             ));
         }
 
-        // Output channels of every layer so far, for [route] and [shortcut].
-        let mut out_channels: Vec<usize> = Vec::with_capacity(layers.len());
-        let mut convolutions = Vec::new();
-        let mut parameters: u64 = 0;
-        let mut classes: Option<usize> = None;
+        let mut walk = LayerWalk {
+            path,
+            input_channels,
+            out_channels: Vec::with_capacity(layers.len()),
+            convolutions: Vec::new(),
+            parameters: 0,
+            classes: None,
+        };
         for (index, s) in layers.iter().enumerate() {
-            let prev = out_channels.last().copied().unwrap_or(input_channels);
-            let resolve = |raw: &str, line: usize| -> Result<usize, PerceptionError> {
-                let rel: i64 = raw.trim().parse().map_err(|_| {
-                    err(
-                        line,
-                        format!("[{}] layer reference `{raw}` is not an integer", s.kind),
-                    )
-                })?;
-                let abs = if rel < 0 { index as i64 + rel } else { rel };
-                if abs < 0 || abs >= index as i64 {
-                    return Err(err(
-                        line,
-                        format!("[{}] refers to layer {abs}, outside 0..{index}", s.kind),
-                    ));
-                }
-                Ok(abs as usize)
-            };
-            let channels = match s.kind.as_str() {
-                "convolutional" => {
-                    let filters = s.usize_or("filters", 1, path)?;
-                    let size = s.usize_or("size", 1, path)?;
-                    let groups = s.usize_or("groups", 1, path)?;
-                    if filters == 0 || size == 0 || groups == 0 || prev % groups != 0 {
-                        return Err(err(
-                            s.line,
-                            format!(
-                                "[convolutional] filters={filters} size={size} groups={groups} on {prev} channels"
-                            ),
-                        ));
-                    }
-                    let shape = ConvShape {
-                        layer: index,
-                        filters,
-                        in_channels: prev,
-                        size,
-                        groups,
-                        batch_normalize: s.usize_or("batch_normalize", 0, path)? != 0,
-                    };
-                    parameters = shape
-                        .checked_parameter_count()
-                        .and_then(|n| parameters.checked_add(n as u64))
-                        .filter(|&total| total <= MAX_PARAMETERS)
-                        .ok_or_else(|| {
-                            err(
-                                s.line,
-                                format!(
-                                    "[convolutional] filters={filters} size={size} groups={groups} on {prev} channels: the network would exceed {MAX_PARAMETERS} parameters"
-                                ),
-                            )
-                        })?;
-                    convolutions.push(shape);
-                    filters
-                }
-                "maxpool" | "upsample" | "dropout" | "softmax" | "reorg" => {
-                    if s.kind == "reorg" {
-                        let stride = s.usize_or("stride", 2, path)?;
-                        prev.checked_mul(stride)
-                            .and_then(|c| c.checked_mul(stride))
-                            .ok_or_else(|| {
-                                err(
-                                    s.line,
-                                    format!("[reorg] stride={stride} on {prev} channels overflows"),
-                                )
-                            })?
-                    } else {
-                        prev
-                    }
-                }
-                "yolo" | "region" => {
-                    let c = s.usize_or("classes", 20, path)?;
-                    if c == 0 {
-                        return Err(err(
-                            s.line,
-                            format!("[{}] classes must be positive", s.kind),
-                        ));
-                    }
-                    if let Some(seen) = classes
-                        && seen != c
-                    {
-                        return Err(err(
-                            s.line,
-                            format!("[{}] classes={c}, an earlier layer said {seen}", s.kind),
-                        ));
-                    }
-                    classes = Some(c);
-                    prev
-                }
-                "shortcut" => {
-                    let (raw, line) = s
-                        .get("from")
-                        .ok_or_else(|| err(s.line, "[shortcut] needs `from`".to_owned()))?;
-                    resolve(raw, line)?;
-                    prev
-                }
-                "route" => {
-                    let (raw, line) = s
-                        .get("layers")
-                        .ok_or_else(|| err(s.line, "[route] needs `layers`".to_owned()))?;
-                    let mut sum: usize = 0;
-                    for part in raw.split(',') {
-                        sum = sum
-                            .checked_add(out_channels[resolve(part, line)?])
-                            .ok_or_else(|| {
-                                err(line, format!("[route] layers={raw}: channels overflow"))
-                            })?;
-                    }
-                    let groups = s.usize_or("groups", 1, path)?;
-                    if groups == 0 || !sum.is_multiple_of(groups) {
-                        return Err(err(
-                            s.line,
-                            format!("[route] groups={groups} does not divide {sum} channels"),
-                        ));
-                    }
-                    sum / groups
-                }
-                other => {
-                    return Err(err(
-                        s.line,
-                        format!("layer type [{other}] is not supported"),
-                    ));
-                }
-            };
-            out_channels.push(channels);
+            let channels = walk.layer(index, s)?;
+            walk.out_channels.push(channels);
         }
         Ok(Self {
             input_width_px,
             input_height_px,
             input_channels,
-            convolutions,
-            classes,
+            convolutions: walk.convolutions,
+            classes: walk.classes,
         })
     }
 
