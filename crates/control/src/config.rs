@@ -422,6 +422,14 @@ impl ControlConfig {
 
     /// Reject anything the controller could not fly with.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.validate_airframe()?;
+        self.validate_fence_and_mpc()?;
+        self.validate_servo()?;
+        self.validate_failsafe()
+    }
+
+    /// The tilt, speed and airframe limits.
+    fn validate_airframe(&self) -> Result<(), ConfigError> {
         let l = &self.limits;
         check(
             "limits.max_tilt_deg",
@@ -443,6 +451,11 @@ impl ControlConfig {
         positive("airframe.pcmd_hold_s", a.pcmd_hold_s)?;
         positive("airframe.hover_brake_per_s", a.hover_brake_per_s)?;
         positive("airframe.hover_stiffness_per_s2", a.hover_stiffness_per_s2)?;
+        Ok(())
+    }
+
+    /// The box, the fence, the MPC and the σ-driven limits.
+    fn validate_fence_and_mpc(&self) -> Result<(), ConfigError> {
         self.search_box.validate("search_box")?;
         non_negative("geofence_margin_m", self.geofence_margin_m)?;
         let m = &self.mpc;
@@ -509,6 +522,11 @@ impl ControlConfig {
                  each side of the fence (search_box + geofence_margin_m), must leave room on every axis",
             )?;
         }
+        Ok(())
+    }
+
+    /// The settle rule and the framing servo.
+    fn validate_servo(&self) -> Result<(), ConfigError> {
         let s = &self.settle;
         positive("settle.radius_m", s.radius_m)?;
         positive("settle.max_speed_m_s", s.max_speed_m_s)?;
@@ -532,6 +550,11 @@ impl ControlConfig {
             "must be finite and greater than camera_tilt_min_deg",
         )?;
         positive("servo.framed_tolerance_px", v.framed_tolerance_px)?;
+        Ok(())
+    }
+
+    /// The failsafe's times, thresholds and home.
+    fn validate_failsafe(&self) -> Result<(), ConfigError> {
         let f = &self.failsafe;
         check(
             "failsafe.link_lost_ms",
