@@ -583,13 +583,11 @@ impl ModelEngine {
         // first neighbour no better than the best so far.
         let hold_at = |p: [f64; 3], bound: f64| {
             let mut worst = mean_at(p);
-            for k in 0..6 {
+            for q in self.hold_neighbours(p) {
                 if worst >= bound {
                     break;
                 }
-                let mut q = p;
-                q[k / 2] += if k % 2 == 0 { -1.0 } else { 1.0 } * t.hold_margin_m;
-                worst = worst.max(mean_at(self.search_box.clamp(q)));
+                worst = worst.max(mean_at(q));
             }
             worst
         };
@@ -657,12 +655,10 @@ impl ModelEngine {
         ranked.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
         let robust = |(i, score): (usize, f64)| -> (usize, f64) {
             let p = beliefs[i].position_m;
-            let worst = (0..6)
-                .map(|k| {
-                    let mut q = p;
-                    q[k / 2] += if k % 2 == 0 { -1.0 } else { 1.0 } * t.hold_margin_m;
-                    mean_at(self.search_box.clamp(q))
-                })
+            let worst = self
+                .hold_neighbours(p)
+                .into_iter()
+                .map(mean_at)
                 .fold(score, f64::max);
             (i, worst)
         };
@@ -742,6 +738,16 @@ impl ModelEngine {
         self.recommendation = Some(rec);
         self.fit = Some((posterior, people, rule));
         Ok(self.search_box.clamp(target))
+    }
+
+    /// The six points ± `hold_margin_m` along each axis from `p`, clamped into the box: where
+    /// a drone holding a hover at `p` may be.
+    fn hold_neighbours(&self, p: [f64; 3]) -> [[f64; 3]; 6] {
+        std::array::from_fn(|k| {
+            let mut q = p;
+            q[k / 2] += if k % 2 == 0 { -1.0 } else { 1.0 } * self.tuning.hold_margin_m;
+            self.search_box.clamp(q)
+        })
     }
 
     /// Pattern search on `value` from `start`: steps of half, a quarter and an eighth of the
