@@ -21,7 +21,7 @@
 
 use skyframe_msgs::link::CameraFrame;
 
-use crate::camera::{CameraPose, Intrinsics, dot};
+use crate::camera::{CameraPose, Intrinsics, dot, rotate_world_from_camera};
 use crate::scene::{Marker, Person, Scene};
 
 /// Shirt colours (RGB) by person index.
@@ -85,6 +85,43 @@ fn render_with(
             }
         })
         .collect();
+    // Per frame, not per pixel: the camera's axes and the floor markers'
+    // yaw (both cost a sin_cos each).
+    let axes_world = pose.axes_world();
+    let floor_markers: Vec<FloorMarker> = scene
+        .markers()
+        .filter(|m| m.on_floor())
+        .map(|marker| {
+            let (sin_yaw, cos_yaw) = marker.yaw_deg.to_radians().sin_cos();
+            FloorMarker {
+                marker,
+                sin_yaw,
+                cos_yaw,
+            }
+        })
+        .collect();
+    let boards: Vec<Board> = scene
+        .markers()
+        .filter(|m| !m.on_floor())
+        .map(|marker| {
+            let (axes_world, centre_world_m) = marker.world_from_marker();
+            Board {
+                marker,
+                axes_world,
+                centre_world_m,
+            }
+        })
+        .collect();
+    let frame = Frame {
+        scene,
+        floor_markers,
+        boards,
+        o,
+        wall_y_m,
+        wall_texture_from_z_m,
+        light,
+        fx_px: intrinsics.fx_px,
+    };
     for v in 0..h {
         for u in 0..w {
             let (u_px, v_px) = (f64::from(u) + 0.5, f64::from(v) + 0.5);
@@ -99,16 +136,8 @@ fn render_with(
                     bits | 1u64.checked_shl(i as u32).unwrap_or(0)
                 });
             let d_cam = intrinsics.ray_camera(u_px, v_px);
-            let d = pose.world_from_camera_dir(d_cam);
-            let rgb = shade_ray(
-                scene,
-                o,
-                d,
-                [wall_y_m, wall_texture_from_z_m],
-                light,
-                intrinsics.fx_px,
-                candidates,
-            );
+            let d = rotate_world_from_camera(&axes_world, d_cam);
+            let rgb = shade_ray(&frame, d, candidates);
             bgr.extend([rgb[2], rgb[1], rgb[0]].map(|c| c.clamp(0.0, 255.0) as u8));
         }
     }
@@ -265,15 +294,48 @@ fn footprint_m(t: f64, d: [f64; 3], cos_incidence: f64, fx_px: f64) -> f64 {
     t * dot(d, d).sqrt() / fx_px / cos_incidence.abs().max(1e-3).sqrt()
 }
 
-fn shade_ray(
-    scene: &Scene,
+/// A marker on the floor with its yaw's sine and cosine.
+struct FloorMarker<'a> {
+    marker: &'a Marker,
+    sin_yaw: f64,
+    cos_yaw: f64,
+}
+
+/// A raised or tilted marker with its `world_from_marker` axes and centre.
+struct Board<'a> {
+    marker: &'a Marker,
+    axes_world: [[f64; 3]; 3],
+    centre_world_m: [f64; 3],
+}
+
+/// What every ray of one frame shares, computed once per frame.
+struct Frame<'a> {
+    scene: &'a Scene,
+    floor_markers: Vec<FloorMarker<'a>>,
+    boards: Vec<Board<'a>>,
+    /// The optical centre (world), m.
     o: [f64; 3],
-    d: [f64; 3],
-    [wall_y_m, wall_texture_from_z_m]: [f64; 2],
+    /// The back wall's plane, and the height its texture starts at, m.
+    wall_y_m: f64,
+    wall_texture_from_z_m: f64,
+    /// Unit direction towards the light (world).
     light: [f64; 3],
     fx_px: f64,
-    people_bits: u64,
-) -> [f64; 3] {
+}
+
+/// The colour (RGB) seen along world direction `d`; `people_bits` marks
+/// the people that may cover the pixel (bit i: person i).
+fn shade_ray(frame: &Frame, d: [f64; 3], people_bits: u64) -> [f64; 3] {
+    let Frame {
+        scene,
+        ref floor_markers,
+        ref boards,
+        o,
+        wall_y_m,
+        wall_texture_from_z_m,
+        light,
+        fx_px,
+    } = *frame;
     let mut best_t = f64::INFINITY;
     let mut colour = [200.0, 205.0, 215.0];
     // Floor.
@@ -283,7 +345,13 @@ fn shade_ray(
             best_t = t;
             let cos_incidence = d[2] / dot(d, d).sqrt();
             let footprint = footprint_m(t, d, cos_incidence, fx_px);
-            colour = floor_colour(scene, o[0] + t * d[0], o[1] + t * d[1], footprint);
+            colour = floor_colour(
+                scene,
+                floor_markers,
+                o[0] + t * d[0],
+                o[1] + t * d[1],
+                footprint,
+            );
             // Fade with distance so the horizon reads as depth.
             let fade = (1.0 / (1.0 + 0.04 * t)).clamp(0.5, 1.0);
             colour = scale(colour, fade);
@@ -316,7 +384,7 @@ fn shade_ray(
             };
         }
     }
-    for board in scene.markers().filter(|m| !m.on_floor()) {
+    for board in boards {
         if let Some((t, marker)) = marker_board_hit(board, o, d)
             && t < best_t
         {
@@ -436,8 +504,9 @@ fn marker_colour(m: &Marker, mx: f64, my: f64) -> Option<[f64; 3]> {
 
 /// Where the ray `o + t·d` meets a marker that is a board of its own: the
 /// ray parameter and the colour there, if it hits the board.
-fn marker_board_hit(m: &Marker, o: [f64; 3], d: [f64; 3]) -> Option<(f64, [f64; 3])> {
-    let ([x_axis, y_axis, normal], centre) = m.world_from_marker();
+fn marker_board_hit(board: &Board, o: [f64; 3], d: [f64; 3]) -> Option<(f64, [f64; 3])> {
+    let [x_axis, y_axis, normal] = board.axes_world;
+    let centre = board.centre_world_m;
     let denom = dot(d, normal);
     if denom.abs() < 1e-12 {
         return None;
@@ -452,13 +521,28 @@ fn marker_board_hit(m: &Marker, o: [f64; 3], d: [f64; 3]) -> Option<(f64, [f64; 
         o[1] + t * d[1] - centre[1],
         o[2] + t * d[2] - centre[2],
     ];
-    marker_colour(m, dot(from_centre, x_axis), dot(from_centre, y_axis)).map(|c| (t, c))
+    marker_colour(
+        board.marker,
+        dot(from_centre, x_axis),
+        dot(from_centre, y_axis),
+    )
+    .map(|c| (t, c))
 }
 
-fn floor_colour(scene: &Scene, x: f64, y: f64, footprint_m: f64) -> [f64; 3] {
+fn floor_colour(
+    scene: &Scene,
+    floor_markers: &[FloorMarker],
+    x: f64,
+    y: f64,
+    footprint_m: f64,
+) -> [f64; 3] {
     // Overlapping floor markers: the first in `Scene::markers` order shows.
-    for m in scene.markers().filter(|m| m.on_floor()) {
-        let (s, c) = m.yaw_deg.to_radians().sin_cos();
+    for &FloorMarker {
+        marker: m,
+        sin_yaw: s,
+        cos_yaw: c,
+    } in floor_markers
+    {
         let dx = x - m.position_m[0];
         let dy = y - m.position_m[1];
         // Marker frame coordinates, origin at the marker's centre.

@@ -39,6 +39,7 @@ impl Intrinsics {
     };
 
     /// Pixel of a point in camera coordinates, or `None` behind the near plane.
+    #[inline]
     pub fn project(&self, p_camera: [f64; 3]) -> Option<[f64; 2]> {
         let [x, y, z] = p_camera;
         if z <= NEAR_PLANE_M {
@@ -51,6 +52,7 @@ impl Intrinsics {
     }
 
     /// The (unnormalised) direction in camera coordinates through pixel (u, v).
+    #[inline]
     pub fn ray_camera(&self, u_px: f64, v_px: f64) -> [f64; 3] {
         [
             (u_px - self.cx_px) / self.fx_px,
@@ -78,7 +80,10 @@ pub struct CameraPose {
 
 impl CameraPose {
     /// Unit vectors of the camera axes (x right, y down, z forward) in the world frame.
-    fn axes_world(&self) -> [[f64; 3]; 3] {
+    /// The camera's x, y and z axes in world coordinates (the columns of
+    /// the `world_from_camera` rotation); [`rotate_world_from_camera`]
+    /// applies them, for callers that turn many rays by one pose.
+    pub fn axes_world(&self) -> [[f64; 3]; 3] {
         let (sy, cy) = self.yaw_rad.sin_cos();
         let (st, ct) = self.tilt_rad.sin_cos();
         let forward = [cy, sy, 0.0];
@@ -99,19 +104,29 @@ impl CameraPose {
 
     /// World direction of a camera-frame direction (`world_from_camera` rotation).
     pub fn world_from_camera_dir(&self, d_camera: [f64; 3]) -> [f64; 3] {
-        let axes = self.axes_world();
-        std::array::from_fn(|i| {
-            axes[0][i] * d_camera[0] + axes[1][i] * d_camera[1] + axes[2][i] * d_camera[2]
-        })
+        rotate_world_from_camera(&self.axes_world(), d_camera)
     }
 }
 
+/// World direction of a camera-frame direction, by the camera axes of
+/// [`CameraPose::axes_world`].
+#[inline]
+pub fn rotate_world_from_camera(axes_world: &[[f64; 3]; 3], d_camera: [f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|i| {
+        axes_world[0][i] * d_camera[0]
+            + axes_world[1][i] * d_camera[1]
+            + axes_world[2][i] * d_camera[2]
+    })
+}
+
 /// a − b.
+#[inline]
 pub fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
 /// a · b.
+#[inline]
 pub fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
