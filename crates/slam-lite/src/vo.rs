@@ -16,10 +16,12 @@
 //!   and at most one query per train descriptor (the closest).
 //! - Initialisation: a first keyframe at an anchor pose (the marker, or the
 //!   filter); once a later frame has `init_min_parallax_px` median parallax
-//!   and an anchor `init_min_baseline_m` away, `findEssentialMat` (RANSAC) +
-//!   `recoverPose` give the rotation and the direction of motion, the
-//!   anchors' baseline the metric scale, and the matches are triangulated
-//!   into world landmarks.
+//!   and an anchor `init_min_baseline_m` away, `findEssentialMat` (RANSAC,
+//!   at most 200 iterations) + `recoverPose` give the inlier matches, the
+//!   rotation and the direction of motion, the anchors' baseline the metric
+//!   scale (with the marker in view in both frames, the marker's pose is
+//!   the current pose), and the inliers are triangulated into world
+//!   landmarks.
 //! - Tracking: `solvePnPRansac` of the frame's keypoints matched to the
 //!   landmarks, then `solvePnPRefineLM` on the inliers.
 //! - Keyframes: when the camera is `keyframe_distance_m` from the keyframe

@@ -2,6 +2,14 @@
 
 use super::*;
 
+/// `findEssentialMat`'s RANSAC stops here (OpenCV's default is 1000): at
+/// the 40 % inliers of a hard initialisation (the emulator's take-off, the
+/// marker in view) 1000 iterations took up to 570 ms a frame, long enough
+/// for the pose to go stale; 200 take a fifth of that and still draw a
+/// clean sample with probability 0.8, and a failed frame is tried again
+/// with the next one.
+const INIT_RANSAC_MAX_ITERATIONS: i32 = 200;
+
 impl VisualOdometry {
     pub(super) fn initialise(
         &mut self,
@@ -50,13 +58,14 @@ impl VisualOdometry {
             .map(|&(query, _)| features.points_px[query])
             .collect();
         let mut mask = Mat::default();
-        let essential = calib3d::find_essential_mat_matrix(
+        let essential = calib3d::find_essential_mat(
             &points_keyframe,
             &points_current,
             &self.camera_matrix,
             calib3d::RANSAC,
             0.999,
             1.0,
+            INIT_RANSAC_MAX_ITERATIONS,
             &mut mask,
         )
         .call("calib3d::findEssentialMat")?;
