@@ -76,6 +76,11 @@ pub enum Preflight {
          the drone does not take off blind"
     )]
     NoCameraPose,
+    #[error(
+        "the drone stands outside the geofence's footprint: it takes off only from under the \
+         fence (search box + geofence_margin_m); move it, or the mission's take-off spot and box"
+    )]
+    OutsideFence,
     #[error("an abort or a stop was asked for")]
     Aborted,
 }
@@ -93,18 +98,21 @@ pub struct PreflightChecks {
     pub battery: bool,
     /// A fresh camera pose (the marker in view).
     pub camera_pose: bool,
+    /// The pose stands under the fence (inside its footprint).
+    pub in_fence: bool,
     /// No abort or stop asked for.
     pub no_abort: bool,
 }
 
 impl PreflightChecks {
     /// (name, passed) in the order the checks run.
-    pub fn named(&self) -> [(&'static str, bool); 5] {
+    pub fn named(&self) -> [(&'static str, bool); 6] {
         [
             ("link", self.link),
             ("landed", self.landed),
             ("battery", self.battery),
             ("camera pose", self.camera_pose),
+            ("in fence", self.in_fence),
             ("no abort", self.no_abort),
         ]
     }
@@ -181,6 +189,9 @@ pub struct FailsafeInputs {
     pub detections_t_ns: Option<u64>,
     /// Distance outside the geofence, when the fence is armed and the pose known.
     pub geofence_excursion_m: Option<f64>,
+    /// The pose's horizontal position lies outside the geofence's footprint (the
+    /// pre-flight check: a drone takes off only from under its fence).
+    pub outside_fence_footprint: bool,
     /// The drone is settled at the current target (Frame, Return).
     pub settled: bool,
     /// The subjects are framed within tolerance (Frame).
@@ -447,6 +458,7 @@ impl Failsafe {
             landed: inp.flying_state == FlyingState::Landed,
             battery: battery_ok,
             camera_pose: camera_pose_fresh,
+            in_fence: !inp.outside_fence_footprint,
             no_abort: !(inp.operator_abort || inp.sigterm),
         };
         let failed = if !checks.link {
@@ -457,6 +469,8 @@ impl Failsafe {
             Some(Preflight::Battery)
         } else if !checks.camera_pose {
             Some(Preflight::NoCameraPose)
+        } else if !checks.in_fence {
+            Some(Preflight::OutsideFence)
         } else if !checks.no_abort {
             Some(Preflight::Aborted)
         } else {

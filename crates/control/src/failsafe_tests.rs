@@ -159,7 +159,8 @@ fn m1_start_takes_off_and_resends_until_the_drone_moves() {
 
 #[test]
 fn m1_start_is_refused_when_unhealthy() {
-    let cases: [fn(&mut Harness); 7] = [
+    let cases: [fn(&mut Harness); 8] = [
+        |h| h.inp.outside_fence_footprint = true,
         |h| h.inp.battery_pct = Some(15),
         |h| h.inp.battery_pct = None,
         |h| h.inp.operator_abort = true,
@@ -217,6 +218,7 @@ fn m0_no_camera_pose_keeps_the_drone_on_the_ground_then_gives_up() {
             ("landed", true),
             ("battery", true),
             ("camera pose", false),
+            ("in fence", true),
             ("no abort", true),
         ]
     );

@@ -289,6 +289,11 @@ impl Controller {
             camera_pose_t_ns: inputs.camera_pose_t_ns,
             detections_t_ns: inputs.detections_t_ns,
             geofence_excursion_m: if self.fence_armed { excursion } else { None },
+            outside_fence_footprint: pose.is_some_and(|p| {
+                let [x, y, _] = p.position_world_m;
+                let (lo, hi) = (self.fence.min_m, self.fence.max_m);
+                !(lo[0] <= x && x <= hi[0] && lo[1] <= y && y <= hi[1])
+            }),
             settled: self.settled,
             framed: self.servo.is_framed(now, framing),
             operator_abort: inputs.operator_abort,

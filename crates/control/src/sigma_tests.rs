@@ -323,7 +323,8 @@ fn breach_uses_the_geofence_and_the_brake_aims_inside_the_shrunk_fence() {
     assert!((got - want).abs() < 1e-12, "{got} vs {want}");
 }
 
-/// A take-off spot just outside the geofence: an estimate that strays in and
+/// A take-off spot under the geofence's edge (inside its footprint, as the
+/// pre-flight check wants it; below the fence): an estimate that strays in and
 /// out of the geofence by less than k·σ does not arm the fence, so its strays
 /// are no breach; once it is inside the shrunk fence the fence is armed and
 /// the next excursion is one.
@@ -332,7 +333,7 @@ fn the_fence_arms_only_inside_the_shrunk_fence() {
     let cfg = ControlConfig::default();
     let sigma_m = 0.1;
     let edge_x = cfg.geofence().max_m[0];
-    let mut c = searching(cfg, pose_at([edge_x + 0.15, 0.0, 1.2], sigma_m));
+    let mut c = searching(cfg, pose_at([edge_x - 0.05, 0.0, 0.0], sigma_m));
     let strays = [-0.05, 0.1, -0.15, 0.05, -0.1, 0.15];
     for (i, dx) in strays.into_iter().enumerate() {
         let t = Tick::at_index(2 + i as u64);

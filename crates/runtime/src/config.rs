@@ -708,7 +708,7 @@ mod tests {
         let config = DaemonConfig::from_toml_str(text).expect("config/missions/bebop-room.toml");
         assert_eq!(config.backend.kind, BackendKind::Bebop);
         let spec = config.mission_spec().expect("spec");
-        assert_eq!(spec.takeoff_m, [0.0, -1.2]);
+        assert_eq!(spec.takeoff_m, [0.0, -0.75]);
         assert_eq!(spec.reference, Reference::preset("thirds-row-3").unwrap());
         assert_eq!(spec.expected_subjects, ExpectedSubjects::FromDetections);
         assert_eq!(spec.search.search_box.min_m, [-1.5, -0.75, 0.8]);

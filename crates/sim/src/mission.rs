@@ -411,6 +411,43 @@ mod tests {
             }
         );
     }
+
+    /// A drone standing outside its fence's footprint never takes off: the pre-flight
+    /// check `in fence` keeps it on the ground (every other check passes), so the
+    /// mission ends without a flight.
+    #[test]
+    fn a_takeoff_spot_outside_the_fence_keeps_the_drone_on_the_ground() {
+        let mut scene = Scene::builtin("three-people").unwrap();
+        // 0.4 m behind the box: 0.1 m beyond the fence (geofence_margin_m 0.3).
+        scene.takeoff.position_m = [0.0, scene.search_box.min_m[1] - 0.4];
+        let mut config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1);
+        config.render_photo = false;
+        let report = run_mission(&scene, &config).unwrap();
+        let checks = report.preflight.expect("the checks are recorded");
+        assert_eq!(
+            checks.named(),
+            [
+                ("link", true),
+                ("landed", true),
+                ("battery", true),
+                ("camera pose", true),
+                ("in fence", false),
+                ("no abort", true),
+            ]
+        );
+        assert_eq!(report.status, "preflight failed");
+        assert!(report.photo.is_none());
+        // The true path never left the floor.
+        assert!(
+            report.path.iter().all(|p| p.position_m[2] < 0.01),
+            "{:?}",
+            report
+                .path
+                .iter()
+                .map(|p| p.position_m[2])
+                .fold(0.0, f64::max)
+        );
+    }
 }
 
 #[cfg(test)]
