@@ -1,6 +1,7 @@
 //! Runtime benches: iceoryx2 publish → receive latency (same process, two
 //! threads, event-free busy read), replay speed of a recorded lockstep
-//! mission (loop only), and the loop's compute per tick.
+//! mission (loop only), the loop's compute per tick, and one camera frame
+//! to JPEG as the recorder and the live view encode it.
 //!
 //! Run: `cargo bench --bench runtime -- --warm-up-time 1 --measurement-time 3`.
 //! Each bench also prints its percentiles (criterion reports means).
@@ -204,11 +205,39 @@ fn loop_compute(c: &mut Criterion) {
     group.finish();
 }
 
+/// A rendered 856×480 three-people frame to JPEG at the shipped
+/// `jpeg_quality` (the recorder's and the live view's one encoding).
+fn frame_jpeg(c: &mut Criterion) {
+    let scene = skyframe_sim::Scene::builtin("three-people").expect("scene");
+    let pose = skyframe_sim::camera::CameraPose {
+        position_world_m: [0.0, -0.75, 1.2],
+        yaw_rad: std::f64::consts::FRAC_PI_2,
+        tilt_rad: 0.0,
+    };
+    let k = skyframe_sim::camera::Intrinsics::BEBOP2;
+    let frame = skyframe_sim::render::render(&scene, &pose, &k, 0);
+    let quality = skyframe_runtime::config::DaemonConfig::default()
+        .recorder
+        .jpeg_quality;
+    c.bench_function("camera frame 856x480 to JPEG", |b| {
+        b.iter(|| {
+            skyframe_recorder::view::encode_jpeg(
+                frame.width_px,
+                frame.height_px,
+                black_box(&frame.bgr),
+                quality,
+            )
+            .expect("jpeg")
+        })
+    });
+}
+
 fn all(c: &mut Criterion) {
     publish_receive(c);
     cross_thread_latency();
     replay_speed(c);
     loop_compute(c);
+    frame_jpeg(c);
 }
 
 criterion_group!(benches, all);

@@ -26,24 +26,36 @@ pub fn timestamp(t_ns: u64) -> Timestamp {
     Timestamp::new(sec, (t_ns % 1_000_000_000) as u32)
 }
 
+/// Why a frame could not become a JPEG.
+#[derive(Debug, thiserror::Error)]
+pub enum JpegError {
+    #[error("a {width_px}×{height_px} px frame is larger than JPEG's 65535 px a side")]
+    TooLarge { width_px: u32, height_px: u32 },
+    #[error("JPEG encoding: {0}")]
+    Encode(#[from] jpeg_encoder::EncodingError),
+}
+
 /// A BGR frame (row-major, `width_px * height_px * 3` bytes, checked by the
-/// caller) as a JPEG of the given quality.
+/// caller) as a baseline JPEG of the given quality (chroma 4:2:0 below
+/// quality 90).
 pub fn encode_jpeg(
     width_px: u32,
     height_px: u32,
     bgr: &[u8],
     quality: u8,
-) -> Result<Vec<u8>, image::ImageError> {
-    let rgb: Vec<u8> = bgr
-        .chunks_exact(3)
-        .flat_map(|pixel| [pixel[2], pixel[1], pixel[0]])
-        .collect();
+) -> Result<Vec<u8>, JpegError> {
+    let (Ok(width), Ok(height)) = (u16::try_from(width_px), u16::try_from(height_px)) else {
+        return Err(JpegError::TooLarge {
+            width_px,
+            height_px,
+        });
+    };
     let mut jpeg = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, quality).encode(
-        &rgb,
-        width_px,
-        height_px,
-        image::ExtendedColorType::Rgb8,
+    jpeg_encoder::Encoder::new(&mut jpeg, quality).encode(
+        bgr,
+        width,
+        height,
+        jpeg_encoder::ColorType::Bgr,
     )?;
     Ok(jpeg)
 }
