@@ -32,6 +32,9 @@
 //!   `stop_margin` below the recommendation's, computed on the pair's joint belief,
 //!   is below `stop_probability`.
 
+use std::collections::HashMap;
+use std::sync::{Mutex, PoisonError};
+
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -174,6 +177,105 @@ fn par_map<T: Sync, R: Send>(
 
 fn wrap(angle: f64) -> f64 {
     (angle + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+/// One step's predictions, each computed once and looked up by the exact bits of its
+/// position. A prediction is a pure function of the step's maps, heading rule and the
+/// position, so a value looked up here is bit for bit the one a fresh prediction would
+/// give; the step's phases (the records' fit, the screening, the pattern searches, the hold
+/// rule, the candidates' belief) probe many of the same viewpoints, and a five-person
+/// prediction clusters by variational Bayes (tens of microseconds each).
+struct Predictions<'a> {
+    engine: &'a ModelEngine,
+    /// The map's mean.
+    people: &'a [StandingPerson],
+    /// The map's draws.
+    maps: &'a [Vec<StandingPerson>],
+    rule: HeadingRule,
+    /// The mean map's ln-prediction and box count.
+    means: Mutex<HashMap<[u64; 3], (f64, usize)>>,
+    /// Each draw's deviation from the mean map's prediction.
+    deviations: Mutex<HashMap<[u64; 3], Vec<f64>>>,
+}
+
+impl<'a> Predictions<'a> {
+    fn new(
+        engine: &'a ModelEngine,
+        people: &'a [StandingPerson],
+        maps: &'a [Vec<StandingPerson>],
+        rule: HeadingRule,
+    ) -> Self {
+        Self {
+            engine,
+            people,
+            maps,
+            rule,
+            means: Mutex::new(HashMap::new()),
+            deviations: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// The mean map's prediction at `p` and its box count.
+    fn mean(&self, p: [f64; 3]) -> (f64, usize) {
+        let key = p.map(f64::to_bits);
+        // A poisoned lock only means another prediction panicked, which resumes that panic
+        // in `par_map`; the cached values themselves are complete.
+        if let Some(v) = self
+            .means
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .get(&key)
+        {
+            return *v;
+        }
+        let v = self.engine.predict(self.people, p, self.rule);
+        self.means
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .insert(key, v);
+        v
+    }
+
+    /// A GP point at `p` on the mean map only (every hypothesis predicts its mean).
+    fn mean_point(&self, p: [f64; 3]) -> GpPoint {
+        GpPoint {
+            unit: self.engine.unit(p),
+            mean: self.mean(p).0,
+            deviations: Vec::new(),
+        }
+    }
+
+    /// A GP point at `p` with every draw's deviation, and the mean map's box count.
+    fn point(&self, p: [f64; 3]) -> (GpPoint, usize) {
+        let (mean, count) = self.mean(p);
+        let key = p.map(f64::to_bits);
+        let cached = self
+            .deviations
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .get(&key)
+            .cloned();
+        let deviations = cached.unwrap_or_else(|| {
+            let deviations: Vec<f64> = self
+                .maps
+                .iter()
+                .map(|m| self.engine.predict(m, p, self.rule).0 - mean)
+                .collect();
+            self.deviations
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .insert(key, deviations.clone());
+            deviations
+        });
+        (
+            GpPoint {
+                unit: self.engine.unit(p),
+                mean,
+                deviations,
+            },
+            count,
+        )
+    }
 }
 
 impl ModelEngine {
@@ -365,29 +467,6 @@ impl ModelEngine {
         std::array::from_fn(|d| (p[d] - self.search_box.min_m[d]) / e[d])
     }
 
-    /// A GP point at `p`: the nominal prediction and, with `maps`, the samples' deviations.
-    fn point(
-        &self,
-        people: &[StandingPerson],
-        maps: &[Vec<StandingPerson>],
-        p: [f64; 3],
-        rule: HeadingRule,
-    ) -> (GpPoint, usize) {
-        let (mean, count) = self.predict(people, p, rule);
-        let deviations = maps
-            .iter()
-            .map(|m| self.predict(m, p, rule).0 - mean)
-            .collect();
-        (
-            GpPoint {
-                unit: self.unit(p),
-                mean,
-                deviations,
-            },
-            count,
-        )
-    }
-
     /// Each observation's value and noise (without the frame noise of single frames, which
     /// is chosen with the residual variance): (y, noise of multi-frame medians, mismatch).
     fn observation_values(&self, predicted_counts: &[usize]) -> Vec<(f64, Option<f64>, f64)> {
@@ -437,14 +516,12 @@ impl ModelEngine {
     /// what the observations say beyond it.
     fn posterior(
         &self,
-        people: &[StandingPerson],
-        maps: &[Vec<StandingPerson>],
-        rule: HeadingRule,
+        predictions: &Predictions,
     ) -> Result<(Posterior, Evidence), ViewpointError> {
         let t = &self.tuning;
         let (points, counts): (Vec<GpPoint>, Vec<usize>) =
             par_map(&self.records, t.threads, PREDICTIONS_PER_THREAD, &|r| {
-                self.point(people, maps, r.position_m, rule)
+                predictions.point(r.position_m)
             })
             .into_iter()
             .unzip();
@@ -542,19 +619,13 @@ impl ModelEngine {
     /// The step's candidates: the grid screened on the belief at the mean map's prediction,
     /// the best by mean and by lower bound refined by pattern search, the best by bound, the
     /// previous recommendation and the observed points, without duplicates.
-    fn candidates(
-        &self,
-        people: &[StandingPerson],
-        posterior: &Posterior,
-        rule: HeadingRule,
-    ) -> Vec<[f64; 3]> {
+    fn candidates(&self, predictions: &Predictions, posterior: &Posterior) -> Vec<[f64; 3]> {
         let t = &self.tuning;
         // Screening: the grid nodes on the belief at the mean map's prediction.
         let grid = self.search_box.grid(t.grid);
         let screened: Vec<(usize, f64, f64)> =
             par_map(&grid, t.threads, PREDICTIONS_PER_THREAD, &|p| {
-                let (point, _) = self.point(people, &[], *p, rule);
-                posterior.marginal(&point)
+                posterior.marginal(&predictions.mean_point(*p))
             })
             .into_iter()
             .enumerate()
@@ -566,7 +637,7 @@ impl ModelEngine {
         by_bound.sort_by(|a, b| a.2.total_cmp(&b.2).then(a.0.cmp(&b.0)));
         let extent = self.search_box.extent_m();
         let spacing: [f64; 3] = std::array::from_fn(|d| extent[d] / (t.grid[d].max(2) - 1) as f64);
-        let mean_at = |p: [f64; 3]| posterior.marginal(&self.point(people, &[], p, rule).0).0;
+        let mean_at = |p: [f64; 3]| posterior.marginal(&predictions.mean_point(p)).0;
         let starts: Vec<[f64; 3]> = by_mean
             .iter()
             .take(t.refine_starts)
@@ -623,16 +694,17 @@ impl ModelEngine {
         let people: Vec<StandingPerson> = subjects.iter().map(|s| s.person).collect();
         let maps = self.sample_maps(&subjects, rng);
         let rule = self.heading_rule(&people);
-        let (posterior, evidence) = self.posterior(&people, &maps, rule)?;
+        let predictions = Predictions::new(self, &people, &maps, rule);
+        let (posterior, evidence) = self.posterior(&predictions)?;
         let cliffs = &evidence.cliffs;
         let t = &self.tuning;
 
-        let unique = self.candidates(&people, &posterior, rule);
-        let mean_at = |p: [f64; 3]| posterior.marginal(&self.point(&people, &[], p, rule).0).0;
+        let unique = self.candidates(&predictions, &posterior);
+        let mean_at = |p: [f64; 3]| posterior.marginal(&predictions.mean_point(p)).0;
 
         // The joint posterior on the candidates.
         let points: Vec<GpPoint> = par_map(&unique, t.threads, PREDICTIONS_PER_THREAD, &|p| {
-            self.point(&people, &maps, *p, rule).0
+            predictions.point(*p).0
         });
         let joint = posterior.joint(&points);
         let beliefs: Vec<Belief> = unique
@@ -804,11 +876,12 @@ impl ModelEngine {
         let (posterior, people, rule) = self.fit.as_ref()?;
         let rec = self.recommendation?;
         let offset = self.costs.log_offset;
+        let predictions = Predictions::new(self, people, &[], *rule);
         let beliefs: Vec<(f64, f64)> = self
             .search_box
             .grid(MAP_DIMS)
             .iter()
-            .map(|p| posterior.marginal(&self.point(people, &[], *p, *rule).0))
+            .map(|p| posterior.marginal(&predictions.mean_point(*p)))
             .collect();
         Some(CompositionMap {
             search_box: self.search_box,
