@@ -4,8 +4,9 @@
 //! Contract: the loop never waits for the disk unless `QUEUE_TICKS` ticks are
 //! already queued (then it blocks: a loop snapshot is never dropped, and
 //! memory stays bounded). Camera frames are taken from the bus by the recorder
-//! thread itself, at most one per tick, and dropped rather than queued. So
-//! are the nodes' status topics: each tick the thread takes the newest
+//! thread itself as they arrive (it looks every poll interval, 2 ms, between
+//! ticks), the newest one each time, and dropped rather than queued. The
+//! nodes' status topics are not queued either: each tick the thread takes the newest
 //! `NodeStatus` of perception and of slam-lite and writes it, at the tick's
 //! time, when it differs from the last one written for that node (the
 //! counters only grow, so a status skipped in between loses nothing): at most
@@ -20,7 +21,7 @@
 //! file is missing.
 
 use std::path::Path;
-use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
 use serde::Serialize;
@@ -31,8 +32,9 @@ use skyframe_recorder::{
     EncodeError, NodeKind, Recorder, RecorderOptions, ViewMessage, WriteError,
 };
 
-use crate::bus::{Bus, BusError, Latest};
+use crate::bus::{Bus, BusError, FrameSubscriber, Latest};
 use crate::logic::TickView;
+use crate::nodes::POLL_INTERVAL;
 use skyframe_msgs::LoopInputs;
 
 /// Ticks queued for the recorder thread before the loop waits for it.
@@ -231,7 +233,25 @@ fn record_thread<O: Serialize>(
     };
     let mut last_pose_ns = None;
     let mut last_detections_ns = None;
-    while let Ok(item) = receiver.recv() {
+    loop {
+        // With frames to record, the thread also wakes every poll interval to take a new
+        // one as it arrives (the live view's latency), not only when the next tick comes.
+        let item = if frames.is_some() {
+            match receiver.recv_timeout(POLL_INTERVAL) {
+                Ok(item) => Some(item),
+                Err(RecvTimeoutError::Timeout) => None,
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        } else {
+            match receiver.recv() {
+                Ok(item) => Some(item),
+                Err(_) => break,
+            }
+        };
+        if let Some(frames) = &mut frames {
+            take_frame(frames, &mut outlets)?;
+        }
+        let Some(item) = item else { continue };
         match item {
             Item::Log { t_ns, level, text } => {
                 outlets.view(ViewMessage::log(t_ns, level, "loop", &text))?;
@@ -280,24 +300,6 @@ fn record_thread<O: Serialize>(
                         target_m: scene.target_m,
                     }))?;
                 }
-                if let Some(frames) = &mut frames
-                    && let Some((header, bgr)) = frames.take_newest()?
-                {
-                    let taken_ns = outlets.live.as_ref().and_then(LiveFeed::now_ns);
-                    let message = ViewMessage::camera_frame(
-                        header.t_ns,
-                        header.width_px,
-                        header.height_px,
-                        &bgr,
-                        outlets.jpeg_quality,
-                    )?;
-                    if let Some(recorder) = &mut outlets.recorder {
-                        recorder.write_view(&message)?;
-                    }
-                    if let Some(live) = &outlets.live {
-                        live.offer_taken(message, taken_ns);
-                    }
-                }
                 if let Some(recorder) = &mut outlets.recorder {
                     for feed in &mut statuses {
                         feed.record_change(recorder, t_ns)?;
@@ -307,6 +309,29 @@ fn record_thread<O: Serialize>(
         }
     }
     outlets.finish()
+}
+
+/// Writes and offers the newest camera frame on the bus, if one arrived since the last call
+/// (older ones are dropped, never queued).
+fn take_frame(frames: &mut FrameSubscriber, outlets: &mut Outlets) -> Result<(), RecordError> {
+    let Some((header, bgr)) = frames.take_newest()? else {
+        return Ok(());
+    };
+    let taken_ns = outlets.live.as_ref().and_then(LiveFeed::now_ns);
+    let message = ViewMessage::camera_frame(
+        header.t_ns,
+        header.width_px,
+        header.height_px,
+        &bgr,
+        outlets.jpeg_quality,
+    )?;
+    if let Some(recorder) = &mut outlets.recorder {
+        recorder.write_view(&message)?;
+    }
+    if let Some(live) = &outlets.live {
+        live.offer_taken(message, taken_ns);
+    }
+    Ok(())
 }
 
 /// One node's status topic and the last status written for it.

@@ -34,10 +34,10 @@ pub use slam::{SlamNode, lost_pose};
 
 use crate::bus::{Bus, BusError, TopicPublisher};
 
-/// How long an idle node sleeps before it looks for a new frame again. Frames
-/// come at most at 30 Hz (33 ms apart), so 2 ms adds little latency and
-/// keeps an idle node's CPU use negligible.
-const POLL_INTERVAL: Duration = Duration::from_millis(2);
+/// How long an idle node (or the recorder thread) sleeps before it looks for a
+/// new frame again. Frames come at most at 30 Hz (33 ms apart), so 2 ms adds
+/// little latency and keeps an idle node's CPU use negligible.
+pub(crate) const POLL_INTERVAL: Duration = Duration::from_millis(2);
 
 /// Why a node could not start or had to stop.
 #[derive(Debug, thiserror::Error)]
