@@ -58,6 +58,39 @@ fn a_whole_run_ends_with_its_photo_and_exit_0() {
     );
 }
 
+/// A mission that gives up says so as the mission's doing, not as a
+/// failsafe's or an operator's: with `[mission] max_mission_s = 8` (this
+/// test is about that cap) the search is cut short, the drone lands where it
+/// is, and the run says why there is no photo and exits 3.
+#[test]
+fn a_mission_that_gives_up_says_why_and_exits_3() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = write_config(dir.path(), &unique_instance("gives-up"), "");
+    let text = std::fs::read_to_string(&config).expect("read config");
+    std::fs::write(
+        &config,
+        text.replacen("seed = 3\n", "seed = 3\nmax_mission_s = 8.0\n", 1),
+    )
+    .expect("write config");
+    let output = skyframe()
+        .args(["run", "--lockstep", "--config"])
+        .arg(&config)
+        .output()
+        .expect("run skyframe");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(3), "{stderr}");
+    assert!(
+        stderr.contains(
+            "skyframe: no photo (timeout); the mission gave up at 8.0 s and landed where it was, down at "
+        ),
+        "{stderr}"
+    );
+    assert!(
+        !stderr.contains("operator") && !stderr.contains("landed by the failsafe"),
+        "{stderr}"
+    );
+}
+
 /// A run `--max-ticks` stopped before its photo: it says so and exits 3
 /// (no photo), and nothing else went wrong.
 fn assert_cut_short(output: &std::process::Output) {

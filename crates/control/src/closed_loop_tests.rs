@@ -220,7 +220,7 @@ fn fly(
             } else {
                 MissionEvent::None
             },
-            operator_abort: false,
+            mission_abort: false,
             sigterm: false,
         };
         let out = ctl.step(tick, &inputs);

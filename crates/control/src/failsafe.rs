@@ -52,8 +52,10 @@ pub enum Trigger {
     BatteryCritical,
     #[error("geofence breached")]
     GeofenceBreach,
-    #[error("operator abort")]
-    OperatorAbort,
+    /// The mission gave up without its photo (no people seen, nothing left to
+    /// try, its time cap): it lands where it is. Not an operator's command.
+    #[error("the mission gave up")]
+    MissionAbort,
     #[error("asked to stop (SIGTERM)")]
     Sigterm,
     /// The drone reported its emergency state (motors cut).
@@ -81,7 +83,7 @@ pub enum Preflight {
          fence (search box + geofence_margin_m); move it, or the mission's take-off spot and box"
     )]
     OutsideFence,
-    #[error("an abort or a stop was asked for")]
+    #[error("the mission gave up or a stop was asked for")]
     Aborted,
 }
 
@@ -196,7 +198,8 @@ pub struct FailsafeInputs {
     pub settled: bool,
     /// The subjects are framed within tolerance (Frame).
     pub framed: bool,
-    pub operator_abort: bool,
+    /// The mission gave up without its photo (see [`Trigger::MissionAbort`]).
+    pub mission_abort: bool,
     pub sigterm: bool,
     pub mission: MissionEvent,
 }
@@ -343,8 +346,8 @@ impl Failsafe {
                 Some(Trigger::BatteryCritical)
             } else if inp.sigterm {
                 Some(Trigger::Sigterm)
-            } else if inp.operator_abort {
-                Some(Trigger::OperatorAbort)
+            } else if inp.mission_abort {
+                Some(Trigger::MissionAbort)
             } else if link_lost {
                 Some(Trigger::LinkLost)
             } else if self.state != FlightState::TakeOff && excursion >= c.geofence_land_excursion_m
@@ -459,7 +462,7 @@ impl Failsafe {
             battery: battery_ok,
             camera_pose: camera_pose_fresh,
             in_fence: !inp.outside_fence_footprint,
-            no_abort: !(inp.operator_abort || inp.sigterm),
+            no_abort: !(inp.mission_abort || inp.sigterm),
         };
         let failed = if !checks.link {
             Some(Preflight::NoLink)

@@ -163,7 +163,7 @@ fn m1_start_is_refused_when_unhealthy() {
         |h| h.inp.outside_fence_footprint = true,
         |h| h.inp.battery_pct = Some(15),
         |h| h.inp.battery_pct = None,
-        |h| h.inp.operator_abort = true,
+        |h| h.inp.mission_abort = true,
         |h| h.inp.sigterm = true,
         |h| h.link_alive = false,
         |h| h.camera_alive = false,
@@ -325,7 +325,7 @@ fn r0_drone_emergency_stops_commanding_until_landed() {
     assert_eq!((out.action, out.command), (Action::Ground, None));
     // Nothing else moves it, not even a critical battery or an abort.
     h.inp.battery_pct = Some(1);
-    h.inp.operator_abort = true;
+    h.inp.mission_abort = true;
     assert_eq!(h.run_for(2_000 * MS).state, FlightState::Emergency);
     h.inp.flying_state = FlyingState::Landed;
     h.expect_now(FlightState::Idle, Reason::Landed);
@@ -355,7 +355,7 @@ fn r2_sigterm_lands_then_allows_exit() {
 }
 
 #[test]
-fn r3_operator_abort_lands_from_every_flying_state() {
+fn r3_mission_abort_lands_from_every_flying_state() {
     for prepare in [
         (|_h: &mut Harness| {}) as fn(&mut Harness),
         |h| {
@@ -373,15 +373,15 @@ fn r3_operator_abort_lands_from_every_flying_state() {
     ] {
         let mut h = Harness::searching();
         prepare(&mut h);
-        h.inp.operator_abort = true;
-        h.expect_now(FlightState::Land, Reason::Trigger(Trigger::OperatorAbort));
+        h.inp.mission_abort = true;
+        h.expect_now(FlightState::Land, Reason::Trigger(Trigger::MissionAbort));
     }
     // During take-off too.
     let mut h = Harness::idle();
     h.inp.mission = MissionEvent::Start;
     h.tick();
-    h.inp.operator_abort = true;
-    h.expect_now(FlightState::Land, Reason::Trigger(Trigger::OperatorAbort));
+    h.inp.mission_abort = true;
+    h.expect_now(FlightState::Land, Reason::Trigger(Trigger::MissionAbort));
 }
 
 #[test]
@@ -553,7 +553,7 @@ fn priorities_follow_the_table() {
     let mut h = Harness::searching();
     h.inp.battery_pct = Some(5);
     h.inp.sigterm = true;
-    h.inp.operator_abort = true;
+    h.inp.mission_abort = true;
     h.expect_now(FlightState::Land, Reason::Trigger(Trigger::BatteryCritical));
 
     let mut h = Harness::searching();
@@ -565,9 +565,9 @@ fn priorities_follow_the_table() {
 #[test]
 fn land_is_absorbing_until_landed() {
     let mut h = Harness::searching();
-    h.inp.operator_abort = true;
+    h.inp.mission_abort = true;
     h.tick();
-    h.inp.operator_abort = false;
+    h.inp.mission_abort = false;
     h.inp.mission = MissionEvent::Start;
     h.inp.geofence_excursion_m = Some(2.0);
     h.inp.pose_ok = false;

@@ -91,7 +91,9 @@ pub struct ControlInputs<'a> {
     /// The newest telemetry sample (flying state, battery).
     pub telemetry: Option<Telemetry>,
     pub mission: MissionEvent,
-    pub operator_abort: bool,
+    /// The mission gave up without its photo: land where it is
+    /// ([`failsafe::Trigger::MissionAbort`]).
+    pub mission_abort: bool,
     pub sigterm: bool,
 }
 
@@ -296,7 +298,7 @@ impl Controller {
             }),
             settled: self.settled,
             framed: self.servo.is_framed(now, framing),
-            operator_abort: inputs.operator_abort,
+            mission_abort: inputs.mission_abort,
             sigterm: inputs.sigterm,
             mission: inputs.mission,
         };

@@ -53,7 +53,7 @@ pub(crate) fn inputs<'a>(
         } else {
             MissionEvent::None
         },
-        operator_abort: false,
+        mission_abort: false,
         sigterm: false,
     }
 }

@@ -37,7 +37,7 @@
 //! (the controller frames, shoots — its `TakePhoto` — and, on `PhotoTaken`
 //! the tick after, returns home and lands). A stop request is the
 //! controller's SIGTERM; `max_mission_s`, or a planner with nothing to try,
-//! is an operator abort (land). The mission is finished once the controller is
+//! is a mission abort (land where it is). The mission is finished once the controller is
 //! back in `Idle` after flying, or may exit on the ground after a stop.
 //!
 //! Re-anchoring: when the pose's position sigma passes [`REANCHOR_AT`] of
@@ -809,7 +809,7 @@ impl MissionStep {
                 camera_pose_t_ns: inputs.pose.map(|p| p.t_ns),
                 telemetry,
                 mission,
-                operator_abort: matches!(
+                mission_abort: matches!(
                     self.ending,
                     Ending::TimedOut | Ending::NoRecommendation | Ending::NoSubjects
                 ),

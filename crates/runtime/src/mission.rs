@@ -11,6 +11,7 @@
 //! rendered camera frame — the order `sim::mission::run_mission` follows, so
 //! both give the same loop outputs for the same scene and seed.
 
+use skyframe_control::failsafe::Trigger;
 use skyframe_control::{FlightState, Reason};
 use skyframe_mission::MissionSpec;
 use skyframe_mission::step::{MissionStep, StepError};
@@ -234,6 +235,11 @@ pub fn flight_outcome(step: &MissionStep, now_s: f64) -> FlightOutcome {
     let down = match (landing, landed) {
         (Some(land), Some(idle)) => match land.reason {
             Reason::Home => format!("landed at home at {:.1} s", idle.t_s),
+            // Not a failsafe: the mission itself ended the flight (the status says why).
+            Reason::Trigger(Trigger::MissionAbort) => format!(
+                "the mission gave up at {:.1} s and landed where it was, down at {:.1} s",
+                land.t_s, idle.t_s
+            ),
             Reason::Trigger(why) => format!(
                 "landed by the failsafe ({why}, at {:.1} s), down at {:.1} s",
                 land.t_s, idle.t_s
