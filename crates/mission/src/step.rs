@@ -40,6 +40,19 @@
 //! is a mission abort (land where it is). The mission is finished once the controller is
 //! back in `Idle` after flying, or may exit on the ground after a stop.
 //!
+//! The photo's framing: the yaw servo puts the subjects' mixture centre on
+//! the reference's (`desired_center_px`), which is the best heading when the
+//! group is laid out like the reference but not in general (five people
+//! whose mixture clusters unlike the reference's: D^c halves 20 px off it).
+//! So while the controller frames the photo, each new frame is also scored
+//! as the camera would see it turned to every offset in
+//! [`FRAMING_OFFSETS_PX`] (`Scorer::framing_curve`, an exact yaw rotation
+//! of the boxes), and the servo's target moves by the offset whose D^c, held
+//! over its neighbours, is lower than the current framing's by more than
+//! [`FRAMING_MARGIN`] and by [`FRAMING_SIGNIFICANCE`] standard errors of the
+//! newest frames' paired gains (at least [`FRAMING_MIN_FRAMES`] of them).
+//! The search's observations are all made at the plain framing (offset 0).
+//!
 //! Re-anchoring: when the pose's position sigma passes [`REANCHOR_AT`] of
 //! the controller's `max_position_sigma_m` while searching (dead reckoning
 //! and VO drift between marker fixes), the search pauses (an observation
@@ -70,7 +83,7 @@ use skyframe_viewpoint::{
 use crate::camera::CameraPose;
 use crate::observer::{Estimate, Observer, PoseSample};
 use crate::planner::{self, Planner};
-use crate::scorer::Scorer;
+use crate::scorer::{FRAMING_OFFSETS_PX, Scorer};
 use crate::spec::{ExpectedSubjects, MissionSpec};
 use crate::subjects::SubjectTracker;
 
@@ -118,6 +131,71 @@ fn brain(
         Some(context),
     )?;
     Ok((scorer, planner))
+}
+
+/// Frames whose mean framing curve ([`Scorer::framing_curve`]) chooses the
+/// photo's horizontal framing while the drone frames it.
+pub const FRAMING_FRAMES: usize = 5;
+
+/// Offsets on either side of a framing whose worst mean D^c is its value
+/// (2 steps: ±8 px).
+pub const FRAMING_HOLD_STEPS: usize = 2;
+
+/// The relative gain in that value a new framing needs over the current one.
+pub const FRAMING_MARGIN: f64 = 0.03;
+
+/// How many standard errors of the frames' paired gains that gain must be.
+pub const FRAMING_SIGNIFICANCE: f64 = 2.0;
+
+/// Frames before the framing may move off the current one.
+pub const FRAMING_MIN_FRAMES: usize = 3;
+
+/// The framing offset the `curves` favour over `current_px` (see
+/// `MissionStep::choose_framing`), or `None` to keep it.
+fn best_framing(curves: &[[f64; FRAMING_OFFSETS_PX.len()]], current_px: f64) -> Option<f64> {
+    let last = FRAMING_OFFSETS_PX.len() - 1;
+    // Each frame's curve held over its neighbours: an offset is worth the worst of them.
+    let held: Vec<Vec<f64>> = curves
+        .iter()
+        .map(|c| {
+            (0..=last)
+                .map(|i| {
+                    c[i.saturating_sub(FRAMING_HOLD_STEPS)..=(i + FRAMING_HOLD_STEPS).min(last)]
+                        .iter()
+                        .fold(f64::NEG_INFINITY, |a, &v| a.max(v))
+                })
+                .collect()
+        })
+        .collect();
+    if held.len() < FRAMING_MIN_FRAMES {
+        return None;
+    }
+    let n = held.len() as f64;
+    let mean = |i: usize| held.iter().map(|h| h[i]).sum::<f64>() / n;
+    let mut best: Option<(f64, usize)> = None;
+    for (i, offset_px) in FRAMING_OFFSETS_PX.iter().enumerate() {
+        let dc = mean(i);
+        let better = match best {
+            None => dc.is_finite(),
+            Some((best_dc, j)) => {
+                dc < best_dc || (dc == best_dc && offset_px.abs() < FRAMING_OFFSETS_PX[j].abs())
+            }
+        };
+        if better {
+            best = Some((dc, i));
+        }
+    }
+    let (best_dc, best_i) = best?;
+    let current = FRAMING_OFFSETS_PX.iter().position(|&o| o == current_px)?;
+    // The gain, frame by frame (paired): large against the current framing's value and
+    // consistent across the frames, or single-frame noise would choose the framing.
+    let gains: Vec<f64> = held.iter().map(|h| h[current] - h[best_i]).collect();
+    let gain = gains.iter().sum::<f64>() / n;
+    let spread = (gains.iter().map(|g| (g - gain).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    (gain > FRAMING_MARGIN * mean(current)
+        && gain > FRAMING_SIGNIFICANCE * spread / n.sqrt()
+        && best_dc.is_finite())
+    .then_some(FRAMING_OFFSETS_PX[best_i])
 }
 
 /// An observation starts only once the newest frame's horizontal framing
@@ -297,6 +375,11 @@ pub struct MissionStep {
     last_pose_ns: Option<u64>,
     last_detections_ns: Option<u64>,
     framing: Option<FramingMeasurement>,
+    /// The framing curves of the newest frames while framing the photo, and the
+    /// offset of the subjects' centre from the reference's they chose, px
+    /// (module contract).
+    framing_curves: Vec<[f64; FRAMING_OFFSETS_PX.len()]>,
+    framing_offset_px: f64,
     /// The newest frame's subject mixture (for views).
     last_mixture: Option<Gmm2>,
     /// The detections the photo was taken on.
@@ -350,6 +433,8 @@ impl MissionStep {
             last_pose_ns: None,
             last_detections_ns: None,
             framing: None,
+            framing_curves: Vec::new(),
+            framing_offset_px: 0.0,
             last_mixture: None,
             photo_detections: None,
             state_changes: Vec::new(),
@@ -548,16 +633,51 @@ impl MissionStep {
         }
         let score = self.scorer.score(detections).ok()?;
         if let Some(centre) = mixture_centre_px(&score.mixture, score.phantom_subjects) {
+            self.choose_framing(detections, centre[0]);
             self.framing = Some(FramingMeasurement {
                 t_ns: detections.t_ns,
                 // The search owns the vertical composition (z): no tilt servo.
-                desired_center_px: [self.reference_u_px, centre[1]],
+                desired_center_px: [self.reference_u_px + self.framing_offset_px, centre[1]],
                 measured_center_px: centre,
             });
         }
         let dc = score.dc;
         self.last_mixture = Some(score.mixture);
         Some(dc)
+    }
+
+    /// The photo's horizontal framing (module contract): while the controller
+    /// frames the photo, each new frame's framing curve joins the newest
+    /// [`FRAMING_FRAMES`]; an offset's value is the largest mean D^c within
+    /// [`FRAMING_HOLD_STEPS`] offsets of it (a framing that holds when the yaw
+    /// settles a few pixels off, not one on a cliff's edge), and the servo's
+    /// target moves to the best offset when that beats the current one by
+    /// more than [`FRAMING_MARGIN`] (single-frame noise alone does not move
+    /// it; the smallest offset on ties). Kept while shooting; 0 otherwise, so
+    /// every observation of the search is made at the servo's plain framing.
+    fn choose_framing(&mut self, detections: &Detections, measured_u_px: f64) {
+        match self.controller.state() {
+            FlightState::Frame => {
+                if let Some(curve) =
+                    self.scorer
+                        .framing_curve(detections, measured_u_px, self.reference_u_px)
+                {
+                    if self.framing_curves.len() == FRAMING_FRAMES {
+                        self.framing_curves.remove(0);
+                    }
+                    self.framing_curves.push(curve);
+                }
+                if let Some(offset_px) = best_framing(&self.framing_curves, self.framing_offset_px)
+                {
+                    self.framing_offset_px = offset_px;
+                }
+            }
+            FlightState::Shoot => {}
+            _ => {
+                self.framing_curves.clear();
+                self.framing_offset_px = 0.0;
+            }
+        }
     }
 
     /// Re-anchoring (module contract): pause the search when the pose's sigma

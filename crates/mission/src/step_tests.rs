@@ -30,3 +30,39 @@ fn position_sigma_is_the_largest_position_standard_deviation() {
         }
     }
 }
+
+/// A framing curve: `base` everywhere, `dip` lower at the offsets within 8 px of `at_px`.
+fn dipped_curve(base: f64, dip: f64, at_px: f64) -> [f64; FRAMING_OFFSETS_PX.len()] {
+    FRAMING_OFFSETS_PX.map(|o| {
+        if (o - at_px).abs() <= 8.0 {
+            base - dip
+        } else {
+            base
+        }
+    })
+}
+
+#[test]
+fn the_framing_moves_only_for_a_clear_gain_that_every_frame_shows() {
+    // A wide, consistent dip at +20 px: taken once three frames show it.
+    let consistent = [dipped_curve(0.5, 0.2, 20.0); 3];
+    assert_eq!(
+        best_framing(&consistent[..2], 0.0),
+        None,
+        "two frames are too few"
+    );
+    assert_eq!(best_framing(&consistent, 0.0), Some(20.0));
+    // The same mean gain from one frame in three: noise, not a better framing.
+    let noisy = [
+        dipped_curve(0.5, 0.6, 20.0),
+        dipped_curve(0.5, 0.0, 20.0),
+        dipped_curve(0.5, 0.0, 20.0),
+    ];
+    assert_eq!(best_framing(&noisy, 0.0), None);
+    // A gain below the 3 % margin does not move it.
+    let small = [dipped_curve(0.5, 0.01, 20.0); 5];
+    assert_eq!(best_framing(&small, 0.0), None);
+    // A dip one offset wide is a cliff's edge: held over its neighbours it is no gain.
+    let narrow = [FRAMING_OFFSETS_PX.map(|o| if o == 20.0 { 0.1 } else { 0.5 }); 5];
+    assert_eq!(best_framing(&narrow, 0.0), None);
+}
