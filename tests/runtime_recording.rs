@@ -34,17 +34,22 @@ fn write_config(dir: &std::path::Path, instance: &str, extra: &str) -> std::path
     path
 }
 
+/// `skyframe run --lockstep --config CONFIG`, to its end.
+fn run_lockstep(config: &std::path::Path) -> std::process::Output {
+    skyframe()
+        .args(["run", "--lockstep", "--config"])
+        .arg(config)
+        .output()
+        .expect("run skyframe")
+}
+
 /// A whole lockstep mission ends with its outcome line: the photo, where,
 /// and the landing at home; exit 0.
 #[test]
 fn a_whole_run_ends_with_its_photo_and_exit_0() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = write_config(dir.path(), &unique_instance("outcome"), "");
-    let output = skyframe()
-        .args(["run", "--lockstep", "--config"])
-        .arg(&config)
-        .output()
-        .expect("run skyframe");
+    let output = run_lockstep(&config);
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(
         output.status.success(),
@@ -72,11 +77,7 @@ fn a_mission_that_gives_up_says_why_and_exits_3() {
         text.replacen("seed = 3\n", "seed = 3\nmax_mission_s = 8.0\n", 1),
     )
     .expect("write config");
-    let output = skyframe()
-        .args(["run", "--lockstep", "--config"])
-        .arg(&config)
-        .output()
-        .expect("run skyframe");
+    let output = run_lockstep(&config);
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(3), "{stderr}");
     assert!(

@@ -13,13 +13,19 @@ use skyframe_composition::{
 use skyframe_msgs::Detections;
 use skyframe_viewpoint::camera::Intrinsics;
 
+/// How many framings [`FRAMING_OFFSETS_PX`] holds.
+const FRAMINGS: usize = 31;
+
+/// D^c at each of [`FRAMING_OFFSETS_PX`] (see [`Scorer::framing_curve`]).
+pub type FramingCurve = [f64; FRAMINGS];
+
 /// The horizontal framings [`Scorer::framing_curve`] tries, px: how far the
 /// subjects' centre sits right of the reference's centre, −60 to 60 in 4 px
 /// steps (about ±6.5° of yaw on the Bebop 2 stream).
-pub const FRAMING_OFFSETS_PX: [f64; 31] = {
-    let mut offsets = [0.0; 31];
+pub const FRAMING_OFFSETS_PX: [f64; FRAMINGS] = {
+    let mut offsets = [0.0; FRAMINGS];
     let mut i = 0;
-    while i < 31 {
+    while i < FRAMINGS {
         offsets[i] = (i as f64 - 15.0) * 4.0;
         i += 1;
     }
@@ -95,10 +101,10 @@ impl Scorer {
         detections: &Detections,
         measured_u_px: f64,
         reference_u_px: f64,
-    ) -> Option<[f64; 31]> {
+    ) -> Option<FramingCurve> {
         let k = &self.intrinsics;
         let corners = detections.corners_px();
-        let mut curve = [0.0; 31];
+        let mut curve = [0.0; FRAMINGS];
         for (value, offset_px) in curve.iter_mut().zip(FRAMING_OFFSETS_PX) {
             let shift_px = reference_u_px + offset_px - measured_u_px;
             let turn_rad = (shift_px / k.fx_px).atan();

@@ -83,7 +83,7 @@ use skyframe_viewpoint::{
 use crate::camera::CameraPose;
 use crate::observer::{Estimate, Observer, PoseSample};
 use crate::planner::{self, Planner};
-use crate::scorer::{FRAMING_OFFSETS_PX, Scorer};
+use crate::scorer::{FRAMING_OFFSETS_PX, FramingCurve, Scorer};
 use crate::spec::{ExpectedSubjects, MissionSpec};
 use crate::subjects::SubjectTracker;
 
@@ -152,7 +152,7 @@ pub const FRAMING_MIN_FRAMES: usize = 3;
 
 /// The framing offset the `curves` favour over `current_px` (see
 /// `MissionStep::choose_framing`), or `None` to keep it.
-fn best_framing(curves: &[[f64; FRAMING_OFFSETS_PX.len()]], current_px: f64) -> Option<f64> {
+fn best_framing(curves: &[FramingCurve], current_px: f64) -> Option<f64> {
     let last = FRAMING_OFFSETS_PX.len() - 1;
     // Each frame's curve held over its neighbours: an offset is worth the worst of them.
     let held: Vec<Vec<f64>> = curves
@@ -185,17 +185,16 @@ fn best_framing(curves: &[[f64; FRAMING_OFFSETS_PX.len()]], current_px: f64) -> 
             best = Some((dc, i));
         }
     }
-    let (best_dc, best_i) = best?;
+    // Only a finite value is ever the best.
+    let (_, best_i) = best?;
     let current = FRAMING_OFFSETS_PX.iter().position(|&o| o == current_px)?;
     // The gain, frame by frame (paired): large against the current framing's value and
     // consistent across the frames, or single-frame noise would choose the framing.
     let gains: Vec<f64> = held.iter().map(|h| h[current] - h[best_i]).collect();
     let gain = gains.iter().sum::<f64>() / n;
     let spread = (gains.iter().map(|g| (g - gain).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
-    (gain > FRAMING_MARGIN * mean(current)
-        && gain > FRAMING_SIGNIFICANCE * spread / n.sqrt()
-        && best_dc.is_finite())
-    .then_some(FRAMING_OFFSETS_PX[best_i])
+    (gain > FRAMING_MARGIN * mean(current) && gain > FRAMING_SIGNIFICANCE * spread / n.sqrt())
+        .then_some(FRAMING_OFFSETS_PX[best_i])
 }
 
 /// An observation starts only once the newest frame's horizontal framing
@@ -378,7 +377,7 @@ pub struct MissionStep {
     /// The framing curves of the newest frames while framing the photo, and the
     /// offset of the subjects' centre from the reference's they chose, px
     /// (module contract).
-    framing_curves: Vec<[f64; FRAMING_OFFSETS_PX.len()]>,
+    framing_curves: Vec<FramingCurve>,
     framing_offset_px: f64,
     /// The newest frame's subject mixture (for views).
     last_mixture: Option<Gmm2>,

@@ -32,7 +32,7 @@ fn position_sigma_is_the_largest_position_standard_deviation() {
 }
 
 /// A framing curve: `base` everywhere, `dip` lower at the offsets within 8 px of `at_px`.
-fn dipped_curve(base: f64, dip: f64, at_px: f64) -> [f64; FRAMING_OFFSETS_PX.len()] {
+fn dipped_curve(base: f64, dip: f64, at_px: f64) -> FramingCurve {
     FRAMING_OFFSETS_PX.map(|o| {
         if (o - at_px).abs() <= 8.0 {
             base - dip
