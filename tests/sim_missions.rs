@@ -1,5 +1,5 @@
 //! Whole-system tests of simulated photo missions: the `skyframe sim` binary
-//! and the `skyframe_sim` library end to end, in lockstep (no wall clock, no
+//! and the lockstep mission (`skyframe_runtime::daemon::run_mission`) end to end, in lockstep (no wall clock, no
 //! timing thresholds), with and without injected faults; the recorded
 //! `flight.mcap` agrees with `summary.json`.
 
@@ -9,7 +9,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use skyframe_mission::PlannerKind;
-use skyframe_sim::{MissionConfig, Scene, run_mission};
+use skyframe_runtime::daemon::run_mission;
+use skyframe_sim::{MissionConfig, Scene};
 
 fn out_dir(name: &str) -> PathBuf {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
@@ -113,7 +114,7 @@ fn a_mission_on_each_built_in_scene_completes_inside_the_box() {
         for planner in [PlannerKind::Grid, PlannerKind::Skyframe] {
             let mut config = MissionConfig::for_scene(&scene, planner, 3);
             config.render_photo = false;
-            let report = run_mission(&scene, &config).unwrap();
+            let report = run_mission(&scene, &config, None).unwrap();
             assert_eq!(report.status, "ok", "{name} with {planner}");
             let outcome = report.outcome.expect("the search finished");
             assert!(

@@ -1,21 +1,24 @@
-//! One mission logic for `skyframe sim` and `skyframe run`: for the same scene
-//! and seed, the daemon's loop (the simulator node stepped before the logic,
-//! over iceoryx2, here on the simulated clock) produces exactly the per-tick
-//! outputs of the lockstep `run_mission`, and `skyframe sim --out` records a
-//! `flight.mcap` that replays bit for bit.
+//! One loop for `skyframe sim` and `skyframe run`: both fly the daemon's
+//! loop runner with the simulated backend (`daemon::fly_sim`), so what this
+//! guards is the way in. For the same scene and seed, `skyframe run` on a
+//! daemon config (`[mission]`, `[backend] scene`) produces exactly the
+//! per-tick outputs of the mission `skyframe sim --runs` builds from the
+//! scene (`MissionConfig::for_scene`, `run_mission`), and `skyframe sim
+//! --out` records a `flight.mcap` that replays bit for bit.
 
 #![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
-use std::ops::ControlFlow;
+use std::cell::RefCell;
 use std::path::Path;
+use std::rc::Rc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use skyframe_mission::PlannerKind;
 use skyframe_recorder::{RecordingReader, channels};
 use skyframe_runtime::config::DaemonConfig;
-use skyframe_runtime::daemon::{FlyOptions, fly};
+use skyframe_runtime::daemon::{FlyOptions, fly, run_mission};
 use skyframe_runtime::mission::MissionOutputs;
-use skyframe_sim::{MissionConfig, Scene, run_mission_with};
+use skyframe_sim::{MissionConfig, Scene};
 
 fn unique_instance(tag: &str) -> String {
     static NEXT: AtomicU64 = AtomicU64::new(0);
@@ -36,7 +39,8 @@ fn recorded_outputs(path: &Path) -> Vec<MissionOutputs> {
         .collect()
 }
 
-/// The lockstep mission's outputs, at most `max_ticks` of them.
+/// The outputs of the mission `skyframe sim --runs` flies, the first
+/// `max_ticks` of them (all when it lands sooner).
 fn lockstep_outputs(
     scene: &str,
     planner: PlannerKind,
@@ -46,16 +50,18 @@ fn lockstep_outputs(
     let scene = Scene::builtin(scene).expect("scene");
     let mut config = MissionConfig::for_scene(&scene, planner, seed);
     config.render_photo = false;
-    let mut outputs = Vec::new();
-    run_mission_with(&scene, &config, &mut |record| {
-        outputs.push(record.outputs.clone());
-        if outputs.len() as u64 >= max_ticks {
-            ControlFlow::Break(())
-        } else {
-            ControlFlow::Continue(())
-        }
-    })
+    let outputs = Rc::new(RefCell::new(Vec::new()));
+    let seen = Rc::clone(&outputs);
+    run_mission(
+        &scene,
+        &config,
+        Some(Box::new(move |_, o: &MissionOutputs| {
+            seen.borrow_mut().push(o.clone())
+        })),
+    )
     .expect("mission");
+    let mut outputs = outputs.take();
+    outputs.truncate(max_ticks as usize);
     outputs
 }
 

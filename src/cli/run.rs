@@ -107,6 +107,8 @@ pub fn run(args: RunArgs) -> Result<()> {
             stop: None,
             run_past_finish: args.measure_jitter.is_some(),
             live: live.as_ref().map(LiveView::handle),
+            // A lockstep flight watched live is paced in real time, as `sim --live`.
+            paced: args.lockstep && live.is_some(),
         },
     );
     if let Some(live) = live {

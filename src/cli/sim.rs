@@ -1,31 +1,28 @@
 //! `skyframe sim`: flies a simulated photo mission (or, with `--runs`, the
 //! planners' comparison) and writes its results. Formats and outputs are
-//! documented in docs/sim.md; this module only parses, calls `skyframe_sim`,
-//! hands every tick to the runtime's flight recorder (`DIR/flight.mcap`, the
-//! same recorder and format `skyframe run` writes) and writes files.
+//! documented in docs/sim.md; this module only parses, flies the missions
+//! with the daemon's loop on the simulated clock (`skyframe_runtime::daemon`:
+//! one mission recorded to `DIR/flight.mcap` by the same recorder `skyframe
+//! run` uses, or `--runs` unrecorded) and writes files.
 
-use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
+use skyframe_mission::MissionSpec;
 use skyframe_mission::scorer::Scorer;
 use skyframe_mission::{ExpectedSubjects, PlannerKind};
-use skyframe_msgs::CameraFrameHeader;
-use skyframe_recorder::view::LogLevel;
-use skyframe_runtime::bus::Bus;
 use skyframe_runtime::config::{BackendSection, DaemonConfig, MissionSection, RuntimeSection};
-use skyframe_runtime::mission::{MissionOutputs, MissionView};
-use skyframe_runtime::record::{FlightRecorder, RecordSettings};
+use skyframe_runtime::daemon::{FlyOptions, fly_sim, run_mission};
 use skyframe_sim::camera::Intrinsics;
 use skyframe_sim::faults::FaultSchedule;
 use skyframe_sim::link::Faults;
-use skyframe_sim::mission::{MissionReport, TickRecord};
+use skyframe_sim::mission::{MissionReport, mission_plan};
 use skyframe_sim::plots;
 use skyframe_sim::report::{Runs, Summary, compare};
 use skyframe_sim::study::{Arm, objective_study, random_scene, random_scene_seed, random_scenes};
 use skyframe_sim::truth::{TRUTH_DIMS, TruthGrid, scene_scorer};
-use skyframe_sim::{MissionConfig, Scene, run_mission_with};
+use skyframe_sim::{MissionConfig, Scene};
 
 /// A camera frame goes into the recording every this many ticks (1 s).
 const RECORD_FRAME_EVERY_TICKS: u64 = 30;
@@ -169,8 +166,9 @@ impl Progress {
     }
 }
 
-/// Flies the mission in lockstep and records every tick to `path` with the
-/// runtime's flight recorder. The recording's config names `scene_arg` (and
+/// Flies the mission in lockstep (the daemon's loop on the simulated clock
+/// with the simulated backend) and records every tick to `path` with the
+/// daemon's flight recorder. The recording's config names `scene_arg` (and
 /// `reference`, when given instead of the scene's), so `skyframe replay`
 /// rebuilds the same mission logic from it.
 fn fly_recorded(
@@ -181,11 +179,10 @@ fn fly_recorded(
     path: &Path,
     live: Option<&skyframe_runtime::live::LiveView>,
 ) -> anyhow::Result<MissionReport> {
-    // The camera frames travel to the recorder thread over this process's own bus.
-    let instance = format!("sim-{}", std::process::id());
     let daemon = DaemonConfig {
         runtime: RuntimeSection {
-            instance: instance.clone(),
+            // The camera frames travel to the recorder thread over this process's own bus.
+            instance: format!("sim-{}", std::process::id()),
             ..RuntimeSection::default()
         },
         mission: MissionSection {
@@ -209,67 +206,18 @@ fn fly_recorded(
         search: Some(config.search.clone()),
         ..DaemonConfig::default()
     };
-    let toml = daemon.resolved_toml().context("the recording's config")?;
-    let mut recorder = FlightRecorder::<MissionOutputs>::start(
-        path,
-        &daemon.recorder.options(),
-        &toml,
-        RecordSettings {
-            frames_instance: Some(instance.clone()),
-            live: live.map(|live| live.handle().feed()),
-        },
-    )
-    .with_context(|| format!("creating {}", path.display()))?;
-    let bus = Bus::new(&instance, "sim").context("the frame bus")?;
-    let frames = bus.frame_publisher().context("the frame publisher")?;
-    let mut view = MissionView::default();
-    let mut last_phase = None;
-    let mut failure: Option<anyhow::Error> = None;
-    // Watched live, the lockstep mission is paced on a real clock (its
-    // outputs do not change: the loop never reads the clock).
-    let mut pace = live.map(|live| {
-        let clock = skyframe_runtime::clock::RealClock::new();
-        live.handle().flight_clock(&clock);
-        clock
-    });
-    let mut record_tick = |record: &TickRecord| -> anyhow::Result<()> {
-        let tick = record.inputs.tick;
-        if let Some(clock) = &mut pace {
-            skyframe_runtime::clock::Clock::wait_until(clock, tick.t_ns);
-        }
-        if let Some(frame) = record.frame {
-            let header = CameraFrameHeader {
-                t_ns: frame.t_ns,
-                width_px: frame.width_px,
-                height_px: frame.height_px,
-                damaged_mbs: frame.damaged_mbs,
-            };
-            frames.publish(header, &frame.bgr)?;
-        }
-        let phase = record.outputs.mission_phase();
-        if last_phase != Some(phase) {
-            recorder.log(tick.t_ns, LogLevel::Info, &format!("phase {phase:?}"))?;
-            last_phase = Some(phase);
-        }
-        let tick_view = view.view(record.step, tick, record.outputs);
-        recorder.tick(*record.inputs, record.outputs.clone(), tick_view)?;
-        Ok(())
+    let options = FlyOptions {
+        record: Some(path.to_path_buf()),
+        live: live.map(|live| live.handle()),
+        // Watched live, the lockstep mission is paced on a real clock (its
+        // outputs do not change: the loop never reads the clock).
+        paced: live.is_some(),
+        ..FlyOptions::default()
     };
-    let report = run_mission_with(scene, config, &mut |record| match record_tick(record) {
-        Ok(()) => ControlFlow::Continue(()),
-        Err(error) => {
-            failure = Some(error);
-            ControlFlow::Break(())
-        }
-    })
-    .context("mission")?;
-    if let Some(error) = failure {
-        return Err(error.context(format!("recording {}", path.display())));
-    }
-    recorder
-        .finish()
-        .with_context(|| format!("finishing {}", path.display()))?;
-    Ok(report)
+    let spec = MissionSpec::from_plan(&mission_plan(scene, config));
+    let flown = fly_sim(&daemon, scene, config, spec, &options, None)
+        .with_context(|| format!("flying the mission, recorded to {}", path.display()))?;
+    Ok(flown.report)
 }
 
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
@@ -382,6 +330,7 @@ fn run_many(c: &Common<'_>, runs: u64) -> anyhow::Result<()> {
             runs,
             threads: args.threads,
         },
+        &|scene, config| run_mission(scene, config, None),
         &show,
     )
     .context("comparison")?;

@@ -1,6 +1,6 @@
-//! The photo mission as one pure per-tick state machine, shared by
-//! `skyframe sim` (lockstep, [`crate::mission::run_mission`]) and
-//! `skyframe run` (the daemon's loop logic, `runtime::mission::MissionLogic`),
+//! The photo mission as one pure per-tick state machine: the daemon's loop
+//! logic (`runtime::mission::MissionLogic`), which `skyframe run` flies in
+//! real time and `skyframe sim` in lockstep (`runtime::daemon::fly_sim`),
 //! flown by the control crate's [`Controller`] (MPC, geofence, keep-out, yaw
 //! servo, failsafe state machine).
 //!

@@ -2,7 +2,7 @@
 //! emulate`) behind the bus.
 //!
 //! Contract: [`BebopBackend`] is the `Bebop2` driver as a [`Node`], the
-//! counterpart of `mission::SimBackend`. Each tick it drains the loop's
+//! counterpart of `sim_backend::SimBackend`. Each tick it drains the loop's
 //! command queue into the driver (a pilot command is held by the driver's
 //! own 40 Hz timer, which falls back to hover when the loop goes quiet for
 //! 200 ms), then polls it and publishes the telemetry and the newest decoded

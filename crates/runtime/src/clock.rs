@@ -1,5 +1,6 @@
-//! The loop's clock: real (monotonic, for the daemon) or simulated (for
-//! lockstep runs, tests and replay).
+//! The loop's clock: real (monotonic, for the daemon), simulated (for
+//! lockstep runs, tests and replay), or simulated and paced by the real one
+//! (a lockstep flight watched live).
 //!
 //! Contract: tick `k` has the absolute deadline `k * 1e9 / 30` ns after the
 //! clock's start ([`Tick::at_index`]), so waiting never accumulates drift.
@@ -123,6 +124,43 @@ impl Clock for SimClock {
     }
 }
 
+/// Simulated time paced by the real clock: a wait blocks until the deadline
+/// on the real clock, then the simulated time jumps to it. For a lockstep
+/// flight a person watches live: the loop sees exactly the simulated clock
+/// (no deadline misses, compute times of zero), so its outputs are
+/// lockstep's.
+#[derive(Debug, Clone, Default)]
+pub struct PacedClock {
+    sim: SimClock,
+    real: RealClock,
+}
+
+impl PacedClock {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The real clock the pace follows (the live view's frame times are on it).
+    pub fn real(&self) -> &RealClock {
+        &self.real
+    }
+}
+
+impl Clock for PacedClock {
+    fn now_ns(&self) -> u64 {
+        self.sim.now_ns()
+    }
+
+    fn wait_until(&mut self, deadline_ns: u64) -> Wake {
+        self.real.wait_until(deadline_ns);
+        self.sim.wait_until(deadline_ns)
+    }
+
+    fn is_real_time(&self) -> bool {
+        false
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -134,6 +172,16 @@ mod tests {
         assert_eq!(clock.now_ns(), Tick::at_index(3).t_ns);
         clock.wait_until(5);
         assert_eq!(clock.now_ns(), Tick::at_index(3).t_ns);
+    }
+
+    #[test]
+    fn a_paced_clock_shows_simulated_time_after_waiting_for_the_real_deadline() {
+        let mut clock = PacedClock::new();
+        let deadline_ns = 3_000_000;
+        assert_eq!(clock.wait_until(deadline_ns).late_ns, 0);
+        assert!(clock.real().now_ns() >= deadline_ns, "waited in real time");
+        assert_eq!(clock.now_ns(), deadline_ns, "the loop sees the deadline");
+        assert!(!clock.is_real_time(), "no deadline misses in lockstep");
     }
 
     #[test]

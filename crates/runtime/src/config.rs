@@ -438,6 +438,7 @@ impl DaemonConfig {
         }
         mission.max_mission_s = self.mission.max_mission_s;
         mission.render_photo = self.backend.frame_every_ticks > 0;
+        mission.frame_every_ticks = self.backend.frame_every_ticks;
         mission.tuning = self.tuning();
         Ok(SimMission { scene, mission })
     }

@@ -5,6 +5,9 @@
 //! Bebop 2 driver, real time only), the mission logic,
 //! the recorder thread and the loop on one bus instance, and runs them on the
 //! real clock (the daemon) or the simulated one (lockstep, same outputs).
+//! This is the one driver of a mission: `skyframe sim` (one mission or
+//! `--runs`) flies [`fly_sim`] / [`run_mission`] on the simulated clock,
+//! where the simulated backend is the only part replaced.
 //! The perception and slam-lite nodes the config enables as threads start
 //! first (at normal priority, before the loop thread may turn real-time) and
 //! stop after the loop; the sim then leaves their topics to them.
@@ -17,20 +20,28 @@ use std::path::PathBuf;
 
 use skyframe_msgs::Tick;
 
+use skyframe_composition::CompositionError;
+use skyframe_mission::MissionSpec;
+use skyframe_mission::step::StepError;
+use skyframe_sim::mission::{LANDING_GRACE_S, mission_plan};
+use skyframe_sim::{MissionConfig, MissionReport, Scene};
+
 use crate::bebop_backend::{BebopBackend, BebopBackendError};
 use crate::bus::{Bus, BusError};
-use crate::clock::{Clock, RealClock, SimClock};
-use crate::config::{ConfigErrors, DaemonConfig};
+use crate::clock::{Clock, PacedClock, RealClock, SimClock};
+use crate::config::{BackendKind, ConfigErrors, DaemonConfig};
 use crate::live::LiveHandle;
 use crate::logic::FlightOutcome;
-use crate::mission::{MissionLogic, MissionOutputs, SimBackend, SimBackendError};
+use crate::mission::{MissionLogic, MissionOutputs};
 use crate::node::Node;
 use crate::nodes::{NodeRunError, start_threads};
 use crate::notify::Systemd;
 use crate::photos::{PhotoLog, PhotoRecord};
 use crate::record::{FlightRecorder, RecordError, RecordSettings};
-use crate::runner::{LoopRunner, RunError, RunOptions, RunSummary, StopHandle};
-use skyframe_mission::step::StepError;
+use crate::runner::{
+    Finished, LoopRunner, RunError, RunOptions, RunSummary, StopHandle, TickObserver,
+};
+use crate::sim_backend::{SimBackend, SimBackendError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum FlyError {
@@ -58,6 +69,8 @@ pub enum FlyError {
     Bebop(#[from] BebopBackendError),
     #[error("a real drone flies in real time only: drop --lockstep for [backend] kind = \"bebop\"")]
     LockstepWithDrone,
+    #[error("the flight's true D^c: {0}")]
+    TrueDc(#[from] CompositionError),
 }
 
 /// How to fly.
@@ -75,41 +88,174 @@ pub struct FlyOptions {
     pub run_past_finish: bool,
     /// Feed this live view (started by the caller, e.g. from `[live] address`).
     pub live: Option<LiveHandle>,
+    /// Lockstep paced in real time (a simulated flight watched live): the
+    /// loop waits for each deadline on the real clock, everything else is
+    /// lockstep's (frames rendered in the tick, no deadline misses).
+    pub paced: bool,
 }
 
 /// Flies the config's mission; returns what the loop did.
 pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, FlyError> {
-    let instance = &config.runtime.instance;
-    let logic = MissionLogic::new(config.mission_spec()?)?;
+    match config.backend.kind {
+        BackendKind::Bebop => fly_bebop(config, options),
+        BackendKind::Sim => {
+            let sim = config.sim_mission()?;
+            let spec = config.mission_spec()?;
+            Ok(fly_sim(config, &sim.scene, &sim.mission, spec, options, None)?.summary)
+        }
+    }
+}
+
+/// A simulated flight: what the loop did and what the simulator measured.
+#[derive(Debug, Clone)]
+pub struct SimFlown {
+    pub summary: RunSummary,
+    pub report: MissionReport,
+}
+
+/// Flies `spec` in the simulated world of `scene` as `mission` says (seed,
+/// faults, link timing, frames), with the daemon's loop, recorder and live
+/// view as `config` and `options` set them up; `observer` sees every tick.
+/// In lockstep without a tick limit the run gives up `LANDING_GRACE_S` after
+/// the mission's `max_mission_s` (status `timeout`).
+pub fn fly_sim(
+    config: &DaemonConfig,
+    scene: &Scene,
+    mission: &MissionConfig,
+    spec: MissionSpec,
+    options: &FlyOptions,
+    observer: Option<TickObserver<MissionOutputs>>,
+) -> Result<SimFlown, FlyError> {
+    let logic = MissionLogic::new(spec)?;
     if !options.real_time && (config.perception.enabled || config.slam.enabled) {
         return Err(FlyError::LockstepWithNodes);
     }
-    let photos = PhotoLog::default();
-    let backend: Box<dyn Node> = if config.backend.kind == crate::config::BackendKind::Bebop {
-        if !options.real_time {
-            return Err(FlyError::LockstepWithDrone);
-        }
-        let mut bebop = config.backend.bebop.clone();
-        bebop.media.local_dir =
-            crate::photos::photos_dir(&bebop.media.local_dir, options.record.as_deref())
-                .to_string_lossy()
-                .into_owned();
-        Box::new(BebopBackend::connect(instance, &bebop, photos.clone())?)
+    let instance = &config.runtime.instance;
+    let fence = logic.mission().controller().geofence();
+    let backend = SimBackend::new(
+        instance,
+        scene.clone(),
+        mission,
+        mission.frame_every_ticks,
+        fence,
+    )?
+    .replaced_by_nodes(config.perception.enabled, config.slam.enabled);
+    let backend = if options.real_time {
+        backend.render_beside_the_loop(instance)?
     } else {
-        let sim = config.sim_mission()?;
-        let backend = SimBackend::new(
-            instance,
-            sim.scene,
-            &sim.mission,
-            config.backend.frame_every_ticks,
-        )?
-        .replaced_by_nodes(config.perception.enabled, config.slam.enabled);
-        Box::new(if options.real_time {
-            backend.render_beside_the_loop(instance)?
-        } else {
-            backend
-        })
+        backend
     };
+    let max_ticks = match options.max_ticks {
+        None if !options.real_time => Some(lockstep_tick_limit(mission.max_mission_s)),
+        limit => limit,
+    };
+    let finished = run_loop(
+        config,
+        logic,
+        backend,
+        mission.frame_every_ticks,
+        options,
+        max_ticks,
+        observer,
+    )?;
+    let report = finished.backend.report(
+        finished.logic.mission(),
+        finished.summary.ticks,
+        !finished.summary.finished,
+    )?;
+    Ok(SimFlown {
+        summary: finished.summary,
+        report,
+    })
+}
+
+/// One simulated mission in lockstep, unrecorded: what `skyframe sim --runs`
+/// flies, each on a bus instance of its own (`observer` sees every tick).
+pub fn run_mission(
+    scene: &Scene,
+    mission: &MissionConfig,
+    observer: Option<TickObserver<MissionOutputs>>,
+) -> Result<MissionReport, FlyError> {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let config = DaemonConfig {
+        runtime: crate::config::RuntimeSection {
+            instance: format!(
+                "lockstep-{}-{}",
+                std::process::id(),
+                NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+            ),
+            ..crate::config::RuntimeSection::default()
+        },
+        ..DaemonConfig::default()
+    };
+    let spec = MissionSpec::from_plan(&mission_plan(scene, mission));
+    Ok(fly_sim(
+        &config,
+        scene,
+        mission,
+        spec,
+        &FlyOptions::default(),
+        observer,
+    )?
+    .report)
+}
+
+/// The tick count of a lockstep run that gives up at `max_mission_s +
+/// LANDING_GRACE_S`: it steps every tick up to the first at or past it.
+fn lockstep_tick_limit(max_mission_s: f64) -> u64 {
+    let limit_s = max_mission_s + LANDING_GRACE_S;
+    // Saturating float-to-int: a huge limit is "never".
+    let mut index = (limit_s * Tick::RATE_HZ as f64).ceil().max(0.0) as u64;
+    while index > 0 && Tick::at_index(index - 1).t_s() >= limit_s {
+        index -= 1;
+    }
+    while Tick::at_index(index).t_s() < limit_s {
+        index += 1;
+    }
+    index.saturating_add(1)
+}
+
+fn fly_bebop(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, FlyError> {
+    if !options.real_time {
+        return Err(FlyError::LockstepWithDrone);
+    }
+    let logic = MissionLogic::new(config.mission_spec()?)?;
+    let photos = PhotoLog::default();
+    let mut bebop = config.backend.bebop.clone();
+    bebop.media.local_dir =
+        crate::photos::photos_dir(&bebop.media.local_dir, options.record.as_deref())
+            .to_string_lossy()
+            .into_owned();
+    let backend = BebopBackend::connect(&config.runtime.instance, &bebop, photos.clone())?;
+    let finished = run_loop(
+        config,
+        logic,
+        backend,
+        config.backend.frame_every_ticks,
+        options,
+        options.max_ticks,
+        None,
+    )?;
+    let mut summary = finished.summary;
+    summary.photos = photos.records();
+    write_photo_metadata(&summary.photos, summary.outcome.as_ref());
+    Ok(summary)
+}
+
+/// The loop of a flight, on the clock `options` names: the recorder and the
+/// live view, the perception and slam-lite threads the config enables
+/// (started before the loop thread may turn real-time, stopped after it),
+/// and `backend` stepped before `logic` each tick.
+fn run_loop<B: Node>(
+    config: &DaemonConfig,
+    logic: MissionLogic,
+    backend: B,
+    frame_every_ticks: u64,
+    options: &FlyOptions,
+    max_ticks: Option<u64>,
+    observer: Option<TickObserver<MissionOutputs>>,
+) -> Result<Finished<MissionLogic, B>, FlyError> {
+    let instance = &config.runtime.instance;
     // The recording pins the search tuning actually used (the scene's or the
     // defaults when the config has none), so a replay does not depend on
     // defaults that may change.
@@ -123,7 +269,7 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
             &config.recorder.options(),
             &resolved.resolved_toml()?,
             RecordSettings {
-                frames_instance: (config.backend.frame_every_ticks > 0).then(|| instance.clone()),
+                frames_instance: (frame_every_ticks > 0).then(|| instance.clone()),
                 live: options.live.as_ref().map(LiveHandle::feed),
             },
         )?)
@@ -136,7 +282,7 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
         Systemd::without_watchdog()
     };
     let run = RunOptions {
-        max_ticks: options.max_ticks,
+        max_ticks,
         // Whole seconds of grace at 30 Hz, rounded up.
         stop_grace_ticks: (config.runtime.stop_grace_s * Tick::RATE_HZ as f64).ceil() as u64,
         watch_signals: options.real_time,
@@ -148,29 +294,29 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
         crate::realtime::set_fifo_priority(config.runtime.realtime_priority)?;
     }
     let bus = Bus::new(instance, "loop")?;
-    let summary = if options.real_time {
+    let parts = Parts {
+        bus,
+        backend,
+        logic,
+        recorder,
+        systemd,
+        observer,
+    };
+    let finished = if options.real_time {
         let clock = RealClock::new();
         if let Some(live) = &options.live {
             live.flight_clock(&clock);
         }
-        run_with(clock, bus, backend, logic, recorder, systemd, &run, options)
+        parts.run(clock, &run, options)
+    } else if options.paced {
+        let clock = PacedClock::new();
+        if let Some(live) = &options.live {
+            live.flight_clock(clock.real());
+        }
+        parts.run(clock, &run, options)
     } else {
-        run_with(
-            SimClock::new(),
-            bus,
-            backend,
-            logic,
-            recorder,
-            systemd,
-            &run,
-            options,
-        )
+        parts.run(SimClock::new(), &run, options)
     };
-    let summary = summary.map(|mut summary| {
-        summary.photos = photos.records();
-        write_photo_metadata(&summary.photos, summary.outcome.as_ref());
-        summary
-    });
     for node in nodes {
         let name = node.name();
         let status = node.stop()?;
@@ -183,7 +329,7 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
             "node finished"
         );
     }
-    summary
+    finished
 }
 
 /// Writes each saved photo's metadata file (the mission's facts with the
@@ -203,20 +349,37 @@ fn write_photo_metadata(records: &[PhotoRecord], outcome: Option<&FlightOutcome>
     }
 }
 
-#[allow(clippy::too_many_arguments)] // one call site, each argument a different part
-fn run_with<C: Clock>(
-    clock: C,
+/// What a loop is made of, before its clock is chosen.
+struct Parts<B> {
     bus: Bus,
-    backend: Box<dyn Node>,
+    backend: B,
     logic: MissionLogic,
     recorder: Option<FlightRecorder<MissionOutputs>>,
     systemd: Systemd,
-    run: &RunOptions,
-    options: &FlyOptions,
-) -> Result<RunSummary, FlyError> {
-    let mut runner = LoopRunner::new(clock, bus, vec![backend], logic, recorder, systemd)?;
-    if let Some(stop) = &options.stop {
-        runner = runner.set_stop_handle(stop.clone());
+    observer: Option<TickObserver<MissionOutputs>>,
+}
+
+impl<B: Node> Parts<B> {
+    fn run<C: Clock>(
+        self,
+        clock: C,
+        run: &RunOptions,
+        options: &FlyOptions,
+    ) -> Result<Finished<MissionLogic, B>, FlyError> {
+        let mut runner = LoopRunner::new(
+            clock,
+            self.bus,
+            self.backend,
+            self.logic,
+            self.recorder,
+            self.systemd,
+        )?;
+        if let Some(stop) = &options.stop {
+            runner = runner.set_stop_handle(stop.clone());
+        }
+        if let Some(observer) = self.observer {
+            runner = runner.observe(observer);
+        }
+        Ok(runner.run_parts(run)?)
     }
-    Ok(runner.run(run)?)
 }

@@ -10,6 +10,7 @@
 //! bit. Modules:
 //! - [`clock`]: `Clock`, `RealClock` (absolute deadlines), `SimClock`;
 //! - [`bebop_backend`]: the Bebop 2 driver as the loop's drone node;
+//! - [`sim_backend`]: the simulated drone as the loop's drone node (the flight's truth kept);
 //! - [`bus`]: iceoryx2 services `skyframe/<instance>/<topic>`;
 //! - [`node`]: the `Node` trait;
 //! - [`nodes`]: perception and slam-lite beside the loop (threads or processes);
@@ -38,3 +39,4 @@ pub mod realtime;
 pub mod record;
 pub mod replay;
 pub mod runner;
+pub mod sim_backend;

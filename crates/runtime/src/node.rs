@@ -41,3 +41,18 @@ pub trait Node {
         Ok(())
     }
 }
+
+impl<N: Node + ?Sized> Node for Box<N> {
+    fn name(&self) -> &'static str {
+        (**self).name()
+    }
+    fn start(&mut self) -> Result<(), NodeError> {
+        (**self).start()
+    }
+    fn step(&mut self, tick: Tick) -> Result<(), NodeError> {
+        (**self).step(tick)
+    }
+    fn stop(&mut self) -> Result<(), NodeError> {
+        (**self).stop()
+    }
+}

@@ -2,7 +2,8 @@
 //!
 //! Contract, each tick `k` (never skipped, so a late tick is the same tick):
 //! 1. wait for the absolute deadline `k / 30 s` on the [`Clock`];
-//! 2. step the other nodes (the drone link first) in their fixed order;
+//! 2. step the backend node (the drone's link: the Bebop driver or the
+//!    simulated drone; in simulation it is the only thing replaced);
 //! 3. read the newest sample of every input topic into a [`LoopInputs`]
 //!    snapshot, run the [`LoopLogic`], publish its command and a
 //!    [`LoopStatus`];
@@ -101,11 +102,23 @@ pub struct RunSummary {
     pub photos: Vec<crate::photos::PhotoRecord>,
 }
 
-/// One loop: its clock, the nodes stepped before the logic, and the logic.
-pub struct LoopRunner<L: LoopLogic, C: Clock> {
+/// A tick observer: sees each tick's inputs and outputs after the logic ran
+/// (tests and studies; it cannot change the flight).
+pub type TickObserver<O> = Box<dyn FnMut(&LoopInputs, &O)>;
+
+/// A finished run with the parts it ran: the logic (its mission state) and
+/// the backend (on the simulator, the flight's truth).
+pub struct Finished<L, B> {
+    pub summary: RunSummary,
+    pub logic: L,
+    pub backend: B,
+}
+
+/// One loop: its clock, the backend node stepped before the logic, and the logic.
+pub struct LoopRunner<L: LoopLogic, C: Clock, B: Node = Box<dyn Node>> {
     clock: C,
     bus: Bus,
-    nodes: Vec<Box<dyn Node>>,
+    backend: B,
     logic: L,
     detections: Latest<skyframe_msgs::Detections>,
     pose: Latest<skyframe_msgs::Pose>,
@@ -115,19 +128,21 @@ pub struct LoopRunner<L: LoopLogic, C: Clock> {
     recorder: Option<FlightRecorder<L::Outputs>>,
     systemd: Systemd,
     stop: StopHandle,
+    observer: Option<TickObserver<L::Outputs>>,
 }
 
-impl<L, C> LoopRunner<L, C>
+impl<L, C, B> LoopRunner<L, C, B>
 where
     L: LoopLogic,
     L::Outputs: Send + 'static,
     C: Clock,
+    B: Node,
 {
     /// Wires the loop onto `bus` (created on this thread).
     pub fn new(
         clock: C,
         bus: Bus,
-        nodes: Vec<Box<dyn Node>>,
+        backend: B,
         logic: L,
         recorder: Option<FlightRecorder<L::Outputs>>,
         systemd: Systemd,
@@ -140,12 +155,19 @@ where
             status: bus.publisher(topics::LOOP_STATUS)?,
             clock,
             bus,
-            nodes,
+            backend,
             logic,
             recorder,
             systemd,
             stop: StopHandle::default(),
+            observer: None,
         })
+    }
+
+    /// Calls `observer` after every tick's logic step.
+    pub fn observe(mut self, observer: TickObserver<L::Outputs>) -> Self {
+        self.observer = Some(observer);
+        self
     }
 
     /// A handle that requests a landing and stop from another thread.
@@ -159,14 +181,17 @@ where
         self
     }
 
-    /// Runs to the end; stops every node and finishes the recording
+    /// Runs to the end; stops the backend and finishes the recording
     /// whatever happened.
-    pub fn run(mut self, options: &RunOptions) -> Result<RunSummary, RunError> {
+    pub fn run(self, options: &RunOptions) -> Result<RunSummary, RunError> {
+        self.run_parts(options).map(|finished| finished.summary)
+    }
+
+    /// [`LoopRunner::run`], handing back the logic and the backend.
+    pub fn run_parts(mut self, options: &RunOptions) -> Result<Finished<L, B>, RunError> {
         let result = self.run_ticks(options);
-        for node in &mut self.nodes {
-            if let Err(error) = node.stop() {
-                tracing::error!(%error, "node stop failed");
-            }
+        if let Err(error) = self.backend.stop() {
+            tracing::error!(%error, "backend stop failed");
         }
         self.systemd.stopping();
         let finish = self.recorder.take().map(FlightRecorder::finish);
@@ -174,13 +199,15 @@ where
         if let Some(finish) = finish {
             finish?;
         }
-        Ok(summary)
+        Ok(Finished {
+            summary,
+            logic: self.logic,
+            backend: self.backend,
+        })
     }
 
     fn run_ticks(&mut self, options: &RunOptions) -> Result<RunSummary, RunError> {
-        for node in &mut self.nodes {
-            node.start()?;
-        }
+        self.backend.start()?;
         let real_time = self.clock.is_real_time();
         self.systemd.ready("link up, loop running");
         let mut summary = RunSummary {
@@ -210,9 +237,7 @@ where
                 stop_tick = Some(index);
             }
 
-            for node in &mut self.nodes {
-                node.step(tick)?;
-            }
+            self.backend.step(tick)?;
 
             let inputs = LoopInputs {
                 tick,
@@ -230,6 +255,9 @@ where
             summary.compute_ns.push(compute_ns);
             for command in outputs.commands() {
                 self.command.publish(*command)?;
+            }
+            if let Some(observer) = &mut self.observer {
+                observer(&inputs, &outputs);
             }
             for event in self.logic.events() {
                 tracing::info!(tick = index, "{event}");

@@ -423,7 +423,7 @@ fn the_loop_ticks_on_while_perception_is_stuck_and_stale_frames_are_counted() {
     let runner = LoopRunner::new(
         SimClock::new(),
         loop_bus,
-        vec![Box::new(link)],
+        link,
         Counting {
             ticks: 0,
             seen_detections: 0,

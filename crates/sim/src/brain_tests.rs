@@ -254,35 +254,3 @@ fn a_single_unmerged_person_is_placed_within_ten_centimetres() {
     assert!(error < 0.1, "{floor_m:?} vs {:?}", p.position_m);
     assert!((radius_m - 0.5 * p.width_m).abs() < 0.05, "{radius_m}");
 }
-
-/// `ExpectedSubjects::FromDetections`, the default: the mission counts the
-/// people at the box's entry point, and the count is the scene's head count on
-/// the built-in scenes (three in a row; five, two of them close).
-#[test]
-fn the_people_are_counted_from_the_detections_on_the_way_in() {
-    for name in ["three-people", "five-people"] {
-        let scene = Scene::builtin(name).unwrap();
-        let config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1);
-        assert!(!config.oracle_head_count, "the default counts");
-        let report = crate::run_mission(&scene, &config).unwrap();
-        assert_eq!(report.expected_subjects, Some(scene.people.len()), "{name}");
-        assert_eq!(report.status, "ok", "{name}");
-    }
-}
-
-/// Nobody in front of the camera: no search on an empty room, the drone lands.
-#[test]
-fn with_nobody_to_count_the_mission_lands_without_a_search() {
-    let mut scene = Scene::builtin("three-people").unwrap();
-    scene.people.clear();
-    let config = MissionConfig {
-        render_photo: false,
-        ..MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1)
-    };
-    let report = crate::run_mission(&scene, &config).unwrap();
-    assert_eq!(report.status, "no people seen");
-    assert_eq!(report.expected_subjects, None);
-    assert!(report.photo.is_none() && report.observations.is_empty());
-    let landed = report.path.last().unwrap();
-    assert!(landed.position_m[2] < 0.05, "on the ground: {landed:?}");
-}

@@ -8,9 +8,8 @@
 //! It is parsed from strict TOML ([`FaultSchedule::from_toml_str`]: unknown
 //! keys, non-finite numbers, negative starts, non-positive durations and gusts
 //! above [`MAX_GUST_M_S2`] are errors naming the field) or drawn from a seed
-//! ([`FaultSchedule::random`], its own ChaCha8 stream). Pure; the lockstep
-//! driver (`mission::run_mission`) applies it between the drone and the
-//! mission step.
+//! ([`FaultSchedule::random`], its own ChaCha8 stream). Pure; the link
+//! (`link::SimLink`) applies it between the drone and the loop.
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,4 +1,4 @@
-//! The simulated Bebop 2 (the world the brain flies in) and whole photo missions in lockstep.
+//! The simulated Bebop 2: the world the brain flies in, and what a simulated flight measures.
 //!
 //! Contract: everything here is deterministic — the same scene, parameters and
 //! seed give the same mission bit for bit — and reads no wall clock: time is
@@ -12,11 +12,10 @@
 //! - [`render`]: a recognisable 856×480 camera frame, rendered only on demand;
 //! - [`drone`]: `SimDrone`, the `DroneLink` implementation;
 //! - [`faults`]: fault schedules (packet loss, detection drop-outs, pose loss, gusts);
-//! - [`link`]: the link between the drone and the loop (faults and delays), shared by the
-//!   lockstep driver and the daemon's simulated backend;
+//! - [`link`]: the link between the drone and the loop (faults and delays);
 //! - [`truth`]: the scene's noise-free detections and optimum, the fence and pose checks;
-//! - [`mission`]: the lockstep driver of the brain's `MissionStep` (`skyframe_mission`) over a
-//!   `SimDrone`, and its report;
+//! - [`mission`]: a simulated mission's config, the drone behind its link with the flight's
+//!   truth kept (`SimFlight`, owned by the daemon's simulated backend), and its report;
 //! - [`report`]: `summary.json` and the planners' comparison table;
 //! - [`study`]: seeded random scenes and the search alone on a scene's objective (the benchmark);
 //! - [`plots`]: `map.png`, `trajectory.png` and `photo.png`.
@@ -43,5 +42,5 @@ pub use skyframe_viewpoint::camera;
 
 pub use drone::{SimDrone, SimError};
 pub use dynamics::{DroneState, Dynamics};
-pub use mission::{MissionConfig, MissionError, MissionReport, run_mission, run_mission_with};
+pub use mission::{MissionConfig, MissionReport, SimFlight};
 pub use scene::{Scene, SceneError};

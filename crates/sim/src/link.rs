@@ -3,9 +3,9 @@
 //! gusts on the airframe) and the link's delays ([`LinkTiming`]).
 //!
 //! Contract: [`SimLink`] is the one place the simulator's samples become what
-//! the loop sees and the loop's commands become what the drone does; the
-//! lockstep driver (`mission::run_mission`) and the daemon's simulated backend
-//! both go through it, so they see the same bits. Each tick `k`: the commands
+//! the loop sees and the loop's commands become what the drone does (the
+//! daemon's simulated backend goes through it, in lockstep and in real
+//! time, by way of `mission::SimFlight`). Each tick `k`: the commands
 //! queued at tick `k − 1 − command_delay_ticks` reach the drone, stamped `k − 1`
 //! (unless tick `k − 1`'s packets were lost: then the drone flies on, and
 //! after [`PCMD_HOLD_NS`] without a PCMD it hovers, as the Bebop does); the

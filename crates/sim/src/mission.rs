@@ -1,52 +1,36 @@
-//! A whole photo mission in lockstep on the 30 Hz tick grid: the driver of
-//! [`MissionStep`] over a [`SimDrone`].
+//! A photo mission in the simulated world: how it is flown
+//! ([`MissionConfig`], [`mission_plan`]), the drone behind its link with the
+//! flight's truth kept ([`SimFlight`]), and what the flight produced
+//! ([`MissionReport`]).
 //!
-//! Contract: [`run_mission`] owns the simulated drone and, each tick `k`, does
-//! what `skyframe run`'s loop does with the simulator node: the drone applies
-//! the commands of tick `k−1`'s outputs (sent at tick `k−1`'s time), advances
-//! its world to tick `k`, and its newest telemetry, pose and detections
-//! (held across ticks, as the loop's topics hold them) are handed to
-//! [`MissionStep::step`]. So the per-tick outputs equal the daemon's for the
-//! same scene and seed. The mission logic itself is `skyframe_mission::step`; this
-//! module adds only the truth a simulator knows (the true path, the true pose
-//! at the photo and its noise-free D^c) and the report. No wall clock: the
-//! same scene, planner, config and seed give the same report bit for bit.
-
-use std::ops::ControlFlow;
+//! Contract: the loop that flies a simulated mission is the daemon's
+//! (`skyframe_runtime::sim_flight`: its loop runner on the simulated clock
+//! with the simulated backend, which owns a [`SimFlight`]); nothing here
+//! steps the mission. Each tick `k` the backend hands [`SimFlight::tick`]
+//! the loop's commands of tick `k−1`: the link delivers them, the world
+//! advances to `k`, and the flight keeps what only a simulator knows (the
+//! true path, fence excursion and distance to the people, each pose against
+//! the truth at its capture, the true pose when the photo was ordered). At
+//! the end [`SimFlight::report`] joins that truth with the mission step's
+//! results and the photo's noise-free D^c. No wall clock: the same scene,
+//! config and seed give the same report bit for bit.
 
 use skyframe_composition::{CompositionError, Gmm2};
-use skyframe_control::{Subject, min_subject_distance};
-use skyframe_msgs::link::{CameraFrame, DroneCommand};
-use skyframe_msgs::{Detections, DroneCommandMsg, Tick, UnknownCommandKind};
+use skyframe_control::{Aabb, Subject, min_subject_distance};
+use skyframe_msgs::link::{CameraFrame, DroneCommand, LinkInputs};
+use skyframe_msgs::{Detections, DroneCommandMsg, Tick};
 use skyframe_viewpoint::{
     CompositionMap, ObservationRecord, Outcome, SearchConfig, SubjectEstimate,
 };
 
 use crate::drone::{SimDrone, SimError};
-use crate::dynamics::DroneState;
 use crate::faults::FaultSchedule;
-use crate::link::{Faults, LinkError, LinkTiming, SimLink};
+use crate::link::{Arrivals, Faults, LinkError, LinkTiming, SimLink};
 use crate::scene::Scene;
 use crate::truth::{FenceWatch, PoseHonesty, true_dc};
-use skyframe_mission::spec::{ControlTuning, ExpectedSubjects, MissionPlan, MissionSpec};
-use skyframe_mission::step::{MissionOutputs, MissionStep, StateChange, StepError};
+use skyframe_mission::spec::{ControlTuning, ExpectedSubjects, MissionPlan};
+use skyframe_mission::step::{MissionStep, StateChange};
 use skyframe_mission::{DynamicsParams, PlannerKind};
-use skyframe_msgs::LoopInputs;
-
-/// Why a mission could not run at all.
-#[derive(Debug, thiserror::Error)]
-pub enum MissionError {
-    #[error(transparent)]
-    Sim(#[from] SimError),
-    #[error(transparent)]
-    Step(#[from] StepError),
-    #[error("composition: {0}")]
-    Composition(#[from] CompositionError),
-    #[error(transparent)]
-    Command(#[from] UnknownCommandKind),
-    #[error(transparent)]
-    Link(#[from] LinkError),
-}
 
 /// How a mission is flown.
 #[derive(Debug, Clone)]
@@ -62,8 +46,8 @@ pub struct MissionConfig {
     pub faults: Faults,
     /// Render the photo (costly; whole-system tests may skip it).
     pub render_photo: bool,
-    /// Render a camera frame every this many ticks for the tick callback
-    /// (0: never; rendering does not change the mission).
+    /// Render a camera frame every this many ticks (0: never; rendering
+    /// does not change the mission).
     pub frame_every_ticks: u64,
     /// When the mission step sees the drone's samples and the drone its
     /// commands (the simulator's link is immediate; the Bebop's is not).
@@ -77,7 +61,7 @@ pub struct MissionConfig {
     pub oracle_head_count: bool,
 }
 
-/// After `max_mission_s` the mission lands; the driver gives up this much later.
+/// After `max_mission_s` the mission lands; a lockstep run gives up this much later.
 pub const LANDING_GRACE_S: f64 = 30.0;
 
 /// What a simulated flight is told before take-off: the scene's box,
@@ -130,6 +114,7 @@ impl MissionConfig {
 pub struct PathPoint {
     pub t_s: f64,
     pub position_m: [f64; 3],
+    pub velocity_m_s: [f64; 3],
 }
 
 /// The photo and what was seen in it.
@@ -159,7 +144,7 @@ pub struct MissionReport {
     pub final_dc: f64,
     pub observations: Vec<ObservationRecord>,
     pub search_time_s: f64,
-    /// From the take-off command until landed (or the end of the mission).
+    /// Mission time at the last tick: landed, or where the run ended.
     pub flight_time_s: f64,
     pub path_length_m: f64,
     pub path: Vec<PathPoint>,
@@ -194,365 +179,181 @@ pub struct MissionReport {
     pub preflight: Option<skyframe_control::PreflightChecks>,
 }
 
-/// One tick of a lockstep mission, for the tick callback.
-pub struct TickRecord<'a> {
-    pub inputs: &'a LoopInputs,
-    pub outputs: &'a MissionOutputs,
-    pub step: &'a MissionStep,
-    /// The true state after the tick's world advance.
-    pub truth: &'a DroneState,
-    /// The camera frame rendered this tick (`frame_every_ticks`).
-    pub frame: Option<&'a CameraFrame>,
+/// The simulated drone behind its link, with the truth of its flight kept
+/// (module contract): what the daemon's simulated backend flies.
+pub struct SimFlight {
+    drone: SimDrone,
+    link: SimLink,
+    scene: Scene,
+    planner: PlannerKind,
+    seed: u64,
+    fence_watch: FenceWatch,
+    true_subjects: Vec<Subject>,
+    min_subject_distance_m: f64,
+    pose_honesty: PoseHonesty,
+    path: Vec<PathPoint>,
+    path_length_m: f64,
+    photo_frame: Option<CameraFrame>,
+    /// The true pose when the loop ordered the photo.
+    photo_pose: Option<([f64; 3], f64)>,
 }
 
-/// Runs one mission.
-pub fn run_mission(scene: &Scene, config: &MissionConfig) -> Result<MissionReport, MissionError> {
-    run_mission_with(scene, config, &mut |_| ControlFlow::Continue(()))
-}
-
-/// Runs one mission, calling `on_tick` after every tick's step; the mission
-/// ends early when it returns `Break`.
-pub fn run_mission_with(
-    scene: &Scene,
-    config: &MissionConfig,
-    on_tick: &mut dyn FnMut(&TickRecord) -> ControlFlow<()>,
-) -> Result<MissionReport, MissionError> {
-    let mut drone = SimDrone::new(scene.clone(), config.dynamics, config.seed)?;
-    let intrinsics = *drone.intrinsics();
-    let mut step = MissionStep::new(MissionSpec::from_plan(&mission_plan(scene, config)))?;
-    let faults = config.faults.schedule(config.seed);
-    let mut link = SimLink::new(
-        faults.clone(),
-        config.link_timing,
-        scene.noise.pose_sigma(),
-        config.render_photo,
-    );
-    let fence = step.controller().geofence();
-    let mut fence_watch = FenceWatch::new(fence.min_m, fence.max_m);
-    let keep_out_m = step.controller().config().mpc.keep_out_m;
-    let true_subjects: Vec<Subject> = scene
-        .people
-        .iter()
-        .map(|p| Subject {
-            floor_position_m: p.position_m,
-            radius_m: 0.5 * p.width_m,
+impl SimFlight {
+    /// The drone of `scene` flown as `config` says (seed, airframe, faults,
+    /// link timing, photo rendering); `fence` is the controller's geofence,
+    /// against which the true path is watched.
+    pub fn new(scene: Scene, config: &MissionConfig, fence: Aabb) -> Result<Self, SimError> {
+        let link = SimLink::new(
+            config.faults.schedule(config.seed),
+            config.link_timing,
+            scene.noise.pose_sigma(),
+            config.render_photo,
+        );
+        let true_subjects = scene
+            .people
+            .iter()
+            .map(|p| Subject {
+                floor_position_m: p.position_m,
+                radius_m: 0.5 * p.width_m,
+            })
+            .collect();
+        Ok(Self {
+            drone: SimDrone::new(scene.clone(), config.dynamics, config.seed)?,
+            link,
+            scene,
+            planner: config.planner,
+            seed: config.seed,
+            fence_watch: FenceWatch::new(fence.min_m, fence.max_m),
+            true_subjects,
+            min_subject_distance_m: f64::INFINITY,
+            pose_honesty: PoseHonesty::default(),
+            path: Vec::new(),
+            path_length_m: 0.0,
+            photo_frame: None,
+            photo_pose: None,
         })
-        .collect();
-    let mut min_subject_distance_m = f64::INFINITY;
-    let mut held = LoopInputs::default();
-    let mut previous: Vec<DroneCommandMsg> = Vec::new();
-    let mut photo_frame: Option<CameraFrame> = None;
-    let mut final_pose: Option<([f64; 3], f64)> = None;
-    let mut landed_s: Option<f64> = None;
-    let mut gave_up = false;
-    let mut path: Vec<PathPoint> = Vec::new();
-    let mut path_length_m = 0.0;
-    let mut index: u64 = 0;
-    let mut pose_honesty = PoseHonesty::default();
-    loop {
-        let tick = Tick::at_index(index);
-        let t_s = tick.t_s();
-        if config.frame_every_ticks > 0 {
-            drone.set_frame_output(index.is_multiple_of(config.frame_every_ticks));
+    }
+
+    /// The drone (frame output, deferred rendering).
+    pub fn drone_mut(&mut self) -> &mut SimDrone {
+        &mut self.drone
+    }
+
+    /// Tick `tick`: `commands` (the loop's outputs of the previous tick)
+    /// enter the link, the world advances to `tick` ([`SimLink::tick`]), and
+    /// the truth is kept: the true pose when a `TakePhoto` was ordered (the
+    /// pose the previous tick's outputs saw), then after the advance the
+    /// path, the fence, the closest person and each arriving pose against
+    /// the truth at its capture.
+    pub fn tick(
+        &mut self,
+        tick: Tick,
+        commands: Vec<DroneCommandMsg>,
+    ) -> Result<(LinkInputs, Arrivals), LinkError> {
+        let photo_ordered = commands
+            .iter()
+            .any(|c| matches!(c.command(), Ok(Some(DroneCommand::TakePhoto))));
+        if photo_ordered && self.photo_pose.is_none() {
+            let truth = self.drone.truth();
+            self.photo_pose = Some((truth.position_m, truth.yaw_rad));
         }
-        let (polled, arrivals) = link.tick(&mut drone, tick, std::mem::take(&mut previous))?;
-        if let Some(telemetry) = arrivals.telemetry {
-            held.telemetry = Some(telemetry);
-        }
-        if let Some((pose, truth_m)) = arrivals.pose {
+        let (polled, arrivals) = self.link.tick(&mut self.drone, tick, commands)?;
+        if let Some((pose, truth_m)) = &arrivals.pose {
             let p = pose.world_from_body_translation_m;
-            pose_honesty.sample(
+            self.pose_honesty.sample(
                 [p[0], p[1]],
                 [pose.covariance_diag[0], pose.covariance_diag[1]],
                 [truth_m[0], truth_m[1]],
             );
-            held.pose = Some(pose);
         }
-        if let Some(detections) = arrivals.detections {
-            held.detections = Some(detections);
+        if let Some(photo) = &polled.photo {
+            self.photo_frame = Some(photo.clone());
         }
-        if polled.photo.is_some() {
-            photo_frame = polled.photo;
-        }
-        held.tick = tick;
-        let truth = *drone.truth();
-        if let Some(last) = path.last().map(|p: &PathPoint| p.position_m) {
-            path_length_m += (0..3)
+        let truth = *self.drone.truth();
+        if let Some(last) = self.path.last().map(|p| p.position_m) {
+            self.path_length_m += (0..3)
                 .map(|k| (truth.position_m[k] - last[k]).powi(2))
                 .sum::<f64>()
                 .sqrt();
         }
-        path.push(PathPoint {
-            t_s,
+        self.path.push(PathPoint {
+            t_s: tick.t_s(),
             position_m: truth.position_m,
+            velocity_m_s: truth.velocity_m_s,
         });
-
-        let outputs = step.step(&held)?;
-        fence_watch.observe(truth.position_m, truth.flying_state);
-        if let Some(d) = min_subject_distance(truth.position_m, &true_subjects) {
-            min_subject_distance_m = min_subject_distance_m.min(d);
+        self.fence_watch
+            .observe(truth.position_m, truth.flying_state);
+        if let Some(d) = min_subject_distance(truth.position_m, &self.true_subjects) {
+            self.min_subject_distance_m = self.min_subject_distance_m.min(d);
         }
-        let photo_now = outputs
-            .commands
-            .iter()
-            .any(|c| matches!(c.command(), Ok(Some(DroneCommand::TakePhoto))));
-        if photo_now && final_pose.is_none() {
-            final_pose = Some((truth.position_m, truth.yaw_rad));
-        }
-        let flow = on_tick(&TickRecord {
-            inputs: &held,
-            outputs: &outputs,
-            step: &step,
-            truth: &truth,
-            frame: polled.frame.as_ref(),
-        });
-        if outputs.finished {
-            landed_s = Some(t_s);
-            break;
-        }
-        if flow.is_break() {
-            break;
-        }
-        if t_s >= config.max_mission_s + LANDING_GRACE_S {
-            gave_up = true;
-            break;
-        }
-        previous = outputs.commands;
-        index += 1;
-    }
-    let end_s = Tick::at_index(index).t_s();
-    let mut status = if gave_up {
-        "timeout".to_owned()
-    } else {
-        step.status().to_owned()
-    };
-    let photo = step.photo_detections().map(|detections| {
-        let score = step.scorer().score(detections).ok();
-        Photo {
-            frame: photo_frame,
-            detections: *detections,
-            mixture: score.as_ref().map(|s| s.mixture.clone()),
-            observed_dc: score.map(|s| s.dc),
-        }
-    });
-    if status == "ok" && photo.is_none() {
-        status = "no photo".into();
-    }
-    let (final_position_m, final_yaw_rad) = final_pose.unwrap_or_else(|| {
-        let s = drone.truth();
-        (s.position_m, s.yaw_rad)
-    });
-    let final_dc = true_dc(
-        scene,
-        step.scorer(),
-        &intrinsics,
-        final_position_m,
-        final_yaw_rad,
-    )?;
-    Ok(MissionReport {
-        scene: scene.name.clone(),
-        planner: config.planner,
-        seed: config.seed,
-        status,
-        outcome: step.outcome(),
-        final_position_m,
-        final_yaw_rad,
-        final_dc,
-        observations: step.observations(),
-        search_time_s: step.search_time_s(end_s),
-        flight_time_s: landed_s.unwrap_or(end_s),
-        path_length_m,
-        path,
-        map: step.planner().map(),
-        predicted_subjects: step.planner().subjects(),
-        photo,
-        ticks: index + 1,
-        faults,
-        max_geofence_excursion_m: fence_watch.worst_m(),
-        max_geofence_excursion_once_inside_m: fence_watch.worst_once_inside_m(),
-        expected_subjects: step.expected_subjects(),
-        preflight: step.controller().preflight(),
-        pose_honesty,
-        min_subject_distance_m,
-        keep_out_m,
-        state_changes: step.state_changes().to_vec(),
-    })
-}
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_skyframe_mission_on_three_people_completes() {
-        let scene = Scene::builtin("three-people").unwrap();
-        let mut config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1);
-        config.render_photo = false;
-        let report = run_mission(&scene, &config).unwrap();
-        eprintln!(
-            "status {} outcome {:?} final {:?} dc {} obs {} search {} flight {} path {}",
-            report.status,
-            report.outcome,
-            report.final_position_m,
-            report.final_dc,
-            report.observations.len(),
-            report.search_time_s,
-            report.flight_time_s,
-            report.path_length_m
-        );
-        assert_eq!(report.status, "ok");
-        assert!(
-            scene.search_box.contains(report.final_position_m) || {
-                let c = scene.search_box.clamp(report.final_position_m);
-                (0..3)
-                    .map(|k| (c[k] - report.final_position_m[k]).powi(2))
-                    .sum::<f64>()
-                    .sqrt()
-                    < 0.1
-            }
-        );
+        Ok((polled, arrivals))
     }
 
-    /// A drone standing outside its fence's footprint never takes off: the pre-flight
-    /// check `in fence` keeps it on the ground (every other check passes), so the
-    /// mission ends without a flight.
-    #[test]
-    fn a_takeoff_spot_outside_the_fence_keeps_the_drone_on_the_ground() {
-        let mut scene = Scene::builtin("three-people").unwrap();
-        // 0.4 m behind the box: 0.1 m beyond the fence (geofence_margin_m 0.3).
-        scene.takeoff.position_m = [0.0, scene.search_box.min_m[1] - 0.4];
-        let mut config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1);
-        config.render_photo = false;
-        let report = run_mission(&scene, &config).unwrap();
-        let checks = report.preflight.expect("the checks are recorded");
-        assert_eq!(
-            checks.named(),
-            [
-                ("link", true),
-                ("landed", true),
-                ("battery", true),
-                ("camera pose", true),
-                ("in fence", false),
-                ("no abort", true),
-            ]
-        );
-        assert_eq!(report.status, "preflight failed");
-        assert!(report.photo.is_none());
-        // The true path never left the floor.
-        assert!(
-            report.path.iter().all(|p| p.position_m[2] < 0.01),
-            "{:?}",
-            report
-                .path
-                .iter()
-                .map(|p| p.position_m[2])
-                .fold(0.0, f64::max)
-        );
-    }
-}
-
-#[cfg(test)]
-mod link_timing_tests {
-    use super::*;
-
-    /// The worst horizontal estimate error while airborne and the ticks the
-    /// drone flew faster than 0.5 m/s.
-    fn fly(
-        scene: &Scene,
-        seed: u64,
-        timing: LinkTiming,
-        tuning: ControlTuning,
-        max_mission_s: f64,
-    ) -> (MissionReport, f64, u32) {
-        let mut config = MissionConfig::for_scene(scene, PlannerKind::Skyframe, seed);
-        config.render_photo = false;
-        config.max_mission_s = max_mission_s;
-        config.link_timing = timing;
-        config.tuning = tuning;
-        let (mut worst_error_m, mut fast_ticks) = (0.0_f64, 0);
-        let report = run_mission_with(scene, &config, &mut |r| {
-            let (e, t, v) = (
-                r.outputs.estimate_position_m,
-                r.truth.position_m,
-                r.truth.velocity_m_s,
-            );
-            if t[2] > 0.5 {
-                worst_error_m = worst_error_m.max((e[0] - t[0]).hypot(e[1] - t[1]));
-                if v[0].hypot(v[1]) > 0.5 {
-                    fast_ticks += 1;
-                }
-            }
-            ControlFlow::Continue(())
-        })
-        .unwrap();
-        (report, worst_error_m, fast_ticks)
-    }
-
-    /// The Bebop's video pose alone (10 Hz, 267 ms late): the mission takes
-    /// its photo inside the fence on the fresh tuning, and the observer's
-    /// estimate stays within 10 cm of the truth, 6.8 cm on average over the
-    /// seeds' worst (it compares each late pose with its own past; moving
-    /// the pose on by the velocity for its age instead: 7.9–9.5 cm, 8.7 cm
-    /// on average, and the test's 7.5 cm fails).
-    #[test]
-    fn a_mission_on_the_bebop_s_late_video_pose_takes_its_photo_inside_the_fence() {
-        let scene = Scene::builtin("three-people").unwrap();
-        let timing = LinkTiming {
-            telemetry_delay_ticks: 0,
-            command_delay_ticks: 0,
-            ..LinkTiming::BEBOP
+    /// The report of the flight `step` flew over `ticks` ticks; `cut_short`
+    /// when the run ended before the mission finished (the driver gave up,
+    /// or a tick limit): its status is then `timeout`.
+    pub fn report(
+        &self,
+        step: &MissionStep,
+        ticks: u64,
+        cut_short: bool,
+    ) -> Result<MissionReport, CompositionError> {
+        let end_s = Tick::at_index(ticks.saturating_sub(1)).t_s();
+        let mut status = if cut_short {
+            "timeout".to_owned()
+        } else {
+            step.status().to_owned()
         };
-        let mut total_error_m = 0.0;
-        for seed in 1..=3 {
-            let (report, worst_error_m, _) = fly(&scene, seed, timing, ControlTuning::Fresh, 90.0);
-            assert_eq!(
-                report.status, "ok",
-                "seed {seed}: {:?}",
-                report.state_changes
-            );
-            assert_eq!(report.max_geofence_excursion_m, 0.0, "seed {seed}");
-            assert!(
-                worst_error_m < 0.1,
-                "seed {seed}: estimate {worst_error_m} m off"
-            );
-            total_error_m += worst_error_m;
+        let photo = step.photo_detections().map(|detections| {
+            let score = step.scorer().score(detections).ok();
+            Photo {
+                frame: self.photo_frame.clone(),
+                detections: *detections,
+                mixture: score.as_ref().map(|s| s.mixture.clone()),
+                observed_dc: score.map(|s| s.dc),
+            }
+        });
+        if status == "ok" && photo.is_none() {
+            status = "no photo".into();
         }
-        let mean_m = total_error_m / 3.0;
-        assert!(mean_m < 0.075, "mean worst estimate error {mean_m} m");
-    }
-
-    /// The whole Bebop link (late pose, telemetry and commands) and a pose
-    /// 5 cm noisy: on the fresh tuning the drone circles at full tilt and
-    /// never settles (seed 1 timed out, over 0.5 m/s on 2649 of its ~2700
-    /// airborne ticks); on the late-pose tuning each seed takes its photo,
-    /// lands at home and never leaves the fence. The mission gets 200 s: on this
-    /// pose and the telemetry's errors the model-based search took 120 s (its
-    /// cap), 90.3 s and 120 s on seeds 1–3, and the flight 151.1 s, 104.9 s and
-    /// 133.3 s (with exact telemetry: 91.6 s, 33.0 s, 120 s; 102.5 s, 43.3 s,
-    /// 135.3 s).
-    #[test]
-    fn on_the_whole_bebop_link_the_late_pose_tuning_takes_the_photo_and_lands() {
-        let mut scene = Scene::builtin("three-people").unwrap();
-        scene.noise.pose_position_sigma_m = 0.05;
-        for seed in 1..=3 {
-            let (report, _, fast_ticks) = fly(
-                &scene,
-                seed,
-                LinkTiming::BEBOP,
-                ControlTuning::LatePose,
-                200.0,
-            );
-            assert_eq!(
-                report.status, "ok",
-                "seed {seed}: {:?}",
-                report.state_changes
-            );
-            assert_eq!(report.max_geofence_excursion_m, 0.0, "seed {seed}");
-            let landed_home = report.state_changes.iter().any(|c| {
-                c.state == skyframe_control::FlightState::Land
-                    && c.reason == skyframe_control::Reason::Home
-            });
-            assert!(landed_home, "seed {seed}: {:?}", report.state_changes);
-            assert!(fast_ticks < 600, "seed {seed}: {fast_ticks} fast ticks");
-        }
+        let (final_position_m, final_yaw_rad) = self.photo_pose.unwrap_or_else(|| {
+            let s = self.drone.truth();
+            (s.position_m, s.yaw_rad)
+        });
+        let final_dc = true_dc(
+            &self.scene,
+            step.scorer(),
+            self.drone.intrinsics(),
+            final_position_m,
+            final_yaw_rad,
+        )?;
+        Ok(MissionReport {
+            scene: self.scene.name.clone(),
+            planner: self.planner,
+            seed: self.seed,
+            status,
+            outcome: step.outcome(),
+            final_position_m,
+            final_yaw_rad,
+            final_dc,
+            observations: step.observations(),
+            search_time_s: step.search_time_s(end_s),
+            flight_time_s: end_s,
+            path_length_m: self.path_length_m,
+            path: self.path.clone(),
+            map: step.planner().map(),
+            predicted_subjects: step.planner().subjects(),
+            photo,
+            ticks,
+            faults: self.link.faults().clone(),
+            max_geofence_excursion_m: self.fence_watch.worst_m(),
+            max_geofence_excursion_once_inside_m: self.fence_watch.worst_once_inside_m(),
+            expected_subjects: step.expected_subjects(),
+            preflight: step.controller().preflight(),
+            pose_honesty: self.pose_honesty,
+            min_subject_distance_m: self.min_subject_distance_m,
+            keep_out_m: step.controller().config().mpc.keep_out_m,
+            state_changes: step.state_changes().to_vec(),
+        })
     }
 }

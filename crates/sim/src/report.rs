@@ -14,7 +14,7 @@
 use serde::Serialize;
 
 use crate::faults::FaultSchedule;
-use crate::mission::{MissionConfig, MissionError, MissionReport, run_mission};
+use crate::mission::{MissionConfig, MissionReport};
 use crate::scene::Scene;
 use crate::truth::{TruthGrid, relative_gap};
 use skyframe_mission::PlannerKind;
@@ -300,15 +300,17 @@ pub struct Runs {
 
 /// Flies `methods` × seeds and tabulates them: run k flies seed `seed0 + k` on scene
 /// `k mod scenes.len()` (one scene, or one random scene per seed) against its truth grid.
-/// `base` gives everything but the planner, the seed and the scene's box. `progress` is
-/// called after each mission with (done, total).
-pub fn compare(
+/// `base` gives everything but the planner, the seed and the scene's box. `fly` flies
+/// one mission (the daemon's loop in lockstep: `skyframe_runtime::sim_flight`); `progress`
+/// is called after each mission with (done, total).
+pub fn compare<E: Send>(
     scenes: &[(Scene, TruthGrid)],
     base: &MissionConfig,
     methods: &[PlannerKind],
     runs: Runs,
+    fly: &(dyn Fn(&Scene, &MissionConfig) -> Result<MissionReport, E> + Sync),
     progress: &(dyn Fn(usize, usize) + Sync),
-) -> Result<Comparison, MissionError> {
+) -> Result<Comparison, E> {
     let Runs {
         seed0,
         runs,
@@ -320,7 +322,7 @@ pub fn compare(
         .collect();
     let total = jobs.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let run_job = |&(planner, k): &(PlannerKind, u64)| -> Result<RunRow, MissionError> {
+    let run_job = |&(planner, k): &(PlannerKind, u64)| -> Result<RunRow, E> {
         let (scene, truth) = &scenes[(k as usize) % scenes.len().max(1)];
         let mut config = MissionConfig {
             planner,
@@ -329,7 +331,7 @@ pub fn compare(
             ..base.clone()
         };
         config.search.search_box = scene.search_box;
-        let report = run_mission(scene, &config)?;
+        let report = fly(scene, &config)?;
         let finished = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
         progress(finished, total);
         Ok(RunRow {
@@ -436,41 +438,5 @@ mod tests {
         assert_eq!(percentile(&v, 1.0), 10.0);
         assert_eq!(percentile(&v, 0.0), 1.0);
         assert!(percentile(&[], 0.5).is_nan());
-    }
-
-    #[test]
-    fn the_comparison_does_not_depend_on_the_thread_count() {
-        use crate::camera::Intrinsics;
-        let scene = Scene::builtin("three-people").unwrap();
-        let k = Intrinsics::BEBOP2;
-        let truth = TruthGrid::compute(
-            &scene,
-            &crate::truth::scene_scorer(&scene, &k),
-            &k,
-            [7, 4, 3],
-        )
-        .unwrap();
-        let mut base = MissionConfig::for_scene(&scene, PlannerKind::Grid, 0);
-        // Short missions (they land at the cap): determinism, not results, is under test.
-        base.max_mission_s = 12.0;
-        let methods = [PlannerKind::Grid, PlannerKind::Skyframe];
-        let run = |threads| {
-            let runs = Runs {
-                seed0: 4,
-                runs: 3,
-                threads,
-            };
-            let scenes = [(scene.clone(), truth.clone())];
-            let c = compare(&scenes, &base, &methods, runs, &|_, _| {}).unwrap();
-            serde_json::to_string(&c).unwrap()
-        };
-        let one = run(1);
-        assert_eq!(one, run(2));
-        let c: serde_json::Value = serde_json::from_str(&one).unwrap();
-        assert_eq!(c["runs"].as_array().unwrap().len(), 6);
-        // Rows come in job order: methods in the order given, seeds ascending.
-        assert_eq!(c["runs"][0]["method"], "grid");
-        assert_eq!(c["runs"][3]["method"], "skyframe");
-        assert_eq!(c["runs"][5]["seed"], 6);
     }
 }
