@@ -50,3 +50,9 @@ fn run_rejects_a_measure_jitter_outside_its_range() {
     ]);
     assert_fails_with(&output, &["--measure-jitter", "1..=86400"]);
 }
+
+#[test]
+fn sim_rejects_an_unknown_pose_source() {
+    let output = skyframe(&["sim", "--pose", "gps", "--out", env!("CARGO_TARGET_TMPDIR")]);
+    assert_fails_with(&output, &["--pose", "modelled", "slam"]);
+}

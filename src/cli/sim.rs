@@ -22,7 +22,7 @@ use skyframe_sim::plots;
 use skyframe_sim::report::{Runs, Summary, compare};
 use skyframe_sim::study::{Arm, objective_study, random_scene, random_scene_seed, random_scenes};
 use skyframe_sim::truth::{TRUTH_DIMS, TruthGrid, scene_scorer};
-use skyframe_sim::{MissionConfig, Scene};
+use skyframe_sim::{MissionConfig, Scene, SimPose};
 
 /// A camera frame goes into the recording every this many ticks (1 s).
 const RECORD_FRAME_EVERY_TICKS: u64 = 30;
@@ -75,6 +75,12 @@ pub struct SimArgs {
     /// file (e.g. written by `skyframe reference --from-photo`).
     #[arg(long, value_name = "NAME|FILE")]
     reference: Option<String>,
+    /// The pose the loop flies on: modelled (the marker pose's model: the truth with the
+    /// scene's pose noise and that noise as its covariance) or slam (slam-lite on the
+    /// rendered frames, 10 Hz, 267 ms late as the Bebop's video; slower: each mission
+    /// renders and tracks its frames).
+    #[arg(long, value_name = "modelled|slam", default_value = "modelled")]
+    pose: String,
     /// Serve the live view (Foxglove WebSocket) on IP:PORT, e.g. 127.0.0.1:8765; the mission
     /// is then paced in real time.
     #[arg(long, value_name = "ADDR", conflicts_with = "runs")]
@@ -201,6 +207,7 @@ fn fly_recorded(
             kind: skyframe_runtime::config::BackendKind::Sim,
             scene: Some(scene_arg.into()),
             frame_every_ticks: config.frame_every_ticks,
+            pose: config.pose,
             ..BackendSection::default()
         },
         search: Some(config.search.clone()),
@@ -239,6 +246,10 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         .context("--method")?;
     let planner = method.unwrap_or(PlannerKind::Skyframe);
     let faults = load_faults(&args.faults)?;
+    let pose: SimPose = args
+        .pose
+        .parse()
+        .map_err(|error| anyhow::anyhow!("--pose {error}"))?;
     let oracle_head_count = match args.expected_subjects.as_str() {
         "detections" => false,
         "scene" => true,
@@ -261,6 +272,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         planner,
         faults,
         oracle_head_count,
+        pose,
         progress: &progress,
     };
     match args.runs {
@@ -278,6 +290,7 @@ struct Common<'a> {
     planner: PlannerKind,
     faults: Faults,
     oracle_head_count: bool,
+    pose: SimPose,
     progress: &'a Progress,
 }
 
@@ -311,7 +324,7 @@ fn run_many(c: &Common<'_>, runs: u64) -> anyhow::Result<()> {
     if args.objective {
         return run_objective(c, &scenes, count);
     }
-    let mut base = MissionConfig::for_scene(scene, planner, args.seed);
+    let mut base = MissionConfig::for_scene(scene, planner, args.seed).with_pose(c.pose);
     base.faults = c.faults.clone();
     base.oracle_head_count = c.oracle_head_count;
     let methods: Vec<PlannerKind> = match method {
@@ -407,7 +420,7 @@ fn fly_one(c: &Common<'_>) -> anyhow::Result<()> {
         "skyframe sim: flying {} with {planner}, seed {}",
         scene.name, args.seed
     ));
-    let mut config = MissionConfig::for_scene(scene, planner, args.seed);
+    let mut config = MissionConfig::for_scene(scene, planner, args.seed).with_pose(c.pose);
     config.faults = c.faults.clone();
     config.oracle_head_count = oracle_head_count;
     config.frame_every_ticks = RECORD_FRAME_EVERY_TICKS;

@@ -24,7 +24,7 @@ use skyframe_mission::spec::ControlTuning;
 use skyframe_mission::{DynamicsParams, ExpectedSubjects, MissionPlan, MissionSpec, PlannerKind};
 use skyframe_recorder::{Compression, RecorderOptions};
 use skyframe_sim::mission::mission_plan;
-use skyframe_sim::{MissionConfig, Scene};
+use skyframe_sim::{MissionConfig, Scene, SimPose};
 use skyframe_viewpoint::SearchConfig;
 
 use crate::bus::valid_instance;
@@ -155,6 +155,10 @@ pub struct BackendSection {
     pub scene: Option<String>,
     /// Render and record a camera frame every this many ticks (0: never).
     pub frame_every_ticks: u64,
+    /// The simulated flight's pose (kind `sim`, lockstep): `modelled` (the
+    /// marker pose's model) or `slam` (slam-lite on the rendered frames,
+    /// inside the tick).
+    pub pose: SimPose,
     /// `[backend.bebop]`: the drone's address, ports and link thresholds
     /// (kind `bebop`; defaults for the real drone at 192.168.42.1).
     pub bebop: skyframe_bebop::driver::Bebop2Config,
@@ -166,6 +170,7 @@ impl Default for BackendSection {
             kind: BackendKind::Sim,
             scene: None,
             frame_every_ticks: 15,
+            pose: SimPose::Modelled,
             bebop: skyframe_bebop::driver::Bebop2Config::default(),
         }
     }
@@ -376,6 +381,19 @@ impl DaemonConfig {
         {
             errors.push(format!("[live] address: {error}"));
         }
+        if let (Some(backend), Some(slam)) = (&backend, &slam)
+            && backend.pose == SimPose::Slam
+        {
+            if backend.kind == BackendKind::Bebop {
+                errors.push(
+                    "[backend] pose = \"slam\": the simulator's pose source, for kind = \"sim\" only (a Bebop's pose comes from [slam])".into(),
+                );
+            } else if slam.enabled {
+                errors.push(
+                    "[backend] pose = \"slam\" runs slam-lite inside the lockstep tick; with [slam] enabled = true the slam node gives the pose: choose one".into(),
+                );
+            }
+        }
         if let (Some(backend), Some(perception), Some(slam)) = (&backend, &perception, &slam) {
             for (name, enabled) in [("perception", perception.enabled), ("slam", slam.enabled)] {
                 if enabled && backend.kind == BackendKind::Sim && backend.frame_every_ticks == 0 {
@@ -439,6 +457,7 @@ impl DaemonConfig {
         mission.max_mission_s = self.mission.max_mission_s;
         mission.render_photo = self.backend.frame_every_ticks > 0;
         mission.frame_every_ticks = self.backend.frame_every_ticks;
+        mission = mission.with_pose(self.backend.pose);
         mission.tuning = self.tuning();
         Ok(SimMission { scene, mission })
     }
@@ -491,7 +510,7 @@ impl DaemonConfig {
     /// slam-lite's pose comes from the video, 0.1–0.5 s late: the position
     /// loop is tuned for it (docs/sim.md, "Late pose").
     fn tuning(&self) -> ControlTuning {
-        if self.slam.enabled {
+        if self.slam.enabled || self.backend.pose == SimPose::Slam {
             ControlTuning::LatePose
         } else {
             ControlTuning::Fresh
@@ -634,6 +653,33 @@ mod tests {
             assert!(joined.contains(key), "{key} missing from:\n{joined}");
         }
         assert_eq!(errors.len(), 6, "{joined}");
+    }
+
+    #[test]
+    fn the_slam_pose_of_the_simulator_is_refused_where_it_cannot_run() {
+        let bebop = "[mission]\ntakeoff_m = [0.0, -0.75]\nreference = \"triangle\"\n[backend]\nkind = \"bebop\"\npose = \"slam\"\n";
+        let errors = DaemonConfig::from_toml_str(bebop).expect_err("bebop").0;
+        assert!(
+            errors
+                .iter()
+                .any(|e| e.contains("[backend] pose") && e.contains("kind = \"sim\" only")),
+            "{errors:?}"
+        );
+        let both = "[backend]\npose = \"slam\"\n[slam]\nenabled = true\n";
+        let errors = DaemonConfig::from_toml_str(both).expect_err("both").0;
+        assert!(
+            errors
+                .iter()
+                .any(|e| e.contains("[backend] pose") && e.contains("choose one")),
+            "{errors:?}"
+        );
+        let sim = DaemonConfig::from_toml_str("[backend]\npose = \"slam\"\n").expect("sim");
+        let mission = sim.sim_mission().expect("mission").mission;
+        assert_eq!(mission.pose, SimPose::Slam);
+        assert_eq!(
+            mission.tuning,
+            skyframe_mission::spec::ControlTuning::LatePose
+        );
     }
 
     #[test]

@@ -23,8 +23,9 @@ use skyframe_msgs::Tick;
 use skyframe_composition::CompositionError;
 use skyframe_mission::MissionSpec;
 use skyframe_mission::step::StepError;
+use skyframe_sim::link::LinkTiming;
 use skyframe_sim::mission::{LANDING_GRACE_S, mission_plan};
-use skyframe_sim::{MissionConfig, MissionReport, Scene};
+use skyframe_sim::{MissionConfig, MissionReport, Scene, SimPose};
 
 use crate::bebop_backend::{BebopBackend, BebopBackendError};
 use crate::bus::{Bus, BusError};
@@ -71,6 +72,10 @@ pub enum FlyError {
     LockstepWithDrone,
     #[error("the flight's true D^c: {0}")]
     TrueDc(#[from] CompositionError),
+    #[error(
+        "[backend] pose = \"slam\" runs slam-lite inside the lockstep tick: add --lockstep, or in real time enable [slam] (the slam node)"
+    )]
+    SlamPoseInRealTime,
 }
 
 /// How to fly.
@@ -140,10 +145,15 @@ pub fn fly_sim(
         fence,
     )?
     .replaced_by_nodes(config.perception.enabled, config.slam.enabled);
-    let backend = if options.real_time {
-        backend.render_beside_the_loop(instance)?
-    } else {
-        backend
+    let backend = match (mission.pose, options.real_time) {
+        (SimPose::Modelled, true) => backend.render_beside_the_loop(instance)?,
+        (SimPose::Modelled, false) => backend,
+        (SimPose::Slam, true) => return Err(FlyError::SlamPoseInRealTime),
+        // The room's marker map as a user would write it (`emulated`), and
+        // the Bebop link's video-pose latency.
+        (SimPose::Slam, false) => {
+            backend.with_slam_pose(&scene_slam(scene)?, LinkTiming::BEBOP.pose_delay_ticks)?
+        }
     };
     let max_ticks = match options.max_ticks {
         None if !options.real_time => Some(lockstep_tick_limit(mission.max_mission_s)),
@@ -198,6 +208,16 @@ pub fn run_mission(
         observer,
     )?
     .report)
+}
+
+/// The `[slam]` section of `scene`'s room (`emulated::slam_table`).
+fn scene_slam(scene: &Scene) -> Result<crate::nodes::SlamSection, FlyError> {
+    let mut table = toml::Table::new();
+    table.insert(
+        "slam".into(),
+        toml::Value::Table(crate::emulated::slam_table(scene)),
+    );
+    Ok(DaemonConfig::from_toml_str(&table.to_string())?.slam)
 }
 
 /// The tick count of a lockstep run that gives up at `max_mission_s +

@@ -83,30 +83,9 @@ fn marker_max_distance_m(scene: &Scene) -> f64 {
     (farthest + 1.0).ceil()
 }
 
-/// The flight config of `scene` for an emulator at `address:discovery_port`
-/// (module contract), as a TOML table the caller may extend before writing.
-pub fn emulated_flight_table(
-    scene: &Scene,
-    address: &str,
-    discovery_port: u16,
-) -> Result<Table, EmulatedConfigError> {
-    let reference = Reference::preset_names()
-        .iter()
-        .find(|name| Reference::preset(name).is_ok_and(|r| r == scene.reference))
-        .ok_or(EmulatedConfigError::InlineReference)?;
-    let mut search = match &scene.search {
-        Some(search) => Value::try_from(search)?,
-        None => Value::Table(Table::new()),
-    };
-    if let Value::Table(search) = &mut search {
-        search.insert(
-            "search_box".into(),
-            table(vec![
-                ("min_m", floats(&scene.search_box.min_m)),
-                ("max_m", floats(&scene.search_box.max_m)),
-            ]),
-        );
-    }
+/// The `[slam]` table of `scene`'s room as a user would write it: the whole
+/// marker map, slam-lite on, and its tracker settings for the emulator's video.
+pub fn slam_table(scene: &Scene) -> Table {
     let marker = &scene.marker;
     let extra_markers: Vec<Value> = scene
         .extra_markers
@@ -149,6 +128,34 @@ pub fn emulated_flight_table(
     if !extra_markers.is_empty() {
         slam.push(("extra_markers", Value::Array(extra_markers)));
     }
+    entries(slam)
+}
+
+/// The flight config of `scene` for an emulator at `address:discovery_port`
+/// (module contract), as a TOML table the caller may extend before writing.
+pub fn emulated_flight_table(
+    scene: &Scene,
+    address: &str,
+    discovery_port: u16,
+) -> Result<Table, EmulatedConfigError> {
+    let reference = Reference::preset_names()
+        .iter()
+        .find(|name| Reference::preset(name).is_ok_and(|r| r == scene.reference))
+        .ok_or(EmulatedConfigError::InlineReference)?;
+    let mut search = match &scene.search {
+        Some(search) => Value::try_from(search)?,
+        None => Value::Table(Table::new()),
+    };
+    if let Value::Table(search) = &mut search {
+        search.insert(
+            "search_box".into(),
+            table(vec![
+                ("min_m", floats(&scene.search_box.min_m)),
+                ("max_m", floats(&scene.search_box.max_m)),
+            ]),
+        );
+    }
+    let slam = slam_table(scene);
     let config = entries(vec![
         (
             "mission",
@@ -188,7 +195,7 @@ pub fn emulated_flight_table(
                 ("min_height_px", Value::Integer(120)),
             ]),
         ),
-        ("slam", table(slam)),
+        ("slam", Value::Table(slam)),
     ]);
     DaemonConfig::from_toml_str(&config.to_string())?;
     Ok(config)

@@ -14,15 +14,20 @@
 use skyframe_composition::CompositionError;
 use skyframe_control::Aabb;
 use skyframe_mission::step::MissionStep;
-use skyframe_msgs::link::DroneLink;
+use std::collections::VecDeque;
+
+use skyframe_msgs::link::{CameraFrame, DroneLink};
 use skyframe_msgs::{
     CameraFrameHeader, Detections, DroneCommandMsg, Pose, TelemetryMsg, Tick, topics,
 };
+use skyframe_perception::Frame;
 use skyframe_sim::link::LinkError;
 use skyframe_sim::{MissionConfig, MissionReport, Scene, SimFlight};
+use skyframe_slam_lite::PoseTracker;
 
 use crate::bus::{Bus, BusError, FramePublisher, TopicPublisher};
 use crate::node::{Node, NodeError};
+use crate::nodes::{SlamSection, lost_pose};
 
 /// The simulated drone behind the bus.
 pub struct SimBackend {
@@ -42,7 +47,22 @@ pub struct SimBackend {
     /// perception / slam-lite node fills from the rendered frames.
     modelled_detections: bool,
     modelled_pose: bool,
+    /// slam-lite on the rendered frames, inside the tick (`SimPose::Slam`).
+    slam: Option<LockstepSlam>,
 }
+
+/// slam-lite run inside the tick on the frames the simulator renders for
+/// it: the loop's pose in lockstep as a real flight gets it from the video.
+struct LockstepSlam {
+    tracker: PoseTracker,
+    /// Each tracked pose reaches the loop this many ticks after its frame.
+    delay_ticks: u64,
+    in_flight: VecDeque<(u64, Pose)>,
+}
+
+/// slam-lite tracks a frame every this many ticks (10 Hz: the Bebop's video
+/// reaches the tracker at 5–13 frames a second on the emulator, docs/bebop.md).
+pub const SLAM_FRAME_EVERY_TICKS: u64 = 3;
 
 impl SimBackend {
     /// The drone of `scene` flown as `config` says, on `instance`'s bus;
@@ -73,6 +93,7 @@ impl SimBackend {
             _bus: bus,
             modelled_detections: true,
             modelled_pose: true,
+            slam: None,
         })
     }
 
@@ -100,6 +121,30 @@ impl SimBackend {
         self
     }
 
+    /// The loop's pose from slam-lite on the rendered frames (a frame every
+    /// [`SLAM_FRAME_EVERY_TICKS`]), tracked inside the tick with `section`'s
+    /// marker map and tracker settings, each pose handed over `delay_ticks`
+    /// after its frame; the modelled pose is no longer published. Lockstep
+    /// only: in real time the slam node does this beside the loop.
+    pub fn with_slam_pose(
+        mut self,
+        section: &SlamSection,
+        delay_ticks: u64,
+    ) -> Result<Self, SimBackendError> {
+        let camera = section
+            .camera_model()
+            .map_err(|error| SimBackendError::Slam(error.to_string()))?;
+        let tracker = PoseTracker::with_markers(section.tracker, camera, section.markers.clone())
+            .map_err(|error| SimBackendError::Slam(error.to_string()))?;
+        self.modelled_pose = false;
+        self.slam = Some(LockstepSlam {
+            tracker,
+            delay_ticks,
+            in_flight: VecDeque::new(),
+        });
+        Ok(self)
+    }
+
     /// The report of the flight `step` flew over `ticks` ticks (`cut_short`:
     /// the run ended before the mission finished).
     pub fn report(
@@ -124,14 +169,21 @@ pub enum SimBackendError {
     RenderThread(std::io::Error),
     #[error("the render thread failed: {0}")]
     Render(String),
+    #[error("slam-lite on the rendered frames: {0}")]
+    Slam(String),
 }
 
 impl SimBackend {
     fn step_inner(&mut self, tick: Tick) -> Result<(), SimBackendError> {
-        if let Some((_, every)) = &self.frames {
+        let published_frame = self
+            .frames
+            .as_ref()
+            .is_some_and(|(_, every)| tick.index.is_multiple_of(*every));
+        let slam_frame = self.slam.is_some() && tick.index.is_multiple_of(SLAM_FRAME_EVERY_TICKS);
+        if self.frames.is_some() || self.slam.is_some() {
             self.flight
                 .drone_mut()
-                .set_frame_output(tick.index.is_multiple_of(*every));
+                .set_frame_output(published_frame || slam_frame);
         }
         // The loop's commands of the previous tick, through the link.
         let commands = self.commands.drain()?;
@@ -144,6 +196,16 @@ impl SimBackend {
         if let Some(telemetry) = arrivals.telemetry {
             self.telemetry.publish(telemetry)?;
         }
+        if let Some(slam) = &mut self.slam {
+            for pose in slam.step(
+                tick,
+                arrivals.telemetry.as_ref(),
+                inputs.frame.as_ref().filter(|_| slam_frame),
+            )? {
+                self.flight.sample_pose(&pose);
+                self.pose.publish(pose)?;
+            }
+        }
         if let Some((pose, _)) = arrivals.pose
             && self.modelled_pose
         {
@@ -154,7 +216,9 @@ impl SimBackend {
         {
             self.detections.publish(detections)?;
         }
-        if let (Some(frame), Some((publisher, _))) = (inputs.frame, &self.frames) {
+        if let (Some(frame), Some((publisher, _)), true) =
+            (inputs.frame, &self.frames, published_frame)
+        {
             publisher.publish(
                 CameraFrameHeader {
                     t_ns: frame.t_ns,
@@ -166,6 +230,48 @@ impl SimBackend {
             )?;
         }
         Ok(())
+    }
+}
+
+impl LockstepSlam {
+    /// Tick `tick`: the telemetry that arrived, then the frame (when one was
+    /// rendered for slam-lite) tracked; returns the poses due now. A frame
+    /// the tracker cannot use is answered `Lost`, as the slam node does.
+    fn step(
+        &mut self,
+        tick: Tick,
+        telemetry: Option<&TelemetryMsg>,
+        frame: Option<&CameraFrame>,
+    ) -> Result<Vec<Pose>, SimBackendError> {
+        if let Some(sample) = telemetry
+            && let Err(error) = self.tracker.push_telemetry(sample)
+        {
+            tracing::warn!(t_ns = sample.t_ns, %error, "slam: telemetry skipped");
+        }
+        if let Some(frame) = frame {
+            let image = Frame::from_camera_frame(frame)
+                .map_err(|error| SimBackendError::Slam(error.to_string()))?;
+            let pose = match self
+                .tracker
+                .track_damaged(frame.t_ns, image.mat(), &frame.damaged_mbs)
+            {
+                Ok(tracked) => tracked.to_msg(),
+                Err(error) => {
+                    tracing::warn!(t_ns = frame.t_ns, %error, "slam: frame not tracked");
+                    lost_pose(frame.t_ns)
+                }
+            };
+            self.in_flight
+                .push_back((tick.index + self.delay_ticks, pose));
+        }
+        let mut due = Vec::new();
+        while let Some(&(at, pose)) = self.in_flight.front()
+            && at <= tick.index
+        {
+            due.push(pose);
+            self.in_flight.pop_front();
+        }
+        Ok(due)
     }
 }
 

@@ -1,8 +1,9 @@
 //! Simulated missions flown by the daemon's loop in lockstep
 //! (`daemon::run_mission`: the loop runner on the simulated clock with the
 //! simulated backend): completion inside the box, the pre-flight fence
-//! check, counting the people, the Bebop's late link and its tuning, and
-//! `--runs`' independence from its thread count.
+//! check, counting the people, the Bebop's late link and its tuning,
+//! slam-lite's pose on the rendered frames (`SimPose::Slam`), and `--runs`'
+//! independence from its thread count.
 
 #![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 
@@ -17,7 +18,7 @@ use skyframe_sim::camera::Intrinsics;
 use skyframe_sim::link::LinkTiming;
 use skyframe_sim::report::{Runs, compare};
 use skyframe_sim::truth::{TruthGrid, scene_scorer};
-use skyframe_sim::{MissionConfig, MissionReport, Scene};
+use skyframe_sim::{MissionConfig, MissionReport, Scene, SimPose};
 
 #[test]
 fn a_skyframe_mission_on_three_people_completes() {
@@ -256,4 +257,52 @@ fn the_comparison_does_not_depend_on_the_thread_count() {
     assert_eq!(c["runs"][0]["method"], "grid");
     assert_eq!(c["runs"][3]["method"], "skyframe");
     assert_eq!(c["runs"][5]["seed"], 6);
+}
+
+/// `--pose slam`: slam-lite tracks the rendered frames inside the lockstep
+/// tick (the scene's marker map, 10 Hz, handed over 267 ms late). The
+/// mission takes its photo inside the fence on that pose, the pose is honest
+/// against the truth at each frame's capture (at most 1 % of its samples
+/// beyond 3 sigma, #20's target), and the same seed flies the same mission
+/// tick for tick.
+#[test]
+fn a_mission_on_slam_lite_s_pose_is_honest_and_flies_the_same_twice() {
+    let scene = Scene::builtin("three-people").unwrap();
+    let mut config =
+        MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 2).with_pose(SimPose::Slam);
+    config.render_photo = false;
+    let fly = || {
+        let outputs = Rc::new(RefCell::new(Vec::new()));
+        let seen = Rc::clone(&outputs);
+        let report = run_mission(
+            &scene,
+            &config,
+            Some(Box::new(move |_, o: &MissionOutputs| {
+                seen.borrow_mut().push(format!("{o:?}"))
+            })),
+        )
+        .unwrap();
+        (report, outputs.take())
+    };
+    let (report, outputs) = fly();
+    assert_eq!(report.status, "ok", "{:?}", report.state_changes);
+    assert_eq!(report.max_geofence_excursion_m, 0.0);
+    assert!(report.min_subject_distance_m > report.keep_out_m);
+    let honesty = report.pose_honesty;
+    // A pose every 3 ticks over the whole flight.
+    assert!(
+        honesty.samples as usize > report.path.len() / 4,
+        "{} poses in {} ticks",
+        honesty.samples,
+        report.path.len()
+    );
+    assert!(
+        honesty.beyond_3sigma_fraction() <= 0.01,
+        "{} of {} beyond 3 sigma",
+        honesty.beyond_3sigma,
+        honesty.samples
+    );
+    let (again, outputs_again) = fly();
+    assert_eq!(outputs, outputs_again, "the same mission twice");
+    assert_eq!(report.final_dc.to_bits(), again.final_dc.to_bits());
 }

@@ -42,5 +42,5 @@ pub use skyframe_viewpoint::camera;
 
 pub use drone::{SimDrone, SimError};
 pub use dynamics::{DroneState, Dynamics};
-pub use mission::{MissionConfig, MissionReport, SimFlight};
+pub use mission::{MissionConfig, MissionReport, SimFlight, SimPose};
 pub use scene::{Scene, SceneError};

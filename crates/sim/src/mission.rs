@@ -18,7 +18,7 @@
 use skyframe_composition::{CompositionError, Gmm2};
 use skyframe_control::{Aabb, Subject, min_subject_distance};
 use skyframe_msgs::link::{CameraFrame, DroneCommand, LinkInputs};
-use skyframe_msgs::{Detections, DroneCommandMsg, Tick};
+use skyframe_msgs::{Detections, DroneCommandMsg, Pose, Tick, TrackingState};
 use skyframe_viewpoint::{
     CompositionMap, ObservationRecord, Outcome, SearchConfig, SubjectEstimate,
 };
@@ -59,6 +59,33 @@ pub struct MissionConfig {
     /// should show (an oracle for benchmarks); by default it counts them from
     /// its detections, as on a real flight.
     pub oracle_head_count: bool,
+    /// Where the loop's pose comes from.
+    pub pose: SimPose,
+}
+
+/// The pose a simulated flight flies on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SimPose {
+    /// The marker pose's model: the truth with the scene's pose noise, and
+    /// that noise as its covariance (`link::pose_message`).
+    #[default]
+    Modelled,
+    /// slam-lite on the rendered frames, as on a real flight (the backend
+    /// runs it; the simulator renders the frames it needs).
+    Slam,
+}
+
+impl std::str::FromStr for SimPose {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        match text {
+            "modelled" => Ok(Self::Modelled),
+            "slam" => Ok(Self::Slam),
+            other => Err(format!("{other:?}: must be `modelled` or `slam`")),
+        }
+    }
 }
 
 /// After `max_mission_s` the mission lands; a lockstep run gives up this much later.
@@ -89,6 +116,17 @@ pub fn mission_plan(scene: &Scene, config: &MissionConfig) -> MissionPlan {
 }
 
 impl MissionConfig {
+    /// Flies on `pose`, with the position loop tuned for it: for a late pose
+    /// whenever slam-lite gives it (its pose comes a video latency late).
+    pub fn with_pose(mut self, pose: SimPose) -> Self {
+        self.pose = pose;
+        self.tuning = match pose {
+            SimPose::Modelled => ControlTuning::Fresh,
+            SimPose::Slam => ControlTuning::LatePose,
+        };
+        self
+    }
+
     /// The defaults for a scene: its `[search]` settings or the viewpoint crate's defaults.
     pub fn for_scene(scene: &Scene, planner: PlannerKind, seed: u64) -> Self {
         let mut search = scene.search.clone().unwrap_or_default();
@@ -105,6 +143,7 @@ impl MissionConfig {
             link_timing: LinkTiming::FRESH,
             tuning: ControlTuning::Fresh,
             oracle_head_count: false,
+            pose: SimPose::Modelled,
         }
     }
 }
@@ -196,6 +235,9 @@ pub struct SimFlight {
     photo_frame: Option<CameraFrame>,
     /// The true pose when the loop ordered the photo.
     photo_pose: Option<([f64; 3], f64)>,
+    /// Which poses are checked against the truth: the link's modelled ones,
+    /// or those handed to [`SimFlight::sample_pose`].
+    pose: SimPose,
 }
 
 impl SimFlight {
@@ -231,6 +273,7 @@ impl SimFlight {
             path_length_m: 0.0,
             photo_frame: None,
             photo_pose: None,
+            pose: config.pose,
         })
     }
 
@@ -258,7 +301,9 @@ impl SimFlight {
             self.photo_pose = Some((truth.position_m, truth.yaw_rad));
         }
         let (polled, arrivals) = self.link.tick(&mut self.drone, tick, commands)?;
-        if let Some((pose, truth_m)) = &arrivals.pose {
+        if let Some((pose, truth_m)) = &arrivals.pose
+            && self.pose == SimPose::Modelled
+        {
             let p = pose.world_from_body_translation_m;
             self.pose_honesty.sample(
                 [p[0], p[1]],
@@ -287,6 +332,28 @@ impl SimFlight {
             self.min_subject_distance_m = self.min_subject_distance_m.min(d);
         }
         Ok((polled, arrivals))
+    }
+
+    /// Checks a pose the loop got from elsewhere (slam-lite on the frames)
+    /// against the true position at its capture tick; a `Lost` pose, or
+    /// one from no tick flown yet, is not an estimate and is skipped.
+    pub fn sample_pose(&mut self, pose: &Pose) {
+        if pose.tracking() == Some(TrackingState::Lost) {
+            return;
+        }
+        let index = (u128::from(pose.t_ns) * u128::from(Tick::RATE_HZ) / 1_000_000_000) as usize;
+        let Some(truth) = self.path.get(index).filter(|p| {
+            Tick::at_index(index as u64).t_ns == pose.t_ns
+                && p.position_m.iter().all(|v| v.is_finite())
+        }) else {
+            return;
+        };
+        let p = pose.world_from_body_translation_m;
+        self.pose_honesty.sample(
+            [p[0], p[1]],
+            [pose.covariance_diag[0], pose.covariance_diag[1]],
+            [truth.position_m[0], truth.position_m[1]],
+        );
     }
 
     /// The report of the flight `step` flew over `ticks` ticks; `cut_short`
