@@ -34,37 +34,8 @@ impl VisualOdometry {
         let mut map = map;
         let mut keyframe = keyframe;
         if let Some(marker) = marker_world_from_camera {
-            // Metric scale: the longest marker baseline from the initial
-            // keyframe so far fixes it better than the initial one did.
-            if let Some(anchor) = &mut self.scale_anchor {
-                let baseline_world_m = (marker.translation.vector - anchor.world_m.coords).norm();
-                let baseline_map_m =
-                    (world_from_camera.translation.vector - anchor.map_m.coords).norm();
-                if baseline_world_m > anchor.baseline_m && baseline_map_m > MIN_DEPTH_M {
-                    let scale = baseline_world_m / baseline_map_m;
-                    let centre = anchor.map_m;
-                    let about = |p: Point3<f64>| centre + (p - centre) * scale;
-                    let pose = |world_from_camera: Isometry3<f64>| {
-                        let t = about(Point3::from(world_from_camera.translation.vector));
-                        Isometry3::from_parts(t.coords.into(), world_from_camera.rotation)
-                    };
-                    transform_map(&mut map, &mut keyframe, about, pose);
-                    world_from_camera = pose(world_from_camera);
-                    anchor.baseline_m = baseline_world_m;
-                }
-            }
-            // Re-anchor: move the map so that this frame's pose is the marker's.
-            let correction = marker * world_from_camera.inverse();
-            transform_map(
-                &mut map,
-                &mut keyframe,
-                |p| correction * p,
-                |pose| correction * pose,
-            );
-            if let Some(anchor) = &mut self.scale_anchor {
-                anchor.map_m = correction * anchor.map_m;
-            }
-            world_from_camera = marker;
+            world_from_camera =
+                self.anchor_to_marker(&mut map, &mut keyframe, world_from_camera, marker);
         }
         let inliers = inlier_pairs.len() as u32;
         let moved_m = (world_from_camera.translation.vector
@@ -161,6 +132,45 @@ impl VisualOdometry {
             },
             output,
         ))
+    }
+
+    /// The frame's PnP pose moved onto the marker's, and the map with it:
+    /// first the metric scale from the longest marker baseline since the
+    /// initial keyframe (better than the initial one's), then the map moved
+    /// so that this frame's pose is `marker`'s; returns `marker`.
+    fn anchor_to_marker(
+        &mut self,
+        map: &mut LandmarkMap,
+        keyframe: &mut Keyframe,
+        mut world_from_camera: Isometry3<f64>,
+        marker: Isometry3<f64>,
+    ) -> Isometry3<f64> {
+        // Metric scale: the longest marker baseline from the initial
+        // keyframe so far fixes it better than the initial one did.
+        if let Some(anchor) = &mut self.scale_anchor {
+            let baseline_world_m = (marker.translation.vector - anchor.world_m.coords).norm();
+            let baseline_map_m =
+                (world_from_camera.translation.vector - anchor.map_m.coords).norm();
+            if baseline_world_m > anchor.baseline_m && baseline_map_m > MIN_DEPTH_M {
+                let scale = baseline_world_m / baseline_map_m;
+                let centre = anchor.map_m;
+                let about = |p: Point3<f64>| centre + (p - centre) * scale;
+                let pose = |world_from_camera: Isometry3<f64>| {
+                    let t = about(Point3::from(world_from_camera.translation.vector));
+                    Isometry3::from_parts(t.coords.into(), world_from_camera.rotation)
+                };
+                transform_map(map, keyframe, about, pose);
+                world_from_camera = pose(world_from_camera);
+                anchor.baseline_m = baseline_world_m;
+            }
+        }
+        // Re-anchor: move the map so that this frame's pose is the marker's.
+        let correction = marker * world_from_camera.inverse();
+        transform_map(map, keyframe, |p| correction * p, |pose| correction * pose);
+        if let Some(anchor) = &mut self.scale_anchor {
+            anchor.map_m = correction * anchor.map_m;
+        }
+        marker
     }
 
     /// PnP of the frame against the map: the pose and the (query keypoint,
