@@ -10,6 +10,7 @@ pub mod locate;
 pub mod marker;
 pub mod node;
 pub mod plan;
+pub mod plots;
 pub mod reference;
 pub mod replay;
 pub mod run;

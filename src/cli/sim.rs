@@ -7,6 +7,7 @@
 
 use std::path::{Path, PathBuf};
 
+use super::plots;
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use skyframe_mission::MissionSpec;
@@ -18,7 +19,6 @@ use skyframe_sim::camera::Intrinsics;
 use skyframe_sim::faults::FaultSchedule;
 use skyframe_sim::link::Faults;
 use skyframe_sim::mission::{MissionReport, mission_plan};
-use skyframe_sim::plots;
 use skyframe_sim::report::{Runs, Summary, compare};
 use skyframe_sim::study::{Arm, objective_study, random_scene, random_scene_seed, random_scenes};
 use skyframe_sim::truth::{TRUTH_DIMS, TruthGrid, scene_scorer};

@@ -17,15 +17,15 @@
 //! - [`mission`]: a simulated mission's config, the drone behind its link with the flight's
 //!   truth kept (`SimFlight`, owned by the daemon's simulated backend), and its report;
 //! - [`report`]: `summary.json` and the planners' comparison table;
-//! - [`study`]: seeded random scenes and the search alone on a scene's objective (the benchmark);
-//! - [`plots`]: `map.png`, `trajectory.png` and `photo.png`.
+//! - [`study`]: seeded random scenes and the search alone on a scene's objective (the benchmark).
+//!
+//! The pictures of a mission (`map.png`, …) are drawn by the binary (`src/cli/plots.rs`).
 
 pub mod drone;
 pub mod dynamics;
 pub mod faults;
 pub mod link;
 pub mod mission;
-pub mod plots;
 pub mod render;
 pub mod report;
 pub mod scene;

@@ -1,5 +1,6 @@
-//! The mission's pictures: `map.png`, `trajectory.png`, `photo.png` and
-//! `photo-plain.png`.
+//! `skyframe sim`'s pictures of a mission: `map.png`, `trajectory.png`,
+//! `photo.png` and `photo-plain.png` (in the binary, so that plotters is not
+//! linked into the daemon's crates).
 //!
 //! Contract: each function draws into an RGB buffer with plotters' bitmap
 //! backend and writes one PNG (png crate). Labels use the DejaVu Sans font
@@ -17,6 +18,8 @@
 //!   mixture's 2σ ellipses (yellow) and the reference's 2σ ellipses (magenta).
 
 use std::path::Path;
+
+use anyhow::Context;
 use std::sync::OnceLock;
 
 use plotters::coord::Shift;
@@ -27,50 +30,17 @@ use skyframe_msgs::Detections;
 use skyframe_msgs::link::CameraFrame;
 use skyframe_viewpoint::{CompositionMap, ObservationRecord};
 
-use crate::mission::PathPoint;
-use crate::scene::Scene;
-use crate::truth::TruthGrid;
+use skyframe_sim::Scene;
+use skyframe_sim::mission::PathPoint;
+use skyframe_sim::truth::TruthGrid;
 
 /// Where the label font is read from.
 pub const FONT_PATH: &str = "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 
-/// Why a picture could not be made.
-#[derive(Debug, thiserror::Error)]
-pub enum PlotError {
-    #[error(
-        "font {path}: {reason} (install Debian's fonts-dejavu-core, e.g. with scripts/setup.sh)"
-    )]
-    Font { path: String, reason: String },
-    #[error("drawing {file}: {reason}")]
-    Draw { file: String, reason: String },
-    #[error("writing {file}: {source}")]
-    Io {
-        file: String,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("encoding {file}: {source}")]
-    Png {
-        file: String,
-        #[source]
-        source: png::EncodingError,
-    },
-    #[error("photo frame is {width_px}x{height_px} but holds {bytes} bytes")]
-    BadFrame {
-        width_px: u32,
-        height_px: u32,
-        bytes: usize,
-    },
-}
-
 static FONT: OnceLock<Result<(), String>> = OnceLock::new();
 
 /// Registers the label font with plotters (once per process).
-#[expect(
-    clippy::disallowed_methods,
-    reason = "the report's plots are files in the run's folder"
-)]
-fn ensure_font() -> Result<(), PlotError> {
+fn ensure_font() -> anyhow::Result<()> {
     let result = FONT.get_or_init(|| {
         let bytes = std::fs::read(FONT_PATH).map_err(|e| e.to_string())?;
         // plotters keeps fonts for the life of the process; this leaks one font, once.
@@ -78,34 +48,25 @@ fn ensure_font() -> Result<(), PlotError> {
         plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
             .map_err(|_| "not a usable TrueType font".to_owned())
     });
-    result.clone().map_err(|reason| PlotError::Font {
-        path: FONT_PATH.to_owned(),
-        reason,
+    result.clone().map_err(|reason| {
+        anyhow::anyhow!(
+            "font {FONT_PATH}: {reason} (install Debian's fonts-dejavu-core, e.g. with scripts/setup.sh)"
+        )
     })
 }
 
-fn draw_err(file: &Path) -> impl Fn(String) -> PlotError + '_ {
-    move |reason| PlotError::Draw {
-        file: file.display().to_string(),
-        reason,
-    }
+fn draw_err(file: &Path) -> impl Fn(String) -> anyhow::Error + '_ {
+    move |reason| anyhow::anyhow!("drawing {}: {reason}", file.display())
 }
 
-#[expect(
-    clippy::disallowed_methods,
-    reason = "the report's plots are files in the run's folder"
-)]
-fn write_png(path: &Path, rgb: &[u8], width: u32, height: u32) -> Result<(), PlotError> {
-    let file = std::fs::File::create(path).map_err(|source| PlotError::Io {
-        file: path.display().to_string(),
-        source,
-    })?;
+fn write_png(path: &Path, rgb: &[u8], width: u32, height: u32) -> anyhow::Result<()> {
+    let file =
+        std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?;
     let mut encoder = png::Encoder::new(std::io::BufWriter::new(file), width, height);
     encoder.set_color(png::ColorType::Rgb);
     encoder.set_depth(png::BitDepth::Eight);
-    let png_err = |source| PlotError::Png {
-        file: path.display().to_string(),
-        source,
+    let png_err = |source: png::EncodingError| {
+        anyhow::Error::new(source).context(format!("encoding {}", path.display()))
     };
     let mut writer = encoder.write_header().map_err(png_err)?;
     writer.write_image_data(rgb).map_err(png_err)?;
@@ -118,7 +79,7 @@ fn render_png(
     (width, height): (u32, u32),
     background: Option<Vec<u8>>,
     draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), String>,
-) -> Result<(), PlotError> {
+) -> anyhow::Result<()> {
     ensure_font()?;
     let mut rgb = background.unwrap_or_else(|| vec![255; width as usize * height as usize * 3]);
     {
@@ -248,7 +209,7 @@ pub fn write_map(
     truth: &TruthGrid,
     observations: &[ObservationRecord],
     recommended_m: Option<[f64; 3]>,
-) -> Result<(), PlotError> {
+) -> anyhow::Result<()> {
     let b = truth.search_box;
     let x = (b.min_m[0], b.max_m[0]);
     let y = (b.min_m[1], b.max_m[1]);
@@ -290,7 +251,7 @@ pub fn write_trajectory(
     flight: &[PathPoint],
     observations: &[ObservationRecord],
     final_m: [f64; 3],
-) -> Result<(), PlotError> {
+) -> anyhow::Result<()> {
     let b = scene.search_box;
     let mut xs: Vec<f64> = flight.iter().map(|p| p.position_m[0]).collect();
     let mut ys: Vec<f64> = flight.iter().map(|p| p.position_m[1]).collect();
@@ -445,20 +406,16 @@ fn ellipse_2sigma(mean: [f64; 2], cov: [[f64; 2]; 2]) -> Vec<(i32, i32)> {
 
 /// `photo-plain.png`: the photo as the camera took it, nothing drawn on it
 /// (for `skyframe reference --from-photo`).
-pub fn write_plain_photo(path: &Path, frame: &CameraFrame) -> Result<(), PlotError> {
+pub fn write_plain_photo(path: &Path, frame: &CameraFrame) -> anyhow::Result<()> {
     let rgb = rgb_of(frame)?;
     write_png(path, &rgb, frame.width_px, frame.height_px)
 }
 
 /// The frame's pixels as RGB, checked against its size.
-fn rgb_of(frame: &CameraFrame) -> Result<Vec<u8>, PlotError> {
+fn rgb_of(frame: &CameraFrame) -> anyhow::Result<Vec<u8>> {
     let (w, h) = (frame.width_px, frame.height_px);
     if frame.bgr.len() != w as usize * h as usize * 3 {
-        return Err(PlotError::BadFrame {
-            width_px: w,
-            height_px: h,
-            bytes: frame.bgr.len(),
-        });
+        anyhow::bail!("photo frame is {w}x{h} but holds {} bytes", frame.bgr.len());
     }
     Ok(frame
         .bgr
@@ -474,7 +431,7 @@ pub fn write_photo(
     detections: &Detections,
     mixture: Option<&Gmm2>,
     reference: &Gmm2,
-) -> Result<(), PlotError> {
+) -> anyhow::Result<()> {
     let (w, h) = (frame.width_px, frame.height_px);
     let rgb = rgb_of(frame)?;
     render_png(path, (w, h), Some(rgb), |root| {
