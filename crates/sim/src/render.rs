@@ -64,12 +64,7 @@ fn render_with(
 ) -> CameraFrame {
     let (w, h) = (intrinsics.width_px, intrinsics.height_px);
     let mut bgr = Vec::with_capacity(w as usize * h as usize * 3);
-    let wall_y_m = scene
-        .people
-        .iter()
-        .map(|p| p.position_m[1])
-        .fold(f64::NEG_INFINITY, f64::max)
-        + 2.0;
+    let wall_y_m = back_wall_y_m(&scene.people);
     let wall_texture_from_z_m =
         scene.people.iter().map(|p| p.height_m).fold(0.0, f64::max) + WALL_TEXTURE_ABOVE_HEADS_M;
     let light = normalize([-0.4, -0.7, 0.6]);
@@ -472,6 +467,16 @@ const WALL_TEXTURE_ABOVE_HEADS_M: f64 = 0.5;
 const FLOOR_TEXTURE_CLEARANCE_M: f64 = 0.6;
 /// ... both reaching full contrast over this distance.
 const TEXTURE_RAMP_M: f64 = 0.4;
+/// Where the back wall stands: two metres behind the rearmost person, m
+/// (world y). A marker on it must stand in front of this plane.
+pub fn back_wall_y_m(people: &[Person]) -> f64 {
+    people
+        .iter()
+        .map(|p| p.position_m[1])
+        .fold(f64::NEG_INFINITY, f64::max)
+        + 2.0
+}
+
 /// Relative brightness swing of the wall and the floor texture.
 const WALL_CONTRAST: f64 = 0.45;
 const FLOOR_CONTRAST: f64 = 0.6;

@@ -29,7 +29,9 @@ use skyframe_viewpoint::{
 
 use crate::camera::{CameraPose, Intrinsics};
 use crate::report::percentile;
-use crate::scene::{BoxSpec, NoiseConfig, Person, ReferenceSpec, Scene, SceneError, SceneFile};
+use crate::scene::{
+    BoxSpec, Marker, NoiseConfig, Person, ReferenceSpec, Scene, SceneError, SceneFile,
+};
 use crate::sensors::{detect, project_people};
 use crate::truth::{TruthGrid, relative_gap, scene_scorer, true_dc};
 use skyframe_mission::planner::{self, PlannerKind};
@@ -77,14 +79,25 @@ pub fn random_scene(seed: u64) -> Result<Scene, SceneError> {
         &["rule-of-thirds-2", "golden-ratio-2", "centred"]
     };
     let reference = presets[rng.random_range(0..presets.len())];
-    // Markers, take-off and detector of the built-in three-people scene.
+    // Markers, take-off and detector of the built-in three-people scene; its
+    // wall marker on this scene's own back wall (5 cm before it, as there),
+    // which stands wherever the rearmost person puts it.
     let base = Scene::builtin("three-people")?;
+    let wall_y_m = crate::render::back_wall_y_m(&people);
+    let extra_markers = base
+        .extra_markers
+        .iter()
+        .map(|m| Marker {
+            position_m: [m.position_m[0], wall_y_m - 0.05],
+            ..*m
+        })
+        .collect();
     Scene::from_file(SceneFile {
         name: format!("random-{seed}"),
         description: format!("{} people, reference {reference}", people.len()),
         people,
         marker: base.marker,
-        extra_markers: base.extra_markers.clone(),
+        extra_markers,
         takeoff: base.takeoff,
         search_box: BoxSpec {
             min_m: base.search_box.min_m,
