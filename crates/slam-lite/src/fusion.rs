@@ -34,6 +34,9 @@ type State = SVector<f64, 7>;
 type Cov = SMatrix<f64, 7, 7>;
 
 const NS_PER_S: f64 = 1e9;
+/// The state index of δ, the heading offset.
+const HEADING_OFFSET: usize = 6;
+
 /// A first estimate of δ is unknown within ±π.
 const INITIAL_YAW_OFFSET_VAR_RAD2: f64 = std::f64::consts::PI * std::f64::consts::PI;
 /// The telemetry yaw is turned on at its last rate for at most this long,
@@ -465,12 +468,18 @@ impl FusionFilter {
 
     /// Applies a marker seen as a landmark at `t_ns`: h(x) = R_z(ψ)ᵀ(m − p)
     /// with ψ = ψ_tel + δ, a measurement of the position only. The heading
-    /// is not moved by it: its uncertainty is added to the offset's noise
-    /// (J σ_δ² Jᵀ, J = ∂h/∂δ). A landmark's bearing error, explained as a
-    /// heading error, would turn every telemetry velocity after it, and the
-    /// controller's corrections on such an estimate fly the drone away (a
-    /// lossy emulator flight went 4 m past the fence that way); δ is learnt
-    /// from marker poses. Refused when its NIS (3 dof) against the
+    /// is not moved by it (a "consider" state, [`Self::update_considering`]):
+    /// a landmark's bearing error, explained as a heading error, would turn
+    /// every telemetry velocity after it, and the controller's corrections on
+    /// such an estimate fly the drone away (a lossy emulator flight went 4 m
+    /// past the fence that way); δ is learnt from marker poses. But δ's
+    /// uncertainty is in the Jacobian (J = ∂h/∂δ) and so in the covariance:
+    /// δ is a bias, the same at every landmark, and added to each update's
+    /// noise as if new each time it was averaged away — five-people on
+    /// slam-lite's pose flew 0.2–0.38 m off across the room at a claimed
+    /// 0.08 m (42 % of its poses beyond 3 sigma) on a heading 3° off, seen
+    /// through the wall marker 6 m away. The telemetry yaw's own
+    /// (per-sample) error stays in the noise. Refused when its NIS (3 dof) against the
     /// prediction is above `gate_chi2`. Needs telemetry (the level frame is
     /// the telemetry's roll and pitch).
     pub fn update_marker_landmark_gated(
@@ -493,10 +502,10 @@ impl FusionFilter {
         h[(1, 1)] = -c;
         h[(2, 2)] = -1.0;
         let by_heading = Vector3::new(-s * ox + c * oy, -c * ox - s * oy, 0.0);
+        h[(0, 6)] = by_heading.x;
+        h[(1, 6)] = by_heading.y;
         let r = landmark.offset_covariance_m2
-            + by_heading
-                * by_heading.transpose()
-                * (self.p[(6, 6)] + self.telemetry_yaw_var_rad2());
+            + by_heading * by_heading.transpose() * self.telemetry_yaw_var_rad2();
         let innovation = landmark.marker_from_body_level_m - predicted;
         let s_innovation = h * self.p * h.transpose() + r;
         let nis = s_innovation.try_inverse().map_or(f64::INFINITY, |s_inv| {
@@ -504,7 +513,7 @@ impl FusionFilter {
         });
         let applied = !self.has_position || nis <= gate_chi2;
         if applied {
-            self.update(innovation, &h, &r);
+            self.update_considering(innovation, &h, &r, HEADING_OFFSET);
             self.has_position = true;
         }
         VisionUpdate { nis, applied }
@@ -678,6 +687,30 @@ impl FusionFilter {
         self.x += k * innovation;
         self.x[6] = wrap_angle(self.x[6]);
         // Joseph form keeps P symmetric and positive semi-definite.
+        let i_kh = Cov::identity() - k * h;
+        self.p = i_kh * self.p * i_kh.transpose() + k * r * k.transpose();
+    }
+
+    /// [`Self::update`] with state `consider` left where it is (a Schmidt
+    /// "consider" update): its gain row is zero, so the measurement never
+    /// moves it, while its variance and correlations still shape the other
+    /// states' gain and, through the Joseph form (exact for any gain), the
+    /// covariance.
+    fn update_considering<const M: usize>(
+        &mut self,
+        innovation: SVector<f64, M>,
+        h: &SMatrix<f64, M, 7>,
+        r: &SMatrix<f64, M, M>,
+        consider: usize,
+    ) {
+        let s = h * self.p * h.transpose() + r;
+        // As in `update`: only non-finite input makes S singular.
+        let Some(s_inv) = s.try_inverse() else {
+            return;
+        };
+        let mut k = self.p * h.transpose() * s_inv;
+        k.row_mut(consider).fill(0.0);
+        self.x += k * innovation;
         let i_kh = Cov::identity() - k * h;
         self.p = i_kh * self.p * i_kh.transpose() + k * r * k.transpose();
     }
