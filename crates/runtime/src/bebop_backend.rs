@@ -20,7 +20,7 @@
 
 use skyframe_bebop::driver::{Bebop2, Bebop2Config, DriverError};
 use skyframe_msgs::link::DroneLink;
-use skyframe_msgs::{CameraFrameHeader, DroneCommandMsg, TelemetryMsg, Tick, topics};
+use skyframe_msgs::{DroneCommandMsg, TelemetryMsg, Tick, topics};
 
 use crate::bus::{Bus, BusError, FramePublisher, Queue, TopicPublisher};
 use crate::node::{Node, NodeError};
@@ -90,15 +90,7 @@ impl BebopBackend {
             self.telemetry.publish(TelemetryMsg::from(telemetry))?;
         }
         if let Some(frame) = inputs.frame {
-            self.frames.publish(
-                CameraFrameHeader {
-                    t_ns: frame.t_ns,
-                    width_px: frame.width_px,
-                    height_px: frame.height_px,
-                    damaged_mbs: frame.damaged_mbs,
-                },
-                &frame.bgr,
-            )?;
+            self.frames.publish_frame(&frame)?;
         }
         Ok(())
     }

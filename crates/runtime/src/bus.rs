@@ -312,6 +312,20 @@ pub struct FramePublisher {
 }
 
 impl FramePublisher {
+    /// Publishes a drone link's camera frame (its time, size and damaged
+    /// macroblocks as the header).
+    pub fn publish_frame(&self, frame: &skyframe_msgs::link::CameraFrame) -> Result<(), BusError> {
+        self.publish(
+            CameraFrameHeader {
+                t_ns: frame.t_ns,
+                width_px: frame.width_px,
+                height_px: frame.height_px,
+                damaged_mbs: frame.damaged_mbs,
+            },
+            &frame.bgr,
+        )
+    }
+
     pub fn publish(&self, header: CameraFrameHeader, bgr: &[u8]) -> Result<(), BusError> {
         let size_error = || BusError::FrameSize {
             width_px: header.width_px,

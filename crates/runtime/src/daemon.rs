@@ -168,7 +168,7 @@ pub fn fly_sim(
         max_ticks,
         observer,
     )?;
-    let report = finished.backend.report(
+    let report = finished.backend.flight().report(
         finished.logic.mission(),
         finished.summary.ticks,
         !finished.summary.finished,

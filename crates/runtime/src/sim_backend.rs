@@ -8,21 +8,17 @@
 //! kept), then publishes the telemetry, pose and detections that arrived
 //! and (every `frame_every_ticks`) a rendered camera frame. In lockstep the
 //! frames are rendered inside the tick; in real time beside the loop
-//! ([`SimBackend::render_beside_the_loop`]). After the run,
-//! [`SimBackend::report`] is the flight's `MissionReport`.
+//! ([`SimBackend::render_beside_the_loop`]). After the run, its
+//! [`SimBackend::flight`] makes the flight's `MissionReport`.
 
-use skyframe_composition::CompositionError;
 use skyframe_control::Aabb;
-use skyframe_mission::step::MissionStep;
 use std::collections::VecDeque;
 
 use skyframe_msgs::link::{CameraFrame, DroneLink};
-use skyframe_msgs::{
-    CameraFrameHeader, Detections, DroneCommandMsg, Pose, TelemetryMsg, Tick, topics,
-};
+use skyframe_msgs::{Detections, DroneCommandMsg, Pose, TelemetryMsg, Tick, topics};
 use skyframe_perception::Frame;
 use skyframe_sim::link::LinkError;
-use skyframe_sim::{MissionConfig, MissionReport, Scene, SimFlight};
+use skyframe_sim::{MissionConfig, Scene, SimFlight};
 use skyframe_slam_lite::PoseTracker;
 
 use crate::bus::{Bus, BusError, FramePublisher, TopicPublisher};
@@ -145,15 +141,9 @@ impl SimBackend {
         Ok(self)
     }
 
-    /// The report of the flight `step` flew over `ticks` ticks (`cut_short`:
-    /// the run ended before the mission finished).
-    pub fn report(
-        &self,
-        step: &MissionStep,
-        ticks: u64,
-        cut_short: bool,
-    ) -> Result<MissionReport, CompositionError> {
-        self.flight.report(step, ticks, cut_short)
+    /// The drone behind its link, with the flight's truth (its report).
+    pub fn flight(&self) -> &SimFlight {
+        &self.flight
     }
 }
 
@@ -219,15 +209,7 @@ impl SimBackend {
         if let (Some(frame), Some((publisher, _)), true) =
             (inputs.frame, &self.frames, published_frame)
         {
-            publisher.publish(
-                CameraFrameHeader {
-                    t_ns: frame.t_ns,
-                    width_px: frame.width_px,
-                    height_px: frame.height_px,
-                    damaged_mbs: frame.damaged_mbs,
-                },
-                &frame.bgr,
-            )?;
+            publisher.publish_frame(&frame)?;
         }
         Ok(())
     }
@@ -352,14 +334,7 @@ impl Renderer {
                         slot.job.take()
                     };
                     let Some(job) = job else { continue };
-                    let frame = job();
-                    let header = CameraFrameHeader {
-                        t_ns: frame.t_ns,
-                        width_px: frame.width_px,
-                        height_px: frame.height_px,
-                        damaged_mbs: frame.damaged_mbs,
-                    };
-                    if let Err(error) = publisher.publish(header, &frame.bgr) {
+                    if let Err(error) = publisher.publish_frame(&job()) {
                         let mut slot = lock.lock().unwrap_or_else(|p| p.into_inner());
                         slot.failed = Some(error.to_string());
                         return;
