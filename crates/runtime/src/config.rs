@@ -466,10 +466,7 @@ impl DaemonConfig {
     /// `[search]` alone for a real drone, through the scene for the sim.
     pub fn mission_spec(&self) -> Result<MissionSpec, ConfigErrors> {
         let mut plan = match self.backend.kind {
-            BackendKind::Sim => {
-                let sim = self.sim_mission()?;
-                mission_plan(&sim.scene, &sim.mission)
-            }
+            BackendKind::Sim => return Ok(self.sim_mission_spec(&self.sim_mission()?)),
             BackendKind::Bebop => {
                 let missing = |key: &str| {
                     ConfigErrors(vec![format!(
@@ -498,6 +495,15 @@ impl DaemonConfig {
         };
         plan.expected_subjects = self.mission.expected_subjects;
         Ok(MissionSpec::from_plan(&plan))
+    }
+
+    /// The spec of the simulated flight `sim` (this config's
+    /// [`Self::sim_mission`]): the scene's plan, with `[mission]
+    /// expected_subjects`.
+    pub fn sim_mission_spec(&self, sim: &SimMission) -> MissionSpec {
+        let mut plan = mission_plan(&sim.scene, &sim.mission);
+        plan.expected_subjects = self.mission.expected_subjects;
+        MissionSpec::from_plan(&plan)
     }
 
     fn planner(&self) -> Result<PlannerKind, ConfigErrors> {

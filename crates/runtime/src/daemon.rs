@@ -104,8 +104,9 @@ pub fn fly(config: &DaemonConfig, options: &FlyOptions) -> Result<RunSummary, Fl
     match config.backend.kind {
         BackendKind::Bebop => fly_bebop(config, options),
         BackendKind::Sim => {
+            // The scene is loaded once, for the world and the spec alike.
             let sim = config.sim_mission()?;
-            let spec = config.mission_spec()?;
+            let spec = config.sim_mission_spec(&sim);
             Ok(fly_sim(config, &sim.scene, &sim.mission, spec, options, None)?.summary)
         }
     }
@@ -137,14 +138,8 @@ pub fn fly_sim(
     }
     let instance = &config.runtime.instance;
     let fence = logic.mission().controller().geofence();
-    let backend = SimBackend::new(
-        instance,
-        scene.clone(),
-        mission,
-        mission.frame_every_ticks,
-        fence,
-    )?
-    .replaced_by_nodes(config.perception.enabled, config.slam.enabled);
+    let backend = SimBackend::new(instance, scene.clone(), mission, fence)?
+        .replaced_by_nodes(config.perception.enabled, config.slam.enabled);
     let backend = match (mission.pose, options.real_time) {
         (SimPose::Modelled, true) => backend.render_beside_the_loop(instance)?,
         (SimPose::Modelled, false) => backend,

@@ -62,15 +62,15 @@ pub const SLAM_FRAME_EVERY_TICKS: u64 = 3;
 
 impl SimBackend {
     /// The drone of `scene` flown as `config` says, on `instance`'s bus;
-    /// renders a frame every `frame_every_ticks` ticks (0: never); `fence` is
-    /// the controller's geofence the true path is watched against.
+    /// renders a frame every `config.frame_every_ticks` ticks (0: never);
+    /// `fence` is the controller's geofence the true path is watched against.
     pub fn new(
         instance: &str,
         scene: Scene,
         config: &MissionConfig,
-        frame_every_ticks: u64,
         fence: Aabb,
     ) -> Result<Self, SimBackendError> {
+        let frame_every_ticks = config.frame_every_ticks;
         let flight = SimFlight::new(scene, config, fence)?;
         let bus = Bus::new(instance, "sim")?;
         let frames = if frame_every_ticks > 0 {
