@@ -542,6 +542,40 @@ impl Gp {
         }
     }
 
+    /// Leave-one-out predictions of the observed values, in push order: for observation i,
+    /// the mean and variance of y_i predicted from all the others (noise included), with the
+    /// hyperparameters and the prior mean's value held as they are. Closed form from
+    /// A = (K + diag σ²)⁻¹: mean y_i − (A(y − m))_i / A_ii, variance 1 / A_ii (Rasmussen &
+    /// Williams 2006, eqs. 5.10–5.12); O(n³) once.
+    pub fn leave_one_out(&self) -> Vec<Prediction> {
+        let n = self.len();
+        if n == 0 {
+            return Vec::new();
+        }
+        // X = L⁻¹, so A = XᵀX: A_ii = Σ_k X_ki² and A(y − m) = Xᵀ w.
+        let mut inverse = vec![0.0; n * n];
+        for i in 0..n {
+            inverse[i * n + i] = 1.0;
+        }
+        faer::linalg::triangular_solve::solve_lower_triangular_in_place(
+            self.cholesky_factor(),
+            MatMut::from_column_major_slice_mut(&mut inverse, n, n),
+            Par::Seq,
+        );
+        inverse
+            .chunks_exact(n)
+            .zip(&self.targets)
+            .map(|(column, &y)| {
+                let a_ii: f64 = column.iter().map(|v| v * v).sum();
+                let alpha_i: f64 = column.iter().zip(&self.w).map(|(x, w)| x * w).sum();
+                Prediction {
+                    mean: y - alpha_i / a_ii,
+                    variance: 1.0 / a_ii,
+                }
+            })
+            .collect()
+    }
+
     /// ln p(y | X, θ) = −½ (y − m)ᵀ(K + diag σ²)⁻¹(y − m) − ½ ln det(K + diag σ²) − (n/2) ln 2π,
     /// from the current factor in O(n). Zero with no data.
     pub fn log_marginal_likelihood(&self) -> f64 {

@@ -529,3 +529,36 @@ fn cached_predictions_track_pushes_refits_and_other_models() {
     let e = CachedPredictions::new(vec![[0.0; 3], [0.0, f64::NAN, 0.0]]).unwrap_err();
     assert!(e.to_string().contains("points[1][1]"), "{e}");
 }
+
+#[test]
+fn leave_one_out_equals_the_model_without_that_observation() {
+    let gp = sample_gp(12, PriorMean::Constant(1.5), 21);
+    let loo = gp.leave_one_out();
+    assert_eq!(loo.len(), gp.len());
+    let noise: Vec<f64> = gp.observation_noise().collect();
+    for i in 0..gp.len() {
+        let mut without = Gp::new(gp.kernel(), gp.noise_variance(), gp.prior_mean()).unwrap();
+        for j in (0..gp.len()).filter(|&j| j != i) {
+            without
+                .push_with_noise(gp.inputs()[j], gp.targets()[j], noise[j])
+                .unwrap();
+        }
+        let p = without.predict(gp.inputs()[i]);
+        assert!(
+            rel_close(loo[i].mean, p.mean, 1e-8),
+            "{i}: {loo:?} vs {p:?}"
+        );
+        assert!(
+            rel_close(loo[i].variance, p.variance + noise[i], 1e-8),
+            "{i}: {} vs {}",
+            loo[i].variance,
+            p.variance + noise[i]
+        );
+    }
+    assert!(
+        Gp::new(gp.kernel(), 0.01, PriorMean::Zero)
+            .unwrap()
+            .leave_one_out()
+            .is_empty()
+    );
+}

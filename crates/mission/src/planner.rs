@@ -118,6 +118,7 @@ pub fn gp_ei_config(config: &SearchConfig) -> SearchConfig {
     t.log_transform = false;
     t.cap_quantile = 1.0;
     t.prior_quantile = 0.5;
+    t.outlier_z = 0.0;
     t.travel_speed_m_s = 1000.0;
     // No stop rule: probabilities are never below 1e-300 of anything that counts.
     t.stop_probability = f64::MIN_POSITIVE;

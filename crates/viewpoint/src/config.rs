@@ -364,6 +364,14 @@ pub struct SkyframeTuning {
     /// so far, ∈ [0, 1]: 1 = the worst seen (unvisited viewpoints are assumed poor until
     /// seen, which stops the search from touring every corner), 0.5 = their median.
     pub prior_quantile: f64,
+    /// A single-frame observation (no spread of its own) more than `outlier_z` predictive
+    /// standard deviations *worse* than the model predicted is measured once more; one more
+    /// than `outlier_z` leave-one-out standard deviations worse than the others predict is
+    /// taken for a detector miss and refitted with `outlier_noise_variance`. One-sided: a
+    /// missed person raises D^c, almost nothing lowers it. 0 = off (≥ 0).
+    pub outlier_z: f64,
+    /// The noise variance of a likely miss, in units of the observations' variance (> 0).
+    pub outlier_noise_variance: f64,
 }
 
 impl Default for SkyframeTuning {
@@ -392,6 +400,8 @@ impl Default for SkyframeTuning {
             min_model_steps: 3,
             recommend_kappa: 1.0,
             prior_quantile: 1.0,
+            outlier_z: 1.0,
+            outlier_noise_variance: 3.0,
         }
     }
 }
@@ -581,6 +591,11 @@ impl SkyframeTuning {
         at_least_one("skyframe.stop_patience", self.stop_patience)?;
         non_negative("skyframe.recommend_kappa", self.recommend_kappa)?;
         non_negative("skyframe.prior_quantile", self.prior_quantile)?;
+        non_negative("skyframe.outlier_z", self.outlier_z)?;
+        positive(
+            "skyframe.outlier_noise_variance",
+            self.outlier_noise_variance,
+        )?;
         if self.prior_quantile > 1.0 {
             return Err(ViewpointError::InvalidConfig {
                 field: "skyframe.prior_quantile",

@@ -857,6 +857,29 @@ mod tests {
         assert!((o.best_dc - bowl(o.best_position_m)).abs() < 0.02, "{o:?}");
     }
 
+    /// A single frame far worse than the model predicted (a missed person) is measured once
+    /// more before the search moves on, and the miss does not push the answer away.
+    #[test]
+    fn skyframe_measures_a_surprising_single_frame_again() {
+        let mut c = config(Method::Skyframe);
+        c.skyframe.frames_per_observation = 1;
+        let mut s = Search::new(c.clone(), 12).unwrap();
+        // The second model-guided observation reads 20 times its D^c.
+        let missed = c.skyframe.design_points + 1;
+        let count = std::cell::Cell::new(0);
+        let targets = drive(&mut s, 60, &|p| {
+            count.set(count.get() + 1);
+            let factor = if count.get() == missed + 1 { 20.0 } else { 1.0 };
+            vec![factor * bowl(p)]
+        });
+        assert_eq!(targets[missed + 1], targets[missed], "{targets:?}");
+        let SearchStatus::Done(o) = *s.status() else {
+            panic!("not done")
+        };
+        let d = distance_m(o.best_position_m, [0.5, -0.2, 1.3]);
+        assert!(d < 0.15, "{o:?} is {d} m off");
+    }
+
     /// The point: on a noisy scene with outlier frames, `skyframe` ends closer to the
     /// optimum and sooner than `paper`, in the median over 20 seeds.
     #[test]

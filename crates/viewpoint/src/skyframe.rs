@@ -5,9 +5,14 @@
 //! - model: a GP over box-normalised coordinates (each axis mapped to [0, 1]) of
 //!   ln(D^c + offset) (D^c itself if an observation is ≤ −offset), clipped above a quantile
 //!   of the observations and standardised; each observation carries its own noise variance
-//!   from its frames' spread (observations with one frame share the fitted noise); the prior
+//!   from its frames' spread (observations with one frame share the fitted noise, except a
+//!   likely detector miss: see `outlier_z`); the prior
 //!   mean is a quantile of the observations (the worst by default); hyperparameters fitted
 //!   by bounded multi-start log marginal likelihood, warm-started from the previous fit;
+//! - single frames: one that reads more than `outlier_z` predictive σ worse than the previous
+//!   model predicted is measured once more first; after each fit, a single frame more than
+//!   `outlier_z` leave-one-out σ worse than the others predict gets `outlier_noise_variance`
+//!   and the fit is repeated until no new one is found;
 //! - next target: the maximiser of expected improvement per second of flight + hover,
 //!   found by the swarm on the surrogate, warm-started from the best grid nodes;
 //! - stop: the largest probability that any viewpoint beats the current best estimate by a
@@ -36,6 +41,9 @@ fn start_kernel() -> RbfKernel {
 }
 const START_NOISE_VARIANCE: f64 = 0.01;
 
+/// Observations closer than this measured the same viewpoint (the arrival radius's order).
+const REMEASURE_RADIUS_M: f64 = 0.1;
+
 /// The `q`-quantile (nearest rank) of `values`; `values` is non-empty (`refit` is only
 /// called with observations).
 fn quantile(values: &[f64], q: f64) -> f64 {
@@ -59,6 +67,8 @@ pub(crate) struct SkyModel {
     y_scale: f64,
     /// Smallest standardised posterior mean over the observed points (+inf without data).
     incumbent_z: f64,
+    /// The cap the targets were clipped to (model units; +inf without a cap).
+    y_cap: f64,
 }
 
 impl SkyModel {
@@ -132,6 +142,8 @@ pub(crate) struct SkyframeEngine {
     quiet_steps: usize,
     model_steps: usize,
     diagnostics: Option<StepDiagnostics>,
+    /// A surprising single frame to measure once more before the model steers on.
+    remeasure_m: Option<[f64; 3]>,
 }
 
 impl SkyframeEngine {
@@ -146,6 +158,7 @@ impl SkyframeEngine {
             quiet_steps: 0,
             model_steps: 0,
             diagnostics: None,
+            remeasure_m: None,
         }
     }
 
@@ -167,12 +180,15 @@ impl SkyframeEngine {
         // Only the good end of the landscape matters: values above the cap quantile are
         // clipped to it, so the cliffs where subjects leave the frame do not force a short
         // length scale on the whole box.
-        if self.tuning.cap_quantile < 1.0 {
-            let cap = quantile(&ys, self.tuning.cap_quantile);
-            for y in &mut ys {
-                *y = y.min(cap);
-            }
+        let y_cap = if self.tuning.cap_quantile < 1.0 {
+            quantile(&ys, self.tuning.cap_quantile)
+        } else {
+            f64::INFINITY
+        };
+        for y in &mut ys {
+            *y = y.min(y_cap);
         }
+        self.remeasure_m = self.surprise(records, log, &forward);
         let n = ys.len() as f64;
         let y_mean = ys.iter().sum::<f64>() / n;
         let y_var = ys.iter().map(|y| (y - y_mean).powi(2)).sum::<f64>() / n;
@@ -189,32 +205,64 @@ impl SkyframeEngine {
         // The prior mean: a quantile of the observations (1 = the worst seen, 0.5 = median).
         let prior =
             PriorMean::Constant((quantile(&ys, self.tuning.prior_quantile) - y_mean) / y_scale);
-        let build = |kernel: RbfKernel, noise: f64| -> Result<Gp, ViewpointError> {
-            let mut gp = Gp::new(kernel, noise, prior)?;
-            for (r, y) in records.iter().zip(&ys) {
-                let z = (y - y_mean) / y_scale;
-                match r.dc_variance.filter(|_| self.tuning.frame_noise) {
-                    Some(v) => gp.push_with_noise(
-                        unit(r.position_m),
-                        z,
-                        (forward_var(r.dc, v) / (y_scale * y_scale))
-                            .max(self.tuning.min_noise_variance),
-                    )?,
-                    None => gp.push(unit(r.position_m), z)?,
+        let t = &self.tuning;
+        // `outlier[i]`: record i's single frame is refitted as a likely detector miss.
+        let build =
+            |kernel: RbfKernel, noise: f64, outlier: &[bool]| -> Result<Gp, ViewpointError> {
+                let mut gp = Gp::new(kernel, noise, prior)?;
+                for ((r, y), &miss) in records.iter().zip(&ys).zip(outlier) {
+                    let z = (y - y_mean) / y_scale;
+                    match r.dc_variance.filter(|_| t.frame_noise) {
+                        Some(v) => gp.push_with_noise(
+                            unit(r.position_m),
+                            z,
+                            (forward_var(r.dc, v) / (y_scale * y_scale)).max(t.min_noise_variance),
+                        )?,
+                        None if miss => {
+                            gp.push_with_noise(unit(r.position_m), z, t.outlier_noise_variance)?
+                        }
+                        None => gp.push(unit(r.position_m), z)?,
+                    }
+                }
+                Ok(gp)
+            };
+        let bounds = HyperBounds {
+            signal_variance: (t.signal_variance_bounds[0], t.signal_variance_bounds[1]),
+            length_scale_m: (t.length_scale_bounds[0], t.length_scale_bounds[1]),
+            noise_variance: (t.noise_variance_bounds[0], t.noise_variance_bounds[1]),
+            isotropic: true,
+        };
+        let clean = vec![false; records.len()];
+        let mut gp = build(self.kernel, self.noise_variance, &clean)?;
+        if records.len() >= MIN_POINTS_TO_FIT {
+            gp.fit_hyperparameters(&bounds, t.fit_starts, rng)?;
+            if t.outlier_z > 0.0 {
+                // Flags only accumulate, so this ends; each round refits without the misses
+                // found so far, whose noise had inflated the fit and hidden the others.
+                let mut outlier = clean;
+                for _ in 0..records.len() {
+                    let mut grew = false;
+                    for (((flag, p), r), z) in outlier
+                        .iter_mut()
+                        .zip(gp.leave_one_out())
+                        .zip(records)
+                        .zip(gp.targets())
+                    {
+                        if !*flag
+                            && r.dc_variance.filter(|_| t.frame_noise).is_none()
+                            && z - p.mean > t.outlier_z * p.variance.sqrt()
+                        {
+                            *flag = true;
+                            grew = true;
+                        }
+                    }
+                    if !grew {
+                        break;
+                    }
+                    gp = build(gp.kernel(), gp.noise_variance(), &outlier)?;
+                    gp.fit_hyperparameters(&bounds, t.fit_starts, rng)?;
                 }
             }
-            Ok(gp)
-        };
-        let mut gp = build(self.kernel, self.noise_variance)?;
-        if records.len() >= MIN_POINTS_TO_FIT {
-            let t = &self.tuning;
-            let bounds = HyperBounds {
-                signal_variance: (t.signal_variance_bounds[0], t.signal_variance_bounds[1]),
-                length_scale_m: (t.length_scale_bounds[0], t.length_scale_bounds[1]),
-                noise_variance: (t.noise_variance_bounds[0], t.noise_variance_bounds[1]),
-                isotropic: true,
-            };
-            gp.fit_hyperparameters(&bounds, t.fit_starts, rng)?;
             self.kernel = gp.kernel();
             self.noise_variance = gp.noise_variance();
         }
@@ -227,6 +275,7 @@ impl SkyframeEngine {
             y_mean,
             y_scale,
             incumbent_z: f64::INFINITY,
+            y_cap,
         };
         model.incumbent_z = records
             .iter()
@@ -234,6 +283,34 @@ impl SkyframeEngine {
             .fold(f64::INFINITY, f64::min);
         self.model = Some(model);
         Ok(())
+    }
+
+    /// The newest observation's position if it is a single frame (no spread of its own)
+    /// more than `outlier_z` predictive standard deviations worse than the previous model
+    /// predicted, and nothing was measured near it yet: one frame cannot tell a missed person
+    /// from a bad viewpoint, a second one can (the leave-one-out test then flags the miss).
+    fn surprise(
+        &self,
+        records: &[ObservationRecord],
+        log: bool,
+        forward: &dyn Fn(f64) -> f64,
+    ) -> Option<[f64; 3]> {
+        let t = &self.tuning;
+        let (newest, earlier) = records.split_last()?;
+        let model = self.model.as_ref()?;
+        if t.outlier_z <= 0.0
+            || newest.dc_variance.filter(|_| t.frame_noise).is_some()
+            || model.log != log
+        {
+            return None;
+        }
+        let near = earlier
+            .iter()
+            .any(|r| distance_m(r.position_m, newest.position_m) < REMEASURE_RADIUS_M);
+        let (mean, std) = model.predict_z(newest.position_m);
+        let z = (forward(newest.dc).min(model.y_cap) - model.y_mean) / model.y_scale;
+        let spread = (std * std + model.gp.noise_variance()).sqrt();
+        (!near && z - mean > t.outlier_z * spread).then_some(newest.position_m)
     }
 
     /// One model-guided step from `current_m`: the next target. Updates the stop statistic.
@@ -247,6 +324,9 @@ impl SkyframeEngine {
             // `Search` refits before every plan, so a model exists here.
             return Ok(self.search_box.center_m());
         };
+        if let Some(target_m) = self.remeasure_m.take() {
+            return Ok(target_m);
+        }
         let t = &self.tuning;
         let cost_s =
             |p: [f64; 3]| t.observation_overhead_s + distance_m(p, current_m) / t.travel_speed_m_s;

@@ -100,7 +100,8 @@ fn with_boxes_the_search_finds_the_optimum_in_fewer_observations_than_blind() {
         gap(&o_model)
     );
     assert!(
-        n_model < n_blind && gap(&o_model) <= gap(&o_blind),
+        // A negative gap beats the fine grid's best node: both found the optimum.
+        n_model < n_blind && gap(&o_model) <= gap(&o_blind).max(0.0),
         "model: {n_model} observations, gap {}; blind: {n_blind}, gap {}",
         gap(&o_model),
         gap(&o_blind)
