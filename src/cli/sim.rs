@@ -22,7 +22,7 @@ use skyframe_sim::mission::{MissionReport, mission_plan};
 use skyframe_sim::report::{Runs, Summary, compare};
 use skyframe_sim::study::{Arm, objective_study, random_scene, random_scene_seed, random_scenes};
 use skyframe_sim::truth::{TRUTH_DIMS, TruthGrid, scene_scorer};
-use skyframe_sim::{MissionConfig, Scene, SimPose};
+use skyframe_sim::{MissionConfig, Scene, SimLinkKind, SimPose};
 
 /// A camera frame goes into the recording every this many ticks (1 s).
 const RECORD_FRAME_EVERY_TICKS: u64 = 30;
@@ -81,6 +81,12 @@ pub struct SimArgs {
     /// renders and tracks its frames).
     #[arg(long, value_name = "modelled|slam", default_value = "modelled")]
     pose: String,
+    /// The link between the simulated drone and the loop: drone (the pose at 10 Hz, 267 ms
+    /// after capture as the Bebop's video; telemetry and commands a tick late; the position
+    /// loop tuned for a late pose, as on a real flight) or exact (every sample within its
+    /// tick: kinder than any drone, for debugging).
+    #[arg(long, value_name = "drone|exact", default_value = "drone")]
+    link: String,
     /// Serve the live view (Foxglove WebSocket) on IP:PORT, e.g. 127.0.0.1:8765; the mission
     /// is then paced in real time.
     #[arg(long, value_name = "ADDR", conflicts_with = "runs")]
@@ -208,6 +214,7 @@ fn fly_recorded(
             scene: Some(scene_arg.into()),
             frame_every_ticks: config.frame_every_ticks,
             pose: config.pose,
+            link: config.link,
             ..BackendSection::default()
         },
         search: Some(config.search.clone()),
@@ -250,6 +257,10 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         .pose
         .parse()
         .map_err(|error| anyhow::anyhow!("--pose {error}"))?;
+    let link: SimLinkKind = args
+        .link
+        .parse()
+        .map_err(|error| anyhow::anyhow!("--link {error}"))?;
     let oracle_head_count = match args.expected_subjects.as_str() {
         "detections" => false,
         "scene" => true,
@@ -273,6 +284,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         faults,
         oracle_head_count,
         pose,
+        link,
         progress: &progress,
     };
     match args.runs {
@@ -291,6 +303,7 @@ struct Common<'a> {
     faults: Faults,
     oracle_head_count: bool,
     pose: SimPose,
+    link: SimLinkKind,
     progress: &'a Progress,
 }
 
@@ -324,7 +337,9 @@ fn run_many(c: &Common<'_>, runs: u64) -> anyhow::Result<()> {
     if args.objective {
         return run_objective(c, &scenes, count);
     }
-    let mut base = MissionConfig::for_scene(scene, planner, args.seed).with_pose(c.pose);
+    let mut base = MissionConfig::for_scene(scene, planner, args.seed)
+        .with_pose(c.pose)
+        .with_link(c.link);
     base.faults = c.faults.clone();
     base.oracle_head_count = c.oracle_head_count;
     let methods: Vec<PlannerKind> = match method {
@@ -420,7 +435,9 @@ fn fly_one(c: &Common<'_>) -> anyhow::Result<()> {
         "skyframe sim: flying {} with {planner}, seed {}",
         scene.name, args.seed
     ));
-    let mut config = MissionConfig::for_scene(scene, planner, args.seed).with_pose(c.pose);
+    let mut config = MissionConfig::for_scene(scene, planner, args.seed)
+        .with_pose(c.pose)
+        .with_link(c.link);
     config.faults = c.faults.clone();
     config.oracle_head_count = oracle_head_count;
     config.frame_every_ticks = RECORD_FRAME_EVERY_TICKS;

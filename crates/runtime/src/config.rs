@@ -24,7 +24,7 @@ use skyframe_mission::spec::ControlTuning;
 use skyframe_mission::{DynamicsParams, ExpectedSubjects, MissionPlan, MissionSpec, PlannerKind};
 use skyframe_recorder::{Compression, RecorderOptions};
 use skyframe_sim::mission::mission_plan;
-use skyframe_sim::{MissionConfig, Scene, SimPose};
+use skyframe_sim::{MissionConfig, Scene, SimLinkKind, SimPose};
 use skyframe_viewpoint::SearchConfig;
 
 use crate::bus::valid_instance;
@@ -159,6 +159,10 @@ pub struct BackendSection {
     /// marker pose's model) or `slam` (slam-lite on the rendered frames,
     /// inside the tick).
     pub pose: SimPose,
+    /// The simulated link (kind `sim`): `drone` (the pose a video latency
+    /// late, telemetry and commands a tick late, as on a real flight) or
+    /// `exact` (every sample within its tick; kinder than any drone).
+    pub link: SimLinkKind,
     /// `[backend.bebop]`: the drone's address, ports and link thresholds
     /// (kind `bebop`; defaults for the real drone at 192.168.42.1).
     pub bebop: skyframe_bebop::driver::Bebop2Config,
@@ -171,6 +175,7 @@ impl Default for BackendSection {
             scene: None,
             frame_every_ticks: 15,
             pose: SimPose::Modelled,
+            link: SimLinkKind::Drone,
             bebop: skyframe_bebop::driver::Bebop2Config::default(),
         }
     }
@@ -381,6 +386,14 @@ impl DaemonConfig {
         {
             errors.push(format!("[live] address: {error}"));
         }
+        if let Some(backend) = &backend
+            && backend.kind == BackendKind::Bebop
+            && backend.link != SimLinkKind::Drone
+        {
+            errors.push(
+                "[backend] link: the simulator's link, for kind = \"sim\" only (a Bebop's link is the drone's)".into(),
+            );
+        }
         if let (Some(backend), Some(slam)) = (&backend, &slam)
             && backend.pose == SimPose::Slam
         {
@@ -457,7 +470,9 @@ impl DaemonConfig {
         mission.max_mission_s = self.mission.max_mission_s;
         mission.render_photo = self.backend.frame_every_ticks > 0;
         mission.frame_every_ticks = self.backend.frame_every_ticks;
-        mission = mission.with_pose(self.backend.pose);
+        mission = mission
+            .with_pose(self.backend.pose)
+            .with_link(self.backend.link);
         mission.tuning = self.tuning();
         Ok(SimMission { scene, mission })
     }
@@ -513,13 +528,14 @@ impl DaemonConfig {
             .map_err(|error| ConfigErrors(vec![format!("[mission] planner: {error}")]))
     }
 
-    /// slam-lite's pose comes from the video, 0.1–0.5 s late: the position
-    /// loop is tuned for it (docs/sim.md, "Late pose").
+    /// slam-lite's pose comes from the video, 0.1–0.5 s late, and so does the
+    /// simulated pose on the drone's link: the position loop is tuned for it
+    /// (docs/sim.md, "Late pose").
     fn tuning(&self) -> ControlTuning {
-        if self.slam.enabled || self.backend.pose == SimPose::Slam {
+        if self.slam.enabled {
             ControlTuning::LatePose
         } else {
-            ControlTuning::Fresh
+            skyframe_sim::tuning_for(self.backend.pose, self.backend.link)
         }
     }
 

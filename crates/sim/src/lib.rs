@@ -42,5 +42,6 @@ pub use skyframe_viewpoint::camera;
 
 pub use drone::{SimDrone, SimError};
 pub use dynamics::{DroneState, Dynamics};
-pub use mission::{MissionConfig, MissionReport, SimFlight, SimPose};
+pub use link::SimLinkKind;
+pub use mission::{MissionConfig, MissionReport, SimFlight, SimPose, tuning_for};
 pub use scene::{Scene, SceneError};

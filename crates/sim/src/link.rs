@@ -77,9 +77,52 @@ impl LinkTiming {
     };
 }
 
-impl Default for LinkTiming {
-    fn default() -> Self {
-        Self::FRESH
+impl LinkTiming {
+    /// A real Bebop 2's link as the simulator models it by default: the
+    /// video pose at 10 Hz, 267 ms after capture (the video's delay, as
+    /// [`Self::BEBOP`]); telemetry and commands one tick (33 ms) late — Wi-Fi
+    /// and the driver's 40 Hz PCMD send. (`BEBOP`'s 100 ms for those is the
+    /// emulator's: it renders a frame between sampling and sending.)
+    pub const DRONE: Self = Self {
+        pose_every_ticks: 3,
+        pose_delay_ticks: 8,
+        telemetry_delay_ticks: 1,
+        command_delay_ticks: 1,
+    };
+}
+
+/// Which link a simulated flight flies on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SimLinkKind {
+    /// [`LinkTiming::DRONE`]: the pose a video latency late, as on a real
+    /// flight.
+    #[default]
+    Drone,
+    /// [`LinkTiming::FRESH`]: every sample within its tick — kinder than
+    /// any drone, for debugging.
+    Exact,
+}
+
+impl SimLinkKind {
+    /// The link's timing.
+    pub fn timing(self) -> LinkTiming {
+        match self {
+            Self::Drone => LinkTiming::DRONE,
+            Self::Exact => LinkTiming::FRESH,
+        }
+    }
+}
+
+impl std::str::FromStr for SimLinkKind {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        match text {
+            "drone" => Ok(Self::Drone),
+            "exact" => Ok(Self::Exact),
+            other => Err(format!("{other:?}: must be `drone` or `exact`")),
+        }
     }
 }
 

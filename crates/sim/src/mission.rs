@@ -25,7 +25,7 @@ use skyframe_viewpoint::{
 
 use crate::drone::{SimDrone, SimError};
 use crate::faults::FaultSchedule;
-use crate::link::{Arrivals, Faults, LinkError, LinkTiming, SimLink};
+use crate::link::{Arrivals, Faults, LinkError, LinkTiming, SimLink, SimLinkKind};
 use crate::scene::Scene;
 use crate::truth::{FenceWatch, PoseHonesty, true_dc};
 use skyframe_mission::spec::{ControlTuning, ExpectedSubjects, MissionPlan};
@@ -61,6 +61,8 @@ pub struct MissionConfig {
     pub oracle_head_count: bool,
     /// Where the loop's pose comes from.
     pub pose: SimPose,
+    /// Which link `link_timing` and `tuning` were set for (`with_link`).
+    pub link: SimLinkKind,
 }
 
 /// The pose a simulated flight flies on.
@@ -116,14 +118,18 @@ pub fn mission_plan(scene: &Scene, config: &MissionConfig) -> MissionPlan {
 }
 
 impl MissionConfig {
-    /// Flies on `pose`, with the position loop tuned for it: for a late pose
-    /// whenever slam-lite gives it (its pose comes a video latency late).
+    /// Flies on `pose`, with the position loop tuned for it ([`tuning_for`]).
     pub fn with_pose(mut self, pose: SimPose) -> Self {
         self.pose = pose;
-        self.tuning = match pose {
-            SimPose::Modelled => ControlTuning::Fresh,
-            SimPose::Slam => ControlTuning::LatePose,
-        };
+        self.tuning = tuning_for(pose, self.link);
+        self
+    }
+
+    /// Flies on `link`, with the position loop tuned for it ([`tuning_for`]).
+    pub fn with_link(mut self, link: SimLinkKind) -> Self {
+        self.link = link;
+        self.link_timing = link.timing();
+        self.tuning = tuning_for(self.pose, link);
         self
     }
 
@@ -140,11 +146,23 @@ impl MissionConfig {
             faults: Faults::None,
             render_photo: true,
             frame_every_ticks: 0,
-            link_timing: LinkTiming::FRESH,
-            tuning: ControlTuning::Fresh,
+            link_timing: LinkTiming::DRONE,
+            tuning: tuning_for(SimPose::Modelled, SimLinkKind::Drone),
             oracle_head_count: false,
             pose: SimPose::Modelled,
+            link: SimLinkKind::Drone,
         }
+    }
+}
+
+/// The position loop's tuning for a flight: for a late pose whenever the
+/// pose is late — slam-lite's (a video latency after its frame) or the
+/// modelled one on the drone's link — for a fresh one only on the exact
+/// link (docs/sim.md, "Late pose").
+pub fn tuning_for(pose: SimPose, link: SimLinkKind) -> ControlTuning {
+    match (pose, link) {
+        (SimPose::Modelled, SimLinkKind::Exact) => ControlTuning::Fresh,
+        _ => ControlTuning::LatePose,
     }
 }
 
