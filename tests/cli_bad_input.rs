@@ -52,6 +52,18 @@ fn run_rejects_a_measure_jitter_outside_its_range() {
 }
 
 #[test]
+fn sim_rejects_an_unknown_link() {
+    let output = skyframe(&[
+        "sim",
+        "--link",
+        "wifi",
+        "--out",
+        env!("CARGO_TARGET_TMPDIR"),
+    ]);
+    assert_fails_with(&output, &["--link", "drone", "exact"]);
+}
+
+#[test]
 fn sim_rejects_an_unknown_pose_source() {
     let output = skyframe(&["sim", "--pose", "gps", "--out", env!("CARGO_TARGET_TMPDIR")]);
     assert_fails_with(&output, &["--pose", "modelled", "slam"]);

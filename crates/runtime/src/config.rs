@@ -705,6 +705,50 @@ mod tests {
     }
 
     #[test]
+    fn the_simulated_link_is_the_drone_s_unless_asked_and_the_tuning_follows_it() {
+        use skyframe_mission::spec::ControlTuning;
+        use skyframe_sim::link::LinkTiming;
+        let mission = DaemonConfig::from_toml_str("")
+            .expect("defaults")
+            .sim_mission()
+            .expect("mission")
+            .mission;
+        assert_eq!(
+            (mission.link, mission.link_timing, mission.tuning),
+            (
+                SimLinkKind::Drone,
+                LinkTiming::DRONE,
+                ControlTuning::LatePose
+            )
+        );
+        let exact = DaemonConfig::from_toml_str("[backend]\nlink = \"exact\"\n")
+            .expect("exact")
+            .sim_mission()
+            .expect("mission")
+            .mission;
+        assert_eq!(
+            (exact.link_timing, exact.tuning),
+            (LinkTiming::FRESH, ControlTuning::Fresh)
+        );
+        let bebop = "[mission]\ntakeoff_m = [0.0, -0.75]\nreference = \"triangle\"\n[backend]\nkind = \"bebop\"\nlink = \"exact\"\n";
+        let errors = DaemonConfig::from_toml_str(bebop).expect_err("bebop").0;
+        assert!(
+            errors
+                .iter()
+                .any(|e| e.contains("[backend] link") && e.contains("kind = \"sim\" only")),
+            "{errors:?}"
+        );
+        let unknown = DaemonConfig::from_toml_str("[backend]\nlink = \"wifi\"\n");
+        assert!(
+            unknown.is_err_and(|e| e
+                .0
+                .iter()
+                .any(|e| e.contains("wifi") && e.contains("exact"))),
+            "an unknown link is an error naming it and the choices"
+        );
+    }
+
+    #[test]
     fn node_tables_are_checked_with_the_rest() {
         let text = "[backend]\nframe_every_ticks = 0\n[perception]\nenabled = true\nscale_stepp = 1.2\n[slam]\nenabled = true\nmarker_size_m = -1.0\n";
         let errors = DaemonConfig::from_toml_str(text).expect_err("bad").0;
