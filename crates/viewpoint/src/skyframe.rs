@@ -324,8 +324,9 @@ impl SkyframeEngine {
             // `Search` refits before every plan, so a model exists here.
             return Ok(self.search_box.center_m());
         };
-        if let Some(target_m) = self.remeasure_m.take() {
-            return Ok(target_m);
+        if let Some(seen_m) = self.remeasure_m.take() {
+            // An observation may lie just outside the box (within the arrival radius).
+            return Ok(self.search_box.clamp(seen_m));
         }
         let t = &self.tuning;
         let cost_s =
