@@ -214,7 +214,9 @@ fn fly_recorded(
             scene: Some(scene_arg.into()),
             frame_every_ticks: config.frame_every_ticks,
             pose: config.pose,
-            link: config.link,
+            link: SimLinkKind::from_timing(config.link_timing).context(
+                "a recording's config names the drone's or the exact link, not another timing",
+            )?,
             ..BackendSection::default()
         },
         search: Some(config.search.clone()),

@@ -535,7 +535,7 @@ impl DaemonConfig {
         if self.slam.enabled {
             ControlTuning::LatePose
         } else {
-            skyframe_sim::tuning_for(self.backend.pose, self.backend.link)
+            skyframe_sim::tuning_for(self.backend.pose, self.backend.link.timing())
         }
     }
 
@@ -714,12 +714,8 @@ mod tests {
             .expect("mission")
             .mission;
         assert_eq!(
-            (mission.link, mission.link_timing, mission.tuning),
-            (
-                SimLinkKind::Drone,
-                LinkTiming::DRONE,
-                ControlTuning::LatePose
-            )
+            (mission.link_timing, mission.tuning),
+            (LinkTiming::DRONE, ControlTuning::LatePose)
         );
         let exact = DaemonConfig::from_toml_str("[backend]\nlink = \"exact\"\n")
             .expect("exact")

@@ -112,6 +112,13 @@ impl SimLinkKind {
             Self::Exact => LinkTiming::FRESH,
         }
     }
+
+    /// The link whose timing `timing` is; `None` for any other timing.
+    pub fn from_timing(timing: LinkTiming) -> Option<Self> {
+        [Self::Drone, Self::Exact]
+            .into_iter()
+            .find(|link| link.timing() == timing)
+    }
 }
 
 impl std::str::FromStr for SimLinkKind {

@@ -61,8 +61,6 @@ pub struct MissionConfig {
     pub oracle_head_count: bool,
     /// Where the loop's pose comes from.
     pub pose: SimPose,
-    /// Which link `link_timing` and `tuning` were set for (`with_link`).
-    pub link: SimLinkKind,
 }
 
 /// The pose a simulated flight flies on.
@@ -121,15 +119,14 @@ impl MissionConfig {
     /// Flies on `pose`, with the position loop tuned for it ([`tuning_for`]).
     pub fn with_pose(mut self, pose: SimPose) -> Self {
         self.pose = pose;
-        self.tuning = tuning_for(pose, self.link);
+        self.tuning = tuning_for(pose, self.link_timing);
         self
     }
 
     /// Flies on `link`, with the position loop tuned for it ([`tuning_for`]).
     pub fn with_link(mut self, link: SimLinkKind) -> Self {
-        self.link = link;
         self.link_timing = link.timing();
-        self.tuning = tuning_for(self.pose, link);
+        self.tuning = tuning_for(self.pose, self.link_timing);
         self
     }
 
@@ -147,22 +144,22 @@ impl MissionConfig {
             render_photo: true,
             frame_every_ticks: 0,
             link_timing: LinkTiming::DRONE,
-            tuning: tuning_for(SimPose::Modelled, SimLinkKind::Drone),
+            tuning: tuning_for(SimPose::Modelled, LinkTiming::DRONE),
             oracle_head_count: false,
             pose: SimPose::Modelled,
-            link: SimLinkKind::Drone,
         }
     }
 }
 
 /// The position loop's tuning for a flight: for a late pose whenever the
 /// pose is late — slam-lite's (a video latency after its frame) or the
-/// modelled one on the drone's link — for a fresh one only on the exact
-/// link (docs/sim.md, "Late pose").
-pub fn tuning_for(pose: SimPose, link: SimLinkKind) -> ControlTuning {
-    match (pose, link) {
-        (SimPose::Modelled, SimLinkKind::Exact) => ControlTuning::Fresh,
-        _ => ControlTuning::LatePose,
+/// modelled one on any link but the fresh one — for a fresh one only on
+/// `LinkTiming::FRESH` (docs/sim.md, "Late pose").
+pub fn tuning_for(pose: SimPose, timing: LinkTiming) -> ControlTuning {
+    if pose == SimPose::Modelled && timing == LinkTiming::FRESH {
+        ControlTuning::Fresh
+    } else {
+        ControlTuning::LatePose
     }
 }
 
