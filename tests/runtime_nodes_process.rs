@@ -5,8 +5,8 @@
 //! its status, and exits cleanly on SIGTERM with a summary. Bad invocations
 //! fail before joining any bus, naming what is wrong.
 //!
-//! The detector is the Haar full-body cascade: OpenCV's HOG finds none of
-//! the sim renderer's cylinder people (see crates/runtime/tests/runtime_nodes.rs).
+//! The detector is the Haar full-body cascade: OpenCV's HOG finds few of
+//! the sim renderer's people (see crates/runtime/tests/rendered_people.rs).
 
 #![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly
 

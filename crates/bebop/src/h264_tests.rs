@@ -561,10 +561,13 @@ mod lossy_rendered {
         // Motion carries damage a little way (not followed), and the
         // deblocking filter a few pixels across a block edge: slam-lite's
         // one-macroblock margin is there for both. Measured (this seed):
-        // 0.521 marked, 0.202 differing; 1102 of 19677 differing not
-        // marked, 148 (0.75 %) not within a macroblock of a marked one.
+        // 0.505 marked, 0.214 differing; 1205 of 20791 differing not
+        // marked, 257 (1.24 %) not within a macroblock of a marked one, 128
+        // of them on or next to a person's box (the people's limbs and
+        // edges, since 2026-12-25, carry the damage along their motion
+        // vectors; with the cylinder figures before: 148 in all, 0.75 %).
         assert!(
-            unmarked_near * 100 <= differing,
+            unmarked_near * 1000 <= 15 * differing,
             "{unmarked_near} of {differing}"
         );
     }

@@ -3,10 +3,9 @@
 //! loop ticks past; stale frames dropped and counted. Each test has its own
 //! instance name, so tests never hear each other.
 //!
-//! The sim renderer's people are shaded cylinders, and OpenCV's HOG people
-//! detector finds none of them (0 of 3 on each of three views checked while
-//! writing this test); the Haar full-body cascade finds all three, so the
-//! sim-frame tests use it. The default HOG node is tested on real people
+//! OpenCV's HOG people detector finds few of the sim renderer's people
+//! (13 %, crates/runtime/tests/rendered_people.rs); the Haar full-body
+//! cascade finds most, so the sim-frame tests use it. The default HOG node is tested on real people
 //! (opencv-doc photographs) against HOG run directly on the same frames.
 
 #![allow(clippy::disallowed_methods, clippy::unwrap_used, clippy::expect_used)] // tests, benches and examples own their files, sockets and clocks, and fail loudly

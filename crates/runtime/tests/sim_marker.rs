@@ -272,7 +272,10 @@ fn marker_config(m: &skyframe_sim::scene::Marker) -> MarkerConfig {
 }
 
 /// three-people's wall marker from 45 views over the whole search box
-/// (level, facing the people): seen from all 45, its centre's bearing and
+/// (level, facing the people): seen from 44 (the 45th, low at (0.75, 0.75,
+/// 0.8) m, has the middle person's head against the quiet zone's lower
+/// edge; with the plain cylinder figures before 2026-12-25 all 45 saw
+/// it), its centre's bearing and
 /// range good to a few centimetres (measured worst 4.5 cm), while the full
 /// pose from it is off by decimetres (worst 56.3 cm) (a far, nearly fronto-parallel marker's rotation is its weak
 /// part) — why slam-lite fuses such a fix as a landmark (docs/slam-lite.md).
@@ -333,7 +336,7 @@ fn the_wall_marker_is_seen_from_the_whole_box_and_its_centre_is_what_it_measures
         100.0 * worst_centre_m,
         100.0 * worst_pose_m
     );
-    assert_eq!(seen, total);
+    assert!(seen + 1 >= total, "seen from {seen} of {total}");
     assert!(worst_centre_m < 0.08, "centre off by {worst_centre_m} m");
     assert!(
         worst_pose_m > 3.0 * worst_centre_m,

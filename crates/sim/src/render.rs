@@ -6,9 +6,9 @@
 //! zone; the printed marker's top towards the marker's +y, as OpenCV draws
 //! it) and, for each raised or tilted marker, the same marker as a board of
 //! its own (the nearest surface along the ray wins), a back wall behind the people, and
-//! each person as a shaded figure (a cylinder body of the person's width with
-//! darker legs and a coloured shirt, a head sphere at the top of the person's
-//! height), lit by one fixed light. Floor and wall carry a fixed,
+//! each person as a shaded figure facing −y (legs, torso, arms, neck and
+//! head, see [`hit_figure`]; inside the cylinder of the person's width up to
+//! their height, the detector model's), lit by one fixed light. Floor and wall carry a fixed,
 //! non-repeating texture (hashed value noise in three octaves, 0.8 m, 0.27 m
 //! and 0.09 m cells, sharpened into blobs), so that visual odometry finds
 //! distinct corners wherever the camera looks; an octave whose cells would
@@ -35,6 +35,7 @@ const SHIRTS: [[f64; 3]; 6] = [
 ];
 const TROUSERS: [f64; 3] = [45.0, 50.0, 70.0];
 const SKIN: [f64; 3] = [225.0, 180.0, 150.0];
+const SHOES: [f64; 3] = [30.0, 28.0, 26.0];
 /// OpenCV's DICT_4X4_50 by id: each marker's inner 4×4 bits, row-major from
 /// the printed marker's top-left cell in the most significant bit (1 =
 /// white) — `bytesList` rotation 0 of `getPredefinedDictionary(DICT_4X4_50)`,
@@ -392,63 +393,256 @@ fn shade_ray(frame: &Frame, d: [f64; 3], people_bits: u64) -> [f64; 3] {
         if index < 64 && people_bits & (1 << index) == 0 {
             continue;
         }
-        let r = 0.5 * person.width_m;
-        let head_r = 0.115 * person.height_m / 1.7;
-        let head_c = [
-            person.position_m[0],
-            person.position_m[1],
-            person.height_m - head_r,
-        ];
-        let body_top = person.height_m - 2.0 * head_r;
-        // Body cylinder: |o_xy + t d_xy − c_xy|² = r².
-        let ox = o[0] - person.position_m[0];
-        let oy = o[1] - person.position_m[1];
-        let a = d[0] * d[0] + d[1] * d[1];
-        if a > 1e-12 {
-            let b = ox * d[0] + oy * d[1];
-            let c = ox * ox + oy * oy - r * r;
-            let disc = b * b - a * c;
-            if disc >= 0.0 {
-                let t = (-b - disc.sqrt()) / a;
-                let z = o[2] + t * d[2];
-                if t > 0.0 && t < best_t && (0.0..=body_top).contains(&z) {
-                    best_t = t;
-                    let n = normalize([ox + t * d[0], oy + t * d[1], 0.0]);
-                    let base = if z < 0.47 * person.height_m {
-                        TROUSERS
-                    } else {
-                        SHIRTS[index % SHIRTS.len()]
-                    };
-                    colour = scale(base, 0.35 + 0.65 * dot(n, light).max(0.0));
-                }
-            }
-        }
-        // Shoulders: the cylinder's top cap.
-        if d[2] < 0.0 {
-            let t = (body_top - o[2]) / d[2];
-            let x = ox + t * d[0];
-            let y = oy + t * d[1];
-            if t > 0.0 && t < best_t && x * x + y * y <= r * r {
-                best_t = t;
-                colour = scale(SHIRTS[index % SHIRTS.len()], 0.35 + 0.65 * light[2]);
-            }
-        }
-        // Head sphere.
-        let oc = [o[0] - head_c[0], o[1] - head_c[1], o[2] - head_c[2]];
-        let a = dot(d, d);
-        let b = dot(oc, d);
-        let c = dot(oc, oc) - head_r * head_r;
-        let disc = b * b - a * c;
-        if disc >= 0.0 {
-            let t = (-b - disc.sqrt()) / a;
-            if t > 0.0 && t < best_t {
-                best_t = t;
-                let n = normalize([oc[0] + t * d[0], oc[1] + t * d[1], oc[2] + t * d[2]]);
-                colour = scale(SKIN, 0.4 + 0.6 * dot(n, light).max(0.0));
-            }
+        if let Some((t, n, part)) = hit_figure(person, o, d)
+            && t < best_t
+        {
+            best_t = t;
+            let base = match part {
+                Part::Shirt => SHIRTS[index % SHIRTS.len()],
+                Part::Trousers => TROUSERS,
+                Part::Shoes => SHOES,
+                Part::Skin => SKIN,
+            };
+            colour = scale(base, 0.35 + 0.65 * dot(n, light).max(0.0));
         }
     }
     colour
+}
+
+/// What a ray hit of a person, for its colour.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Part {
+    Shirt,
+    Trousers,
+    Shoes,
+    Skin,
+}
+
+/// The figure's proportions: heights as fractions of the person's height,
+/// horizontal sizes as fractions of their shoulder width (the whole figure
+/// stays inside the `width_m` square around its axis, which
+/// [`person_bounds_px`] culls by). Roughly an adult's: shoulders at 0.82,
+/// the crotch at 0.47, hands at 0.47 of the height; arms hanging against
+/// the torso, two legs a little apart (feet wider than hips), a neck under
+/// an ellipsoid head. A plain cylinder had no silhouette a people detector
+/// knows: OpenCV's full-body cascade found 14 % of the people, HOG none;
+/// this figure 76 % and 13 % (docs/sim.md "Renderer", where the legs'
+/// spread is weighed).
+const SHOULDER_Z: f64 = 0.82;
+const CROTCH_Z: f64 = 0.47;
+const HAND_Z: f64 = 0.47;
+const SHOE_Z: f64 = 0.035;
+const WAIST_Z: f64 = 0.53;
+const ARM_R: f64 = 0.1;
+const TORSO_RX: f64 = 0.3;
+const TORSO_RY: f64 = 0.28;
+const LEG_R: f64 = 0.14;
+const LEG_X: f64 = 0.16;
+const NECK_R: f64 = 0.1;
+const FOOT_X: f64 = 0.2;
+const HEAD_RX: f64 = 0.2;
+
+/// The nearest hit of world ray `o + t d` (t > 0) on `person`'s figure:
+/// (t, unit normal, part). The person faces the world's −y (the search
+/// box's side; the back wall is behind them at +y).
+fn hit_figure(person: &Person, o: [f64; 3], d: [f64; 3]) -> Option<(f64, [f64; 3], Part)> {
+    let (h, w) = (person.height_m, person.width_m);
+    let [px, py] = person.position_m;
+    let head_r = 0.115 * h / 1.7;
+    let shoulder_z = SHOULDER_Z * h;
+    let arm_r = ARM_R * w;
+    let arm_x = 0.5 * w - arm_r;
+    let mut best: Option<(f64, [f64; 3], Part)> = None;
+    let mut take = |hit: Option<(f64, [f64; 3])>, part: Part| {
+        if let Some((t, n)) = hit
+            && best.is_none_or(|b| t < b.0)
+        {
+            best = Some((t, n, part));
+        }
+    };
+    // Torso (waist to shoulders, with its flat top), trousers below the waist.
+    let torso = column(
+        o,
+        d,
+        [px, py],
+        [TORSO_RX * w, TORSO_RY * w],
+        CROTCH_Z * h - 0.02 * h,
+        shoulder_z,
+    );
+    let waist_z = WAIST_Z * h;
+    take(
+        torso.filter(|&(t, _)| o[2] + t * d[2] >= waist_z),
+        Part::Shirt,
+    );
+    take(
+        torso.filter(|&(t, _)| o[2] + t * d[2] < waist_z),
+        Part::Trousers,
+    );
+    // Neck, head.
+    take(
+        column(
+            o,
+            d,
+            [px, py],
+            [NECK_R * w; 2],
+            shoulder_z,
+            h - 1.6 * head_r,
+        ),
+        Part::Skin,
+    );
+    take(
+        ellipsoid(
+            o,
+            d,
+            [px, py, h - head_r],
+            [HEAD_RX * w, HEAD_RX * w, head_r],
+        ),
+        Part::Skin,
+    );
+    for side in [-1.0, 1.0] {
+        // An arm: a sleeve from the shoulder (a ball) down to the hand (a ball).
+        let x = px + side * arm_x;
+        let hand_z = HAND_Z * h + arm_r;
+        let top_z = shoulder_z - arm_r;
+        take(
+            column(o, d, [x, py], [arm_r; 2], hand_z, top_z),
+            Part::Shirt,
+        );
+        take(sphere(o, d, [x, py, top_z], arm_r), Part::Shirt);
+        take(sphere(o, d, [x, py, hand_z], arm_r), Part::Skin);
+        // A leg, hip to ankle, the feet apart; its shoe at the bottom.
+        let hip = [px + side * LEG_X * w, py, CROTCH_Z * h];
+        let ankle = [px + side * FOOT_X * w, py, LEG_R * w];
+        let leg = capsule(o, d, hip, ankle, LEG_R * w);
+        let shoe_z = SHOE_Z * h + LEG_R * w;
+        take(
+            leg.filter(|&(t, _)| o[2] + t * d[2] >= shoe_z),
+            Part::Trousers,
+        );
+        take(leg.filter(|&(t, _)| o[2] + t * d[2] < shoe_z), Part::Shoes);
+    }
+    best
+}
+
+/// The nearest hit (t > 0, unit normal) of ray `o + t d` on the upright
+/// elliptic column of semi-axes `r_m` around `centre_m` from `z0_m` to
+/// `z1_m`, with its flat top (no one looks at the bottom).
+fn column(
+    o: [f64; 3],
+    d: [f64; 3],
+    centre_m: [f64; 2],
+    r_m: [f64; 2],
+    z0_m: f64,
+    z1_m: f64,
+) -> Option<(f64, [f64; 3])> {
+    // In the column's unit-circle coordinates: (x/rx)² + (y/ry)² = 1.
+    let ox = (o[0] - centre_m[0]) / r_m[0];
+    let oy = (o[1] - centre_m[1]) / r_m[1];
+    let dx = d[0] / r_m[0];
+    let dy = d[1] / r_m[1];
+    let mut best = None;
+    let a = dx * dx + dy * dy;
+    if a > 1e-12 {
+        let b = ox * dx + oy * dy;
+        let c = ox * ox + oy * oy - 1.0;
+        let disc = b * b - a * c;
+        if disc >= 0.0 {
+            let t = (-b - disc.sqrt()) / a;
+            let z = o[2] + t * d[2];
+            if t > 0.0 && (z0_m..=z1_m).contains(&z) {
+                let n = normalize([(ox + t * dx) / r_m[0], (oy + t * dy) / r_m[1], 0.0]);
+                best = Some((t, n));
+            }
+        }
+    }
+    if d[2] < 0.0 {
+        let t = (z1_m - o[2]) / d[2];
+        let x = ox + t * dx;
+        let y = oy + t * dy;
+        if t > 0.0 && x * x + y * y <= 1.0 && best.is_none_or(|(tb, _)| t < tb) {
+            best = Some((t, [0.0, 0.0, 1.0]));
+        }
+    }
+    best
+}
+
+/// The nearest hit (t > 0, unit normal) of ray `o + t d` on the capsule
+/// of radius `r_m` around the segment from `a_m` to `b_m`.
+fn capsule(
+    o: [f64; 3],
+    d: [f64; 3],
+    a_m: [f64; 3],
+    b_m: [f64; 3],
+    r_m: f64,
+) -> Option<(f64, [f64; 3])> {
+    let sub = |p: [f64; 3], q: [f64; 3]| [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
+    let ba = sub(b_m, a_m);
+    let oa = sub(o, a_m);
+    let baba = dot(ba, ba);
+    let bard = dot(ba, d);
+    let baoa = dot(ba, oa);
+    let rdoa = dot(d, oa);
+    let oaoa = dot(oa, oa);
+    let dd = dot(d, d);
+    // The infinite cylinder around the axis, then the caps.
+    let a = baba * dd - bard * bard;
+    let b = baba * rdoa - baoa * bard;
+    let c = baba * oaoa - baoa * baoa - r_m * r_m * baba;
+    let mut best = None;
+    if a > 1e-12 {
+        let disc = b * b - a * c;
+        if disc >= 0.0 {
+            let t = (-b - disc.sqrt()) / a;
+            let y = baoa + t * bard;
+            if t > 0.0 && y > 0.0 && y < baba {
+                let p = [oa[0] + t * d[0], oa[1] + t * d[1], oa[2] + t * d[2]];
+                let k = y / baba;
+                best = Some((t, normalize(sub(p, ba.map(|x| x * k)))));
+            }
+        }
+    }
+    for end in [a_m, b_m] {
+        if let Some(hit) = sphere(o, d, end, r_m)
+            && best.is_none_or(|(tb, _)| hit.0 < tb)
+        {
+            best = Some(hit);
+        }
+    }
+    best
+}
+
+/// The nearest hit (t > 0, unit normal) of ray `o + t d` on the
+/// axis-aligned ellipsoid of semi-axes `r_m` around `centre_m`.
+fn ellipsoid(
+    o: [f64; 3],
+    d: [f64; 3],
+    centre_m: [f64; 3],
+    r_m: [f64; 3],
+) -> Option<(f64, [f64; 3])> {
+    // A unit sphere in the ellipsoid's scaled coordinates; t is the same.
+    let os: [f64; 3] = std::array::from_fn(|k| (o[k] - centre_m[k]) / r_m[k]);
+    let ds: [f64; 3] = std::array::from_fn(|k| d[k] / r_m[k]);
+    let (t, n) = sphere(os, ds, [0.0; 3], 1.0)?;
+    Some((t, normalize(std::array::from_fn(|k| n[k] / r_m[k]))))
+}
+
+/// The nearest hit (t > 0, unit normal) of ray `o + t d` on a sphere.
+fn sphere(o: [f64; 3], d: [f64; 3], centre_m: [f64; 3], r_m: f64) -> Option<(f64, [f64; 3])> {
+    let oc = [o[0] - centre_m[0], o[1] - centre_m[1], o[2] - centre_m[2]];
+    let a = dot(d, d);
+    let b = dot(oc, d);
+    let c = dot(oc, oc) - r_m * r_m;
+    let disc = b * b - a * c;
+    if disc < 0.0 {
+        return None;
+    }
+    let t = (-b - disc.sqrt()) / a;
+    (t > 0.0).then(|| {
+        (
+            t,
+            normalize([oc[0] + t * d[0], oc[1] + t * d[1], oc[2] + t * d[2]]),
+        )
+    })
 }
 
 /// 0 below `from`, 1 above `to`, smoothstep between.

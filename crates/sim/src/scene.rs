@@ -67,7 +67,8 @@ pub struct Person {
     /// Floor position (x, y) of the person's axis, world frame, m.
     pub position_m: [f64; 2],
     pub height_m: f64,
-    /// Shoulder width; the person is a vertical cylinder of this diameter.
+    /// Shoulder width: the detector model's vertical cylinder of this
+    /// diameter, which the rendered figure stays inside.
     pub width_m: f64,
 }
 
