@@ -116,6 +116,14 @@ impl Observer {
         self.history.push_back((now_ns, e.position_m, e.yaw_rad));
     }
 
+    /// The position and yaw the estimate had at `t_ns` (what a frame
+    /// captured then was seen from): the remembered past, linear between
+    /// ticks; the newest remembered after it; `None` before the remembered
+    /// past (or before the first pose).
+    pub fn position_and_yaw_at(&self, t_ns: u64) -> Option<([f64; 3], f64)> {
+        self.past_at(t_ns)
+    }
+
     /// The remembered estimate at `t_ns` (linear between ticks; the newest
     /// after it), or `None` before the remembered past.
     fn past_at(&self, t_ns: u64) -> Option<([f64; 3], f64)> {

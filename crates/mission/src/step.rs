@@ -16,8 +16,11 @@
 //! inputs give the same outputs bit for bit.
 //!
 //! Each tick: the state observer folds in the new samples; new detections are
-//! scored (D^c), give the framing measurement for the yaw servo (the subject
-//! mixture's centre against the reference's horizontal centre; the vertical
+//! seen from where the drone was when their frame was captured (the
+//! observer's remembered estimate at the frame's `t_ns`: the video is ~0.3 s
+//! late on a real flight), scored (D^c), give the framing measurement for the
+//! yaw servo (the subject mixture's centre, moved by the turn the camera has
+//! made since the frame, against the reference's horizontal centre; the vertical
 //! framing is left to the search over z, so the camera is not tilted) and
 //! feed the keep-out subject tracker ([`crate::subjects`]); the controller
 //! steps with the search's current target. Mission events: `Start` until the
@@ -30,8 +33,9 @@
 //! [`SUBJECTS_WAIT_S`] for a first one, else the mission lands with status
 //! "no people seen") and the search clock starts; then the planner's targets: when the controller reports `settled`
 //! in `Search` and the newest frame's horizontal framing error is within
-//! [`OBSERVE_FRAMING_PX`] (the yaw servo has stopped turning), collect `frames_per_observation` frames of D^c and the mean
-//! estimated position and observe (re-settle if the mean drifted past
+//! [`OBSERVE_FRAMING_PX`] (the yaw servo has stopped turning), collect `frames_per_observation` frames captured
+//! from then on (a late frame from before saw the drone still settling), their D^c and the mean
+//! estimated position at their capture, and observe (re-settle if the mean drifted past
 //! 0.9 × the arrival radius, or if the controller left `Search`); when the
 //! planner is done, `SearchConverged` with its recommendation as the target
 //! (the controller frames, shoots — its `TakePhoto` — and, on `PhotoTaken`
@@ -80,7 +84,7 @@ use skyframe_viewpoint::{
     CompositionContext, FrameView, Observation, ObservationRecord, Outcome, ViewpointError,
 };
 
-use crate::camera::CameraPose;
+use crate::camera::{CameraPose, Intrinsics};
 use crate::observer::{Estimate, Observer, PoseSample};
 use crate::planner::{self, Planner};
 use crate::scorer::{FRAMING_OFFSETS_PX, FramingCurve, Scorer};
@@ -248,12 +252,27 @@ enum SearchPhase {
     },
     Collect {
         target_m: [f64; 3],
+        /// Frames captured before this (the video is late) saw the drone
+        /// still settling.
+        from_ns: u64,
         dc_frames: Vec<f64>,
         /// Each frame's boxes and heading, in `dc_frames`' order.
         views: Vec<FrameView>,
         positions: Vec<[f64; 3]>,
     },
     Converged,
+}
+
+/// One frame's D^c and what the planner keeps of it, with where it was
+/// seen from.
+#[derive(Debug, Clone)]
+struct SeenFrame {
+    dc: f64,
+    view: FrameView,
+    /// The frame's capture time.
+    t_ns: u64,
+    /// The estimated position at capture.
+    position_m: [f64; 3],
 }
 
 /// The subject mixture's centre (u, v), phantoms left out.
@@ -271,6 +290,18 @@ fn frame_view(detections: &Detections, estimate: &Estimate) -> FrameView {
         tilt_rad: 0.0,
         boxes_px: detections.corners_px(),
     }
+}
+
+/// The image column at which a level camera that has turned by
+/// `turned_rad` (+ counter-clockwise seen from above) since it saw a point
+/// at column `u_px` sees it now: its bearing from the optical axis grows by
+/// the turn (a left turn moves the world right in the image). Exact for a
+/// pure rotation about the vertical through the optical centre.
+fn turned_column_px(u_px: f64, turned_rad: f64, intrinsics: &Intrinsics) -> f64 {
+    let bearing_rad = ((u_px - intrinsics.cx_px) / intrinsics.fx_px).atan() + turned_rad;
+    // Beyond ±90° the point is behind the camera; the servo only needs the side.
+    let bearing_rad = bearing_rad.clamp(-1.5, 1.5);
+    intrinsics.cx_px + intrinsics.fx_px * bearing_rad.tan()
 }
 
 fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -615,17 +646,20 @@ impl MissionStep {
         ))
     }
 
-    /// D^c, the framing measurement and the subject tracks from new detections.
+    /// D^c, the framing measurement and the subject tracks from new
+    /// detections, seen from `seen_from` (the estimate when their frame was
+    /// captured); `yaw_now_rad` is the heading now.
     fn perceive(
         &mut self,
         detections: &Detections,
-        estimate: &Estimate,
+        seen_from: &Estimate,
+        yaw_now_rad: f64,
         pose_ok: bool,
     ) -> Option<f64> {
         if pose_ok {
             let camera = CameraPose {
-                position_world_m: estimate.position_m,
-                yaw_rad: estimate.yaw_rad,
+                position_world_m: seen_from.position_m,
+                yaw_rad: seen_from.yaw_rad,
                 tilt_rad: 0.0,
             };
             self.tracker.update(&camera, detections);
@@ -633,11 +667,18 @@ impl MissionStep {
         let score = self.scorer.score(detections).ok()?;
         if let Some(centre) = mixture_centre_px(&score.mixture, score.phantom_subjects) {
             self.choose_framing(detections, centre[0]);
+            // Where the centre is now: the camera has turned since the frame
+            // (a yaw servo on a late measurement alone overshoots).
+            let turned_u_px = turned_column_px(
+                centre[0],
+                yaw_now_rad - seen_from.yaw_rad,
+                &self.spec.intrinsics,
+            );
             self.framing = Some(FramingMeasurement {
                 t_ns: detections.t_ns,
                 // The search owns the vertical composition (z): no tilt servo.
                 desired_center_px: [self.reference_u_px + self.framing_offset_px, centre[1]],
-                measured_center_px: centre,
+                measured_center_px: [turned_u_px, centre[1]],
             });
         }
         let dc = score.dc;
@@ -765,12 +806,13 @@ impl MissionStep {
     /// take the planner's next target (module contract).
     fn advance_search(
         &mut self,
-        t_s: f64,
+        tick: Tick,
         estimate: &Estimate,
         out: &ControlOutput,
-        frame_dc: Option<&(f64, FrameView)>,
+        frame: Option<&SeenFrame>,
         new_detections: Option<&Detections>,
     ) -> Result<(), StepError> {
+        let t_s = tick.t_s();
         // Settling at the entry point while re-anchoring is no observation.
         let in_search = out.state == FlightState::Search && !self.reanchoring;
         let mut observed = None;
@@ -799,6 +841,7 @@ impl MissionStep {
                 if in_search && out.settled && turned {
                     self.search = SearchPhase::Collect {
                         target_m: *target_m,
+                        from_ns: tick.t_ns,
                         dc_frames: Vec::with_capacity(self.frames_needed),
                         views: Vec::with_capacity(self.frames_needed),
                         positions: Vec::with_capacity(self.frames_needed),
@@ -807,6 +850,7 @@ impl MissionStep {
             }
             SearchPhase::Collect {
                 target_m,
+                from_ns,
                 dc_frames,
                 views,
                 positions,
@@ -816,10 +860,10 @@ impl MissionStep {
                     // A hold interrupted the observation: settle again.
                     self.search = SearchPhase::Fly { target_m };
                 } else {
-                    if let Some((dc, view)) = frame_dc {
-                        dc_frames.push(*dc);
-                        views.push(view.clone());
-                        positions.push(estimate.position_m);
+                    if let Some(seen) = frame.filter(|seen| seen.t_ns >= *from_ns) {
+                        dc_frames.push(seen.dc);
+                        views.push(seen.view.clone());
+                        positions.push(seen.position_m);
                     }
                     if dc_frames.len() >= self.frames_needed {
                         let n = positions.len() as f64;
@@ -883,9 +927,25 @@ impl MissionStep {
         // origin, which the controller must not fly on (nor arm the fence on).
         let pose = not_lost(inputs.pose).filter(|_| self.observer.is_initialised());
         let frame_dc = match &new_detections {
-            Some(d) => self
-                .perceive(d, &estimate, pose.is_some())
-                .map(|dc| (dc, frame_view(d, &estimate))),
+            Some(d) => {
+                // The frame was seen from where the drone was when it was
+                // captured (the video is ~0.3 s late on a real flight).
+                let seen_from = self.observer.position_and_yaw_at(d.t_ns).map_or(
+                    estimate,
+                    |(position_m, yaw_rad)| Estimate {
+                        position_m,
+                        yaw_rad,
+                        ..estimate
+                    },
+                );
+                self.perceive(d, &seen_from, estimate.yaw_rad, pose.is_some())
+                    .map(|dc| SeenFrame {
+                        dc,
+                        view: frame_view(d, &seen_from),
+                        t_ns: d.t_ns,
+                        position_m: seen_from.position_m,
+                    })
+            }
             None => None,
         };
 
@@ -948,7 +1008,7 @@ impl MissionStep {
         let commands = self.commands(tick, &out, inputs);
 
         self.advance_search(
-            t_s,
+            tick,
             &estimate,
             &out,
             frame_dc.as_ref(),
@@ -975,7 +1035,7 @@ impl MissionStep {
                 .iter()
                 .map(|s| [s.floor_position_m[0], s.floor_position_m[1], s.radius_m])
                 .collect(),
-            frame_dc: frame_dc.map(|(dc, _)| dc),
+            frame_dc: frame_dc.map(|seen| seen.dc),
             observations: self.planner.history().len() as u32,
             best_position_m: self.best_m,
             finished,

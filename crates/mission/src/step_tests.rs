@@ -66,3 +66,32 @@ fn the_framing_moves_only_for_a_clear_gain_that_every_frame_shows() {
     let narrow = [FRAMING_OFFSETS_PX.map(|o| if o == 20.0 { 0.1 } else { 0.5 }); 5];
     assert_eq!(best_framing(&narrow, 0.0), None);
 }
+
+#[test]
+fn a_turned_camera_sees_a_column_where_projection_puts_it() {
+    let k = Intrinsics::BEBOP2;
+    let seen_from = |yaw_rad: f64| CameraPose {
+        position_world_m: [0.3, -0.4, 1.2],
+        yaw_rad,
+        tilt_rad: 0.0,
+    };
+    // Points at the camera's height (the servo's row) left, ahead and right.
+    for point_m in [[-1.0, 3.0, 1.2], [0.3, 2.5, 1.2], [1.6, 2.0, 1.2]] {
+        for (yaw0_rad, yaw1_rad) in [(1.5, 1.7), (1.5, 1.3), (1.2, 1.25), (1.9, 1.45)] {
+            let column_at = |yaw_rad: f64| {
+                k.project(seen_from(yaw_rad).camera_from_world(point_m))
+                    .map(|p| p[0])
+            };
+            let (Some(u0_px), Some(u1_px)) = (column_at(yaw0_rad), column_at(yaw1_rad)) else {
+                continue;
+            };
+            let predicted_px = turned_column_px(u0_px, yaw1_rad - yaw0_rad, &k);
+            assert!(
+                (predicted_px - u1_px).abs() < 1e-6,
+                "{point_m:?} {yaw0_rad}→{yaw1_rad}: {predicted_px} against {u1_px}"
+            );
+        }
+    }
+    // No turn, no move.
+    assert_eq!(turned_column_px(300.0, 0.0, &k), 300.0);
+}

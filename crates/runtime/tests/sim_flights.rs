@@ -139,6 +139,7 @@ fn a_mission_on_the_bebop_s_late_video_pose_takes_its_photo_inside_the_fence() {
     let timing = LinkTiming {
         telemetry_delay_ticks: 0,
         command_delay_ticks: 0,
+        detection_delay_ticks: 0,
         ..LinkTiming::BEBOP
     };
     let mut total_error_m = 0.0;

@@ -13,8 +13,8 @@
 //! (unless lost) arrives `telemetry_delay_ticks` later, stamped on arrival;
 //! its pose (unless lost, on every `pose_every_ticks`-th tick) arrives
 //! `pose_delay_ticks` later with its capture time and the truth at capture;
-//! its detections (unless dropped) at once. Deterministic: no clock, the
-//! faults are a schedule.
+//! its detections (unless dropped) `detection_delay_ticks` later with their
+//! frame's time. Deterministic: no clock, the faults are a schedule.
 
 use std::collections::VecDeque;
 
@@ -47,13 +47,16 @@ pub const PCMD_HOLD_NS: u64 = 500_000_000;
 /// `k + pose_delay_ticks` with its own capture time; a telemetry sample at
 /// `telemetry_delay_ticks` later, stamped when it arrives (as the Bebop
 /// driver stamps it: the protocol carries no time); the commands of tick
-/// `k` reach the drone at tick `k + 1 + command_delay_ticks`.
+/// `k` reach the drone at tick `k + 1 + command_delay_ticks`; the detections
+/// of the frame of tick `k` at `k + detection_delay_ticks`, with the frame's
+/// time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LinkTiming {
     pub pose_every_ticks: u64,
     pub pose_delay_ticks: u64,
     pub telemetry_delay_ticks: u64,
     pub command_delay_ticks: u64,
+    pub detection_delay_ticks: u64,
 }
 
 impl LinkTiming {
@@ -63,17 +66,20 @@ impl LinkTiming {
         pose_delay_ticks: 0,
         telemetry_delay_ticks: 0,
         command_delay_ticks: 0,
+        detection_delay_ticks: 0,
     };
     /// The Bebop's link as `bebop_run` sees it on two loaded cores: the
     /// video pose at 10 Hz, 267 ms after capture; telemetry and commands
     /// 100 ms late (the emulator renders a frame between sampling the
     /// telemetry and sending it, and between receiving a PCMD and obeying
-    /// it; the driver sends PCMDs at 40 Hz).
+    /// it; the driver sends PCMDs at 40 Hz). Detections come from the same
+    /// video, as late as the pose.
     pub const BEBOP: Self = Self {
         pose_every_ticks: 3,
         pose_delay_ticks: 8,
         telemetry_delay_ticks: 3,
         command_delay_ticks: 3,
+        detection_delay_ticks: 8,
     };
 }
 
@@ -82,12 +88,16 @@ impl LinkTiming {
     /// video pose at 10 Hz, 267 ms after capture (the video's delay, as
     /// [`Self::BEBOP`]); telemetry and commands one tick (33 ms) late — Wi-Fi
     /// and the driver's 40 Hz PCMD send. (`BEBOP`'s 100 ms for those is the
-    /// emulator's: it renders a frame between sampling and sending.)
+    /// emulator's: it renders a frame between sampling and sending.) The
+    /// detections come from the same video and are as late as its pose (the
+    /// detector's own time on the companion computer comes on top on a real
+    /// flight; it depends on the detector, so it is not modelled).
     pub const DRONE: Self = Self {
         pose_every_ticks: 3,
         pose_delay_ticks: 8,
         telemetry_delay_ticks: 1,
         command_delay_ticks: 1,
+        detection_delay_ticks: 8,
     };
 }
 
@@ -201,6 +211,7 @@ pub struct SimLink {
     commands_in_flight: VecDeque<Vec<DroneCommandMsg>>,
     telemetry_in_flight: VecDeque<(u64, TelemetryMsg)>,
     poses_in_flight: VecDeque<(u64, Pose, [f64; 3])>,
+    detections_in_flight: VecDeque<(u64, Detections)>,
 }
 
 impl SimLink {
@@ -222,6 +233,7 @@ impl SimLink {
             commands_in_flight: VecDeque::new(),
             telemetry_in_flight: VecDeque::new(),
             poses_in_flight: VecDeque::new(),
+            detections_in_flight: VecDeque::new(),
         }
     }
 
@@ -297,7 +309,15 @@ impl SimLink {
         if let Some(detections) = drone.take_detections()
             && !active.detection_dropout
         {
-            arrivals.detections = Some(detections);
+            self.detections_in_flight
+                .push_back((index + self.timing.detection_delay_ticks, detections));
+        }
+        // The newest due frame's detections (one a tick; a frame is never
+        // superseded by an older one).
+        while let Some((due, _)) = self.detections_in_flight.front()
+            && *due <= index
+        {
+            arrivals.detections = self.detections_in_flight.pop_front().map(|(_, d)| d);
         }
         Ok((polled, arrivals))
     }
@@ -335,5 +355,46 @@ impl SimLink {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Scene;
+    use skyframe_mission::airframe::DynamicsParams;
+
+    /// The drone's link hands each frame's detections over
+    /// `detection_delay_ticks` later than the exact link does, with the
+    /// frame's own time, in order and none lost.
+    #[test]
+    fn detections_arrive_as_late_as_the_link_says_with_their_frame_s_time() {
+        let arrivals = |timing: LinkTiming| {
+            let scene = Scene::builtin("three-people").unwrap();
+            let sigma = scene.noise.pose_sigma();
+            let mut drone = SimDrone::new(scene, DynamicsParams::default(), 3).unwrap();
+            let mut link = SimLink::new(FaultSchedule::default(), timing, sigma, false);
+            let mut arrived = Vec::new();
+            for index in 0..60 {
+                let (_, got) = link
+                    .tick(&mut drone, Tick::at_index(index), Vec::new())
+                    .unwrap();
+                if let Some(detections) = got.detections {
+                    arrived.push((index, detections.t_ns));
+                }
+            }
+            arrived
+        };
+        let exact = arrivals(LinkTiming::FRESH);
+        let late = arrivals(LinkTiming::DRONE);
+        let delay = LinkTiming::DRONE.detection_delay_ticks;
+        assert_eq!(delay, 8);
+        let expected: Vec<(u64, u64)> = exact
+            .iter()
+            .map(|&(index, t_ns)| (index + delay, t_ns))
+            .filter(|&(index, _)| index < 60)
+            .collect();
+        assert!(expected.len() >= 20, "{}", expected.len());
+        assert_eq!(late, expected);
     }
 }
