@@ -22,6 +22,19 @@ pub struct Detection {
     pub confidence: f64,
 }
 
+impl From<&skyframe_msgs::DetectionBox> for Detection {
+    /// A box as the bus carries it (f32), back in this crate's f64.
+    fn from(b: &skyframe_msgs::DetectionBox) -> Self {
+        Self {
+            u0_px: f64::from(b.u0_px),
+            v0_px: f64::from(b.v0_px),
+            u1_px: f64::from(b.u1_px),
+            v1_px: f64::from(b.v1_px),
+            confidence: f64::from(b.confidence),
+        }
+    }
+}
+
 impl Detection {
     pub fn width_px(&self) -> f64 {
         self.u1_px - self.u0_px

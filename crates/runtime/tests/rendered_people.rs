@@ -21,13 +21,7 @@ fn labels(scene: &Scene, pose: &CameraPose) -> Vec<Detection> {
     skyframe_sim::truth::true_detections(scene, &Intrinsics::BEBOP2, pose)
         .boxes()
         .iter()
-        .map(|b| Detection {
-            u0_px: f64::from(b.u0_px),
-            v0_px: f64::from(b.v0_px),
-            u1_px: f64::from(b.u1_px),
-            v1_px: f64::from(b.v1_px),
-            confidence: 1.0,
-        })
+        .map(Detection::from)
         .collect()
 }
 

@@ -89,17 +89,7 @@ fn publish(frames: &FramePublisher, t_ns: u64, width_px: u32, height_px: u32, bg
 }
 
 fn boxes(detections: &Detections) -> Vec<Detection> {
-    detections
-        .boxes()
-        .iter()
-        .map(|b| Detection {
-            u0_px: f64::from(b.u0_px),
-            v0_px: f64::from(b.v0_px),
-            u1_px: f64::from(b.u1_px),
-            v1_px: f64::from(b.v1_px),
-            confidence: f64::from(b.confidence),
-        })
-        .collect()
+    detections.boxes().iter().map(Detection::from).collect()
 }
 
 #[test]
