@@ -4,7 +4,10 @@
 //! composition crate (`score_frame`, default `ScoreConfig` with
 //! `expected_subjects` set, so subjects out of the frame are penalised),
 //! and scores the same frame as the camera would see it turned a little in
-//! yaw ([`Scorer::framing_curve`]: where the photo's heading is chosen).
+//! yaw ([`Scorer::framing_curve`]: where the photo's heading is chosen);
+//! [`best_framing`] chooses that heading from the newest frames' curves, and
+//! [`mixture_centre_px`] / [`turned_column_px`] say where the subjects'
+//! centre is in the image, and where a turned camera sees a column.
 //! Pure and deterministic.
 
 use skyframe_composition::{
@@ -148,6 +151,90 @@ fn turned_box(b: [f64; 4], k: &Intrinsics, turn_rad: f64) -> Option<PixelBox> {
     };
     (clipped.u1_px - clipped.u0_px >= 1.0 && clipped.v1_px - clipped.v0_px >= 1.0)
         .then_some(clipped)
+}
+
+/// Frames whose mean framing curve ([`Scorer::framing_curve`]) chooses the
+/// photo's horizontal framing while the drone frames it.
+pub const FRAMING_FRAMES: usize = 5;
+
+/// Offsets on either side of a framing whose worst mean D^c is its value
+/// (2 steps: ±8 px).
+pub const FRAMING_HOLD_STEPS: usize = 2;
+
+/// The relative gain in that value a new framing needs over the current one.
+pub const FRAMING_MARGIN: f64 = 0.03;
+
+/// How many standard errors of the frames' paired gains that gain must be.
+pub const FRAMING_SIGNIFICANCE: f64 = 2.0;
+
+/// Frames before the framing may move off the current one.
+pub const FRAMING_MIN_FRAMES: usize = 3;
+
+/// The framing offset the `curves` favour over `current_px` (see
+/// `MissionStep::choose_framing`), or `None` to keep it.
+pub(crate) fn best_framing(curves: &[FramingCurve], current_px: f64) -> Option<f64> {
+    let last = FRAMING_OFFSETS_PX.len() - 1;
+    // Each frame's curve held over its neighbours: an offset is worth the worst of them.
+    let held: Vec<Vec<f64>> = curves
+        .iter()
+        .map(|c| {
+            (0..=last)
+                .map(|i| {
+                    c[i.saturating_sub(FRAMING_HOLD_STEPS)..=(i + FRAMING_HOLD_STEPS).min(last)]
+                        .iter()
+                        .fold(f64::NEG_INFINITY, |a, &v| a.max(v))
+                })
+                .collect()
+        })
+        .collect();
+    if held.len() < FRAMING_MIN_FRAMES {
+        return None;
+    }
+    let n = held.len() as f64;
+    let mean = |i: usize| held.iter().map(|h| h[i]).sum::<f64>() / n;
+    let mut best: Option<(f64, usize)> = None;
+    for (i, offset_px) in FRAMING_OFFSETS_PX.iter().enumerate() {
+        let dc = mean(i);
+        let better = match best {
+            None => dc.is_finite(),
+            Some((best_dc, j)) => {
+                dc < best_dc || (dc == best_dc && offset_px.abs() < FRAMING_OFFSETS_PX[j].abs())
+            }
+        };
+        if better {
+            best = Some((dc, i));
+        }
+    }
+    // Only a finite value is ever the best.
+    let (_, best_i) = best?;
+    let current = FRAMING_OFFSETS_PX.iter().position(|&o| o == current_px)?;
+    // The gain, frame by frame (paired): large against the current framing's value and
+    // consistent across the frames, or single-frame noise would choose the framing.
+    let gains: Vec<f64> = held.iter().map(|h| h[current] - h[best_i]).collect();
+    let gain = gains.iter().sum::<f64>() / n;
+    let spread = (gains.iter().map(|g| (g - gain).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    (gain > FRAMING_MARGIN * mean(current) && gain > FRAMING_SIGNIFICANCE * spread / n.sqrt())
+        .then_some(FRAMING_OFFSETS_PX[best_i])
+}
+
+/// The subject mixture's centre (u, v), phantoms left out.
+pub fn mixture_centre_px(mixture: &Gmm2, phantoms: usize) -> Option<[f64; 2]> {
+    let comps = mixture.components();
+    let real = &comps[..comps.len().saturating_sub(phantoms)];
+    let w: f64 = real.iter().map(|c| c.weight).sum();
+    (w > 0.0).then(|| [0, 1].map(|k| real.iter().map(|c| c.weight * c.mean_px[k]).sum::<f64>() / w))
+}
+
+/// The image column at which a level camera that has turned by
+/// `turned_rad` (+ counter-clockwise seen from above) since it saw a point
+/// at column `u_px` sees it now: its bearing from the optical axis grows by
+/// the turn (a left turn moves the world right in the image). Exact for a
+/// pure rotation about the vertical through the optical centre.
+pub(crate) fn turned_column_px(u_px: f64, turned_rad: f64, intrinsics: &Intrinsics) -> f64 {
+    let bearing_rad = ((u_px - intrinsics.cx_px) / intrinsics.fx_px).atan() + turned_rad;
+    // Beyond ±90° the point is behind the camera; the servo only needs the side.
+    let bearing_rad = bearing_rad.clamp(-1.5, 1.5);
+    intrinsics.cx_px + intrinsics.fx_px * bearing_rad.tan()
 }
 
 #[cfg(test)]

@@ -50,11 +50,11 @@
 //! whose mixture clusters unlike the reference's: D^c halves 20 px off it).
 //! So while the controller frames the photo, each new frame is also scored
 //! as the camera would see it turned to every offset in
-//! [`FRAMING_OFFSETS_PX`] (`Scorer::framing_curve`, an exact yaw rotation
+//! [`FRAMING_OFFSETS_PX`](crate::scorer::FRAMING_OFFSETS_PX) (`Scorer::framing_curve`, an exact yaw rotation
 //! of the boxes), and the servo's target moves by the offset whose D^c, held
 //! over its neighbours, is lower than the current framing's by more than
-//! [`FRAMING_MARGIN`] and by [`FRAMING_SIGNIFICANCE`] standard errors of the
-//! newest frames' paired gains (at least [`FRAMING_MIN_FRAMES`] of them).
+//! [`FRAMING_MARGIN`](crate::scorer::FRAMING_MARGIN) and by [`FRAMING_SIGNIFICANCE`](crate::scorer::FRAMING_SIGNIFICANCE) standard errors of the
+//! newest frames' paired gains (at least [`FRAMING_MIN_FRAMES`](crate::scorer::FRAMING_MIN_FRAMES) of them).
 //! The search's observations are all made at the plain framing (offset 0).
 //!
 //! Re-anchoring: when the pose's position sigma passes [`REANCHOR_AT`] of
@@ -84,10 +84,12 @@ use skyframe_viewpoint::{
     CompositionContext, FrameView, Observation, ObservationRecord, Outcome, ViewpointError,
 };
 
-use crate::camera::{CameraPose, Intrinsics};
+use crate::camera::CameraPose;
 use crate::observer::{Estimate, Observer, PoseSample};
 use crate::planner::{self, Planner};
-use crate::scorer::{FRAMING_OFFSETS_PX, FramingCurve, Scorer};
+use crate::scorer::{
+    FRAMING_FRAMES, FramingCurve, Scorer, best_framing, mixture_centre_px, turned_column_px,
+};
 use crate::spec::{ExpectedSubjects, MissionSpec};
 use crate::subjects::SubjectTracker;
 
@@ -135,70 +137,6 @@ fn brain(
         Some(context),
     )?;
     Ok((scorer, planner))
-}
-
-/// Frames whose mean framing curve ([`Scorer::framing_curve`]) chooses the
-/// photo's horizontal framing while the drone frames it.
-pub const FRAMING_FRAMES: usize = 5;
-
-/// Offsets on either side of a framing whose worst mean D^c is its value
-/// (2 steps: ±8 px).
-pub const FRAMING_HOLD_STEPS: usize = 2;
-
-/// The relative gain in that value a new framing needs over the current one.
-pub const FRAMING_MARGIN: f64 = 0.03;
-
-/// How many standard errors of the frames' paired gains that gain must be.
-pub const FRAMING_SIGNIFICANCE: f64 = 2.0;
-
-/// Frames before the framing may move off the current one.
-pub const FRAMING_MIN_FRAMES: usize = 3;
-
-/// The framing offset the `curves` favour over `current_px` (see
-/// `MissionStep::choose_framing`), or `None` to keep it.
-fn best_framing(curves: &[FramingCurve], current_px: f64) -> Option<f64> {
-    let last = FRAMING_OFFSETS_PX.len() - 1;
-    // Each frame's curve held over its neighbours: an offset is worth the worst of them.
-    let held: Vec<Vec<f64>> = curves
-        .iter()
-        .map(|c| {
-            (0..=last)
-                .map(|i| {
-                    c[i.saturating_sub(FRAMING_HOLD_STEPS)..=(i + FRAMING_HOLD_STEPS).min(last)]
-                        .iter()
-                        .fold(f64::NEG_INFINITY, |a, &v| a.max(v))
-                })
-                .collect()
-        })
-        .collect();
-    if held.len() < FRAMING_MIN_FRAMES {
-        return None;
-    }
-    let n = held.len() as f64;
-    let mean = |i: usize| held.iter().map(|h| h[i]).sum::<f64>() / n;
-    let mut best: Option<(f64, usize)> = None;
-    for (i, offset_px) in FRAMING_OFFSETS_PX.iter().enumerate() {
-        let dc = mean(i);
-        let better = match best {
-            None => dc.is_finite(),
-            Some((best_dc, j)) => {
-                dc < best_dc || (dc == best_dc && offset_px.abs() < FRAMING_OFFSETS_PX[j].abs())
-            }
-        };
-        if better {
-            best = Some((dc, i));
-        }
-    }
-    // Only a finite value is ever the best.
-    let (_, best_i) = best?;
-    let current = FRAMING_OFFSETS_PX.iter().position(|&o| o == current_px)?;
-    // The gain, frame by frame (paired): large against the current framing's value and
-    // consistent across the frames, or single-frame noise would choose the framing.
-    let gains: Vec<f64> = held.iter().map(|h| h[current] - h[best_i]).collect();
-    let gain = gains.iter().sum::<f64>() / n;
-    let spread = (gains.iter().map(|g| (g - gain).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
-    (gain > FRAMING_MARGIN * mean(current) && gain > FRAMING_SIGNIFICANCE * spread / n.sqrt())
-        .then_some(FRAMING_OFFSETS_PX[best_i])
 }
 
 /// An observation starts only once the newest frame's horizontal framing
@@ -275,14 +213,6 @@ struct SeenFrame {
     position_m: [f64; 3],
 }
 
-/// The subject mixture's centre (u, v), phantoms left out.
-pub fn mixture_centre_px(mixture: &Gmm2, phantoms: usize) -> Option<[f64; 2]> {
-    let comps = mixture.components();
-    let real = &comps[..comps.len().saturating_sub(phantoms)];
-    let w: f64 = real.iter().map(|c| c.weight).sum();
-    (w > 0.0).then(|| [0, 1].map(|k| real.iter().map(|c| c.weight * c.mean_px[k]).sum::<f64>() / w))
-}
-
 /// A frame's boxes and the camera heading they were seen at, for the planner's model.
 fn frame_view(detections: &Detections, estimate: &Estimate) -> FrameView {
     FrameView {
@@ -290,18 +220,6 @@ fn frame_view(detections: &Detections, estimate: &Estimate) -> FrameView {
         tilt_rad: 0.0,
         boxes_px: detections.corners_px(),
     }
-}
-
-/// The image column at which a level camera that has turned by
-/// `turned_rad` (+ counter-clockwise seen from above) since it saw a point
-/// at column `u_px` sees it now: its bearing from the optical axis grows by
-/// the turn (a left turn moves the world right in the image). Exact for a
-/// pure rotation about the vertical through the optical centre.
-fn turned_column_px(u_px: f64, turned_rad: f64, intrinsics: &Intrinsics) -> f64 {
-    let bearing_rad = ((u_px - intrinsics.cx_px) / intrinsics.fx_px).atan() + turned_rad;
-    // Beyond ±90° the point is behind the camera; the servo only needs the side.
-    let bearing_rad = bearing_rad.clamp(-1.5, 1.5);
-    intrinsics.cx_px + intrinsics.fx_px * bearing_rad.tan()
 }
 
 fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -688,11 +606,11 @@ impl MissionStep {
 
     /// The photo's horizontal framing (module contract): while the controller
     /// frames the photo, each new frame's framing curve joins the newest
-    /// [`FRAMING_FRAMES`]; an offset's value is the largest mean D^c within
-    /// [`FRAMING_HOLD_STEPS`] offsets of it (a framing that holds when the yaw
+    /// [`FRAMING_FRAMES`](crate::scorer::FRAMING_FRAMES); an offset's value is the largest mean D^c within
+    /// [`FRAMING_HOLD_STEPS`](crate::scorer::FRAMING_HOLD_STEPS) offsets of it (a framing that holds when the yaw
     /// settles a few pixels off, not one on a cliff's edge), and the servo's
     /// target moves to the best offset when that beats the current one by
-    /// more than [`FRAMING_MARGIN`] (single-frame noise alone does not move
+    /// more than [`FRAMING_MARGIN`](crate::scorer::FRAMING_MARGIN) (single-frame noise alone does not move
     /// it; the smallest offset on ties). Kept while shooting; 0 otherwise, so
     /// every observation of the search is made at the servo's plain framing.
     fn choose_framing(&mut self, detections: &Detections, measured_u_px: f64) {

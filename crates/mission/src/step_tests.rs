@@ -1,6 +1,8 @@
 //! `MissionStep` on hand-made inputs and on a `SimDrone` in lockstep.
 
 use super::*;
+use crate::camera::Intrinsics;
+use crate::scorer::FRAMING_OFFSETS_PX;
 
 fn pose_with(covariance_diag: [f64; 6]) -> Pose {
     Pose {
