@@ -264,19 +264,11 @@ fn turning_path(duration_s: f64) -> Vec<TrueState> {
 /// a few degrees off moves the pose by decimetres. Before the telemetry yaw
 /// was turned on between samples, with its error counted, this path gave 33
 /// poses beyond 3 sigma and a worst error of 0.56 m; after, none and 0.23 m;
-/// with VO's features kept out of damaged macroblocks as well, 0.15 m.
-///
-/// Red since the rendered people became figures (2026-12-25, f98831f): on the
-/// new frames the dead-reckoning reset after VO and the telemetry disagree
-/// (`tracker::motion`, `MotionCheck::Disagrees`) put the body 1.1 m off at a
-/// sigma of 0.20 m (t = 22.07 s), and the pose stayed there: 19 of 304 poses
-/// beyond 3 sigma, worst 1.127 m. A real overconfidence of the filter, found
-/// by the new picture, not fixed yet (widening that reset's sigma by the
-/// distance to VO's rejected position gave 0.33 m, still 3.4 sigmas: VO was
-/// off too); ignored so that the rest lands, to be fixed in the filter, not
-/// in this test's bounds (docs/measurements/2026-12-25-rendered-people.md).
+/// with VO's features kept out of damaged macroblocks as well, 0.15 m. On
+/// the rendered figures of 2026-12-25 a new VO map's first pose, 1.1 m off,
+/// anchored the dead-reckoning reset: 19 beyond and 1.127 m, until the reset
+/// dead-reckoned from the filter's position instead: none and 0.247 m.
 #[test]
-#[ignore = "slam-lite's dead-reckoning reset is overconfident on the new rendered frames; see the doc comment"]
 fn slam_pose_stays_honest_through_lossy_video_while_turning() {
     let compared = track_lossy(&turning_path(30.0), 0.2, 4);
     summary(&compared);

@@ -550,6 +550,7 @@ impl PoseTracker {
             self.vo_motion_from.push_back(MotionFrom {
                 t_ns,
                 position_m,
+                filter_position_m: self.filter.position_m(),
                 dead_reckoning: self.filter.dead_reckoning(),
             });
         }
@@ -592,6 +593,7 @@ impl PoseTracker {
             self.vo_motion_from.push_back(MotionFrom {
                 t_ns,
                 position_m,
+                filter_position_m: self.filter.position_m(),
                 dead_reckoning: self.filter.dead_reckoning(),
             });
         }

@@ -32,7 +32,13 @@ const VO_MOTION_WINDOW_NS: u64 = 4_000 * NS_PER_MS;
 #[derive(Debug, Clone, Copy)]
 pub(super) struct MotionFrom {
     pub(super) t_ns: u64,
+    /// VO's position then (its path is checked from it).
     pub(super) position_m: Vector3<f64>,
+    /// The filter's position then, before that VO pose entered it: where
+    /// the dead reckoning restarts from when VO's path is refused (a new
+    /// map's first pose can be far off and still pass the gate at the map's
+    /// large sigma: on rendered lossy video 1.1 m, tests/lossy_video_slam.rs).
+    pub(super) filter_position_m: Vector3<f64>,
     pub(super) dead_reckoning: DeadReckoning,
 }
 
@@ -66,8 +72,9 @@ impl PoseTracker {
     /// VO held a pose still, at 150–250 inliers, while the drone flew 0.8 m
     /// (6 sigmas); in another flight a map under-reported 0.2 m/s for 14 s
     /// and the drone flew 1.1 m past the fence at 7 sigmas. When they
-    /// disagree, also where the dead reckoning from VO's starting point puts
-    /// the body, at that point's sigma and the dead reckoning's.
+    /// disagree, also where the dead reckoning from the filter's position at
+    /// VO's starting point puts the body, at that point's sigma and the dead
+    /// reckoning's.
     /// Agrees without telemetry (no independent motion to check against).
     pub(super) fn vo_motion_check(&self, position_m: &Vector3<f64>) -> MotionCheck {
         let Some(start) = self.vo_motion_from.front().copied() else {
@@ -98,8 +105,8 @@ impl PoseTracker {
             // follows worst.
             let mismatch_m2 = mismatch_m.x.powi(2) + mismatch_m.y.powi(2);
             if mismatch_m2 / variance_m2 > VO_MOTION_GATE_CHI2 {
-                let dead_reckoned_m =
-                    start.position_m + (now.displacement_m - start.dead_reckoning.displacement_m);
+                let dead_reckoned_m = start.filter_position_m
+                    + (now.displacement_m - start.dead_reckoning.displacement_m);
                 let since_start_m =
                     now.horizontal_sigma_since_m(&start.dead_reckoning, heading_sigma_rad);
                 return MotionCheck::Disagrees {
@@ -137,6 +144,7 @@ impl PoseTracker {
             self.vo_motion_from.push_back(MotionFrom {
                 t_ns,
                 position_m,
+                filter_position_m: self.filter.position_m(),
                 dead_reckoning,
             });
         }
