@@ -116,17 +116,11 @@ impl Observer {
         self.history.push_back((now_ns, e.position_m, e.yaw_rad));
     }
 
-    /// The position and yaw the estimate had at `t_ns` (what a frame
-    /// captured then was seen from): the remembered past, linear between
-    /// ticks; the newest remembered after it; `None` before the remembered
-    /// past (or before the first pose).
+    /// The position and yaw the estimate had at `t_ns` (what a late pose is
+    /// compared with, and what a frame captured then was seen from): the
+    /// remembered past, linear between ticks; the newest remembered after
+    /// it; `None` before the remembered past (or before the first pose).
     pub fn position_and_yaw_at(&self, t_ns: u64) -> Option<([f64; 3], f64)> {
-        self.past_at(t_ns)
-    }
-
-    /// The remembered estimate at `t_ns` (linear between ticks; the newest
-    /// after it), or `None` before the remembered past.
-    fn past_at(&self, t_ns: u64) -> Option<([f64; 3], f64)> {
         let first = self.history.front()?;
         if t_ns < first.0 {
             return None;
@@ -223,7 +217,7 @@ impl Observer {
         let k = self.pose_gain;
         let age_ns = now_ns.saturating_sub(pose.t_ns);
         if age_ns > FRESH_POSE_NS
-            && let Some((then_m, then_yaw_rad)) = self.past_at(pose.t_ns)
+            && let Some((then_m, then_yaw_rad)) = self.position_and_yaw_at(pose.t_ns)
         {
             // The estimate was off by this much at the pose's time, and
             // (the model being linear in the position) is still: correct
