@@ -221,6 +221,7 @@ fn fly(
                 MissionEvent::None
             },
             mission_abort: false,
+            photo_framed: true,
             sigterm: false,
         };
         let out = ctl.step(tick, &inputs);

@@ -95,6 +95,10 @@ pub struct ControlInputs<'a> {
     /// ([`failsafe::Trigger::MissionAbort`]).
     pub mission_abort: bool,
     pub sigterm: bool,
+    /// The mission has chosen the photo's framing and sees the subjects on
+    /// it: Frame → Shoot waits for this as well as the servo's own
+    /// tolerance (a caller that leaves the framing to the servo passes true).
+    pub photo_framed: bool,
 }
 
 /// Why the MPC's plan was not used this tick.
@@ -297,7 +301,7 @@ impl Controller {
                 !(lo[0] <= x && x <= hi[0] && lo[1] <= y && y <= hi[1])
             }),
             settled: self.settled,
-            framed: self.servo.is_framed(now, framing),
+            framed: inputs.photo_framed && self.servo.is_framed(now, framing),
             mission_abort: inputs.mission_abort,
             sigterm: inputs.sigterm,
             mission: inputs.mission,

@@ -54,6 +54,7 @@ pub(crate) fn inputs<'a>(
             MissionEvent::None
         },
         mission_abort: false,
+        photo_framed: true,
         sigterm: false,
     }
 }

@@ -2,7 +2,9 @@
 //!
 //! Contract: [`Observer`] fuses the 30 Hz marker pose (position, yaw) with the
 //! 5 Hz telemetry (velocity, attitude) and a prediction from the commanded
-//! tilt through the documented dynamics model between telemetry samples; the
+//! tilt and yaw rate through the documented dynamics model between telemetry
+//! samples (the heading too: a late frame's heading is then known apart from
+//! now's); the
 //! control crate's controller flies on its estimate. A pose more than
 //! [`FRESH_POSE_NS`] old at the tick it is blended in at is compared with
 //! the estimate the observer held at the pose's time (its own past, kept
@@ -80,6 +82,8 @@ pub struct Observer {
     last_velocity_ns: Option<u64>,
     /// The estimate's position and yaw at the last ticks, oldest first.
     history: std::collections::VecDeque<(u64, [f64; 3], f64)>,
+    /// The predicted yaw rate, rad/s, + counter-clockwise seen from above.
+    yaw_rate_rad_s: f64,
 }
 
 impl Observer {
@@ -94,6 +98,7 @@ impl Observer {
             last_telemetry: None,
             last_velocity_ns: None,
             history: std::collections::VecDeque::with_capacity(HISTORY_TICKS),
+            yaw_rate_rad_s: 0.0,
         }
     }
 
@@ -184,6 +189,15 @@ impl Observer {
         for axis in 0..3 {
             e.position_m[axis] += e.velocity_m_s[axis] * dt_s;
         }
+        // The yaw rate follows the command through the airframe's lag (PCMD
+        // yaw + is clockwise seen from above, the world yaw + is
+        // counter-clockwise): without it the heading is the late pose's,
+        // and a frame's capture heading cannot be told from now's.
+        let yaw_rate_cmd_rad_s = -f64::from(command.yaw_pct.clamp(-100, 100)) / 100.0
+            * p.max_rotation_speed_deg_s.to_radians();
+        self.yaw_rate_rad_s +=
+            (yaw_rate_cmd_rad_s - self.yaw_rate_rad_s) * (1.0 - (-dt_s / p.tau_yaw_s).exp());
+        e.yaw_rad = wrap_angle(e.yaw_rad + self.yaw_rate_rad_s * dt_s);
     }
 
     /// The learnt heading offset (world yaw minus telemetry yaw), rad.
@@ -482,5 +496,45 @@ mod tests {
             ..Telemetry::measured_at(600_000_000)
         });
         assert_eq!(o.estimate().velocity_m_s, [0.8_f32 as f64, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn the_heading_follows_the_yaw_command_so_a_frame_s_heading_is_remembered() {
+        let model = DynamicsParams::default();
+        let mut observer = Observer::new(model);
+        observer.update_pose(
+            &PoseSample {
+                t_ns: 0,
+                position_m: [0.0, 0.0, 1.0],
+                yaw_rad: 1.0,
+            },
+            0,
+        );
+        // PCMD yaw −20 %: counter-clockwise at 20 % of the rotation speed, through the lag.
+        let command = PilotCommand {
+            flag: 0,
+            yaw_pct: -20,
+            ..PilotCommand::HOVER
+        };
+        let dt_s = 1.0 / 30.0;
+        for tick in 1..=30_u64 {
+            observer.predict(command, dt_s);
+            observer.remember(tick * 33_333_333);
+        }
+        let rate_rad_s = 0.2 * model.max_rotation_speed_deg_s.to_radians();
+        // One second at the rate, less what the lag lost: rate · (1 − τ(1 − e^(−1/τ))).
+        let tau_s = model.tau_yaw_s;
+        let expected_rad = 1.0 + rate_rad_s * (1.0 - tau_s * (1.0 - (-1.0 / tau_s).exp()));
+        let yaw_rad = observer.estimate().yaw_rad;
+        assert!(
+            (yaw_rad - expected_rad).abs() < 0.01,
+            "{yaw_rad} vs {expected_rad}"
+        );
+        // Half a second back the heading was a turn behind.
+        let (_, then_rad) = observer.position_and_yaw_at(15 * 33_333_333).unwrap();
+        assert!(
+            yaw_rad - then_rad > 0.4 * rate_rad_s,
+            "{then_rad} → {yaw_rad}"
+        );
     }
 }

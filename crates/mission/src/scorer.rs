@@ -105,23 +105,63 @@ impl Scorer {
         measured_u_px: f64,
         reference_u_px: f64,
     ) -> Option<FramingCurve> {
-        let k = &self.intrinsics;
-        let corners = detections.corners_px();
         let mut curve = [0.0; FRAMINGS];
         for (value, offset_px) in curve.iter_mut().zip(FRAMING_OFFSETS_PX) {
-            let shift_px = reference_u_px + offset_px - measured_u_px;
-            let turn_rad = (shift_px / k.fx_px).atan();
-            let boxes: Vec<PixelBox> = corners
-                .iter()
-                .filter_map(|&b| turned_box(b, k, turn_rad))
-                .collect();
+            let (_, boxes) = self.turned(detections, reference_u_px + offset_px - measured_u_px);
             *value = score_frame(&boxes, self.image, &self.reference, &self.config)
                 .ok()?
                 .dc;
         }
         Some(curve)
     }
+
+    /// The frame as the yaw servo would frame it: the camera turned until
+    /// the subjects' centre, now at `measured_u_px`, sits at `target_u_px`
+    /// (the exact turn of [`Scorer::framing_curve`], repeated from the turned
+    /// boxes' own centre, since the sides move more than the middle, until
+    /// it is within [`FRAMED_WITHIN_PX`]). Returns the turn (rad, +
+    /// counter-clockwise seen from above: the content moves right), the
+    /// turned boxes and their score; `None` when they cannot be scored.
+    pub fn framed(
+        &self,
+        detections: &Detections,
+        measured_u_px: f64,
+        target_u_px: f64,
+    ) -> Option<(f64, Vec<PixelBox>, FrameScore)> {
+        let mut shift_px = target_u_px - measured_u_px;
+        let mut turns = 0;
+        loop {
+            let (turn_rad, boxes) = self.turned(detections, shift_px);
+            let score = score_frame(&boxes, self.image, &self.reference, &self.config).ok()?;
+            let centre_u_px = mixture_centre_px(&score.mixture, score.phantom_subjects)?[0];
+            let miss_px = target_u_px - centre_u_px;
+            turns += 1;
+            if miss_px.abs() <= FRAMED_WITHIN_PX || turns == FRAMED_TURNS {
+                return Some((turn_rad, boxes, score));
+            }
+            shift_px += miss_px;
+        }
+    }
+
+    /// The frame's boxes seen by the camera turned until the image's centre
+    /// column moves `shift_px` (positive: right), and that turn, rad.
+    fn turned(&self, detections: &Detections, shift_px: f64) -> (f64, Vec<PixelBox>) {
+        let k = &self.intrinsics;
+        let turn_rad = (shift_px / k.fx_px).atan();
+        let boxes = detections
+            .corners_px()
+            .iter()
+            .filter_map(|&b| turned_box(b, k, turn_rad))
+            .collect();
+        (turn_rad, boxes)
+    }
 }
+
+/// How close [`Scorer::framed`] puts the subjects' centre to the target, px.
+pub const FRAMED_WITHIN_PX: f64 = 0.1;
+
+/// The most turns [`Scorer::framed`] makes (each shrinks the miss ~20 times).
+const FRAMED_TURNS: usize = 4;
 
 /// Box `[u0, v0, u1, v1]` seen by the camera turned by `turn_rad` about its
 /// vertical axis (positive: the content moves right), clipped to the image;
@@ -215,6 +255,126 @@ pub(crate) fn best_framing(curves: &[FramingCurve], current_px: f64) -> Option<f
     let spread = (gains.iter().map(|g| (g - gain).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
     (gain > FRAMING_MARGIN * mean(current) && gain > FRAMING_SIGNIFICANCE * spread / n.sqrt())
         .then_some(FRAMING_OFFSETS_PX[best_i])
+}
+
+/// Frames, captured at the photo's viewpoint after the framing last moved,
+/// whose mean horizontal error says the servo has framed the photo.
+pub const FRAMED_FRAMES: usize = 3;
+
+/// The largest mean horizontal error of those frames, px (the single-frame
+/// centre jitters by ~3 px; 1 px of the Bebop 2 stream is ~0.1° of yaw, and
+/// D^c grows ~10 % a degree off its best heading).
+pub const FRAMED_MEAN_PX: f64 = 3.0;
+
+/// The photo's horizontal framing while the controller frames it (see
+/// `MissionStep`'s module contract): the framing offset chosen from the
+/// curves of frames captured once the drone settled at the photo's
+/// viewpoint, and whether the servo has framed it.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct PhotoFraming {
+    /// Capture times from this one on saw the drone settled at the viewpoint.
+    from_ns: Option<u64>,
+    curves: Vec<FramingCurve>,
+    /// How far right of the reference's centre the subjects' centre should sit, px.
+    offset_px: f64,
+    /// Horizontal errors of the newest frames since the offset last moved, px.
+    errors_px: Vec<f64>,
+}
+
+impl PhotoFraming {
+    /// The drone has settled at the photo's viewpoint at `t_ns` (the first
+    /// call counts).
+    pub(crate) fn settled(&mut self, t_ns: u64) {
+        self.from_ns.get_or_insert(t_ns);
+    }
+
+    /// Back to the plain framing (offset 0), as every observation is made.
+    pub(crate) fn reset(&mut self) {
+        *self = Self::default();
+    }
+
+    pub(crate) fn offset_px(&self) -> f64 {
+        self.offset_px
+    }
+
+    /// A frame captured at `t_ns` saw the drone settled at the viewpoint.
+    fn seen_settled(&self, t_ns: u64) -> bool {
+        self.from_ns.is_some_and(|from| t_ns >= from)
+    }
+
+    /// A frame captured at `t_ns` with this framing `curve`: it joins the
+    /// newest [`FRAMING_FRAMES`] when the drone was settled, and the offset
+    /// moves where [`best_framing`] says.
+    pub(crate) fn add_curve(&mut self, t_ns: u64, curve: Option<FramingCurve>) {
+        if !self.seen_settled(t_ns) {
+            return;
+        }
+        if let Some(curve) = curve {
+            if self.curves.len() == FRAMING_FRAMES {
+                self.curves.remove(0);
+            }
+            self.curves.push(curve);
+        }
+        if let Some(offset_px) = best_framing(&self.curves, self.offset_px)
+            && offset_px != self.offset_px
+        {
+            self.offset_px = offset_px;
+            self.errors_px.clear();
+        }
+    }
+
+    /// The servo's horizontal error on the frame captured at `t_ns`, px.
+    pub(crate) fn add_error(&mut self, t_ns: u64, error_px: f64) {
+        if !self.seen_settled(t_ns) {
+            return;
+        }
+        if self.errors_px.len() == FRAMED_FRAMES {
+            self.errors_px.remove(0);
+        }
+        self.errors_px.push(error_px);
+    }
+
+    /// The framing is chosen (curves of [`FRAMING_FRAMES`] settled frames)
+    /// and the newest [`FRAMED_FRAMES`] since it last moved are on it within
+    /// [`FRAMED_MEAN_PX`] on average.
+    pub(crate) fn ready(&self) -> bool {
+        let n = self.errors_px.len();
+        self.curves.len() == FRAMING_FRAMES
+            && n == FRAMED_FRAMES
+            && (self.errors_px.iter().sum::<f64>() / n as f64).abs() <= FRAMED_MEAN_PX
+    }
+}
+
+/// Frames whose box counts say which count is the detector's usual one.
+pub const USUAL_COUNT_FRAMES: usize = 9;
+
+/// The newest frames' box counts: a frame that missed a person (or boxed one
+/// twice) has its subjects' centre ~100 px off the group's, so the yaw servo
+/// frames only on frames with the usual count; a count that persists (a
+/// person out of view from here) becomes the usual one, so the servo never
+/// waits for a group it cannot see.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct UsualCount {
+    counts: Vec<u32>,
+}
+
+impl UsualCount {
+    /// Adds a frame's box count; whether it is the most common of the
+    /// newest [`USUAL_COUNT_FRAMES`] (the larger on ties).
+    pub(crate) fn push(&mut self, count: u32) -> bool {
+        if self.counts.len() == USUAL_COUNT_FRAMES {
+            self.counts.remove(0);
+        }
+        self.counts.push(count);
+        let times = |c: u32| self.counts.iter().filter(|&&k| k == c).count();
+        let usual = self
+            .counts
+            .iter()
+            .copied()
+            .max_by_key(|&c| (times(c), c))
+            .unwrap_or(count);
+        count == usual
+    }
 }
 
 /// The subject mixture's centre (u, v), phantoms left out.
@@ -314,5 +474,106 @@ mod tests {
             curve[zero]
         );
         assert!(curve.iter().all(|v| v.is_finite()));
+    }
+
+    fn three_boxes(centres_u_px: [f32; 3]) -> Detections {
+        let mut detections = Detections {
+            image_width_px: K.width_px,
+            image_height_px: K.height_px,
+            count: 3,
+            ..Detections::default()
+        };
+        for (slot, u) in detections.boxes.iter_mut().zip(centres_u_px) {
+            slot.u0_px = u - 30.0;
+            slot.v0_px = 150.0;
+            slot.u1_px = u + 30.0;
+            slot.v1_px = 400.0;
+            slot.confidence = 1.0;
+        }
+        detections
+    }
+
+    #[test]
+    fn a_framed_frame_has_the_subjects_centre_on_the_servo_s_target() {
+        use skyframe_composition::Reference;
+        let scorer = Scorer::new(Reference::preset("thirds-row-3").unwrap(), &K, 3);
+        let reference_u_px = mixture_centre_px(&scorer.reference_pixels().unwrap(), 0).unwrap()[0];
+        // The group 37 px right of the reference's centre: the servo turns right (clockwise).
+        let detections = three_boxes([290.0, 460.0, 630.0]);
+        let score = scorer.score(&detections).unwrap();
+        let measured_u_px = mixture_centre_px(&score.mixture, score.phantom_subjects).unwrap()[0];
+        let (turn_rad, boxes, framed) = scorer
+            .framed(&detections, measured_u_px, reference_u_px)
+            .unwrap();
+        assert!(turn_rad < 0.0, "{turn_rad}");
+        let centre_u_px = mixture_centre_px(&framed.mixture, framed.phantom_subjects).unwrap()[0];
+        assert!(
+            (centre_u_px - reference_u_px).abs() <= FRAMED_WITHIN_PX,
+            "{centre_u_px} against {reference_u_px}"
+        );
+        assert_eq!(boxes.len(), 3);
+        // One turn of the framing curve's size leaves the centre px off: the sides move more.
+        let (_, once) = scorer.turned(&detections, reference_u_px - measured_u_px);
+        let once = score_frame(&once, scorer.image, &scorer.reference, &scorer.config).unwrap();
+        let once_u_px = mixture_centre_px(&once.mixture, once.phantom_subjects).unwrap()[0];
+        assert!((once_u_px - reference_u_px).abs() > 1.0, "{once_u_px}");
+        assert!(framed.dc < score.dc, "{} vs {}", framed.dc, score.dc);
+    }
+
+    #[test]
+    fn the_photo_is_framed_only_on_settled_frames_that_sit_on_the_chosen_framing() {
+        let flat = [0.5; FRAMINGS];
+        let mut framing = PhotoFraming::default();
+        // Before the drone settled at the viewpoint nothing counts.
+        for t_ns in 0..10 {
+            framing.add_curve(t_ns, Some(flat));
+            framing.add_error(t_ns, 0.0);
+        }
+        assert!(!framing.ready());
+        framing.settled(100);
+        framing.settled(200);
+        for t_ns in 100..100 + FRAMING_FRAMES as u64 - 1 {
+            framing.add_curve(t_ns, Some(flat));
+            framing.add_error(t_ns, 0.0);
+        }
+        assert!(!framing.ready(), "one curve short");
+        framing.add_curve(150, Some(flat));
+        assert!(framing.ready());
+        // The newest frames' mean error decides, not the newest frame's.
+        framing.add_error(151, 8.0);
+        framing.add_error(152, 8.0);
+        assert!(!framing.ready(), "mean 5.3 px");
+        framing.add_error(153, -4.0);
+        framing.add_error(154, 0.0);
+        assert!(framing.ready(), "mean 1.3 px");
+        // A clearly better framing moves the target: the errors start again.
+        let dipped = FRAMING_OFFSETS_PX.map(|o| if (o - 20.0).abs() <= 8.0 { 0.3 } else { 0.5 });
+        for t_ns in 160..160 + FRAMING_FRAMES as u64 {
+            framing.add_curve(t_ns, Some(dipped));
+        }
+        assert_eq!(framing.offset_px(), 20.0);
+        assert!(!framing.ready());
+        framing.reset();
+        assert_eq!(framing.offset_px(), 0.0);
+    }
+
+    #[test]
+    fn a_passing_miss_is_not_the_usual_count_but_a_lasting_one_becomes_it() {
+        let mut usual = UsualCount::default();
+        for _ in 0..6 {
+            assert!(usual.push(3));
+        }
+        assert!(!usual.push(2), "one miss among threes");
+        assert!(!usual.push(4), "one extra box");
+        // A person out of view from here: after a few frames two is the usual count.
+        let twos: Vec<bool> = (0..USUAL_COUNT_FRAMES).map(|_| usual.push(2)).collect();
+        assert!(
+            !twos[0] && !twos[1] && twos[USUAL_COUNT_FRAMES - 1],
+            "{twos:?}"
+        );
+        // Ties go to the larger count.
+        let mut tied = UsualCount::default();
+        assert!(tied.push(2));
+        assert!(tied.push(3));
     }
 }

@@ -20,7 +20,8 @@
 //! observer's remembered estimate at the frame's `t_ns`: the video is ~0.3 s
 //! late on a real flight), scored (D^c), give the framing measurement for the
 //! yaw servo (the subject mixture's centre, moved by the turn the camera has
-//! made since the frame, against the reference's horizontal centre; the vertical
+//! made since the frame, against the reference's horizontal centre; only frames
+//! with the usual box count, [`UsualCount`]; the vertical
 //! framing is left to the search over z, so the camera is not tilted) and
 //! feed the keep-out subject tracker ([`crate::subjects`]); the controller
 //! steps with the search's current target. Mission events: `Start` until the
@@ -34,8 +35,10 @@
 //! "no people seen") and the search clock starts; then the planner's targets: when the controller reports `settled`
 //! in `Search` and the newest frame's horizontal framing error is within
 //! [`OBSERVE_FRAMING_PX`] (the yaw servo has stopped turning), collect `frames_per_observation` frames captured
-//! from then on (a late frame from before saw the drone still settling), their D^c and the mean
-//! estimated position at their capture, and observe (re-settle if the mean drifted past
+//! from then on (a late frame from before saw the drone still settling), each as the servo
+//! would frame it ([`Scorer::framed`]: its boxes turned until the subjects' centre is on
+//! the reference's; the planner gets those boxes and D^c, at the frame's heading plus the
+//! turn), and the mean estimated position at their capture, and observe (re-settle if the mean drifted past
 //! 0.9 × the arrival radius, or if the controller left `Search`); when the
 //! planner is done, `SearchConverged` with its recommendation as the target
 //! (the controller frames, shoots — its `TakePhoto` — and, on `PhotoTaken`
@@ -55,7 +58,12 @@
 //! over its neighbours, is lower than the current framing's by more than
 //! [`FRAMING_MARGIN`](crate::scorer::FRAMING_MARGIN) and by [`FRAMING_SIGNIFICANCE`](crate::scorer::FRAMING_SIGNIFICANCE) standard errors of the
 //! newest frames' paired gains (at least [`FRAMING_MIN_FRAMES`](crate::scorer::FRAMING_MIN_FRAMES) of them).
-//! The search's observations are all made at the plain framing (offset 0).
+//! Only frames captured once the controller reported the drone settled in
+//! `Frame` count, and the photo waits ([`PhotoFraming::ready`], the
+//! controller's `photo_framed`) until [`FRAMING_FRAMES`](crate::scorer::FRAMING_FRAMES) of them chose the framing and
+//! the newest [`FRAMED_FRAMES`](crate::scorer::FRAMED_FRAMES) since it last moved sit on it within
+//! [`FRAMED_MEAN_PX`](crate::scorer::FRAMED_MEAN_PX) on average (the controller's 8 s frame timeout still
+//! bounds it). The search's observations are all made at the plain framing (offset 0).
 //!
 //! Re-anchoring: when the pose's position sigma passes [`REANCHOR_AT`] of
 //! the controller's `max_position_sigma_m` while searching (dead reckoning
@@ -87,9 +95,7 @@ use skyframe_viewpoint::{
 use crate::camera::CameraPose;
 use crate::observer::{Estimate, Observer, PoseSample};
 use crate::planner::{self, Planner};
-use crate::scorer::{
-    FRAMING_FRAMES, FramingCurve, Scorer, best_framing, mixture_centre_px, turned_column_px,
-};
+use crate::scorer::{PhotoFraming, Scorer, UsualCount, mixture_centre_px, turned_column_px};
 use crate::spec::{ExpectedSubjects, MissionSpec};
 use crate::subjects::SubjectTracker;
 
@@ -201,8 +207,8 @@ enum SearchPhase {
     Converged,
 }
 
-/// One frame's D^c and what the planner keeps of it, with where it was
-/// seen from.
+/// One frame as the yaw servo would frame it (module contract): its D^c
+/// and what the planner keeps of it, with where it was seen from.
 #[derive(Debug, Clone)]
 struct SeenFrame {
     dc: f64,
@@ -323,11 +329,10 @@ pub struct MissionStep {
     last_pose_ns: Option<u64>,
     last_detections_ns: Option<u64>,
     framing: Option<FramingMeasurement>,
-    /// The framing curves of the newest frames while framing the photo, and the
-    /// offset of the subjects' centre from the reference's they chose, px
-    /// (module contract).
-    framing_curves: Vec<FramingCurve>,
-    framing_offset_px: f64,
+    /// The photo's horizontal framing (module contract).
+    photo_framing: PhotoFraming,
+    /// Which frames the yaw servo frames on.
+    usual_count: UsualCount,
     /// The newest frame's subject mixture (for views).
     last_mixture: Option<Gmm2>,
     /// The detections the photo was taken on.
@@ -381,8 +386,8 @@ impl MissionStep {
             last_pose_ns: None,
             last_detections_ns: None,
             framing: None,
-            framing_curves: Vec::new(),
-            framing_offset_px: 0.0,
+            photo_framing: PhotoFraming::default(),
+            usual_count: UsualCount::default(),
             last_mixture: None,
             photo_detections: None,
             state_changes: Vec::new(),
@@ -566,14 +571,16 @@ impl MissionStep {
 
     /// D^c, the framing measurement and the subject tracks from new
     /// detections, seen from `seen_from` (the estimate when their frame was
-    /// captured); `yaw_now_rad` is the heading now.
+    /// captured); `yaw_now_rad` is the heading now. Returns the frame's own
+    /// D^c and, when its subjects' centre is known, the frame as the yaw
+    /// servo would frame it (module contract: what an observation keeps).
     fn perceive(
         &mut self,
         detections: &Detections,
         seen_from: &Estimate,
         yaw_now_rad: f64,
         pose_ok: bool,
-    ) -> Option<f64> {
+    ) -> Option<(f64, Option<(f64, FrameView)>)> {
         if pose_ok {
             let camera = CameraPose {
                 position_world_m: seen_from.position_m,
@@ -583,7 +590,11 @@ impl MissionStep {
             self.tracker.update(&camera, detections);
         }
         let score = self.scorer.score(detections).ok()?;
-        if let Some(centre) = mixture_centre_px(&score.mixture, score.phantom_subjects) {
+        let mut framed = None;
+        let usual_count = self.usual_count.push(detections.count);
+        if let Some(centre) =
+            mixture_centre_px(&score.mixture, score.phantom_subjects).filter(|_| usual_count)
+        {
             self.choose_framing(detections, centre[0]);
             // Where the centre is now: the camera has turned since the frame
             // (a yaw servo on a late measurement alone overshoots).
@@ -592,49 +603,47 @@ impl MissionStep {
                 yaw_now_rad - seen_from.yaw_rad,
                 &self.spec.intrinsics,
             );
+            let desired_u_px = self.reference_u_px + self.photo_framing.offset_px();
+            if self.controller.state() == FlightState::Frame {
+                self.photo_framing
+                    .add_error(detections.t_ns, turned_u_px - desired_u_px);
+            }
             self.framing = Some(FramingMeasurement {
                 t_ns: detections.t_ns,
                 // The search owns the vertical composition (z): no tilt servo.
-                desired_center_px: [self.reference_u_px + self.framing_offset_px, centre[1]],
+                desired_center_px: [desired_u_px, centre[1]],
                 measured_center_px: [turned_u_px, centre[1]],
             });
+            framed = self
+                .scorer
+                .framed(detections, centre[0], self.reference_u_px)
+                .map(|(turn_rad, boxes, framed_score)| {
+                    let view = FrameView {
+                        yaw_rad: seen_from.yaw_rad + turn_rad,
+                        tilt_rad: 0.0,
+                        boxes_px: boxes
+                            .iter()
+                            .map(|b| [b.u0_px, b.v0_px, b.u1_px, b.v1_px])
+                            .collect(),
+                    };
+                    (framed_score.dc, view)
+                });
         }
         let dc = score.dc;
         self.last_mixture = Some(score.mixture);
-        Some(dc)
+        Some((dc, framed))
     }
 
     /// The photo's horizontal framing (module contract): while the controller
-    /// frames the photo, each new frame's framing curve joins the newest
-    /// [`FRAMING_FRAMES`](crate::scorer::FRAMING_FRAMES); an offset's value is the largest mean D^c within
-    /// [`FRAMING_HOLD_STEPS`](crate::scorer::FRAMING_HOLD_STEPS) offsets of it (a framing that holds when the yaw
-    /// settles a few pixels off, not one on a cliff's edge), and the servo's
-    /// target moves to the best offset when that beats the current one by
-    /// more than [`FRAMING_MARGIN`](crate::scorer::FRAMING_MARGIN) (single-frame noise alone does not move
-    /// it; the smallest offset on ties). Kept while shooting; 0 otherwise, so
-    /// every observation of the search is made at the servo's plain framing.
+    /// frames the photo, each new frame's framing curve feeds the
+    /// [`PhotoFraming`]; kept while shooting; the plain framing (offset 0)
+    /// otherwise, so every observation of the search is made at it.
     fn choose_framing(&mut self, detections: &Detections, measured_u_px: f64) {
-        match self.controller.state() {
-            FlightState::Frame => {
-                if let Some(curve) =
-                    self.scorer
-                        .framing_curve(detections, measured_u_px, self.reference_u_px)
-                {
-                    if self.framing_curves.len() == FRAMING_FRAMES {
-                        self.framing_curves.remove(0);
-                    }
-                    self.framing_curves.push(curve);
-                }
-                if let Some(offset_px) = best_framing(&self.framing_curves, self.framing_offset_px)
-                {
-                    self.framing_offset_px = offset_px;
-                }
-            }
-            FlightState::Shoot => {}
-            _ => {
-                self.framing_curves.clear();
-                self.framing_offset_px = 0.0;
-            }
+        if self.controller.state() == FlightState::Frame {
+            let curve = self
+                .scorer
+                .framing_curve(detections, measured_u_px, self.reference_u_px);
+            self.photo_framing.add_curve(detections.t_ns, curve);
         }
     }
 
@@ -857,15 +866,23 @@ impl MissionStep {
                     },
                 );
                 self.perceive(d, &seen_from, estimate.yaw_rad, pose.is_some())
-                    .map(|dc| SeenFrame {
-                        dc,
-                        view: frame_view(d, &seen_from),
-                        t_ns: d.t_ns,
-                        position_m: seen_from.position_m,
+                    .map(|(dc, framed)| {
+                        let (framed_dc, view) =
+                            framed.unwrap_or_else(|| (dc, frame_view(d, &seen_from)));
+                        (
+                            dc,
+                            SeenFrame {
+                                dc: framed_dc,
+                                view,
+                                t_ns: d.t_ns,
+                                position_m: seen_from.position_m,
+                            },
+                        )
                     })
             }
             None => None,
         };
+        let (frame_dc, seen) = frame_dc.unzip();
 
         if self.search_t0_s.is_some() && self.outcome.is_none() {
             let t0 = self.search_t0_s.unwrap_or(t_s);
@@ -911,8 +928,14 @@ impl MissionStep {
                     Ending::TimedOut | Ending::NoRecommendation | Ending::NoSubjects
                 ),
                 sigterm: inputs.stop_requested,
+                photo_framed: self.photo_framing.ready(),
             },
         );
+        match out.state {
+            FlightState::Frame if out.settled => self.photo_framing.settled(tick.t_ns),
+            FlightState::Frame | FlightState::Shoot => {}
+            _ => self.photo_framing.reset(),
+        }
         if let Some(reason) = out.reason {
             self.state_changes.push(StateChange {
                 t_s,
@@ -929,7 +952,7 @@ impl MissionStep {
             tick,
             &estimate,
             &out,
-            frame_dc.as_ref(),
+            seen.as_ref(),
             new_detections.as_ref(),
         )?;
 
@@ -953,7 +976,7 @@ impl MissionStep {
                 .iter()
                 .map(|s| [s.floor_position_m[0], s.floor_position_m[1], s.radius_m])
                 .collect(),
-            frame_dc: frame_dc.map(|seen| seen.dc),
+            frame_dc,
             observations: self.planner.history().len() as u32,
             best_position_m: self.best_m,
             finished,

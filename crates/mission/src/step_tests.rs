@@ -2,7 +2,7 @@
 
 use super::*;
 use crate::camera::Intrinsics;
-use crate::scorer::FRAMING_OFFSETS_PX;
+use crate::scorer::{FRAMING_OFFSETS_PX, FramingCurve, best_framing};
 
 fn pose_with(covariance_diag: [f64; 6]) -> Pose {
     Pose {

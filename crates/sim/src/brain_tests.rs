@@ -113,8 +113,9 @@ fn an_uncertain_pose_pauses_the_search_for_a_flight_back_to_the_anchor() {
         previous = out.commands.clone();
         final_observations = out.observations;
         match (pause, resumed_with) {
-            (None, _) if out.observations >= 2 && !step.reanchoring() => {
-                // The pose grows uncertain mid-search.
+            (None, _) if out.observations >= 1 && !step.reanchoring() => {
+                // The pose grows uncertain mid-search (after the first
+                // observation: the search may stop after its second).
                 sigma_m = 0.7 * limit_m;
                 pause = Some((index, out.observations, out.estimate_position_m));
             }
