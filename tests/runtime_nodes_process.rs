@@ -41,17 +41,7 @@ const CASCADE: &str =
     "detector = \"cascade\"\npath = \"/usr/share/opencv4/haarcascades/haarcascade_fullbody.xml\"";
 
 fn boxes(detections: &Detections) -> Vec<Detection> {
-    detections
-        .boxes()
-        .iter()
-        .map(|b| Detection {
-            u0_px: f64::from(b.u0_px),
-            v0_px: f64::from(b.v0_px),
-            u1_px: f64::from(b.u1_px),
-            v1_px: f64::from(b.v1_px),
-            confidence: f64::from(b.confidence),
-        })
-        .collect()
+    detections.boxes().iter().map(Detection::from).collect()
 }
 
 fn stderr_of(child: &mut Child) -> String {

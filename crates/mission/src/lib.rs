@@ -8,11 +8,12 @@
 //! [`MissionStep`]. Modules:
 //! - [`step`]: the photo mission as a per-tick state machine (`MissionStep`, flown by the
 //!   control crate's `Controller`);
-//! - [`observer`]: the state observer the controller flies on (pose, telemetry, commanded tilt);
+//! - [`observer`]: the state observer the controller flies on (pose, telemetry, commanded tilt and yaw);
 //! - [`subjects`]: the keep-out subjects estimated from detections (feet back-projected onto the floor);
 //! - [`planner`]: the viewpoint planners (`paper`, `skyframe`, PSO alone, the paper's grid, GP-EI);
 //! - [`spec`]: what a mission is told before take-off (`MissionPlan` → `MissionSpec`);
-//! - [`scorer`]: one frame's D^c against the reference;
+//! - [`scorer`]: one frame's D^c against the reference, as seen and as the yaw servo would
+//!   frame it, and the photo's framing choice;
 //! - [`airframe`]: the airframe model's parameters (the Bebop 2's settings and time constants).
 
 pub mod airframe;
