@@ -301,6 +301,20 @@ impl Observer {
 mod tests {
     use super::*;
 
+    /// An observer that has taken one pose, at time 0, 1 m up at `yaw_rad`.
+    fn observer_posed_at(yaw_rad: f64) -> Observer {
+        let mut o = Observer::new(DynamicsParams::default());
+        o.update_pose(
+            &PoseSample {
+                t_ns: 0,
+                position_m: [0.0, 0.0, 1.0],
+                yaw_rad,
+            },
+            0,
+        );
+        o
+    }
+
     #[test]
     fn an_old_pose_is_moved_on_by_the_velocity_before_it_is_blended_in() {
         // The x the observer holds after a pose at x = 1.0 taken at 1 s is
@@ -335,15 +349,7 @@ mod tests {
     #[test]
     fn a_late_pose_is_compared_with_the_estimate_at_its_own_time() {
         let tick_ns = 33_333_333u64;
-        let mut o = Observer::new(DynamicsParams::default());
-        o.update_pose(
-            &PoseSample {
-                t_ns: 0,
-                position_m: [0.0, 0.0, 1.0],
-                yaw_rad: 0.0,
-            },
-            0,
-        );
+        let mut o = observer_posed_at(0.0);
         let level = PilotCommand {
             flag: 1,
             ..PilotCommand::HOVER
@@ -501,15 +507,7 @@ mod tests {
     #[test]
     fn the_heading_follows_the_yaw_command_so_a_frame_s_heading_is_remembered() {
         let model = DynamicsParams::default();
-        let mut observer = Observer::new(model);
-        observer.update_pose(
-            &PoseSample {
-                t_ns: 0,
-                position_m: [0.0, 0.0, 1.0],
-                yaw_rad: 1.0,
-            },
-            0,
-        );
+        let mut observer = observer_posed_at(1.0);
         // PCMD yaw −20 %: counter-clockwise at 20 % of the rotation speed, through the lag.
         let command = PilotCommand {
             flag: 0,
