@@ -208,7 +208,10 @@ enum SearchPhase {
 }
 
 /// One frame as the yaw servo would frame it (module contract): its D^c
-/// and what the planner keeps of it, with where it was seen from.
+/// and what the planner keeps of it, with where it was seen from. A frame
+/// the servo does not frame on (an unusual box count, no subjects) is kept
+/// as seen: the model values an observation by its frames with the most
+/// common box count, which leaves such a frame out.
 #[derive(Debug, Clone)]
 struct SeenFrame {
     dc: f64,
