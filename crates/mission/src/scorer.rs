@@ -211,7 +211,7 @@ pub const FRAMING_SIGNIFICANCE: f64 = 2.0;
 pub const FRAMING_MIN_FRAMES: usize = 3;
 
 /// The framing offset the `curves` favour over `current_px` (see
-/// `MissionStep::choose_framing`), or `None` to keep it.
+/// [`PhotoFraming`]), or `None` to keep it.
 pub(crate) fn best_framing(curves: &[FramingCurve], current_px: f64) -> Option<f64> {
     let last = FRAMING_OFFSETS_PX.len() - 1;
     // Each frame's curve held over its neighbours: an offset is worth the worst of them.
@@ -448,19 +448,7 @@ mod tests {
     fn the_framing_curve_is_the_frame_s_own_score_at_the_servo_s_framing() {
         use skyframe_composition::Reference;
         let scorer = Scorer::new(Reference::preset("thirds-row-3").unwrap(), &K, 3);
-        let mut detections = Detections {
-            image_width_px: K.width_px,
-            image_height_px: K.height_px,
-            count: 3,
-            ..Detections::default()
-        };
-        for (slot, u) in detections.boxes.iter_mut().zip([250.0_f32, 420.0, 590.0]) {
-            slot.u0_px = u - 30.0;
-            slot.v0_px = 150.0;
-            slot.u1_px = u + 30.0;
-            slot.v1_px = 400.0;
-            slot.confidence = 1.0;
-        }
+        let detections = three_boxes([250.0, 420.0, 590.0]);
         let plain = scorer.score(&detections).unwrap().dc;
         // With the subjects' centre already where the servo puts it, offset 0 is this frame.
         let centre_u = 420.0;

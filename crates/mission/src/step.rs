@@ -856,7 +856,7 @@ impl MissionStep {
         // Until the observer has taken a pose its estimate is a guess at the
         // origin, which the controller must not fly on (nor arm the fence on).
         let pose = not_lost(inputs.pose).filter(|_| self.observer.is_initialised());
-        let frame_dc = match &new_detections {
+        let perceived = match &new_detections {
             Some(d) => {
                 // The frame was seen from where the drone was when it was
                 // captured (the video is ~0.3 s late on a real flight).
@@ -885,7 +885,7 @@ impl MissionStep {
             }
             None => None,
         };
-        let (frame_dc, seen) = frame_dc.unzip();
+        let (frame_dc, seen) = perceived.unzip();
 
         if self.search_t0_s.is_some() && self.outcome.is_none() {
             let t0 = self.search_t0_s.unwrap_or(t_s);
