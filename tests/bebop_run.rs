@@ -855,8 +855,8 @@ fn slam_pose_holds_out_of_marker_view_on_rendered_frames() {
     };
     let mut tracker = PoseTracker::new(config, CameraModel::BEBOP2_STREAM, marker).unwrap();
     let waypoints_m: [[f64; 3]; 6] = [
-        [0.0, -1.2, 0.8],
-        [0.0, -0.75, 1.0],
+        [0.0, -0.75, 0.8],
+        [0.0, -0.6, 1.0],
         [-1.2, -0.5, 1.4],
         [1.2, 0.5, 1.7],
         [1.2, -0.6, 0.9],

@@ -71,10 +71,11 @@ fn the_same_scene_and_seed_give_byte_identical_results() {
     assert_eq!(summary["status"], "ok");
     // It took off: every pre-flight check is listed, each passed.
     let checks = summary["preflight"].as_array().unwrap();
-    assert_eq!(checks.len(), 6, "{checks:?}");
+    assert_eq!(checks.len(), 7, "{checks:?}");
     assert!(checks.iter().all(|c| c["passed"] == true), "{checks:?}");
     assert_eq!(checks[3]["check"], "camera pose");
-    assert_eq!(checks[4]["check"], "in fence");
+    assert_eq!(checks[4]["check"], "pose tracking");
+    assert_eq!(checks[5]["check"], "in fence");
     for key in [
         "final_dc",
         "true_best_dc",

@@ -209,6 +209,7 @@ fn fly(
             detections_t_ns: Some(tick.t_ns),
             link_last_rx_t_ns: Some(tick.t_ns),
             camera_pose_t_ns: Some(tick.t_ns),
+            camera_pose_tracking: true,
             telemetry: Some(Telemetry {
                 t_ns: tick.t_ns,
                 flying_state,

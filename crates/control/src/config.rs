@@ -293,9 +293,8 @@ pub struct FailsafeConfig {
     /// A mission start waits this long for the pre-flight checks to pass
     /// (`Preflight`), then gives up on the ground.
     pub preflight_timeout_ms: u64,
-    /// The pre-flight check wants a pose from the camera (any tracking
-    /// state: the marker may come into view only in the climb) at most
-    /// this old: the video and the pose node are running.
+    /// The pre-flight checks want a pose from the camera at most this old
+    /// (the video and the pose node are running), and that pose `Tracking`.
     pub preflight_pose_age_ms: u64,
     pub frame_timeout_ms: u64,
     pub shoot_timeout_ms: u64,

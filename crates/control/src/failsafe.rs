@@ -79,6 +79,11 @@ pub enum Preflight {
     )]
     NoCameraPose,
     #[error(
+        "the pose from the camera is not tracking (is the take-off marker in view, upright and \
+         lit?): the drone takes off only where it knows where it is"
+    )]
+    PoseNotTracking,
+    #[error(
         "the drone stands outside the geofence's footprint: it takes off only from under the \
          fence (search box + geofence_margin_m); move it, or the mission's take-off spot and box"
     )]
@@ -98,8 +103,11 @@ pub struct PreflightChecks {
     pub landed: bool,
     /// A battery level above the low threshold.
     pub battery: bool,
-    /// A fresh camera pose (the marker in view).
+    /// A fresh camera pose of any tracking state (the camera and the pose
+    /// source run).
     pub camera_pose: bool,
+    /// That pose is `Tracking` (a marker in view localises the take-off spot).
+    pub pose_tracking: bool,
     /// The pose stands under the fence (inside its footprint).
     pub in_fence: bool,
     /// No abort or stop asked for.
@@ -108,12 +116,13 @@ pub struct PreflightChecks {
 
 impl PreflightChecks {
     /// (name, passed) in the order the checks run.
-    pub fn named(&self) -> [(&'static str, bool); 6] {
+    pub fn named(&self) -> [(&'static str, bool); 7] {
         [
             ("link", self.link),
             ("landed", self.landed),
             ("battery", self.battery),
             ("camera pose", self.camera_pose),
+            ("pose tracking", self.pose_tracking),
             ("in fence", self.in_fence),
             ("no abort", self.no_abort),
         ]
@@ -187,6 +196,8 @@ pub struct FailsafeInputs {
     /// tracking state (the pre-flight check: the camera and the pose node
     /// are running).
     pub camera_pose_t_ns: Option<u64>,
+    /// The newest pose message's tracking state is `Tracking`.
+    pub camera_pose_tracking: bool,
     /// Capture time of the newest detection frame.
     pub detections_t_ns: Option<u64>,
     /// Distance outside the geofence, when the fence is armed and the pose known.
@@ -461,6 +472,7 @@ impl Failsafe {
             landed: inp.flying_state == FlyingState::Landed,
             battery: battery_ok,
             camera_pose: camera_pose_fresh,
+            pose_tracking: camera_pose_fresh && inp.camera_pose_tracking,
             in_fence: !inp.outside_fence_footprint,
             no_abort: !(inp.mission_abort || inp.sigterm),
         };
@@ -472,6 +484,8 @@ impl Failsafe {
             Some(Preflight::Battery)
         } else if !checks.camera_pose {
             Some(Preflight::NoCameraPose)
+        } else if !checks.pose_tracking {
+            Some(Preflight::PoseNotTracking)
         } else if !checks.in_fence {
             Some(Preflight::OutsideFence)
         } else if !checks.no_abort {

@@ -23,6 +23,8 @@ struct Harness {
     link_alive: bool,
     perception_alive: bool,
     camera_alive: bool,
+    /// The live camera's pose is `Tracking`.
+    camera_tracking: bool,
 }
 
 impl Harness {
@@ -41,6 +43,7 @@ impl Harness {
             link_alive: true,
             perception_alive: true,
             camera_alive: true,
+            camera_tracking: true,
         }
     }
 
@@ -70,6 +73,7 @@ impl Harness {
         }
         if self.camera_alive {
             self.inp.camera_pose_t_ns = Some(now);
+            self.inp.camera_pose_tracking = self.camera_tracking;
         }
         let out = self.fs.step(now, &self.inp);
         self.inp.mission = MissionEvent::None;
@@ -218,6 +222,7 @@ fn m0_no_camera_pose_keeps_the_drone_on_the_ground_then_gives_up() {
             ("landed", true),
             ("battery", true),
             ("camera pose", false),
+            ("pose tracking", false),
             ("in fence", true),
             ("no abort", true),
         ]
@@ -227,7 +232,7 @@ fn m0_no_camera_pose_keeps_the_drone_on_the_ground_then_gives_up() {
     h.inp.mission = MissionEvent::Start;
     assert_eq!(h.tick().state, FlightState::Idle);
 
-    // A pose (of any tracking state) that comes before the timeout does.
+    // A tracking pose that comes before the timeout does.
     let mut h = Harness::idle();
     h.camera_alive = false;
     h.inp.mission = MissionEvent::Start;
@@ -241,6 +246,50 @@ fn m0_no_camera_pose_keeps_the_drone_on_the_ground_then_gives_up() {
         checks.named().iter().all(|(_, passed)| *passed),
         "{checks:?}"
     );
+}
+
+/// M0: a pose that runs but is not `Tracking` (the marker out of view on
+/// the ground) keeps the drone there, named as its own check; once the pose
+/// tracks, it takes off.
+#[test]
+fn m0_a_pose_not_tracking_keeps_the_drone_on_the_ground() {
+    let mut h = Harness::idle();
+    h.camera_tracking = false;
+    let t0 = h.now();
+    let timeout_ns = h.cfg.preflight_timeout_ms * MS;
+    while h.now() < t0 + timeout_ns {
+        h.inp.mission = MissionEvent::Start;
+        let out = h.tick();
+        assert_eq!(out.state, FlightState::Idle);
+        assert_eq!(out.command, None, "no take-off sent");
+        assert_eq!(
+            out.preflight_failed, None,
+            "not given up before the timeout"
+        );
+    }
+    h.inp.mission = MissionEvent::Start;
+    let out = h.tick();
+    assert_eq!(
+        out.reason,
+        Some(Reason::PreflightFailed(Preflight::PoseNotTracking))
+    );
+    let checks = h.fs.preflight().expect("the checks are recorded");
+    let failed: Vec<&str> = checks
+        .named()
+        .iter()
+        .filter(|(_, passed)| !passed)
+        .map(|(name, _)| *name)
+        .collect();
+    assert_eq!(failed, ["pose tracking"]);
+
+    // Tracking before the timeout: it takes off.
+    let mut h = Harness::idle();
+    h.camera_tracking = false;
+    h.inp.mission = MissionEvent::Start;
+    assert_eq!(h.tick().state, FlightState::Idle);
+    h.camera_tracking = true;
+    h.inp.mission = MissionEvent::Start;
+    h.expect_now(FlightState::TakeOff, Reason::MissionStart);
 }
 
 #[test]

@@ -88,6 +88,9 @@ pub struct ControlInputs<'a> {
     /// The newest pose message's time, whatever its tracking state (the
     /// pre-flight check: the camera and the pose source run).
     pub camera_pose_t_ns: Option<u64>,
+    /// The newest pose message's tracking state is `Tracking` (the
+    /// pre-flight check: the take-off spot is localised).
+    pub camera_pose_tracking: bool,
     /// The newest telemetry sample (flying state, battery).
     pub telemetry: Option<Telemetry>,
     pub mission: MissionEvent,
@@ -293,6 +296,7 @@ impl Controller {
             battery_pct: telemetry.map(|t| t.battery_pct),
             pose_ok: pose.is_some(),
             camera_pose_t_ns: inputs.camera_pose_t_ns,
+            camera_pose_tracking: inputs.camera_pose_tracking,
             detections_t_ns: inputs.detections_t_ns,
             geofence_excursion_m: if self.fence_armed { excursion } else { None },
             outside_fence_footprint: pose.is_some_and(|p| {

@@ -38,6 +38,7 @@ pub(crate) fn inputs<'a>(
         detections_t_ns: Some(tick.t_ns),
         link_last_rx_t_ns: Some(tick.t_ns),
         camera_pose_t_ns: Some(tick.t_ns),
+        camera_pose_tracking: true,
         telemetry: Some(Telemetry {
             t_ns: tick.t_ns,
             flying_state: if tick.index == 0 {

@@ -924,6 +924,9 @@ impl MissionStep {
                 detections_t_ns: inputs.detections.map(|d| d.t_ns),
                 link_last_rx_t_ns: inputs.telemetry.map(|t| t.t_ns),
                 camera_pose_t_ns: inputs.pose.map(|p| p.t_ns),
+                camera_pose_tracking: inputs
+                    .pose
+                    .is_some_and(|p| p.tracking() == Some(TrackingState::Tracking)),
                 telemetry,
                 mission,
                 mission_abort: matches!(

@@ -817,10 +817,10 @@ mod tests {
         let config = DaemonConfig::from_toml_str(text).expect("config/missions/bebop-room.toml");
         assert_eq!(config.backend.kind, BackendKind::Bebop);
         let spec = config.mission_spec().expect("spec");
-        assert_eq!(spec.takeoff_m, [0.0, -0.75]);
+        assert_eq!(spec.takeoff_m, [0.0, -1.0]);
         assert_eq!(spec.reference, Reference::preset("thirds-row-3").unwrap());
         assert_eq!(spec.expected_subjects, ExpectedSubjects::FromDetections);
-        assert_eq!(spec.search.search_box.min_m, [-1.5, -0.75, 0.8]);
+        assert_eq!(spec.search.search_box.min_m, [-1.5, -1.0, 0.8]);
         // The video pose is late: the position loop is tuned for it.
         assert_eq!(
             spec.control.mpc.weight_position_xy,

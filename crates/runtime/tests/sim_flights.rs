@@ -69,6 +69,7 @@ fn a_takeoff_spot_outside_the_fence_keeps_the_drone_on_the_ground() {
             ("landed", true),
             ("battery", true),
             ("camera pose", true),
+            ("pose tracking", true),
             ("in fence", false),
             ("no abort", true),
         ]
@@ -306,4 +307,35 @@ fn a_mission_on_slam_lite_s_pose_is_honest_and_flies_the_same_twice() {
     let (again, outputs_again) = fly();
     assert_eq!(outputs, outputs_again, "the same mission twice");
     assert_eq!(report.final_dc.to_bits(), again.final_dc.to_bits());
+}
+
+/// `--pose slam` with the drone set down facing away from every marker: the
+/// camera and slam-lite run (a pose arrives) but it is not `Tracking`, so the
+/// pre-flight check `pose tracking` keeps the drone on the ground (#20: no
+/// take-off without a Tracking pose). Facing the take-off marker, the same
+/// scene takes off (the test above).
+#[test]
+fn with_the_markers_out_of_view_at_take_off_the_drone_stays_on_the_ground() {
+    let mut scene = Scene::builtin("three-people").unwrap();
+    scene.takeoff.yaw_deg = -90.0;
+    let mut config =
+        MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 2).with_pose(SimPose::Slam);
+    config.render_photo = false;
+    let report = run_mission(&scene, &config, None).unwrap();
+    let checks = report.preflight.expect("the checks are recorded");
+    let failed: Vec<&str> = checks
+        .named()
+        .iter()
+        .filter(|(_, passed)| !passed)
+        .map(|(name, _)| *name)
+        .collect();
+    assert_eq!(failed, ["pose tracking"], "{checks:?}");
+    assert_eq!(report.status, "preflight failed");
+    assert!(report.photo.is_none());
+    let top_m = report
+        .path
+        .iter()
+        .map(|p| p.position_m[2])
+        .fold(0.0, f64::max);
+    assert!(top_m < 0.01, "the drone left the floor: {top_m} m");
 }

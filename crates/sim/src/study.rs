@@ -80,16 +80,28 @@ pub fn random_scene(seed: u64) -> Result<Scene, SceneError> {
     };
     let reference = presets[rng.random_range(0..presets.len())];
     // Markers, take-off and detector of the built-in three-people scene; its
-    // wall marker on this scene's own back wall (5 cm before it, as there),
-    // which stands wherever the rearmost person puts it.
+    // wall marker (the one behind its people) on this scene's own back wall
+    // (5 cm before it, as there), which stands wherever the rearmost person
+    // puts it; its take-off marker where it stands.
     let base = Scene::builtin("three-people")?;
+    let base_rear_y_m = base
+        .people
+        .iter()
+        .map(|p| p.position_m[1])
+        .fold(f64::NEG_INFINITY, f64::max);
     let wall_y_m = crate::render::back_wall_y_m(&people);
     let extra_markers = base
         .extra_markers
         .iter()
-        .map(|m| Marker {
-            position_m: [m.position_m[0], wall_y_m - 0.05],
-            ..*m
+        .map(|m| {
+            if m.position_m[1] > base_rear_y_m {
+                Marker {
+                    position_m: [m.position_m[0], wall_y_m - 0.05],
+                    ..*m
+                }
+            } else {
+                *m
+            }
         })
         .collect();
     Scene::from_file(SceneFile {

@@ -121,7 +121,7 @@ pub fn marker_sheet(
         f64::from(height_px) / dpi * MM_PER_INCH,
     ];
     let top = format!(
-        "skyframe world marker: {} id {id}. This edge towards the room's +y axis.",
+        "skyframe world marker: {} id {id}. This edge up (upright), or towards +y (on the floor).",
         dictionary.name()
     );
     let bottom = format!(
