@@ -24,10 +24,11 @@
 //! Each frame: the markers of the marker map are searched (while the
 //! previous frame's VO pose was good, only every
 //! `marker_search_interval_frames`-th frame); each fix seen, checked
-//! (reprojection, distance, view angle, damaged macroblocks, tilt and yaw
-//! against the telemetry, then the filter's gate), enters the fusion filter
+//! (reprojection, distance, view angle, tilt and yaw against the
+//! telemetry, then the filter's gate), enters the fusion filter
 //! ([`crate::fusion`]) as a pose or, a far marker whose rotation is its weak
-//! part, as a landmark, with noise from its geometry. Visual odometry (ORB
+//! part or one in damaged macroblocks, as a landmark, with noise from its
+//! geometry (and, damaged, from the concealment). Visual odometry (ORB
 //! outside the damaged macroblocks, [`crate::vo`]) tracks its map,
 //! re-anchored whenever a fix was used, and its pose enters the filter when
 //! no fix did, after the queued telemetry. A VO pose whose innovation
@@ -141,6 +142,11 @@ impl TrackedPose {
 /// for a camera fixed to the airframe: a stabilised picture is level.
 const LANDMARK_PITCH_LAG_SIGMA_RAD: f64 = 0.1;
 
+/// A damaged marker fix's range is known no better than this fraction of it
+/// ([`PoseTracker::apply_marker_fix`]): its apparent size mixes two
+/// pictures' blocks.
+const DAMAGED_RANGE_FRACTION: f64 = 0.2;
+
 /// How a marker fix entered the filter.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum MarkerUse {
@@ -152,6 +158,9 @@ enum MarkerUse {
     Refused,
     /// Not at all: its rotation disagreed with the telemetry's.
     Inconsistent,
+    /// Not at all: it touches damaged macroblocks and cannot enter as a
+    /// landmark (no position, heading or telemetry attitude yet).
+    Damaged,
 }
 
 /// What became of the frames, the marker detections and VO's motion
@@ -175,6 +184,9 @@ pub struct TrackerCounts {
     /// Detections fused as a full pose, and as a landmark.
     pub used_pose: u64,
     pub used_landmark: u64,
+    /// Of the landmarks, those touching damaged macroblocks (with
+    /// `marker_damaged_corner_sigma_px` of corner noise).
+    pub used_damaged: u64,
     /// VO poses whose motion disagreed with the telemetry's dead reckoning.
     pub vo_rejected_motion: u64,
 }
@@ -384,10 +396,12 @@ impl PoseTracker {
     /// [`Self::track`] on a picture of which lost video packets damaged the
     /// macroblocks in `damaged_mbs` (`CameraFrameHeader::damaged_mbs`). A
     /// marker whose corners' bounding box, with a macroblock of margin,
-    /// touches a damaged macroblock is not used: concealment copies an
-    /// older picture's blocks into it, and such a fix was seen 0.7 m off in
-    /// range. Its corners come from edge fits along the whole outline, so
-    /// the whole box counts, not only the corners' own blocks.
+    /// touches a damaged macroblock enters only as a landmark with
+    /// `marker_damaged_corner_sigma_px` of corner noise (or not at all when
+    /// that is 0): concealment copies an older picture's blocks into it, and
+    /// such a fix was seen 0.7 m off in range ([`Self::apply_marker_fix`]).
+    /// Its corners come from edge fits along the whole outline, so the whole
+    /// box counts, not only the corners' own blocks.
     pub fn track_damaged(
         &mut self,
         t_ns: u64,
@@ -468,38 +482,47 @@ impl PoseTracker {
         })
     }
 
-    /// The marker fixes of `gray` this frame may use: usable geometry, clear of damaged
-    /// macroblocks, the best-measured first.
+    /// The marker fixes of `gray` this frame may use, each with whether it touches damaged
+    /// macroblocks: usable geometry, the best-measured first. A damaged one is kept only
+    /// while `marker_damaged_corner_sigma_px` is set (it may then enter as a landmark).
     fn usable_fixes(
         &mut self,
         gray: &Mat,
         damaged_mbs: &DamagedMacroblocks,
-    ) -> Result<Vec<crate::MarkerFix>, SlamError> {
+    ) -> Result<Vec<(crate::MarkerFix, bool)>, SlamError> {
         self.frames_since_marker_search = 0;
         self.counts.searched_frames += 1;
-        let mut fixes = self.locator.locate_all(gray)?;
+        let found = self.locator.locate_all(gray)?;
         let min_view_cos = self.config.marker_max_view_angle_deg.to_radians().cos();
+        let damaged_usable = self.config.marker_damaged_corner_sigma_px > 0.0;
         let counts = &mut self.counts;
-        fixes.retain(|fix| {
-            let usable_geometry = fix.reprojection_rms_px <= self.config.marker_max_reprojection_px
-                && fix.camera_from_marker.translation.vector.norm()
-                    <= self.config.marker_max_distance_m
-                && view_cos(fix) >= min_view_cos;
-            if !usable_geometry {
-                counts.ignored_geometry += 1;
-                return false;
-            }
-            if touches_damage(fix, damaged_mbs) {
-                counts.ignored_damaged += 1;
-                return false;
-            }
-            true
-        });
-        // The best-measured fix first: it anchors, and the gate then
-        // holds the others to it.
-        fixes.sort_by(|a, b| {
-            self.marker_rotation_sigma_rad(a)
-                .total_cmp(&self.marker_rotation_sigma_rad(b))
+        let mut fixes: Vec<(crate::MarkerFix, bool)> = found
+            .into_iter()
+            .filter_map(|fix| {
+                let usable_geometry = fix.reprojection_rms_px
+                    <= self.config.marker_max_reprojection_px
+                    && fix.camera_from_marker.translation.vector.norm()
+                        <= self.config.marker_max_distance_m
+                    && view_cos(&fix) >= min_view_cos;
+                if !usable_geometry {
+                    counts.ignored_geometry += 1;
+                    return None;
+                }
+                let damaged = touches_damage(&fix, damaged_mbs);
+                if damaged && !damaged_usable {
+                    counts.ignored_damaged += 1;
+                    return None;
+                }
+                Some((fix, damaged))
+            })
+            .collect();
+        // The best-measured fix first (an intact one before a damaged one): it anchors,
+        // and the gate then holds the others to it.
+        fixes.sort_by(|(a, a_damaged), (b, b_damaged)| {
+            a_damaged.cmp(b_damaged).then(
+                self.marker_rotation_sigma_rad(a)
+                    .total_cmp(&self.marker_rotation_sigma_rad(b)),
+            )
         });
         Ok(fixes)
     }
@@ -510,20 +533,22 @@ impl PoseTracker {
     fn fuse_marker_fixes(
         &mut self,
         t_ns: u64,
-        fixes: &[crate::MarkerFix],
+        fixes: &[(crate::MarkerFix, bool)],
     ) -> Option<Isometry3<f64>> {
         let mut pose_anchor = None;
         let mut landmark_used = false;
-        for fix in fixes {
-            match self.apply_marker_fix(t_ns, fix) {
+        for (fix, damaged) in fixes {
+            match self.apply_marker_fix(t_ns, fix, *damaged) {
                 MarkerUse::Inconsistent => self.counts.rejected_attitude += 1,
                 MarkerUse::Refused => self.counts.rejected_gate += 1,
+                MarkerUse::Damaged => self.counts.ignored_damaged += 1,
                 MarkerUse::Pose => {
                     self.counts.used_pose += 1;
                     pose_anchor = pose_anchor.or(Some(fix.world_from_camera));
                 }
                 MarkerUse::Landmark => {
                     self.counts.used_landmark += 1;
+                    self.counts.used_damaged += u64::from(*damaged);
                     landmark_used = true;
                 }
             }
@@ -740,11 +765,28 @@ impl PoseTracker {
     /// telemetry and the heading is known), it is off by the telemetry
     /// attitude's error times the range; the fix enters the way it is off
     /// less (a near floor marker as a pose, a far wall marker as a landmark).
-    fn apply_marker_fix(&mut self, t_ns: u64, fix: &crate::MarkerFix) -> MarkerUse {
+    ///
+    /// A `damaged` fix (it touches macroblocks lost video packets damaged)
+    /// enters only as a landmark, with `marker_damaged_corner_sigma_px` of
+    /// corner noise and its range known no better than
+    /// [`DAMAGED_RANGE_FRACTION`] of it: concealment copies an older
+    /// picture's blocks into the marker, so its outline mixes two instants —
+    /// its centre's bearing moves by the camera's motion between them, its
+    /// apparent size (the range; one such fix was seen 0.7 m off) by more.
+    fn apply_marker_fix(
+        &mut self,
+        t_ns: u64,
+        fix: &crate::MarkerFix,
+        damaged: bool,
+    ) -> MarkerUse {
         if !self.marker_fix_is_consistent(fix) {
             return MarkerUse::Inconsistent;
         }
-        let corner_sigma_px = self.config.marker_corner_sigma_px;
+        let corner_sigma_px = if damaged {
+            self.config.marker_damaged_corner_sigma_px
+        } else {
+            self.config.marker_corner_sigma_px
+        };
         let focal_px = self.camera.fx_px;
         let Some(marker) = self.locator.markers().get(fix.marker_index) else {
             return MarkerUse::Refused;
@@ -771,18 +813,23 @@ impl PoseTracker {
         // corners'), the pose's is its rotation's: use the better one.
         let bearing_sigma_rad =
             corner_sigma_px / focal_px + self.config.telemetry_attitude_sigma_rad;
-        let landmark_is_better = geometric_yaw_sigma_rad > bearing_sigma_rad;
+        let landmark_is_better = damaged || geometric_yaw_sigma_rad > bearing_sigma_rad;
+        let landmark_possible = self.filter.has_position() && heading_known;
+        if damaged && !(landmark_possible && level_from_body.is_some()) {
+            return MarkerUse::Damaged;
+        }
         let (update, used_as) = match level_from_body {
-            Some(level_from_body)
-                if self.filter.has_position() && heading_known && landmark_is_better =>
-            {
+            Some(level_from_body) if landmark_possible && landmark_is_better => {
                 let body_from_camera = self.camera.body_from_camera();
                 let marker_camera_m = fix.camera_from_marker.translation.vector;
                 let marker_body_m = body_from_camera * nalgebra::Point3::from(marker_camera_m);
                 let level_from_camera = level_from_body * body_from_camera.rotation;
                 let base_m = self.config.marker_position_sigma_m;
-                let range_sigma_m =
+                let mut range_sigma_m =
                     base_m + range_m * range_m * corner_sigma_px / (focal_px * side_m);
+                if damaged {
+                    range_sigma_m = range_sigma_m.max(DAMAGED_RANGE_FRACTION * range_m);
+                }
                 let bearing_sigma_m = base_m + range_m * bearing_sigma_rad;
                 let camera_covariance = nalgebra::Matrix3::from_diagonal(&Vector3::new(
                     bearing_sigma_m.powi(2),

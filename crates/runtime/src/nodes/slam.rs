@@ -87,8 +87,9 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
                     tracing::info!(
                         "slam: closing: {} frames tracked ({} searched for markers, {} not used: \
                          the camera tilted then); marker \
-                         detections: {} used as a pose, {} as a landmark, {} gated out, {} \
-                         against the telemetry's attitude, {} in damaged macroblocks, {} too far, \
+                         detections: {} used as a pose, {} as a landmark ({} of them in damaged \
+                         macroblocks), {} gated out, {} against the telemetry's attitude, {} in \
+                         damaged macroblocks and unused, {} too far, \
                          oblique or badly reprojected; {} VO poses refused on their motion against \
                          the telemetry's; {} frames dropped for newer ones",
                         c.frames,
@@ -96,6 +97,7 @@ fn track_frames(mut tracker: PoseTracker, shared: &Shared, results: &Sender<Trac
                         c.frames_tilting,
                         c.used_pose,
                         c.used_landmark,
+                        c.used_damaged,
                         c.rejected_gate,
                         c.rejected_attitude,
                         c.ignored_damaged,

@@ -35,6 +35,13 @@ pub struct PoseTrackerConfig {
     /// and the geometry (range, side, tilt; see `apply_marker_fix`), on top
     /// of `marker_position_sigma_m` and `marker_yaw_sigma_rad`.
     pub marker_corner_sigma_px: f64,
+    /// Corner noise of a detection that touches macroblocks lost video
+    /// packets damaged, px: such a fix enters only as a landmark (bearing and
+    /// range), with this noise; 0 ignores them. Concealment copies an older
+    /// picture's blocks into the marker: its centre moves by the camera's
+    /// motion in between (0.5 m/s for two frames at 3 m, or a 10°/s turn,
+    /// is about 5 px).
+    pub marker_damaged_corner_sigma_px: f64,
     /// Marker fixes seen more obliquely than this (line of sight against the
     /// face normal) are ignored: edge-on, as a floor marker from a drone on
     /// the ground, the planar pose is meaningless, degrees.
@@ -104,6 +111,7 @@ impl Default for PoseTrackerConfig {
             marker_position_sigma_m: 0.02,
             marker_yaw_sigma_rad: 0.01,
             marker_corner_sigma_px: 0.5,
+            marker_damaged_corner_sigma_px: 5.0,
             marker_max_view_angle_deg: 80.0,
             marker_max_reprojection_px: 2.0,
             marker_max_distance_m: 2.5,
@@ -182,6 +190,14 @@ impl PoseTrackerConfig {
                 field: "marker_search_interval_frames",
                 expected: "in 1..=1000",
                 value: f64::from(self.marker_search_interval_frames),
+            });
+        }
+        let damaged_px = self.marker_damaged_corner_sigma_px;
+        if !(damaged_px.is_finite() && damaged_px >= 0.0) {
+            return Err(SlamError::InvalidTrackerField {
+                field: "marker_damaged_corner_sigma_px",
+                expected: "finite and >= 0 (0: damaged fixes ignored)",
+                value: damaged_px,
             });
         }
         if !(self.vo_drift_fraction.is_finite() && (0.0..=1.0).contains(&self.vo_drift_fraction)) {
