@@ -3,7 +3,8 @@
 //!
 //! Contract: every planner is an ask/tell state machine behind [`Planner`]:
 //! `next_target` until done, `observe` with the frames seen while hovering
-//! there, `check_time` between observations. The baselines:
+//! there, `check_time` every tick between observations (the mission's step calls it
+//! while flying to a target and collecting there). The baselines:
 //! - `pso`: PSO alone — a classic swarm (the pso crate's eqs. 18a, b) whose
 //!   particles are flown to one by one and observed once each (the mean of
 //!   `frames_per_observation` frames, 1 by default); after the last particle of

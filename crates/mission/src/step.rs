@@ -70,13 +70,11 @@
 //! and VO drift between marker fixes), the search pauses (an observation
 //! being collected is dropped) and the drone flies back to where the pose
 //! was last anchored (sigma at most [`ANCHORED_AT`] of the limit, which only
-//! a marker fix gives: the marker was in view there; the entry point before
-//! any such place), at
-//! the box's lowest height (a floor marker is in a level camera's view from
-//! closer the lower it flies), and the search resumes once
-//! the sigma is down to [`REANCHORED_AT`] of that limit. Without it the pose
-//! would pass the limit and the failsafe would land the drone mid-search.
-//! The simulator's modelled pose has sigma 0, so it never re-anchors.
+//! a marker fix gives; the entry point before any such place), at the box's
+//! lowest height (a floor marker is in a level camera's view from closer the
+//! lower it flies); the search resumes once the sigma is down to
+//! [`REANCHORED_AT`] of that limit. Without it the failsafe would land the
+//! drone mid-search. The simulator's modelled pose (σ 2 cm) never re-anchors.
 
 use serde::{Deserialize, Serialize};
 use skyframe_composition::{CompositionError, Gmm2};
@@ -826,6 +824,13 @@ impl MissionStep {
             {
                 self.search = SearchPhase::Fly { target_m: next };
             }
+        } else if let (Some(t0), SearchPhase::Fly { .. } | SearchPhase::Collect { .. }) =
+            (self.search_t0_s, &self.search)
+        {
+            // The timeout holds between observations too (a target the drone could not
+            // settle at kept a lossy emulator flight searching to the mission's cap).
+            self.planner.check_time(t_s - t0);
+            self.finish_search(t_s);
         }
         Ok(())
     }

@@ -255,3 +255,69 @@ fn a_single_unmerged_person_is_placed_within_ten_centimetres() {
     assert!(error < 0.1, "{floor_m:?} vs {:?}", p.position_m);
     assert!((radius_m - 0.5 * p.width_m).abs() < 0.05, "{radius_m}");
 }
+
+/// The search's timeout holds between observations: a pose that jumps by
+/// ±0.2 m every 0.8 s (the drone never settles within the arrival
+/// radius, as on a lossy emulator flight) ends the search at its timeout,
+/// not at the mission's cap, and the mission goes on to frame its photo.
+/// The timeout is shortened to 20 s for the test (it is what it is about).
+#[test]
+fn a_target_the_drone_cannot_settle_at_ends_the_search_at_its_timeout() {
+    let scene = Scene::builtin("three-people").unwrap();
+    let config = MissionConfig::for_scene(&scene, PlannerKind::Skyframe, 1);
+    let mut drone = SimDrone::new(scene.clone(), config.dynamics, config.seed).unwrap();
+    let mut spec = MissionSpec::from_plan(&mission_plan(&scene, &config));
+    let timeout_s = 20.0;
+    spec.search.timeout_s = timeout_s;
+    let mut step = MissionStep::new(spec).unwrap();
+    let mut held = LoopInputs::default();
+    let mut previous: Vec<DroneCommandMsg> = Vec::new();
+    let mut jitter_m = 0.0_f64;
+    let mut framed_at_s = None;
+    for index in 0..(90 * Tick::RATE_HZ) {
+        let tick = Tick::at_index(index);
+        if index > 0 {
+            for message in previous.drain(..) {
+                if let Some(command) = message.command().unwrap() {
+                    drone.send(Tick::at_index(index - 1), command).unwrap();
+                }
+            }
+        }
+        let polled = drone.poll(tick).unwrap();
+        if let Some(telemetry) = polled.telemetry {
+            held.telemetry = Some(TelemetryMsg::from(telemetry));
+        }
+        if let Some(mut pose) = drone.take_pose() {
+            // Jumps every 0.8 s: more than the observer smooths away.
+            let sign = if (index / 24) % 2 == 0 { 1.0 } else { -1.0 };
+            pose.position_m[0] += sign * jitter_m;
+            held.pose = Some(pose_message(&pose, PoseSigma::EXACT));
+        }
+        if let Some(detections) = drone.take_detections() {
+            held.detections = Some(detections);
+        }
+        held.tick = tick;
+        let out = step.step(&held).unwrap();
+        previous = out.commands.clone();
+        if step.search_time_s(tick.t_s()) > 0.0 && jitter_m == 0.0 {
+            // From the search's start (the people are counted).
+            jitter_m = 0.2;
+        }
+        if framed_at_s.is_none()
+            && step.controller().state() == skyframe_control::FlightState::Frame
+        {
+            framed_at_s = Some(tick.t_s());
+        }
+        if out.finished {
+            break;
+        }
+    }
+    let outcome = step.outcome().expect("the search ended");
+    assert_eq!(outcome.reason, skyframe_viewpoint::StopReason::Timeout);
+    let search_s = step.search_time_s(f64::NAN);
+    assert!(
+        (timeout_s..timeout_s + 0.05).contains(&search_s),
+        "the search ran {search_s} s"
+    );
+    assert!(framed_at_s.is_some(), "the mission went on to frame");
+}

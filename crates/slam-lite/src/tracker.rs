@@ -773,12 +773,7 @@ impl PoseTracker {
     /// picture's blocks into the marker, so its outline mixes two instants —
     /// its centre's bearing moves by the camera's motion between them, its
     /// apparent size (the range; one such fix was seen 0.7 m off) by more.
-    fn apply_marker_fix(
-        &mut self,
-        t_ns: u64,
-        fix: &crate::MarkerFix,
-        damaged: bool,
-    ) -> MarkerUse {
+    fn apply_marker_fix(&mut self, t_ns: u64, fix: &crate::MarkerFix, damaged: bool) -> MarkerUse {
         if !self.marker_fix_is_consistent(fix) {
             return MarkerUse::Inconsistent;
         }
