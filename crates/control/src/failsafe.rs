@@ -127,6 +127,15 @@ impl PreflightChecks {
             ("no abort", self.no_abort),
         ]
     }
+
+    /// The names of the checks that failed, in the order they run.
+    pub fn failed(&self) -> Vec<&'static str> {
+        self.named()
+            .into_iter()
+            .filter(|(_, passed)| !passed)
+            .map(|(name, _)| name)
+            .collect()
+    }
 }
 
 /// Why the state changed on this tick.

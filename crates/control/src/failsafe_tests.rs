@@ -274,13 +274,7 @@ fn m0_a_pose_not_tracking_keeps_the_drone_on_the_ground() {
         Some(Reason::PreflightFailed(Preflight::PoseNotTracking))
     );
     let checks = h.fs.preflight().expect("the checks are recorded");
-    let failed: Vec<&str> = checks
-        .named()
-        .iter()
-        .filter(|(_, passed)| !passed)
-        .map(|(name, _)| *name)
-        .collect();
-    assert_eq!(failed, ["pose tracking"]);
+    assert_eq!(checks.failed(), ["pose tracking"]);
 
     // Tracking before the timeout: it takes off.
     let mut h = Harness::idle();

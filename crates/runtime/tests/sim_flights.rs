@@ -323,13 +323,7 @@ fn with_the_markers_out_of_view_at_take_off_the_drone_stays_on_the_ground() {
     config.render_photo = false;
     let report = run_mission(&scene, &config, None).unwrap();
     let checks = report.preflight.expect("the checks are recorded");
-    let failed: Vec<&str> = checks
-        .named()
-        .iter()
-        .filter(|(_, passed)| !passed)
-        .map(|(name, _)| *name)
-        .collect();
-    assert_eq!(failed, ["pose tracking"], "{checks:?}");
+    assert_eq!(checks.failed(), ["pose tracking"], "{checks:?}");
     assert_eq!(report.status, "preflight failed");
     assert!(report.photo.is_none());
     let top_m = report

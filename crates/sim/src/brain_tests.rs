@@ -66,6 +66,38 @@ fn a_tracking_pose_at_a_lost_pose_s_time_is_taken() {
     assert_eq!(out.estimate_position_m, [0.0, -1.2, 1.0]);
 }
 
+/// One lockstep tick's inputs: the previous tick's commands sent to
+/// `drone`, the drone polled at tick `index`, and its telemetry, pose (its x
+/// moved by `offset_x_m`) and detections held in `held` for the step.
+fn feed(
+    drone: &mut SimDrone,
+    held: &mut LoopInputs,
+    previous: &mut Vec<DroneCommandMsg>,
+    index: u64,
+    offset_x_m: f64,
+) {
+    let tick = Tick::at_index(index);
+    if index > 0 {
+        for message in previous.drain(..) {
+            if let Some(command) = message.command().unwrap() {
+                drone.send(Tick::at_index(index - 1), command).unwrap();
+            }
+        }
+    }
+    let polled = drone.poll(tick).unwrap();
+    if let Some(telemetry) = polled.telemetry {
+        held.telemetry = Some(TelemetryMsg::from(telemetry));
+    }
+    if let Some(mut pose) = drone.take_pose() {
+        pose.position_m[0] += offset_x_m;
+        held.pose = Some(pose_message(&pose, PoseSigma::EXACT));
+    }
+    if let Some(detections) = drone.take_detections() {
+        held.detections = Some(detections);
+    }
+    held.tick = tick;
+}
+
 /// A simulated mission whose pose sigma the test sets: above 2/3 of the
 /// controller's limit the search pauses and flies back to where the pose
 /// was last well anchored, at the box's lowest height; at 1/3 it resumes.
@@ -85,30 +117,12 @@ fn an_uncertain_pose_pauses_the_search_for_a_flight_back_to_the_anchor() {
     let mut resumed_with: Option<u32> = None;
     let mut final_observations = 0;
     for index in 0..(120 * Tick::RATE_HZ) {
-        let tick = Tick::at_index(index);
-        if index > 0 {
-            for message in previous.drain(..) {
-                if let Some(command) = message.command().unwrap() {
-                    drone.send(Tick::at_index(index - 1), command).unwrap();
-                }
-            }
-        }
-        let polled = drone.poll(tick).unwrap();
-        if let Some(telemetry) = polled.telemetry {
-            held.telemetry = Some(TelemetryMsg::from(telemetry));
-        }
-        if let Some(pose) = drone.take_pose() {
-            held.pose = Some(pose_message(&pose, PoseSigma::EXACT));
-        }
+        feed(&mut drone, &mut held, &mut previous, index, 0.0);
         // The sigma the test sets holds from the next tick on, whether
         // or not a new frame came (the frame and tick grids drift).
         if let Some(message) = held.pose.as_mut() {
             message.covariance_diag[..3].fill(sigma_m * sigma_m);
         }
-        if let Some(detections) = drone.take_detections() {
-            held.detections = Some(detections);
-        }
-        held.tick = tick;
         let out = step.step(&held).unwrap();
         previous = out.commands.clone();
         final_observations = out.observations;
@@ -276,27 +290,9 @@ fn a_target_the_drone_cannot_settle_at_ends_the_search_at_its_timeout() {
     let mut framed_at_s = None;
     for index in 0..(90 * Tick::RATE_HZ) {
         let tick = Tick::at_index(index);
-        if index > 0 {
-            for message in previous.drain(..) {
-                if let Some(command) = message.command().unwrap() {
-                    drone.send(Tick::at_index(index - 1), command).unwrap();
-                }
-            }
-        }
-        let polled = drone.poll(tick).unwrap();
-        if let Some(telemetry) = polled.telemetry {
-            held.telemetry = Some(TelemetryMsg::from(telemetry));
-        }
-        if let Some(mut pose) = drone.take_pose() {
-            // Jumps every 0.8 s: more than the observer smooths away.
-            let sign = if (index / 24) % 2 == 0 { 1.0 } else { -1.0 };
-            pose.position_m[0] += sign * jitter_m;
-            held.pose = Some(pose_message(&pose, PoseSigma::EXACT));
-        }
-        if let Some(detections) = drone.take_detections() {
-            held.detections = Some(detections);
-        }
-        held.tick = tick;
+        // Jumps every 0.8 s: more than the observer smooths away.
+        let sign = if (index / 24) % 2 == 0 { 1.0 } else { -1.0 };
+        feed(&mut drone, &mut held, &mut previous, index, sign * jitter_m);
         let out = step.step(&held).unwrap();
         previous = out.commands.clone();
         if step.search_time_s(tick.t_s()) > 0.0 && jitter_m == 0.0 {
