@@ -37,9 +37,10 @@ fn emulate_writes_the_config_that_flies_it() {
     let spec = config.mission_spec().unwrap();
     assert_eq!(spec.takeoff_m, scene.takeoff.position_m);
     assert_eq!(spec.search.search_box, scene.search_box);
-    assert_eq!(
-        config.slam.markers.len(),
-        2,
-        "the floor and the wall marker"
-    );
+    // The scene's whole marker map, in the scene's order: the floor marker, then
+    // the take-off marker and the wall marker as three-people.toml lists them.
+    let ids: Vec<i32> = config.slam.markers.iter().map(|m| m.id).collect();
+    let scene_ids: Vec<i32> = scene.markers().map(|m| m.id as i32).collect();
+    assert_eq!(ids, scene_ids);
+    assert_eq!(ids, [0, 2, 1]);
 }

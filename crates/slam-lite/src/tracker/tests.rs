@@ -391,6 +391,19 @@ fn bad_config_telemetry_and_images_are_typed_errors() {
             ..
         })
     ));
+    for value in [-1.0, f64::NAN, f64::INFINITY] {
+        let config = PoseTrackerConfig {
+            marker_damaged_corner_sigma_px: value,
+            ..PoseTrackerConfig::default()
+        };
+        assert!(matches!(
+            PoseTracker::new(config, camera, MarkerConfig::default()),
+            Err(SlamError::InvalidTrackerField {
+                field: "marker_damaged_corner_sigma_px",
+                ..
+            })
+        ));
+    }
     let vo = VoConfig {
         match_ratio: 1.5,
         ..VoConfig::default()
