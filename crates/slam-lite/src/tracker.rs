@@ -142,9 +142,8 @@ impl TrackedPose {
 /// for a camera fixed to the airframe: a stabilised picture is level.
 const LANDMARK_PITCH_LAG_SIGMA_RAD: f64 = 0.1;
 
-/// A damaged marker fix's range is known no better than this fraction of it
-/// ([`PoseTracker::apply_marker_fix`]): its apparent size mixes two
-/// pictures' blocks.
+/// A damaged marker fix's range is known no better than this fraction of it:
+/// concealment mixes two pictures' blocks into its outline (one was 0.7 m off).
 const DAMAGED_RANGE_FRACTION: f64 = 0.2;
 
 /// How a marker fix entered the filter.
@@ -396,12 +395,10 @@ impl PoseTracker {
     /// [`Self::track`] on a picture of which lost video packets damaged the
     /// macroblocks in `damaged_mbs` (`CameraFrameHeader::damaged_mbs`). A
     /// marker whose corners' bounding box, with a macroblock of margin,
-    /// touches a damaged macroblock enters only as a landmark with
-    /// `marker_damaged_corner_sigma_px` of corner noise (or not at all when
-    /// that is 0): concealment copies an older picture's blocks into it, and
-    /// such a fix was seen 0.7 m off in range ([`Self::apply_marker_fix`]).
-    /// Its corners come from edge fits along the whole outline, so the whole
-    /// box counts, not only the corners' own blocks.
+    /// touches a damaged macroblock enters only as a landmark (or not at all
+    /// when `marker_damaged_corner_sigma_px` is 0): concealment copies an older
+    /// picture's blocks into it, and such a fix was seen 0.7 m off in range. Its
+    /// corners come from edge fits along the whole outline, so the whole box counts.
     pub fn track_damaged(
         &mut self,
         t_ns: u64,
@@ -765,14 +762,8 @@ impl PoseTracker {
     /// telemetry and the heading is known), it is off by the telemetry
     /// attitude's error times the range; the fix enters the way it is off
     /// less (a near floor marker as a pose, a far wall marker as a landmark).
-    ///
-    /// A `damaged` fix (it touches macroblocks lost video packets damaged)
-    /// enters only as a landmark, with `marker_damaged_corner_sigma_px` of
-    /// corner noise and its range known no better than
-    /// [`DAMAGED_RANGE_FRACTION`] of it: concealment copies an older
-    /// picture's blocks into the marker, so its outline mixes two instants —
-    /// its centre's bearing moves by the camera's motion between them, its
-    /// apparent size (the range; one such fix was seen 0.7 m off) by more.
+    /// A `damaged` fix enters only as a landmark, with `marker_damaged_corner_sigma_px`
+    /// and [`DAMAGED_RANGE_FRACTION`]: its outline mixes two pictures' blocks.
     fn apply_marker_fix(&mut self, t_ns: u64, fix: &crate::MarkerFix, damaged: bool) -> MarkerUse {
         if !self.marker_fix_is_consistent(fix) {
             return MarkerUse::Inconsistent;
