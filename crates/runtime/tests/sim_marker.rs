@@ -283,9 +283,10 @@ fn marker_config(m: &skyframe_sim::scene::Marker) -> MarkerConfig {
 fn the_wall_marker_is_seen_from_the_whole_box_and_its_centre_is_what_it_measures_well() {
     let scene = Scene::builtin("three-people").expect("scene");
     let markers: Vec<MarkerConfig> = scene.markers().map(marker_config).collect();
+    // The wall marker is id 1 (the take-off marker, id 2, is upright too).
     let wall_index = scene
         .markers()
-        .position(|m| !m.on_floor())
+        .position(|m| m.id == 1 && !m.on_floor())
         .expect("three-people has a wall marker");
     let k = Intrinsics::BEBOP2;
     let locator =
